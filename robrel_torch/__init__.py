@@ -1,0 +1,34 @@
+"""robrel_torch: robust audits of rewards learned from feedback (Rob-ReL, Lazzati & Metelli).
+
+Data flows one way: MDPs and feedback -> :class:`FeasibleSet` (stacked constraint tensors)
+-> bound solvers (PDSM on autograd, exact LP) -> :class:`AuditReport`.
+Importing the package has no side effects.
+"""
+
+from .audit import AuditReport, RewardEstimate, audit, solve_bounds, worst_case_loss
+from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError
+from .feasible import FeasibleSet
+from .feedback import Demonstration, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
+from .lp import lp_bound, slater_slack
+from .mdp import (
+    TabularMDP,
+    backward_induction,
+    deterministic_occupancy,
+    evaluate_policy,
+    occupancy,
+    optimal_return,
+)
+from .pdsm import PDSMConfig, pdsm_bound, pdsm_bounds, theorem_parameters
+from .result import BoundResult, SolverHistory
+from .rewards import RewardSpace, state_features, stationary_features
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AuditReport", "BoundResult", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
+    "InputDataError", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
+    "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
+    "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",
+    "pdsm_bound", "pdsm_bounds", "slater_slack", "solve_bounds", "state_features", "stationary_features",
+    "theorem_parameters", "worst_case_loss",
+]
