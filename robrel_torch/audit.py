@@ -96,7 +96,7 @@ class AuditReport:
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
         """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``."""
         x = torch.as_tensor(x, dtype=self.m.dtype, device=self.m.device)
-        return worst_case_loss(x.reshape(*x.shape, *([1] * self.m.dim())), self.m, self.M)
+        return worst_case_loss(x.reshape(tuple(x.shape) + (1,) * self.m.dim()), self.m, self.M)
 
     @property
     def seconds(self) -> float:
@@ -186,7 +186,7 @@ def audit(
         est = torch.as_tensor(x, dtype=torch.float64).reshape(-1).to(m.device)
         if not torch.isfinite(est).all():
             raise InputDataError("x: estimates must be finite")
-    losses = worst_case_loss(est.reshape(-1, *([1] * m.dim())), m, M)
+    losses = worst_case_loss(est.reshape((-1,) + (1,) * m.dim()), m, M)
     audited = []
     if rewards:
         if batch:
