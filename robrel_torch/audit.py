@@ -14,6 +14,7 @@ whether that reward lies in the feasible set.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -77,6 +78,7 @@ class AuditReport:
         reward_estimates: audited rewards, in order.
         method: the solver used.
         max_violation: ``(*batch,)`` the larger of the two rewards' maximum violation.
+        seconds: wall-clock time of the solve (both bounds).
     """
 
     m: Tensor
@@ -92,15 +94,12 @@ class AuditReport:
     reward_estimates: tuple[RewardEstimate, ...]
     method: str
     max_violation: Tensor
+    seconds: float
 
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
         """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``."""
         x = torch.as_tensor(x, dtype=self.m.dtype, device=self.m.device)
         return worst_case_loss(x.reshape(tuple(x.shape) + (1,) * self.m.dim()), self.m, self.M)
-
-    @property
-    def seconds(self) -> float:
-        return self.min_result.seconds + (self.max_result.seconds if self.max_result is not self.min_result else 0.0)
 
 
 def _stack_results(results: Sequence[BoundResult]) -> BoundResult:
@@ -178,7 +177,9 @@ def audit(
         for row in d.reshape(-1, *shape):
             check_occupancy(row, name, shape)
     c = (d1.to(space.device, space.dtype) - d2.to(space.device, space.dtype)).expand(*batch, *shape).contiguous()
+    t0 = time.perf_counter()
     lo, hi = solve_bounds(fs, c, method=method, config=config, progress=progress)
+    seconds = time.perf_counter() - t0
     m, M = lo.value.to(torch.float64), hi.value.to(torch.float64)
     if x is None:
         est = torch.zeros(0, dtype=torch.float64, device=m.device)
@@ -214,4 +215,5 @@ def audit(
         reward_estimates=tuple(audited),
         method=method,
         max_violation=torch.maximum(lo.max_violation, hi.max_violation).to(torch.float64),
+        seconds=seconds,
     )
