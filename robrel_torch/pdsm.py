@@ -64,7 +64,8 @@ from .feasible import FeasibleSet
 from .mdp import optimal_return
 from .result import BoundResult, SolverHistory
 
-__all__ = ["PDSMConfig", "pdsm_bounds", "pdsm_bound", "theorem_parameters", "TheoremParameters"]
+__all__ = ["PDSMConfig", "PDSMState", "pdsm_bounds", "pdsm_bound", "pdsm_solve", "theorem_parameters",
+           "TheoremParameters"]
 
 SCHEDULES = ("adaptive", "paper")
 
@@ -306,6 +307,20 @@ def pdsm_bounds(
     callback: Callable[[int, Tensor, Tensor], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[BoundResult, ...]:
+    """``m`` and ``M`` (or the ``senses`` asked for) of ``<c, r>`` over ``fs``; see :func:`pdsm_solve`."""
+    return pdsm_solve(fs, c, config, senses=senses, callback=callback, progress=progress)[0]
+
+
+def pdsm_solve(
+    fs: FeasibleSet,
+    c: Tensor,
+    config: PDSMConfig | None = None,
+    *,
+    senses: tuple[str, ...] = ("min", "max"),
+    callback: Callable[[int, Tensor, Tensor], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    state: "PDSMState | None" = None,
+) -> tuple[tuple[BoundResult, ...], "PDSMState | None"]:
     """``m`` and ``M`` (or the ``senses`` asked for) of ``<c, r>`` over ``fs``, as one batched PDSM.
 
     Args:
@@ -316,8 +331,13 @@ def pdsm_bounds(
         callback: called as ``callback(k, theta, lam)`` at every check, ``theta (P, *batch, k)``.
         progress: called as ``progress(k, K)`` at every check (e.g. to drive a progress bar).
 
+        state: adaptive schedule only: a :class:`PDSMState` from an earlier solve to warm start
+            from (same sizes; comparisons may have been appended since).  Ignored when it
+            does not fit.
+
     Returns:
-        One :class:`BoundResult` per sense, each with ``value (*batch,)``.
+        ``(results, state)``: one :class:`BoundResult` per sense, each with ``value (*batch,)``,
+        and the state to warm start the next solve (``None`` for the paper schedule).
     """
     cfg = config or PDSMConfig()
     t0 = time.perf_counter()
@@ -338,9 +358,10 @@ def pdsm_bounds(
     obj = sign.view(P, *([1] * len(batch)), 1) * c_theta.unsqueeze(0)  # (P, *batch, k): min <obj, theta>
     if cfg.schedule == "paper":
         theta, lam, dual, status, iterations, trace = _paper(fs, obj, c_theta, cfg, progress, callback)
-        lam_out = lam
+        lam_out, new_state = lam, None
     else:
-        theta, lam_out, dual, status, iterations, trace = _adaptive(fs, obj, c_theta, cfg, progress, callback)
+        theta, lam_out, dual, status, iterations, trace, new_state = _adaptive(
+            fs, obj, c_theta, cfg, progress, callback, state)
     with torch.no_grad():
         n = fs.n_constraints
         vals = fs.values(theta) if n else theta.new_zeros(*theta.shape[:-1], 0)
@@ -373,7 +394,7 @@ def pdsm_bounds(
             dual_bound=sgn * dual[p],
             history=SolverHistory(h_it, h_obj[:, p], h_vio[:, p], h_th[:, p]),
         ))
-    return tuple(results)
+    return tuple(results), new_state
 
 
 def _violation(fs: FeasibleSet, theta: Tensor) -> Tensor:
@@ -431,7 +452,42 @@ def _paper(fs, obj, c_theta, cfg, progress, callback):
     return avg_theta, avg_lam, dual, "max_iterations", K, trace
 
 
-def _adaptive(fs, obj, c_theta, cfg, progress, callback):
+@dataclass
+class PDSMState:
+    """Warm-start state of the adaptive schedule (mutable solver state, not a result).
+
+    Attributes (``N = P * prod(batch)`` problems, ``k`` parameters, ``C`` cuts, ``nL`` comparisons):
+        theta: ``(N, k)`` primal iterate to restart from.
+        lam: ``(N, C + nL)`` scaled multipliers (cuts first, then comparisons).
+        omega: ``(N, 1)`` primal weight.
+        cuts, cut_t, cut_demo, cut_norm: the collected subgradient cuts (see ``_LinearPart``).
+        n_tc, n_pc: comparison counts the multipliers refer to (new comparisons are appended).
+        objective: ``(N, k)`` the objective the dual bounds refer to.
+        dual_best: ``(N,)`` best weak-duality bound so far (valid while the objective is the same
+            and constraints are only added).
+        iterations: total iterations run from this state's cold start.
+    """
+
+    theta: Tensor
+    lam: Tensor
+    omega: Tensor
+    cuts: Tensor
+    cut_t: Tensor
+    cut_demo: Tensor
+    cut_norm: Tensor
+    n_tc: int
+    n_pc: int
+    objective: Tensor
+    dual_best: Tensor
+    iterations: int = 0
+
+    def to(self, device: torch.device | str) -> "PDSMState":
+        moved = {f.name: (getattr(self, f.name).to(device) if torch.is_tensor(getattr(self, f.name))
+                          else getattr(self, f.name)) for f in fields(self)}
+        return PDSMState(**moved)
+
+
+def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | None" = None):
     """Scaled, restarted, extrapolated primal-dual iteration on the cut Lagrangian (see the module docstring)."""
     space = fs.space
     dt, dev = space.dtype, space.device
@@ -484,17 +540,35 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback):
             added += part.add_cuts(rows, rhs, ids, keep)
         return added
 
-    theta = space.project(torch.zeros(N, k, dtype=dt, device=dev))  # r_0 = 0 (projected onto the box)
-    add_cuts_at([theta, center.reshape(1, *batch, k).expand(*lead, k).reshape(N, k)], only_violated=False)
-    lam = torch.zeros(N, part.C + part.nL, dtype=dt, device=dev)
+    nT, nP = fs.n_trajectory_comparisons, fs.n_policy_comparisons
+    warm = (state is not None and tuple(state.theta.shape) == (N, k) and state.n_tc <= nT and state.n_pc <= nP)
+    if warm:
+        theta = state.theta.to(dev, dt).clone()
+        part.cuts, part.cut_t = state.cuts.clone(), state.cut_t.clone()
+        part.cut_demo, part.cut_norm = state.cut_demo.clone(), state.cut_norm.clone()
+        C0 = part.C
+        old = state.lam
+        zeros = lambda q: torch.zeros(N, q, dtype=dt, device=dev)  # noqa: E731
+        lam = torch.cat([old[:, :C0], old[:, C0:C0 + state.n_tc], zeros(nT - state.n_tc),
+                         old[:, C0 + state.n_tc:], zeros(nP - state.n_pc)], -1)
+        added = add_cuts_at([theta], only_violated=False)
+        if added:
+            lam = torch.cat([lam[:, :C0], zeros(added), lam[:, C0:]], -1)
+        omega = state.omega.clone()
+    else:
+        theta = space.project(torch.zeros(N, k, dtype=dt, device=dev))  # r_0 = 0 (projected onto the box)
+        add_cuts_at([theta, center.reshape(1, *batch, k).expand(*lead, k).reshape(N, k)], only_violated=False)
+        lam = torch.zeros(N, part.C + part.nL, dtype=dt, device=dev)
+        omega = (torch.ones(N, 1, dtype=dt, device=dev) / diam)
     op = part.operator_norm(theta, lead) if lam.shape[-1] else torch.ones(N, 1, dtype=dt, device=dev)
-    omega = (torch.ones(N, 1, dtype=dt, device=dev) / diam)
     sum_theta, sum_lam, count = theta.clone(), lam.clone(), 1
     anchor_theta, anchor_lam = theta.clone(), lam.clone()
     g_prev: Tensor | None = None
     best_theta, best_lam = theta.clone(), lam.clone()
     best_score = torch.full((N,), math.inf, dtype=dt, device=dev)
     dual_best = torch.full((N,), -math.inf, dtype=dt, device=dev)
+    if warm and torch.equal(state.objective.to(dev, dt), objf):
+        dual_best = state.dual_best.to(dev, dt).clone()  # bounds of a relaxation of the new, smaller set
     trace = _Trace([], [], [], [])
     status = "max_iterations"
     K = cfg.iterations
@@ -586,7 +660,11 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback):
         lam_demo = lam_demo.scatter_add(1, ids, contrib)
     lam_lin = lam_s[:, C:] / lscale if part.nL else lam_s[:, C:]
     lam_out = torch.cat([lam_demo, lam_lin], -1).reshape(*lead, -1)
-    return best_theta.reshape(*lead, k), lam_out, dual_best.reshape(lead), status, iterations, trace
+    new_state = PDSMState(theta=best_theta.clone(), lam=best_lam.clone(), omega=omega.clone(), cuts=part.cuts,
+                          cut_t=part.cut_t, cut_demo=part.cut_demo, cut_norm=part.cut_norm, n_tc=nT, n_pc=nP,
+                          objective=objf.clone(), dual_best=dual_best.clone(),
+                          iterations=(state.iterations if warm else 0) + iterations)
+    return best_theta.reshape(*lead, k), lam_out, dual_best.reshape(lead), status, iterations, trace, new_state
 
 
 def pdsm_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", config: PDSMConfig | None = None) -> BoundResult:
