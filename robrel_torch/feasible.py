@@ -345,6 +345,27 @@ class FeasibleSet:
             return torch.zeros(*self.batch_shape, 0, dtype=self.space.dtype, device=self.space.device)
         return torch.cat(parts, dim=-1).reshape(*self.batch_shape, -1)
 
+    def comparison_rows(self) -> tuple[Tensor, Tensor]:
+        """Dense theta-space rows of the comparison constraints: ``(*batch, mT + mP, k)`` and rhs ``(*batch, mT + mP)``.
+
+        ``g_i(theta) = <row_i, theta> - rhs_i`` for every trajectory and policy comparison (the
+        demonstrations are not linear).  Memory ``O((mT + mP) k)``: for small problems only.
+        """
+        H, S, A = self.space.shape
+        X = H * S * A
+        B = self.batch_shape[0] if self.batch_shape else 1
+        dt, dev = self.space.dtype, self.space.device
+        mT = self.n_trajectory_comparisons
+        tc = torch.zeros(B, mT, X, dtype=dt, device=dev)
+        if mT:
+            ones = torch.ones(B, mT, H, dtype=dt, device=dev)
+            tc.scatter_add_(-1, self.tc_rejected.reshape(B, mT, H), ones)
+            tc.scatter_add_(-1, self.tc_preferred.reshape(B, mT, H), -ones)
+        rows = torch.cat([tc, self.pc_coef.reshape(B, -1, X)], 1)
+        rows = self.space.pullback(rows.reshape(B, -1, H, S, A))
+        rhs = torch.cat([self.tc_t.reshape(B, -1), self.pc_t.reshape(B, -1)], -1)
+        return rows.reshape(*self.batch_shape, -1, self.space.dim), rhs.reshape(*self.batch_shape, -1)
+
     def expert_optimal_occupancy(self, theta: Tensor) -> Tensor:
         """``(mD, H, S, A)`` occupancy of each demonstration MDP's greedy optimal policy for ``theta (k,)``."""
         r = self.space.reward(theta)

@@ -166,16 +166,26 @@ def _box_min_linear(g: Tensor, theta: Tensor, lower: Tensor, upper: Tensor) -> T
     return torch.minimum(g * (lower - theta), g * (upper - theta)).sum(-1)
 
 
+#: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
+DENSE_LIMIT = 4_000_000
+#: Rows with a smaller fraction of non-zeros are stored as a sparse CSR matrix.
+SPARSE_BELOW = 0.1
+#: A cut whose multiplier is zero and whose slack exceeds this many box diameters for 3 checks is dropped.
+PRUNE_MARGIN = 1e-3
+
+
 class _LinearPart:
     """The scaled linear constraints of the adaptive schedule: subgradient cuts and comparisons.
 
     ``cuts (N, C, k)`` unit-norm cut rows with right-hand sides ``cut_t (N, C)`` (one block per
     problem ``N = P * B``), ``cut_demo (N, C)`` the demonstration each cut belongs to (``-1``
-    for padding); comparisons through ``lin`` (a feasible set without demonstrations),
-    scaled by ``lscale (N, nL)``.
+    for padding).  Comparisons (a feasible set ``lin`` without demonstrations), scaled by
+    ``lscale (N, nL)``, are either materialised as dense theta-space rows (small problems:
+    one batched matrix product each way) or evaluated by index gathers with autograd
+    (``O(m H)`` memory for many trajectory comparisons).
     """
 
-    def __init__(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, dtype, device) -> None:
+    def __init__(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, dtype, device, P: int) -> None:
         self.lin = lin
         self.lscale = lscale
         self.nL = lin.n_constraints
@@ -183,54 +193,119 @@ class _LinearPart:
         self.cut_t = torch.zeros(N, 0, dtype=dtype, device=device)
         self.cut_demo = torch.zeros(N, 0, dtype=torch.int64, device=device)
         self.cut_norm = torch.ones(N, 0, dtype=dtype, device=device)
+        self.dense: Tensor | None = None
+        self.dense_t: Tensor | None = None
+        self.sparse: Tensor | None = None
+        self.sparse_T: Tensor | None = None
+        self.sparse_t: Tensor | None = None
+        self.N, self.k = N, k
+        if self.nL and self.nL * k <= DENSE_LIMIT:
+            rows, rhs = lin.comparison_rows()  # (*batch, nL, k)
+            rows = rows.reshape(1, -1, self.nL, k).expand(P, -1, -1, -1).reshape(N, self.nL, k)
+            rhs = rhs.reshape(1, -1, self.nL).expand(P, -1, -1).reshape(N, self.nL)
+            rows = rows / lscale.unsqueeze(-1)
+            rhs = rhs / lscale
+            density = float((rows != 0).sum()) / max(rows.numel(), 1)
+            if density >= SPARSE_BELOW:
+                self.dense, self.dense_t = rows, rhs
+            else:
+                # block-diagonal sparse rows over the N problems: O(nnz) products each way
+                n_idx, r_idx, c_idx = (rows != 0).nonzero(as_tuple=True)
+                vals = rows[n_idx, r_idx, c_idx]
+                shape = (N * self.nL, N * k)
+                coo = torch.sparse_coo_tensor(torch.stack([n_idx * self.nL + r_idx, n_idx * k + c_idx]), vals, shape)
+                self.sparse = coo.coalesce().to_sparse_csr()
+                self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
+                self.sparse_t = rhs
+        self._G: Tensor | None = None
+        self._t: Tensor | None = None
 
     @property
     def C(self) -> int:
         return int(self.cuts.shape[1])
 
+    def _fused(self) -> tuple[Tensor, Tensor]:
+        if self._G is None or self._G.shape[1] != self.C + self.nL:
+            if self.dense is not None:
+                self._G = torch.cat([self.cuts, self.dense], 1)
+                self._t = torch.cat([self.cut_t, self.dense_t], 1)  # type: ignore[list-item]
+            else:
+                self._G, self._t = self.cuts, self.cut_t
+        return self._G, self._t  # type: ignore[return-value]
+
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
         return torch.bmm(self.cuts, theta.unsqueeze(-1)).squeeze(-1) - self.cut_t
 
-    def values(self, theta: Tensor, lead: tuple[int, ...]) -> Tensor:
-        """Scaled values ``(N, C + nL)`` at ``theta (N, k)``; differentiable for the comparison part."""
-        parts = [self.cut_values(theta)]
-        if self.nL:
-            parts.append(self.lin.values(theta.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale)
-        return torch.cat(parts, -1)
-
-    def vjp(self, theta_req: Tensor, g_lin: Tensor | None, lam: Tensor) -> Tensor:
-        """``J^T lam (N, k)``: cut rows times their multipliers plus autograd through the comparisons."""
-        out = torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1)
-        if self.nL and g_lin is not None:
-            (jt,) = torch.autograd.grad(g_lin, theta_req, lam[:, self.C:], retain_graph=False)
-            out = out + jt
+    def _sparse_values(self, theta: Tensor) -> Tensor:
+        out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]
         return out
 
+    def forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
+        """Scaled values ``g (N, C + nL)`` at ``theta (N, k)`` and what :meth:`transpose` needs."""
+        if self.sparse is not None:
+            return torch.cat([self.cut_values(theta), self._sparse_values(theta) - self.sparse_t], -1), ("sparse",)
+        if self.dense is not None or not self.nL:
+            G, t = self._fused()
+            return torch.bmm(G, theta.unsqueeze(-1)).squeeze(-1) - t, ()
+        th_req = theta.detach().requires_grad_(True)
+        g_lin = self.lin.values(th_req.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale
+        return torch.cat([self.cut_values(theta), g_lin.detach()], -1), (th_req, g_lin)
+
+    def transpose(self, ctx: tuple, lam: Tensor) -> Tensor:
+        """``J^T lam (N, k)``: the gradient in theta of ``<lam, g(theta)>`` (autograd on the gather path)."""
+        if not ctx:
+            G, _ = self._fused()
+            return torch.bmm(lam.unsqueeze(1), G).squeeze(1)
+        if ctx[0] == "sparse":
+            lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
+            return torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1) + lin
+        th_req, g_lin = ctx
+        out = torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1)
+        (jt,) = torch.autograd.grad(g_lin, th_req, lam[:, self.C:])
+        return out + jt
+
+    def values(self, theta: Tensor, lead: tuple[int, ...]) -> Tensor:
+        """Scaled values ``(N, C + nL)`` at ``theta (N, k)``; differentiable in ``theta``."""
+        if self.sparse is not None:
+            return torch.cat([self.cut_values(theta), self._sparse_values(theta) - self.sparse_t], -1)
+        if self.dense is not None or not self.nL:
+            G, t = self._fused()
+            return torch.bmm(G, theta.unsqueeze(-1)).squeeze(-1) - t
+        parts = [self.cut_values(theta)]
+        parts.append(self.lin.values(theta.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale)
+        return torch.cat(parts, -1)
+
     def jvp(self, theta: Tensor, v: Tensor, lead: tuple[int, ...]) -> Tensor:
-        parts = [torch.einsum("nck,nk->nc", self.cuts, v)]
-        if self.nL:
-            parts.append(self.lin.jvp(theta.reshape(*lead, -1), v.reshape(*lead, -1)).reshape(v.shape[0], -1)
-                         / self.lscale)
+        if self.sparse is not None:
+            return torch.cat([torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1), self._sparse_values(v)], -1)
+        if self.dense is not None or not self.nL:
+            G, _ = self._fused()
+            return torch.bmm(G, v.unsqueeze(-1)).squeeze(-1)
+        parts = [torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1)]
+        parts.append(self.lin.jvp(theta.reshape(*lead, -1), v.reshape(*lead, -1)).reshape(v.shape[0], -1)
+                     / self.lscale)
         return torch.cat(parts, -1)
 
     def operator_norm(self, theta: Tensor, lead: tuple[int, ...], iters: int = 40) -> Tensor:
         """Largest singular value ``(N, 1)`` of the scaled Jacobian (power iteration on ``J^T J``)."""
         gen = torch.Generator(device="cpu").manual_seed(0)
         v = (torch.rand(theta.shape, generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
-        th = theta.detach().requires_grad_(True)
-        g_lin = self.lin.values(th.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale if self.nL else None
         sigma = torch.ones(theta.shape[0], 1, dtype=theta.dtype, device=theta.device)
         for _ in range(iters):
             v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
             u = self.jvp(theta, v, lead)
-            w = torch.einsum("nck,nc->nk", self.cuts, u[:, : self.C])
-            if g_lin is not None:
-                (jt,) = torch.autograd.grad(g_lin, th, u[:, self.C:], retain_graph=True)
-                w = w + jt
+            _, ctx = self.forward(theta, lead)
+            w = self.transpose(ctx, u)
             sigma = torch.linalg.vector_norm(w, dim=-1, keepdim=True).sqrt()
             v = w
         return sigma.clamp_min(1e-12)
+
+    def keep_cuts(self, keep: Tensor) -> None:
+        """Keep only the cut slots where ``keep (C,)``."""
+        self.cuts, self.cut_t = self.cuts[:, keep], self.cut_t[:, keep]
+        self.cut_demo, self.cut_norm = self.cut_demo[:, keep], self.cut_norm[:, keep]
+        self._G = None
 
     def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> int:
         """Append cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
@@ -257,6 +332,7 @@ class _LinearPart:
         self.cut_t = torch.cat([self.cut_t, t], 1)
         self.cut_demo = torch.cat([self.cut_demo, demo], 1)
         self.cut_norm = torch.cat([self.cut_norm, torch.where(keep, norm, torch.ones_like(norm))], 1)
+        self._G = None
         return int(cols.sum())
 
 
@@ -513,7 +589,7 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
         lscale = torch.where(ln > 1e-12, ln, torch.ones_like(ln)).unsqueeze(0).expand(P, *ln.shape).reshape(N, -1)
     else:
         lscale = torch.ones(N, 0, dtype=dt, device=dev)
-    part = _LinearPart(lin, lscale, N, k, dt, dev)
+    part = _LinearPart(lin, lscale, N, k, dt, dev, P)
     diam = torch.linalg.vector_norm(upper - lower).clamp_min(1e-12)
 
     def demo_cuts(theta: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -561,6 +637,7 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
         lam = torch.zeros(N, part.C + part.nL, dtype=dt, device=dev)
         omega = (torch.ones(N, 1, dtype=dt, device=dev) / diam)
     op = part.operator_norm(theta, lead) if lam.shape[-1] else torch.ones(N, 1, dtype=dt, device=dev)
+    idle = torch.zeros(part.C, dtype=torch.int64, device=dev)  # checks each cut has been idle
     sum_theta, sum_lam, count = theta.clone(), lam.clone(), 1
     anchor_theta, anchor_lam = theta.clone(), lam.clone()
     g_prev: Tensor | None = None
@@ -585,16 +662,11 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
         return (objf * th).sum(-1).detach(), vio, lb
 
     for it in range(K):
-        th_req = theta.detach().requires_grad_(True)
-        g_lin = lin.values(th_req.reshape(*lead, k)).reshape(N, -1) / lscale if part.nL else None
-        g_cut = part.cut_values(theta)
-        g = torch.cat([g_cut, g_lin.detach()] if g_lin is not None else [g_cut], -1)
-        if not torch.isfinite(g).all():
-            raise InputDataError(f"PDSM: non-finite constraint value at iteration {it} (check the inputs for inf/NaN)")
+        g, ctx = part.forward(theta, lead)
         ext = g if g_prev is None else 2 * g - g_prev
         g_prev = g
         lam = _project_dual(lam + (eta * omega / op) * ext, radius)
-        jt = part.vjp(th_req, g_lin, lam)
+        jt = part.transpose(ctx, lam)
         theta = space.project(theta - (eta / (omega * op)) * (obj_s + jt))
         sum_theta += theta
         sum_lam += lam
@@ -604,6 +676,8 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
             trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1),
                          torch.full(lead, math.nan, dtype=dt, device=dev), th_now)
         if (it + 1) % cfg.check_every == 0 or it + 1 == K:
+            if not (torch.isfinite(theta).all() and torch.isfinite(lam).all()):
+                raise InputDataError(f"PDSM: non-finite iterate at iteration {it + 1} (check the inputs for inf/NaN)")
             avg_theta, avg_lam = sum_theta / count, sum_lam / count
             o_a, v_a, lb_a = assess(avg_theta, avg_lam)
             o_c, v_c, lb_c = assess(theta, lam)
@@ -627,8 +701,24 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
             if bool((best_score <= tolerance).all()):
                 status = "converged"
                 break
+            # drop cuts idle for 3 checks: zero multiplier everywhere and slack by a margin
+            if part.C:
+                Cn = part.C
+                zero = ((lam[:, :Cn] == 0) & (cand_lam[:, :Cn] == 0) & (best_lam[:, :Cn] == 0)).all(0)
+                slack = ((part.cut_values(cand_theta) < -PRUNE_MARGIN * diam)
+                         & (part.cut_values(best_theta) < -PRUNE_MARGIN * diam)).all(0)
+                idle = torch.where(zero & slack, idle[:Cn] + 1, torch.zeros_like(idle[:Cn]))
+                keep = idle < 3
+                if not bool(keep.all()):
+                    part.keep_cuts(keep)
+                    idle = idle[keep]
+                    sel = torch.cat([keep, torch.ones(part.nL, dtype=torch.bool, device=dev)])
+                    lam, cand_lam, best_lam, sum_lam, anchor_lam = (
+                        x[:, sel] for x in (lam, cand_lam, best_lam, sum_lam, anchor_lam))
+                    op = part.operator_norm(theta, lead)
             added = add_cuts_at([theta, avg_theta], only_violated=True)
             if added:
+                idle = torch.cat([idle, torch.zeros(added, dtype=idle.dtype, device=dev)])
                 pad = torch.zeros(N, added, dtype=dt, device=dev)
                 C_old = part.C - added
 
