@@ -1,0 +1,207 @@
+"""Batch audits: every audit of a bundle solved together (one batched PDSM over ``FeasibleSet.stack``).
+
+Empty feasible sets are detected first with the exact Slater-slack LP, per audit, so that a bad
+audit is reported with its error (and, for small sets, the labels of an irreducible conflicting
+subset of constraints) while the others are still solved.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import torch
+from torch import Tensor
+
+from .audit import FEASIBILITY_TOLERANCE, solve_bounds
+from .errors import InfeasibleFeedbackError, RobrelError
+from .feasible import FeasibleSet
+from .lp import _infeasible_message, slater_slack
+from .pdsm import PDSMConfig
+
+__all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "subset", "is_empty", "find_conflict", "infeasible_error",
+           "solve_audits", "entry_from_solution", "error_entry"]
+
+#: A Slater slack below this means the feasible set is empty.
+EMPTY_SLACK = -1e-9
+#: Deletion filter (naming conflicting constraints) only for sets with at most this many constraints.
+CONFLICT_LIMIT = 60
+#: Largest number of audits stacked into one batched PDSM solve.
+MAX_BATCH = 4096
+
+
+def subset(fs: FeasibleSet, keep: Sequence[bool]) -> FeasibleSet:
+    """The single feasible set made of the constraints ``i`` with ``keep[i]`` (in stacking order)."""
+    mD, mT = fs.n_demonstrations, fs.n_trajectory_comparisons
+    k = torch.as_tensor(list(keep), dtype=torch.bool)
+    kd, kt, kp = k[:mD], k[mD:mD + mT], k[mD + mT:]
+    t = {
+        "demo_transitions": fs.demo_transitions[kd], "demo_initial": fs.demo_initial[kd],
+        "demo_expert": fs.demo_expert[kd], "demo_t": fs.demo_t[kd],
+        "tc_preferred": fs.tc_preferred[kt], "tc_rejected": fs.tc_rejected[kt], "tc_t": fs.tc_t[kt],
+        "pc_coef": fs.pc_coef[kp], "pc_t": fs.pc_t[kp],
+    }
+    labels = tuple(lab for lab, kk in zip(fs.labels, keep) if kk)
+    return FeasibleSet._from_tensors(fs.space, t, labels, ())
+
+
+def is_empty(fs: FeasibleSet) -> bool:
+    return slater_slack(fs).xi < EMPTY_SLACK
+
+
+def find_conflict(fs: FeasibleSet, limit: int = CONFLICT_LIMIT) -> tuple[str, ...]:
+    """Labels of an irreducible infeasible subset (deletion filter), or ``()`` above ``limit`` constraints."""
+    n = fs.n_constraints
+    if n > limit:
+        return ()
+    keep = [True] * n
+    for i in range(n):
+        trial = list(keep)
+        trial[i] = False
+        if is_empty(subset(fs, trial)):
+            keep = trial
+    return tuple(lab for lab, kk in zip(fs.labels, keep) if kk)
+
+
+def infeasible_error(fs: FeasibleSet) -> InfeasibleFeedbackError:
+    names = find_conflict(fs)
+    msg = _infeasible_message(fs)
+    if names:
+        msg += "; conflicting constraints: " + ", ".join(names)
+    elif fs.n_constraints > CONFLICT_LIMIT:
+        msg += f"; too many constraints ({fs.n_constraints} > {CONFLICT_LIMIT}) to name a conflicting subset"
+    return InfeasibleFeedbackError(msg, names)
+
+
+def error_entry(name: str, exc: BaseException) -> dict:
+    entry = {"audit": name, "error": {"type": type(exc).__name__, "message": str(exc)}}
+    conflicting = getattr(exc, "conflicting", ())
+    if conflicting:
+        entry["error"]["conflicting"] = list(conflicting)
+    return entry
+
+
+def _reward_json(fs: FeasibleSet, theta: Tensor) -> list:
+    theta = theta.detach().to("cpu", torch.float64)
+    if fs.space.is_tabular:
+        return theta.reshape(*fs.space.shape).tolist()
+    return theta.tolist()
+
+
+def entry_from_solution(name: str, fs: FeasibleSet, c: Tensor, m: float, M: float, theta_min: Tensor,
+                        theta_max: Tensor, max_violation: float, method: str, iterations: int | None,
+                        seconds: float, estimates: Sequence[float],
+                        reward_models: Sequence[tuple[str, Tensor]]) -> dict:
+    """The report entry of one solved audit (all numbers Python floats)."""
+    m, M = float(m), float(M)
+    ests = []
+    for x in estimates:
+        x = float(x)
+        ests.append({"x": x, "source": "estimate", "worst_case_loss": float(max(x - m, M - x)),
+                     "in_feasible_set": None})
+    if reward_models:
+        space = fs.space
+        c_theta = space.pullback(c.to(space.device, space.dtype)).cpu().to(torch.float64)
+        for src, theta in reward_models:
+            theta = theta.to(torch.float64)
+            x = float((c_theta * theta).sum())
+            with torch.no_grad():
+                fs_cpu = fs.to("cpu", torch.float64)
+                vals = fs_cpu.values(theta)
+                vio = float(vals.max().clamp_min(0)) if vals.numel() else 0.0
+                inside = bool(fs_cpu.space.contains(theta, FEASIBILITY_TOLERANCE)) and vio <= FEASIBILITY_TOLERANCE
+            ests.append({"x": x, "source": src, "worst_case_loss": float(max(x - m, M - x)),
+                         "in_feasible_set": inside})
+    return {
+        "audit": name,
+        "m": m,
+        "M": M,
+        "x_robust": (M + m) / 2,
+        "uninformativeness": (M - m) / 2,
+        "estimates": ests,
+        "solver": {"method": method, "iterations": None if iterations is None else int(iterations),
+                   "max_violation": float(max_violation), "seconds": float(seconds)},
+        "reward_min": _reward_json(fs, theta_min),
+        "reward_max": _reward_json(fs, theta_max),
+    }
+
+
+def solve_audits(
+    audits: Sequence[tuple[str, FeasibleSet]],
+    c: Tensor,
+    *,
+    method: str = "pdsm",
+    config: PDSMConfig | None = None,
+    device: str | torch.device | None = None,
+    estimates: Sequence[float] = (),
+    reward_models: Sequence[tuple[str, Tensor]] = (),
+    progress: Callable[[int, int], None] | None = None,
+    on_entry: Callable[[dict], None] | None = None,
+    check_feasibility: bool = True,
+) -> list[dict]:
+    """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
+
+    PDSM: one batched solve over every feasible audit (``FeasibleSet.stack``); LP: one exact
+    solve per audit.  Returns one report entry per audit, in the given order; ``on_entry`` is
+    called with each finished entry (for a journal).  ``progress(k, K)``: PDSM iterations or
+    LP audits done.
+    """
+    entries: dict[str, dict] = {}
+
+    def done(entry: dict) -> None:
+        entries[entry["audit"]] = entry
+        if on_entry is not None:
+            on_entry(entry)
+
+    ok: list[tuple[str, FeasibleSet]] = []
+    for name, fs in audits:
+        if check_feasibility:
+            try:
+                if is_empty(fs):
+                    done(error_entry(name, infeasible_error(fs)))
+                    continue
+            except RobrelError as exc:
+                done(error_entry(name, exc))
+                continue
+        ok.append((name, fs))
+
+    if method == "lp":
+        for i, (name, fs) in enumerate(ok):
+            t0 = time.perf_counter()
+            try:
+                fsd = fs if device is None else fs.to(device)
+                cd = c.to(fsd.space.device, fsd.space.dtype)
+                lo, hi = solve_bounds(fsd, cd, method="lp")
+            except InfeasibleFeedbackError:
+                done(error_entry(name, infeasible_error(fs)))
+            except RobrelError as exc:
+                done(error_entry(name, exc))
+            else:
+                secs = time.perf_counter() - t0
+                done(entry_from_solution(name, fs, c, float(lo.value), float(hi.value), lo.theta, hi.theta,
+                                         float(torch.maximum(lo.max_violation, hi.max_violation)), "lp", None,
+                                         secs, estimates, reward_models))
+            if progress is not None:
+                progress(i + 1, len(ok))
+    else:
+        for start in range(0, len(ok), MAX_BATCH):
+            chunk = ok[start:start + MAX_BATCH]
+            t0 = time.perf_counter()
+            try:
+                batch = FeasibleSet.stack([fs for _, fs in chunk])
+                if device is not None:
+                    batch = batch.to(device)
+                cb = c.to(batch.space.device, batch.space.dtype).expand(len(chunk), *c.shape).contiguous()
+                lo, hi = solve_bounds(batch, cb, method="pdsm", config=config, progress=progress)
+            except RobrelError as exc:
+                for name, _ in chunk:
+                    done(error_entry(name, exc))
+                continue
+            secs = (time.perf_counter() - t0) / len(chunk)
+            vio = torch.maximum(lo.max_violation, hi.max_violation).cpu()
+            lv, hv = lo.value.cpu().to(torch.float64), hi.value.cpu().to(torch.float64)
+            for b, (name, fs) in enumerate(chunk):
+                done(entry_from_solution(name, fs, c, float(lv[b]), float(hv[b]), lo.theta[b].cpu(),
+                                         hi.theta[b].cpu(), float(vio[b]), "pdsm", lo.iterations, secs,
+                                         estimates, reward_models))
+    return [entries[name] for name, _ in audits]

@@ -1,0 +1,370 @@
+"""The ``robrel`` command: ``robrel audit [BUNDLE]`` and ``robrel validate BUNDLE``.
+
+Exit status: 0 every audit succeeded; 1 some audit failed (the others are reported);
+2 bad input or usage (nothing solved).  Errors are one line on stderr (``--debug``: traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["main", "default_bundle"]
+
+JOURNAL_FORMAT = "robrel-journal/1"
+
+
+class _Usage(Exception):
+    """A usage error (exit 2)."""
+
+
+def default_bundle() -> Path:
+    """The road example bundled with the package (repository layout: ``datasets/road``)."""
+    import robrel_torch
+
+    pkg = Path(robrel_torch.__file__).resolve().parent
+    for cand in (pkg.parent / "datasets" / "road", pkg / "data" / "road"):
+        if (cand / "bundle.toml").is_file():
+            return cand
+    return pkg.parent / "datasets" / "road"
+
+
+def _positive_int(v: str) -> int:
+    try:
+        i = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v!r}") from None
+    if i < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v!r}")
+    return i
+
+
+def _positive_float(v: str) -> float:
+    import math
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {v!r}") from None
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {v!r}")
+    return x
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2
+        self.print_usage(sys.stderr)
+        raise _Usage(f"{self.prog}: {message}")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="robrel", description="Robust audits of rewards learned from feedback (Rob-ReL).")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    a = sub.add_parser("audit", help="audit a bundle (default: the bundled road example)")
+    a.add_argument("bundle", nargs="?", help="bundle directory (default: the bundled road example)")
+    a.add_argument("--json", metavar="FILE|-", help="write the JSON report to FILE, or '-' for stdout")
+    a.add_argument("--csv", metavar="FILE|-", help="write one CSV row per (audit, estimate) to FILE or '-'")
+    a.add_argument("--method", choices=("lp", "pdsm"), help="solver (overrides [solver] method)")
+    a.add_argument("--iterations", type=_positive_int, help="PDSM iterations")
+    a.add_argument("--step-size", type=_positive_float, help="PDSM step size")
+    a.add_argument("--radius", type=_positive_float, help="PDSM dual radius")
+    a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.add_argument("--resume", action="store_true", help="skip audits already in FILE.partial.jsonl (needs --json FILE)")
+    a.add_argument("--debug", action="store_true", help="show tracebacks")
+    v = sub.add_parser("validate", help="check a bundle without solving")
+    v.add_argument("bundle", help="bundle directory")
+    v.add_argument("--feasibility", action="store_true", help="also decide whether each audit's feasible set is empty")
+    v.add_argument("--debug", action="store_true", help="show tracebacks")
+    return p
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split())
+
+
+def _fail(msg: str) -> int:
+    print(f"robrel: error: {_one_line(msg)}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status."""
+    parser = _parser()
+    raw = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in raw
+    try:
+        args = parser.parse_args(raw)
+    except _Usage as exc:
+        return _fail(str(exc))
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+    if args.command is None:
+        parser.print_usage(sys.stderr)
+        return _fail("robrel: a command is required (audit or validate)")
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"robrel: warning: {_one_line(str(message))}", file=sys.stderr)
+
+    from .errors import RobrelError
+
+    old = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        if args.command == "audit":
+            return _audit(args)
+        return _validate(args)
+    except _Usage as exc:
+        if debug:
+            raise
+        return _fail(str(exc))
+    except (RobrelError, OSError) as exc:
+        if debug:
+            raise
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        print("robrel: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - one line unless --debug
+        if debug:
+            raise
+        return _fail(f"internal error {type(exc).__name__}: {exc} (run with --debug for a traceback)")
+    finally:
+        warnings.showwarning = old
+
+
+# ---------------------------------------------------------------------------------------- helpers
+def _inside(p: Path, root: Path) -> bool:
+    p, root = p.resolve(), root.resolve()
+    return p == root or root in p.parents
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _clean_temps(path: Path) -> None:
+    for q in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            q.unlink()
+        except OSError:
+            pass
+
+
+def _load_journal(journal: Path, header: dict) -> dict[str, dict]:
+    text = journal.read_text(encoding="utf-8")
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    body = lines[:-1] if complete else lines  # the last piece is torn when there is no final newline
+    parsed = []
+    for i, line in enumerate(body):
+        torn_candidate = i == len(body) - 1
+        if not line.strip():
+            continue
+        try:
+            parsed.append(json.loads(line))
+        except json.JSONDecodeError:
+            if torn_candidate:
+                break  # a torn last line is redone
+            raise _Usage(f"{journal} line {i + 1}: not a journal line (corrupted journal; delete it or run without --resume)")
+    if not complete and parsed and len(parsed) == len([b for b in body if b.strip()]):
+        parsed = parsed[:-1] if len(parsed) > 1 else parsed  # unterminated last line: redo it
+    if not parsed:
+        return {}
+    head = parsed[0]
+    if head.get("journal") != JOURNAL_FORMAT:
+        raise _Usage(f"{journal} line 1: not a robrel journal (expected \"journal\": \"{JOURNAL_FORMAT}\")")
+    if head.get("bundle_sha256") != header["bundle_sha256"]:
+        raise _Usage(f"refusing to resume: the bundle changed since the journal {journal} was started "
+                     "(delete the journal or run without --resume)")
+    if head.get("settings") != header["settings"]:
+        raise _Usage(f"refusing to resume: the settings changed since the journal {journal} was started "
+                     f"(journal {json.dumps(head.get('settings'), sort_keys=True)}, now "
+                     f"{json.dumps(header['settings'], sort_keys=True)}; delete the journal or run without --resume)")
+    done = {}
+    for rec in parsed[1:]:
+        if isinstance(rec, dict) and isinstance(rec.get("entry"), dict) and "audit" in rec["entry"]:
+            done[rec["entry"]["audit"]] = rec["entry"]
+    return done
+
+
+class _Progress:
+    def __init__(self, enabled: bool, desc: str) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+            self.bar = tqdm(total=1, file=sys.stderr, desc=desc, leave=False, dynamic_ncols=True)
+
+    def __call__(self, k: int, K: int) -> None:
+        if self.bar is not None:
+            self.bar.total = K
+            self.bar.n = k
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# ---------------------------------------------------------------------------------------- audit
+def _audit(args: argparse.Namespace) -> int:
+    import torch
+
+    from .batch import solve_audits
+    from .errors import InputDataError
+    from .io.bundle import bundle_digest, read_bundle
+    from .pdsm import PDSMConfig
+    from .report import build_report, csv_text, format_tables
+
+    t_start = time.perf_counter()
+    if args.json == "-" and args.csv == "-":
+        raise _Usage("--json - and --csv - cannot both write to stdout")
+    if args.resume and (args.json is None or args.json == "-"):
+        raise _Usage("--resume needs --json FILE (the journal is FILE.partial.jsonl)")
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise _Usage("--device cuda: CUDA is not available on this machine (torch.cuda.is_available() is False)")
+    if args.bundle is None:
+        root = default_bundle()
+        if not (root / "bundle.toml").is_file():
+            raise InputDataError(f"bundled example not found at {root}")
+        shown = str(root)
+    else:
+        root = Path(args.bundle)
+        shown = args.bundle
+    bundle = read_bundle(root)
+    for opt, val in (("--json", args.json), ("--csv", args.csv)):
+        if val not in (None, "-") and _inside(Path(val), root):
+            raise _Usage(f"{opt} {val}: refusing to write inside the bundle directory {root}")
+
+    method = args.method or bundle.solver.get("method", "pdsm")
+    cfg_opts: dict[str, Any] = {k: bundle.solver[k] for k in ("iterations", "step_size", "radius") if k in bundle.solver}
+    cli_opts = {k: v for k, v in (("iterations", args.iterations), ("step_size", args.step_size),
+                                  ("radius", args.radius)) if v is not None}
+    cfg_opts.update(cli_opts)
+    if method == "lp":
+        if cli_opts:
+            names = ", ".join("--" + k.replace("_", "-") for k in cli_opts)
+            print(f"robrel: warning: {names} ignored with --method lp", file=sys.stderr)
+        config = None
+        settings = {"method": "lp"}
+    else:
+        if "step_size" in cfg_opts:
+            cfg_opts["step_size"] = float(cfg_opts["step_size"])
+        if "radius" in cfg_opts:
+            cfg_opts["radius"] = float(cfg_opts["radius"])
+        config = PDSMConfig(**cfg_opts)
+        settings = {"method": "pdsm", "iterations": config.iterations, "step_size": config.step_size,
+                    "radius": config.radius, "schedule": config.schedule, "tol": config.tol}
+
+    names = list(bundle.audits)
+    done: dict[str, dict] = {}
+    journal = None
+    jf = None
+    if args.json not in (None, "-"):
+        out = Path(args.json)
+        journal = out.with_name(out.name + ".partial.jsonl")
+        if _inside(journal, root):
+            raise _Usage(f"journal {journal}: refusing to write inside the bundle directory {root}")
+        _clean_temps(out)
+        _clean_temps(journal)
+        header = {"journal": JOURNAL_FORMAT, "bundle_sha256": bundle_digest(root), "settings": settings}
+        if args.resume and journal.exists():
+            done = {k: v for k, v in _load_journal(journal, header).items() if k in bundle.audits}
+        lines = [json.dumps(header)] + [json.dumps({"entry": done[n]}) for n in names if n in done]
+        _atomic_write(journal, "\n".join(lines) + "\n")
+        jf = open(journal, "a", encoding="utf-8")
+
+    def on_entry(entry: dict) -> None:
+        if jf is not None:
+            jf.write(json.dumps({"entry": entry}) + "\n")
+            jf.flush()
+
+    todo = [(n, bundle.audits[n]) for n in names if n not in done]
+    bar = _Progress(not args.quiet and sys.stderr.isatty() and bool(todo), f"auditing {len(todo)} audit(s)")
+    try:
+        solved = solve_audits(todo, bundle.c, method=method, config=config, device=args.device,
+                              estimates=bundle.estimates, reward_models=bundle.reward_models,
+                              progress=bar, on_entry=on_entry) if todo else []
+    finally:
+        bar.close()
+        if jf is not None:
+            jf.close()
+    by_name = {**done, **{e["audit"]: e for e in solved}}
+    entries = [by_name[n] for n in names]
+    report = build_report(shown, entries, time.perf_counter() - t_start)
+
+    text_json = json.dumps(report, indent=2) + "\n"
+    if args.json == "-":
+        sys.stdout.write(text_json)
+    elif args.json is not None:
+        _atomic_write(Path(args.json), text_json)
+    if args.csv == "-":
+        sys.stdout.write(csv_text(report))
+    elif args.csv is not None:
+        _clean_temps(Path(args.csv))
+        _atomic_write(Path(args.csv), csv_text(report))
+    tables = format_tables(report)
+    print(tables, file=sys.stderr if "-" in (args.json, args.csv) else sys.stdout)
+    if journal is not None:
+        try:
+            journal.unlink()
+        except FileNotFoundError:
+            pass
+    return 1 if any("error" in e for e in entries) else 0
+
+
+# ---------------------------------------------------------------------------------------- validate
+def _validate(args: argparse.Namespace) -> int:
+    from .batch import infeasible_error
+    from .io.bundle import read_bundle
+    from .lp import slater_slack
+
+    b = read_bundle(args.bundle)
+    sp = b.space
+    print(f"bundle {args.bundle}: valid (robrel-bundle/1)")
+    print(f"  horizon H={b.H}, states S={b.S}, actions A={b.A}")
+    lo, hi = sp.lower, sp.upper
+    kind = "tabular" if sp.is_tabular else f"linear, {sp.dim} features"
+    print(f"  reward: {kind}, box [{float(lo.min()):g}, {float(hi.max()):g}]")
+    print(f"  environments: {', '.join(b.environments) or 'none'}")
+    print(f"  datasets: " + (", ".join(f"{n} ({int(st.shape[0])} trajectories)" for n, (st, _) in b.datasets.items())
+                             or "none"))
+    print(f"  policies: {', '.join(b.policies) or 'none'}")
+    print(f"  application: {b.manifest['application']['policy1']} vs {b.manifest['application']['policy2']}, "
+          f"{len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
+    print(f"  audits: {len(b.audits)}")
+    status = 0
+    for name, fs in b.audits.items():
+        line = (f"    {name}: {fs.n_demonstrations} demonstration(s), {fs.n_trajectory_comparisons} trajectory "
+                f"comparison(s), {fs.n_policy_comparisons} policy comparison(s)")
+        if args.feasibility:
+            xi = slater_slack(fs).xi
+            if xi < -1e-9:
+                status = 1
+                line += f" -- EMPTY feasible set: {infeasible_error(fs)}"
+            else:
+                line += f" -- feasible (Slater slack {xi:.3g})"
+        print(line)
+    return status
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
