@@ -82,7 +82,13 @@ class Bundle:
     estimates: tuple[float, ...]
     reward_models: tuple[tuple[str, Tensor], ...]
     solver: dict[str, Any]
-    manifest: dict[str, Any] = field(repr=False)
+    demonstrations: tuple[Demonstration, ...] = ()
+    demonstration_labels: tuple[str, ...] = ()
+    policy_comparisons: tuple[PolicyComparison, ...] = ()
+    policy_comparison_labels: tuple[str, ...] = ()
+    trajectory_index: dict[str, tuple[str, int]] = field(default_factory=dict, repr=False)
+    has_trajectories: bool = False
+    manifest: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def c(self) -> Tensor:
@@ -428,8 +434,12 @@ def _bound(v: Any, key: str, k: int | None, default: float) -> Tensor | float:
 
 
 # ---------------------------------------------------------------------------------------- reader
-def read_bundle(path: str | os.PathLike) -> Bundle:
-    """Read and validate a bundle directory; raise :class:`InputDataError` when anything is malformed."""
+def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
+    """Read and validate a bundle directory; raise :class:`InputDataError` when anything is malformed.
+
+    ``preferences=False`` skips ``preferences.csv`` (the one audit ``default`` then has no
+    trajectory comparison): used by :mod:`robrel_torch.distributed`, which reads it with dask.
+    """
     root = Path(path)
     if not root.exists():
         raise InputDataError(f"{root}: bundle directory not found")
@@ -586,30 +596,54 @@ def read_bundle(path: str | os.PathLike) -> Bundle:
             raise _err(f"solver.{kk}", f"expected a positive number, got {solver[kk]!r}")
 
     # preferences -> audits
+    traj_present = tpath is not None
     audits_rows: dict[str, list] = {}
     common: list = []
-    pref_path = _fixed_file(root, PREFERENCES)
+    pref_path = _fixed_file(root, PREFERENCES) if preferences else None
     if pref_path is not None:
         t = read_table(pref_path, PREFERENCES, ("preferred", "rejected"), ("t", "audit"))
-        for row, cells in t.rows:
-            ids = []
-            for col in ("preferred", "rejected"):
-                tid = t.text(row, cells, col)
-                if tid not in traj_index:
-                    raise t.error(row, col, f"unknown trajectory '{tid}'" + (
-                        f" (not in {TRAJECTORIES})" if tpath is not None else f" ({TRAJECTORIES} is absent)"))
-                ids.append(traj_index[tid])
-            thr = t.number(row, cells, "t", allow_empty=True, what="a finite threshold t") if t.has("t") else 0.0
-            aud = cells.get("audit", "")
-            item = (ids[0], ids[1], thr, f"{PREFERENCES} row {row}")
-            if aud == "":
-                common.append(item)
-            else:
-                audits_rows.setdefault(aud, []).append(item)
+        audits_rows, common = parse_preferences(t, traj_index, traj_present)
+    audits = build_audits(space, datasets, demos, demo_labels, pcs, pc_labels, audits_rows, common)
+
+    return Bundle(path=root, H=H, S=S, A=A, space=space, environments=environments, datasets=datasets,
+                  trajectory_ids=traj_ids, policies=policies, audits=audits, d1=d1, d2=d2, estimates=estimates,
+                  reward_models=reward_models, solver=solver, demonstrations=tuple(demos),
+                  demonstration_labels=tuple(demo_labels), policy_comparisons=tuple(pcs),
+                  policy_comparison_labels=tuple(pc_labels), trajectory_index=traj_index,
+                  has_trajectories=traj_present, manifest=man)
+
+
+def parse_preferences(t: Table, traj_index: Mapping[str, tuple[str, int]], traj_present: bool = True):
+    """Rows of a preferences table -> ``(per-audit items in order of first appearance, common items)``;
+    an item is ``(preferred (dataset, i), rejected (dataset, i), t, label)``."""
+    audits_rows: dict[str, list] = {}
+    common: list = []
+    for row, cells in t.rows:
+        ids = []
+        for col in ("preferred", "rejected"):
+            tid = t.text(row, cells, col)
+            if tid not in traj_index:
+                raise t.error(row, col, f"unknown trajectory '{tid}'" + (
+                    f" (not in {TRAJECTORIES})" if traj_present else f" ({TRAJECTORIES} is absent)"))
+            ids.append(traj_index[tid])
+        thr = t.number(row, cells, "t", allow_empty=True, what="a finite threshold t") if t.has("t") else 0.0
+        aud = cells.get("audit", "")
+        item = (ids[0], ids[1], thr, f"{PREFERENCES} row {row}", row)
+        if aud == "":
+            common.append(item)
+        else:
+            audits_rows.setdefault(aud, []).append(item)
+    return audits_rows, common
+
+
+def build_audits(space: RewardSpace, datasets, demos, demo_labels, pcs, pc_labels, audits_rows: Mapping[str, list],
+                 common: Sequence) -> dict[str, FeasibleSet]:
+    """One single feasible set per audit (``default`` when no row names an audit)."""
+    H = space.shape[0]
     names = list(audits_rows) or [DEFAULT_AUDIT]
     audits: dict[str, FeasibleSet] = {}
     for name in names:
-        items = sorted(common + audits_rows.get(name, []), key=lambda it: int(it[3].rsplit(" ", 1)[1]))
+        items = sorted(list(common) + list(audits_rows.get(name, [])), key=lambda it: it[4])
         if items:
             ps = torch.stack([datasets[it[0][0]][0][it[0][1]] for it in items])
             pa = torch.stack([datasets[it[0][0]][1][it[0][1]] for it in items])
@@ -620,12 +654,9 @@ def read_bundle(path: str | os.PathLike) -> Bundle:
             ps = pa = rs = ra = torch.zeros(0, H, dtype=torch.int64)
             tt = torch.zeros(0, dtype=torch.float64)
         tcs = TrajectoryComparisons(ps, pa, rs, ra, tt)
-        labels = demo_labels + [it[3] for it in items] + pc_labels
-        audits[name] = FeasibleSet(space, demos, tcs, pcs, labels=labels)
-
-    return Bundle(path=root, H=H, S=S, A=A, space=space, environments=environments, datasets=datasets,
-                  trajectory_ids=traj_ids, policies=policies, audits=audits, d1=d1, d2=d2, estimates=estimates,
-                  reward_models=reward_models, solver=solver, manifest=man)
+        labels = list(demo_labels) + [it[3] for it in items] + list(pc_labels)
+        audits[name] = FeasibleSet(space, list(demos), tcs, list(pcs), labels=labels)
+    return audits
 
 
 # ---------------------------------------------------------------------------------------- writer

@@ -1,0 +1,132 @@
+"""Batch audits on a dask cluster (the optional ``dask`` extra: ``pip install robrel_torch[dask]``).
+
+``preferences.csv`` is read with :mod:`dask.dataframe`, shuffled so that each partition holds
+whole audits, and every partition is solved as one batch (:func:`robrel_torch.batch.solve_audits`)
+on the cluster's workers.  The rest of the bundle (environments, trajectories, demonstrations,
+policy comparisons, application) is read locally and sent to the workers once.  Only this
+module imports dask; the core package never does.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .errors import InputDataError
+
+__all__ = ["audit_bundle_distributed"]
+
+
+def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "Any":
+    import pandas as pd
+
+    from .batch import solve_audits
+    from .io.bundle import build_audits
+    from .io.csvread import Table
+
+    torch.set_num_threads(1)
+    b = shared
+    rows = [(int(r), {k: str(v).strip() for k, v in zip(pdf.columns, vals) if k != "_row"})
+            for r, vals in zip(pdf["_row"], pdf.itertuples(index=False, name=None))]
+    rows.sort(key=lambda x: x[0])
+    if not rows:
+        return pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
+                             "entry": pd.Series([], dtype=object)})
+    from .io.bundle import parse_preferences
+    cols = tuple(c for c in pdf.columns if c != "_row")
+    t = Table("preferences.csv", cols, rows)
+    per, _ = parse_preferences(t, b["trajectory_index"], True)
+    audits = build_audits(b["space"], b["datasets"], b["demos"], b["demo_labels"], b["pcs"], b["pc_labels"], per, common)
+    entries = solve_audits(list(audits.items()), b["c"], method=method, config=config,
+                           estimates=b["estimates"], reward_models=b["reward_models"])
+    first = {name: min(it[4] for it in per[name]) for name in per}
+    return pd.DataFrame({"audit": [e["audit"] for e in entries],
+                         "first_row": [first[e["audit"]] for e in entries],
+                         "entry": [json.dumps(e) for e in entries]})
+
+
+def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", config=None, client=None,
+                             n_workers: int = 2, blocksize: str | int = "64MB", npartitions: int | None = None
+                             ) -> list[dict]:
+    """Audit every audit of the bundle at ``path`` on a dask cluster; return the report entries
+    (as :func:`robrel_torch.batch.solve_audits`) in order of first appearance.
+
+    ``client``: a ``dask.distributed.Client``; default: a ``LocalCluster`` with ``n_workers``
+    worker processes, closed afterwards.
+    """
+    try:
+        import dask.dataframe as dd
+        from dask.distributed import Client, LocalCluster
+    except ImportError as exc:  # pragma: no cover
+        raise ImportError("robrel_torch.distributed needs the dask extra: pip install 'robrel_torch[dask]'") from exc
+    from .batch import solve_audits
+    from .io.bundle import PREFERENCES, Table, parse_preferences, read_bundle
+
+    bundle = read_bundle(path, preferences=False)
+    root = Path(path)
+    shared = {"space": bundle.space, "datasets": bundle.datasets, "demos": bundle.demonstrations,
+              "demo_labels": bundle.demonstration_labels, "pcs": bundle.policy_comparisons,
+              "pc_labels": bundle.policy_comparison_labels, "trajectory_index": bundle.trajectory_index,
+              "c": bundle.c, "estimates": bundle.estimates, "reward_models": bundle.reward_models}
+    pref = root / PREFERENCES
+    if not pref.is_file():
+        return solve_audits(list(bundle.audits.items()), bundle.c, method=method, config=config,
+                            estimates=bundle.estimates, reward_models=bundle.reward_models)
+    df = dd.read_csv(str(pref), dtype=str, keep_default_na=False, encoding="utf-8-sig", blocksize=blocksize,
+                     skipinitialspace=True)
+    df.columns = [c.strip() for c in df.columns]
+    for col in ("preferred", "rejected"):
+        if col not in df.columns:
+            raise InputDataError(f"{PREFERENCES} row 1: missing column '{col}'")
+    extra = [c for c in df.columns if c not in ("preferred", "rejected", "t", "audit")]
+    if extra:
+        raise InputDataError(f"{PREFERENCES} row 1, column '{extra[0]}': unknown column")
+    if "audit" not in df.columns:
+        df["audit"] = ""
+    # spreadsheet row numbers (header = row 1; assumes no blank lines or quoted newlines)
+    lengths = df.map_partitions(len).compute().tolist()
+    offsets = [2 + sum(lengths[:i]) for i in range(len(lengths))]
+
+    def number(pdf, partition_info=None):
+        i = partition_info["number"] if partition_info else 0
+        pdf = pdf.copy()
+        pdf["_row"] = range(offsets[i], offsets[i] + len(pdf))
+        pdf["audit"] = pdf["audit"].astype(str).str.strip()
+        return pdf
+
+    meta = df._meta.assign(_row=0)
+    df = df.map_partitions(number, meta=meta)
+    common_pdf = df[df["audit"] == ""].compute()
+    cols = tuple(c for c in common_pdf.columns if c != "_row")
+    crows = [(int(r), {k: str(v).strip() for k, v in zip(cols, vals)})
+             for r, vals in zip(common_pdf["_row"], common_pdf[list(cols)].itertuples(index=False, name=None))]
+    _, common = parse_preferences(Table(PREFERENCES, cols, crows), bundle.trajectory_index, True)
+    named = df[df["audit"] != ""]
+    own_client = client is None
+    cluster = None
+    if own_client:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        parts = named.shuffle(on="audit", npartitions=npartitions or max(1, named.npartitions))
+        import pandas as pd
+        meta_out = pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
+                                 "entry": pd.Series([], dtype=object)})
+        fut = parts.map_partitions(_solve_partition, shared, common, method, config, meta=meta_out)
+        result = client.compute(fut).result()
+    finally:
+        if own_client:
+            client.close()
+            cluster.close()
+    if len(result) == 0:  # only common rows: the one audit "default"
+        from .io.bundle import build_audits
+        audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
+                              bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common)
+        return solve_audits(list(audits.items()), bundle.c, method=method, config=config,
+                            estimates=bundle.estimates, reward_models=bundle.reward_models)
+    result = result.sort_values("first_row")
+    return [json.loads(e) for e in result["entry"]]
