@@ -101,3 +101,13 @@ def test_bad_input(problem):
         DemonstrationData(data.d1, 0.1)
     with pytest.raises(InputDataError, match="needs an RF-Express budget"):
         DemonstrationData(data.d1, 0.1, model=data.demonstrations[0].model)
+
+
+def test_docs_example_runs(capsys):
+    import pathlib
+    import re
+
+    text = (pathlib.Path(__file__).parents[1] / "docs" / "finite-sample.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    exec(compile(code, "docs/finite-sample.md", "exec"), {})
+    assert "x_hat =" in capsys.readouterr().out
