@@ -147,7 +147,10 @@ class TabularSimulator:
 
 
 def _discrete_size(space: Any, what: str, env: Any) -> tuple[int, int]:
-    import gymnasium
+    try:
+        import gymnasium
+    except ImportError:
+        raise ImportError("GymnasiumModel needs gymnasium: pip install 'robrel_torch[gym]'") from None
 
     if not isinstance(space, gymnasium.spaces.Discrete):
         raise InputDataError(
