@@ -72,13 +72,24 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--json", metavar="FILE|-", help="write the JSON report to FILE, or '-' for stdout")
     a.add_argument("--csv", metavar="FILE|-", help="write one CSV row per (audit, estimate) to FILE or '-'")
     a.add_argument("--method", choices=("lp", "pdsm"), help="solver (overrides [solver] method)")
-    a.add_argument("--iterations", type=_positive_int, help="PDSM iterations")
-    a.add_argument("--step-size", type=_positive_float, help="PDSM step size")
+    a.add_argument("--iterations", type=_positive_int, help="PDSM iterations (the maximum, or K with --step-size)")
+    a.add_argument("--step-size", type=_positive_float, help="PDSM fixed step alpha: runs the paper's schedule")
     a.add_argument("--radius", type=_positive_float, help="PDSM dual radius")
+    a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
+                   "audits/road_paper_settings.toml); command-line options override it in turn")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.add_argument("--resume", action="store_true", help="skip audits already in FILE.partial.jsonl (needs --json FILE)")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
+    pl = sub.add_parser("plot", help="write the figures of an audit as PNG (default: the bundled road example)")
+    pl.add_argument("bundle", nargs="?", help="bundle directory (default: the bundled road example)")
+    pl.add_argument("--out", default="figures", help="output folder (default: ./figures)")
+    pl.add_argument("--audit", help="which audit (default: the first)")
+    pl.add_argument("--settings", metavar="TOML", help="a [solver] table (e.g. audits/road_paper_settings.toml)")
+    pl.add_argument("--iterations", type=_positive_int, help="PDSM iterations")
+    pl.add_argument("--step-size", type=_positive_float, help="PDSM fixed step alpha: the paper's schedule")
+    pl.add_argument("--grid-step", type=_positive_float, default=0.02, help="grid step of the feasible-set figure")
+    pl.add_argument("--debug", action="store_true", help="show tracebacks")
     v = sub.add_parser("validate", help="check a bundle without solving")
     v.add_argument("bundle", help="bundle directory")
     v.add_argument("--feasibility", action="store_true", help="also decide whether each audit's feasible set is empty")
@@ -108,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        return _fail("robrel: a command is required (audit or validate)")
+        return _fail("robrel: a command is required (audit, plot or validate)")
 
     def show(message, category, filename, lineno, file=None, line=None):
         print(f"robrel: warning: {_one_line(str(message))}", file=sys.stderr)
@@ -120,6 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "audit":
             return _audit(args)
+        if args.command == "plot":
+            return _plot(args)
         return _validate(args)
     except _Usage as exc:
         if debug:
@@ -224,13 +237,38 @@ class _Progress:
             self.bar.close()
 
 
+# ---------------------------------------------------------------------------------------- plot
+def _plot(args: argparse.Namespace) -> int:
+    from .errors import InputDataError
+    from .io.bundle import read_bundle, read_solver_settings
+    from .pdsm import PDSMConfig
+    from .plots import bundle_figures
+
+    root = default_bundle() if args.bundle is None else Path(args.bundle)
+    if not (root / "bundle.toml").is_file() and args.bundle is None:
+        raise InputDataError(f"bundled example not found at {root}")
+    out = Path(args.out)
+    if _inside(out, root):
+        raise _Usage(f"--out {out}: refusing to write inside the bundle directory {root}")
+    bundle = read_bundle(root)
+    solver = dict(bundle.solver)
+    if args.settings is not None:
+        solver.update(read_solver_settings(Path(args.settings)))
+    opts = {k: solver[k] for k in ("iterations", "step_size", "radius") if k in solver}
+    opts.update({k: v for k, v in (("iterations", args.iterations), ("step_size", args.step_size)) if v is not None})
+    for path in bundle_figures(bundle, out, audit=args.audit, config=PDSMConfig.from_options(**opts),
+                               grid_step=args.grid_step):
+        print(path)
+    return 0
+
+
 # ---------------------------------------------------------------------------------------- audit
 def _audit(args: argparse.Namespace) -> int:
     import torch
 
     from .batch import solve_audits
     from .errors import InputDataError
-    from .io.bundle import bundle_digest, read_bundle
+    from .io.bundle import bundle_digest, read_bundle, read_solver_settings
     from .pdsm import PDSMConfig
     from .report import build_report, csv_text, format_tables
 
@@ -254,8 +292,11 @@ def _audit(args: argparse.Namespace) -> int:
         if val not in (None, "-") and _inside(Path(val), root):
             raise _Usage(f"{opt} {val}: refusing to write inside the bundle directory {root}")
 
-    method = args.method or bundle.solver.get("method", "pdsm")
-    cfg_opts: dict[str, Any] = {k: bundle.solver[k] for k in ("iterations", "step_size", "radius") if k in bundle.solver}
+    solver = dict(bundle.solver)
+    if args.settings is not None:
+        solver.update(read_solver_settings(Path(args.settings)))
+    method = args.method or solver.get("method", "pdsm")
+    cfg_opts: dict[str, Any] = {k: solver[k] for k in ("iterations", "step_size", "radius") if k in solver}
     cli_opts = {k: v for k, v in (("iterations", args.iterations), ("step_size", args.step_size),
                                   ("radius", args.radius)) if v is not None}
     cfg_opts.update(cli_opts)
@@ -266,11 +307,7 @@ def _audit(args: argparse.Namespace) -> int:
         config = None
         settings = {"method": "lp"}
     else:
-        if "step_size" in cfg_opts:
-            cfg_opts["step_size"] = float(cfg_opts["step_size"])
-        if "radius" in cfg_opts:
-            cfg_opts["radius"] = float(cfg_opts["radius"])
-        config = PDSMConfig(**cfg_opts)
+        config = PDSMConfig.from_options(**cfg_opts)
         settings = {"method": "pdsm", "iterations": config.iterations, "step_size": config.step_size,
                     "radius": config.radius, "schedule": config.schedule, "tol": config.tol}
 

@@ -122,6 +122,20 @@ class PDSMConfig:
         return cls(**options)
 
     @classmethod
+    def from_options(cls, iterations: int | None = None, step_size: float | None = None,
+                     radius: float | None = None) -> "PDSMConfig":
+        """Settings from a bundle's ``[solver]`` table or the command line.
+
+        A given ``step_size`` (or ``radius``) is the paper's fixed step ``alpha`` (radius ``s``):
+        it selects the ``"paper"`` schedule with ``K = iterations`` (default 1200, the paper's
+        experiment).  Without them the adaptive schedule runs, ``iterations`` being its maximum.
+        """
+        if step_size is not None or radius is not None:
+            return cls.paper(iterations=1200 if iterations is None else int(iterations),
+                             step_size=0.01 if step_size is None else float(step_size), radius=radius)
+        return cls() if iterations is None else cls(iterations=int(iterations))
+
+    @classmethod
     def paper(cls, iterations: int = 1200, step_size: float = 0.01, radius: float | None = None) -> "PDSMConfig":
         """The paper's experiment: fixed step ``alpha``, ``K`` iterations, no stopping rule."""
         return cls(iterations=iterations, schedule="paper", step_size=step_size, radius=radius)

@@ -434,6 +434,42 @@ def _bound(v: Any, key: str, k: int | None, default: float) -> Tensor | float:
 
 
 # ---------------------------------------------------------------------------------------- reader
+SOLVER_KEYS = ("method", "iterations", "step_size", "radius")
+
+
+def _parse_solver(table: Any) -> dict:
+    """The ``[solver]`` table: ``method = "pdsm" | "lp"``, ``iterations``, ``step_size``, ``radius``."""
+    solver = dict(_check_keys(table, "solver", SOLVER_KEYS))
+    if "method" in solver and solver["method"] not in ("pdsm", "lp"):
+        raise _err("solver.method", f"expected \"pdsm\" or \"lp\", got {solver['method']!r}")
+    if "iterations" in solver:
+        _int(solver["iterations"], "solver.iterations", 1)
+    for kk in ("step_size", "radius"):
+        if kk in solver and _num(solver[kk], f"solver.{kk}") <= 0:
+            raise _err(f"solver.{kk}", f"expected a positive number, got {solver[kk]!r}")
+        if kk in solver:
+            solver[kk] = float(solver[kk])
+    return solver
+
+
+def read_solver_settings(path: str | os.PathLike) -> dict:
+    """A settings file holding only a ``[solver]`` table (the manifest's keys), e.g. ``audits/road_paper_settings.toml``."""
+    p = Path(path)
+    try:
+        table = tomllib.loads(p.read_bytes().decode("utf-8-sig"))
+    except FileNotFoundError:
+        raise InputDataError(f"{p}: settings file not found") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise InputDataError(f"{p}: not a UTF-8 TOML file ({exc})") from None
+    try:
+        unknown = sorted(set(table) - {"solver"})
+        if unknown:
+            raise _err(unknown[0], "unknown key; a settings file holds only a [solver] table")
+        return _parse_solver(table.get("solver", {}))
+    except InputDataError as exc:
+        raise InputDataError(str(exc).replace(f"{MANIFEST}:", f"{p}:", 1)) from None
+
+
 def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     """Read and validate a bundle directory; raise :class:`InputDataError` when anything is malformed.
 
@@ -586,14 +622,7 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
         pc_labels.append(f"policy_comparison {i + 1}")
 
     # solver
-    solver = dict(_check_keys(man.get("solver", {}), "solver", ("method", "iterations", "step_size", "radius")))
-    if "method" in solver and solver["method"] not in ("pdsm", "lp"):
-        raise _err("solver.method", f"expected \"pdsm\" or \"lp\", got {solver['method']!r}")
-    if "iterations" in solver:
-        _int(solver["iterations"], "solver.iterations", 1)
-    for kk in ("step_size", "radius"):
-        if kk in solver and _num(solver[kk], f"solver.{kk}") <= 0:
-            raise _err(f"solver.{kk}", f"expected a positive number, got {solver[kk]!r}")
+    solver = _parse_solver(man.get("solver", {}))
 
     # preferences -> audits
     traj_present = tpath is not None

@@ -1,0 +1,180 @@
+"""Figures (matplotlib, imported lazily; written as PNG): the paper's road figures for any small bundle.
+
+- :func:`plot_feasible_set`: feasible grid points in a 3-parameter reward space with marked
+  rewards (r*, r_hat_m, r_hat_M, the robust reward), as the paper's figure 1 (right).
+- :func:`plot_item_maps`: the item map of each environment (``maps.csv`` of the road bundle).
+- :func:`plot_pdsm_trajectories`: the iterates ``r_hat_{m,k}``, ``r_hat_{M,k}`` and the
+  objective over iterations (appendix G.3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import torch
+from torch import Tensor
+
+from .errors import InputDataError
+from .result import BoundResult
+
+__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories"]
+
+ITEM_LETTERS = ("B", "S", "T", "N")
+LANE_LETTERS = ("L", "C", "R")
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError:  # pragma: no cover - exercised only without the plots extra
+        raise InputDataError("figures need matplotlib: pip install 'robrel_torch[plots]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str | Path, *,
+                      axis_names: Sequence[str] = ("B", "S", "T"), title: str = "feasible set",
+                      max_points: int = 20000) -> Path:
+    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)``; returns the PNG path."""
+    if feasible.dim() != 2 or feasible.shape[1] != 3:
+        raise InputDataError(f"plot_feasible_set: needs points of shape (F, 3), got {tuple(feasible.shape)}")
+    plt = _pyplot()
+    pts = feasible
+    if pts.shape[0] > max_points:
+        idx = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(0))[:max_points]
+        pts = pts[idx]
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=6, alpha=0.25, color="orange", label="feasible set", depthshade=False)
+    colors = {"r*": "red", "r_hat_m": "blue", "r_hat_M": "green", "robust": "black"}
+    for name, th in markers.items():
+        th = torch.as_tensor(th).reshape(-1).cpu()
+        ax.scatter([th[0]], [th[1]], [th[2]], s=60, color=colors.get(name, None), label=name, depthshade=False)
+    ax.set_xlabel(axis_names[0]); ax.set_ylabel(axis_names[1]); ax.set_zlabel(axis_names[2])
+    ax.set_xlim(0, 1); ax.set_ylim(0, 1); ax.set_zlim(0, 1)
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8)
+    out = Path(path)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_item_maps(maps: Mapping[str, Tensor], path: str | Path, *, starts: Mapping[str, int] | None = None) -> Path:
+    """One panel per environment: items ``(H, 3)`` (step x lane, values 0..3 = B, S, T, N); ``starts`` marks the start lane."""
+    plt = _pyplot()
+    names = list(maps)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
+    palette = ["#d62728", "#1f77b4", "#2ca02c", "#f0f0f0"]
+    from matplotlib.colors import ListedColormap
+
+    for ax, name in zip(axes[0], names):
+        grid = torch.as_tensor(maps[name]).to(torch.int64)
+        H = grid.shape[0]
+        ax.imshow(grid.flip(0).numpy(), cmap=ListedColormap(palette), vmin=0, vmax=3, aspect="auto")
+        for h in range(H):
+            for lane in range(3):
+                ax.text(lane, H - 1 - h, ITEM_LETTERS[int(grid[h, lane])], ha="center", va="center", fontsize=11)
+        if starts and name in starts:
+            ax.add_patch(plt.Rectangle((starts[name] - 0.5, H - 1.5), 1, 1, fill=False, lw=2.5, color="k"))
+        ax.set_xticks(range(3), LANE_LETTERS)
+        ax.set_yticks(range(H), [str(H - 1 - h) for h in range(H)])
+        ax.set_ylabel("step")
+        ax.set_title(name)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *,
+                           names: Sequence[str] | None = None) -> Path:
+    """Iterates ``theta_k`` and objective over iterations for both bounds (2 x 2 panels)."""
+    if lo.history is None or hi.history is None:
+        raise InputDataError("plot_pdsm_trajectories: the results carry no history (LP results)")
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex="col")
+    for col, (res, label) in enumerate(((lo, "m"), (hi, "M"))):
+        h = res.history
+        th = h.theta.reshape(h.theta.shape[0], -1)
+        k = th.shape[1]
+        for j in range(min(k, 10)):
+            axes[0, col].plot(h.iteration, th[:, j], label=(names[j] if names else f"theta[{j}]"))
+        axes[0, col].set_title(f"iterates r_hat_{label},k ({res.method}, {res.iterations} iterations)")
+        axes[0, col].legend(fontsize=8)
+        axes[1, col].plot(h.iteration, h.objective, color="k")
+        axes[1, col].axhline(float(res.value), color="tab:red", ls="--", label=f"returned {label}_hat = {float(res.value):.4f}")
+        axes[1, col].set_xlabel("iteration")
+        axes[1, col].set_ylabel("objective ΔJ")
+        axes[1, col].legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def read_item_maps(path: str | Path) -> dict[str, Tensor]:
+    """``maps.csv`` (columns ``environment, step, lane, item``; the road bundle's extra file) -> ``{env: (H, 3)}``."""
+    import pandas as pd
+
+    try:
+        df = pd.read_csv(path)
+    except (OSError, ValueError) as exc:
+        raise InputDataError(f"{path}: cannot read item maps ({exc})") from None
+    missing = {"environment", "step", "lane", "item"} - set(df.columns)
+    if missing:
+        raise InputDataError(f"{path}: missing column(s) {sorted(missing)}")
+    out = {}
+    for env, g in df.groupby("environment", sort=False):
+        H = int(g["step"].max()) + 1
+        grid = torch.full((H, 3), 3, dtype=torch.int64)
+        for s, lane, item in zip(g["step"], g["lane"], g["item"]):
+            grid[int(s), int(lane)] = int(item)
+        out[str(env)] = grid
+    return out
+
+
+def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, config=None,
+                   grid_step: float = 0.02) -> list[Path]:
+    """Write the figures of one audit of a read bundle into ``out``; returns the PNG paths.
+
+    ``feasible_set.png`` (3-parameter feature rewards only: grid points, the first reward
+    model as ``r*``, PDSM's ``r_hat_m``, ``r_hat_M`` and the robust reward), ``maps.png``
+    (when the bundle has ``maps.csv``; start lanes read with the road encoding
+    ``state = 4 * lane + item``) and ``pdsm_trajectories.png``.
+    """
+    from .discretization import grid_bounds
+    from .pdsm import pdsm_bounds
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = audit or next(iter(bundle.audits))
+    if name not in bundle.audits:
+        raise InputDataError(f"--audit {name}: no such audit (audits: {', '.join(bundle.audits)})")
+    fs = bundle.audits[name]
+    if isinstance(fs, Exception):
+        raise InputDataError(f"audit {name}: {fs}")
+    c = bundle.d1 - bundle.d2
+    lo, hi = pdsm_bounds(fs, c, config)
+    written = [plot_pdsm_trajectories(lo, hi, out / "pdsm_trajectories.png")]
+    if fs.space.dim == 3 and fs.space.features is not None:
+        grid = grid_bounds(fs, c, step=grid_step, keep_points=True)
+        markers = {}
+        if bundle.reward_models:
+            markers["r*"] = bundle.reward_models[0][1]
+        markers.update({"r_hat_m": lo.theta, "r_hat_M": hi.theta, "robust": (lo.theta + hi.theta) / 2})
+        written.append(plot_feasible_set(grid.feasible, markers, out / "feasible_set.png",
+                                         title=f"feasible set (grid step {grid_step}), m={float(lo.value):.3f}, "
+                                               f"M={float(hi.value):.3f}"))
+    maps_csv = Path(bundle.path) / "maps.csv"
+    if maps_csv.is_file():
+        maps = read_item_maps(maps_csv)
+        starts = {n: int(bundle.environments[n].initial.argmax()) // 4 for n in maps if n in bundle.environments}
+        written.append(plot_item_maps(maps, out / "maps.png", starts=starts))
+    return written
