@@ -227,9 +227,12 @@ class _LinearPart:
                 n_idx, r_idx, c_idx = (rows != 0).nonzero(as_tuple=True)
                 vals = rows[n_idx, r_idx, c_idx]
                 shape = (N * self.nL, N * k)
-                coo = torch.sparse_coo_tensor(torch.stack([n_idx * self.nL + r_idx, n_idx * k + c_idx]), vals, shape)
-                self.sparse = coo.coalesce().to_sparse_csr()
-                self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
+                with warnings.catch_warnings():  # torch flags sparse CSR as beta; the products used here are stable
+                    warnings.simplefilter("ignore", UserWarning)
+                    coo = torch.sparse_coo_tensor(torch.stack([n_idx * self.nL + r_idx, n_idx * k + c_idx]), vals,
+                                                  shape, check_invariants=True)
+                    self.sparse = coo.coalesce().to_sparse_csr()
+                    self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
                 self.sparse_t = rhs
         self._G: Tensor | None = None
         self._t: Tensor | None = None
