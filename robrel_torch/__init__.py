@@ -5,8 +5,8 @@ Data flows one way: MDPs and feedback -> :class:`FeasibleSet` (stacked constrain
 Importing the package has no side effects.
 """
 
-from .audit import AuditReport, RewardEstimate, audit, solve_bounds, worst_case_loss
-from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError
+from .audit import AuditReport, Certificate, RewardEstimate, audit, solve_bounds, worst_case_loss
+from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from .feasible import FeasibleSet
 from .feedback import Demonstration, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
 from .lp import lp_bound, slater_slack
@@ -25,7 +25,7 @@ from .rewards import RewardSpace, state_features, stationary_features
 __version__ = "0.1.0"
 
 __all__ = [
-    "AuditReport", "BoundResult", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
+    "AuditReport", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
     "InputDataError", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
     "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
     "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",

@@ -8,7 +8,7 @@ handlers still catch them.
 
 from __future__ import annotations
 
-__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning"]
+__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning", "SlaterWarning"]
 
 
 class RobrelError(Exception):
@@ -33,3 +33,7 @@ class InfeasibleFeedbackError(RobrelError, ValueError):
 
 class ConvergenceWarning(UserWarning):
     """An iterative solver stopped before meeting its tolerances."""
+
+
+class SlaterWarning(UserWarning):
+    """The feasible set has no strictly feasible reward (Slater slack ~ 0): the theorem's guarantees do not apply."""

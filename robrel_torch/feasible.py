@@ -214,6 +214,20 @@ class FeasibleSet:
                       + self.labels[mD + mT:] + extra.labels[eD + eT:])
         return FeasibleSet._from_tensors(self.space, tensors, new_labels, ())
 
+    def with_thresholds(self, delta: Tensor) -> "FeasibleSet":
+        """A new single feasible set with every threshold raised: ``t_i + delta_i``, ``delta (n,)`` (a relaxation if ``>= 0``)."""
+        if self.batch_shape != ():
+            raise InputDataError("with_thresholds: not available on a batch of feasible sets")
+        delta = torch.as_tensor(delta, dtype=self.space.dtype, device=self.space.device).reshape(-1)
+        if delta.shape != (self.n_constraints,):
+            raise InputDataError(f"with_thresholds: expected {self.n_constraints} values, got {delta.shape[0]}")
+        mD, mT = self.n_demonstrations, self.n_trajectory_comparisons
+        tensors = dict(self._tensors())
+        tensors["demo_t"] = self.demo_t + delta[:mD]
+        tensors["tc_t"] = self.tc_t + delta[mD:mD + mT]
+        tensors["pc_t"] = self.pc_t + delta[mD + mT:]
+        return FeasibleSet._from_tensors(self.space, tensors, self.labels, ())
+
     # ------------------------------------------------------------------ sizes
     @property
     def n_demonstrations(self) -> int:

@@ -24,7 +24,7 @@ from .errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .feasible import FeasibleSet
 from .result import BoundResult
 
-__all__ = ["lp_bound", "slater_slack", "SlackResult"]
+__all__ = ["lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size"]
 
 
 @dataclass(frozen=True)
@@ -221,3 +221,31 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
         raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
     theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
     return SlackResult(xi=float(res.x[-1]), theta=theta)
+
+
+def lp_size(fs: FeasibleSet) -> int:
+    """Number of LP variables (theta plus value variables): a proxy for the exact backends' cost."""
+    H, S, _ = fs.space.shape
+    return fs.space.dim + fs.n_demonstrations * H * S
+
+
+def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
+    """Per-constraint relaxation ``s (n,) >= 0`` of least total ``sum_i s_i`` making the set non-empty.
+
+    Solves ``min sum_i s_i`` s.t. ``g_i(theta) <= s_i``, ``s >= 0``, theta in the box (an LP).
+    Returns ``(sum_i s_i, s)``; ``t_i + s_i`` is then the smallest relaxation in total.
+    """
+    import scipy.sparse as sp
+    from scipy.optimize import linprog
+
+    data = _build(fs)
+    n = data.A.shape[0] - data.n_bellman
+    col = sp.vstack([sp.csr_matrix((data.n_bellman, n)), -sp.identity(n, format="csr")])
+    A = sp.hstack([data.A, col]).tocsr()
+    obj = np.concatenate([np.zeros(data.n_vars), np.ones(n)])
+    bounds = _bounds(fs, data.n_vars) + [(0.0, None)] * n
+    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs")
+    if res.status != 0:
+        raise RobrelError(f"relaxation LP failed (HiGHS status {res.status}: {res.message})")
+    s = torch.as_tensor(res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)
+    return float(res.fun), s
