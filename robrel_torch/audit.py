@@ -265,9 +265,9 @@ def audit(
                 vals = fs.values(theta)
                 vio = float(vals.max().clamp_min(0)) if vals.numel() else 0.0
                 inside = bool(space.contains(theta, FEASIBILITY_TOLERANCE)) and vio <= FEASIBILITY_TOLERANCE
-                xi = float((space.pullback(c) * theta).sum())
-            audited.append(RewardEstimate(theta=theta, x=xi, in_feasible_set=inside, max_violation=vio,
-                                          values=vals, worst_case_loss=float(worst_case_loss(xi, m, M))))
+                implied = float((space.pullback(c) * theta).sum())
+            audited.append(RewardEstimate(theta=theta, x=implied, in_feasible_set=inside, max_violation=vio,
+                                          values=vals, worst_case_loss=float(worst_case_loss(implied, m, M))))
     return AuditReport(
         m=m,
         M=M,
