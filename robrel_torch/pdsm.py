@@ -353,17 +353,6 @@ class _LinearPart:
         return int(cols.sum())
 
 
-def _project_dual(lam: Tensor, radius: float) -> Tensor:
-    lam = lam.clamp_min(0)
-    norm = torch.linalg.vector_norm(lam, dim=-1, keepdim=True)
-    return lam * torch.clamp(radius / norm.clamp_min(1e-300), max=1.0)
-
-
-def _box_min_linear(g: Tensor, theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
-    """``min_{lower <= u <= upper} <g, u - theta>`` in closed form, over the last axis."""
-    return torch.minimum(g * (lower - theta), g * (upper - theta)).sum(-1)
-
-
 def _without_demonstrations(fs: FeasibleSet) -> FeasibleSet:
     H, S, A = fs.space.shape
     dt, dev = fs.space.dtype, fs.space.device
