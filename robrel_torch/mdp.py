@@ -23,6 +23,9 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from .errors import InputDataError
+from .sparse_dynamics import SparseTransitions, auto_dynamics
+from .sparse_dynamics import continuation as _sparse_continuation
+from .sparse_dynamics import propagate as _sparse_propagate
 
 __all__ = [
     "PROBABILITY_TOLERANCE",
@@ -35,6 +38,8 @@ __all__ = [
     "deterministic_occupancy",
     "optimal_return",
     "stack_mdps",
+    "SparseTransitions",
+    "auto_dynamics",
 ]
 
 #: Absolute tolerance on probability sums (transition rows, initial law, policy rows).
@@ -145,6 +150,19 @@ class TabularMDP:
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "TabularMDP":
         return TabularMDP(self.transitions.to(device=device, dtype=dtype), self.initial.to(device=device, dtype=dtype))
 
+    def sparse(self, k: int | None = None) -> SparseTransitions:
+        """The transitions as :class:`SparseTransitions` (``k`` successors per row; default the largest count)."""
+        return SparseTransitions.from_dense(self.transitions, k)
+
+    @property
+    def dynamics(self) -> "Tensor | SparseTransitions":
+        """The transitions in the representation chosen from their density (:func:`auto_dynamics`), cached."""
+        cached = self.__dict__.get("_dynamics")
+        if cached is None:
+            cached = auto_dynamics(self.transitions)
+            object.__setattr__(self, "_dynamics", cached)
+        return cached
+
     def occupancy(self, policy: Tensor) -> Tensor:
         """Occupancy ``(*B, H, S, A)`` of a stochastic ``(*B, H, S, A)`` or deterministic ``(*B, H, S)`` policy."""
         if not policy.is_floating_point():
@@ -202,16 +220,35 @@ def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
     return out.reshape(*out.shape[:-1], S, A)
 
 
+def _stage_continuation(transitions: "Tensor | SparseTransitions", h: int, v_next: Tensor) -> Tensor:
+    """Continuation values of stage ``h`` for dense or sparse transitions: ``(*B, S, A)``."""
+    if isinstance(transitions, SparseTransitions):
+        idx, prob = transitions.stage(h)
+        return _sparse_continuation(idx, prob, v_next)
+    return _continuation(transitions[..., h, :, :, :], v_next)
+
+
+def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Tensor) -> Tensor:
+    """Law of ``s_{h+1}`` from the stage-``h`` occupancy ``d_h (*B, S, A)``: ``(*B, S)``."""
+    if isinstance(transitions, SparseTransitions):
+        idx, prob = transitions.stage(h)
+        return _sparse_propagate(idx, prob, d_h, transitions.n_states)
+    S, A = d_h.shape[-2:]
+    p_h = transitions[..., h, :, :, :].reshape(*transitions.shape[:-4], S * A, S)
+    return torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
+
+
 def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> OptimalSolution:
     """Optimal values, a greedy optimal policy and its occupancy.
 
     Args:
-        transitions: ``(*B, H, S, A, S)``.
+        transitions: ``(*B, H, S, A, S)`` dense, or :class:`SparseTransitions` with
+            ``(*B, H, S, A, K)`` successors.
         initial: ``(*B, S)``.
         reward: ``(*B, H, S, A)``.  The three batch shapes broadcast together.
 
     Ties in ``argmax_a Q`` go to the lowest action index.  Cost ``O(H S^2 A)`` per batch
-    element.  Not differentiable (use :func:`optimal_return` for a differentiable ``J*``).
+    element dense, ``O(H S A K)`` sparse.  Not differentiable (use :func:`optimal_return` for a differentiable ``J*``).
     """
     H, S, A = reward.shape[-3:]
     with torch.no_grad():
@@ -222,7 +259,7 @@ def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> 
         for h in range(H - 1, -1, -1):
             q = reward[..., h, :, :].expand(batch + (S, A))
             if h < H - 1:
-                q = q + _continuation(transitions[..., h, :, :, :], v_next)
+                q = q + _stage_continuation(transitions, h, v_next)
             v_next = q.max(-1).values
             Qs.append(q)
             Vs.append(v_next)
@@ -246,8 +283,7 @@ def occupancy(transitions: Tensor, initial: Tensor, policy: Tensor) -> Tensor:
         d_h = state.unsqueeze(-1) * policy[..., h, :, :]
         out.append(d_h)
         if h < H - 1:
-            p_h = transitions[..., h, :, :, :].reshape(*transitions.shape[:-4], S * A, S)
-            state = torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
+            state = _stage_propagate(transitions, h, d_h)
     return torch.stack(out, dim=-3)
 
 
@@ -267,7 +303,7 @@ def evaluate_policy(transitions: Tensor, initial: Tensor, policy: Tensor, reward
     for h in range(H - 1, -1, -1):
         q = reward[..., h, :, :].expand(batch + (S, A))
         if h < H - 1:
-            q = q + _continuation(transitions[..., h, :, :, :], v_next)
+            q = q + _stage_continuation(transitions, h, v_next)
         v_next = (policy[..., h, :, :] * q).sum(-1)
         Qs.append(q)
         Vs.append(v_next)
