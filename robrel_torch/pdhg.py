@@ -1,0 +1,531 @@
+"""Primal-dual hybrid gradient (PDLP-style) on the value-variable LP of the feasible set.
+
+The LP is the one of :mod:`robrel_torch.lp`: variables ``theta`` (in its box) and, per
+demonstration ``d``, values ``V^d_h(s)`` for ``h = 0..H-1`` (``V_H = 0``); constraints
+
+    r_h(s,a) + sum_s' p^d_h(s'|s,a) V^d_{h+1}(s') - V^d_h(s) <= 0      (Bellman rows)
+    <mu_d, V^d_0> - <d^E_d, r> <= t_d                                    (demonstrations)
+    <row_i, r> <= t_i                                                    (comparisons)
+
+with ``r = Phi theta``.  The values are boxed in ``[(H-h) r_lo, (H-h) r_hi]`` stage-wise (the
+range of every optimal value function over the reward box), which changes no bound but makes
+every variable bounded, so that each dual iterate gives a weak-duality bound in closed form.
+
+The LP matrix is never built: ``K x`` is a backward-induction-like pass (continuations
+``P V_{h+1}`` for all stages at once) and ``K^T y`` an occupancy-like pass (mass ``y P``
+pushed to the next stage), on the dense ``(mD, H, S, A, S)`` transitions or on
+:class:`~robrel_torch.sparse_dynamics.SparseTransitions` (gather / scatter_add, ``O(nnz)``).
+
+Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"):
+
+- diagonal preconditioning: ``ruiz_iterations`` of l2 Ruiz equilibration, then
+  Pock-Chambolle (alpha = 1), both computed with matrix-free passes of ``|K|`` / ``K∘K``;
+- constant step ``eta = 0.95 / ||K~||_2`` (power iteration), split by a primal weight
+  ``omega``: ``tau = eta / omega``, ``sigma = eta * omega``;
+- adaptive restarts on the KKT error (to the better of the current and averaged iterate,
+  criteria beta = 0.2 / 0.8 / 0.36 of cuPDLP), primal-weight update at each restart;
+- every ``check_every`` iterations: the exact constraint violation of the candidate reward
+  (backward induction), its objective, and the dual bound of the dual candidate.
+
+Everything is batched along a leading ``(n_senses, B)`` shape (both bounds of ``B`` audits),
+device-agnostic, and synchronises with the host only at checks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .errors import ConvergenceWarning, InputDataError
+from .feasible import FeasibleSet
+from .mdp import backward_induction
+from .result import BoundResult
+from .sparse_dynamics import SparseTransitions, auto_dynamics
+
+__all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
+
+
+@dataclass(frozen=True)
+class PDHGConfig:
+    """Settings of :func:`pdhg_bounds`.
+
+    Attributes:
+        iterations: maximum number of iterations.
+        tol: stop when, for every problem of the batch, the returned reward's weak-duality
+            gap ``|value - dual_bound|`` is below ``tol * H`` ...
+        feasibility_tol: ... and its exact maximum constraint violation below ``feasibility_tol * H``.
+        check_every: iterations between two checks (stopping rule, restarts).
+        ruiz_iterations: l2 Ruiz equilibration passes before Pock-Chambolle scaling.
+        sparse: ``True`` / ``False`` force the transition storage; ``None`` chooses from the density.
+        dtype: computation dtype (default: the feasible set's, float64 by default).
+        warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
+    """
+
+    iterations: int = 100000
+    tol: float = 1e-3
+    feasibility_tol: float = 1e-4
+    check_every: int = 64
+    ruiz_iterations: int = 10
+    sparse: bool | None = None
+    dtype: torch.dtype | None = None
+    warn: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise InputDataError(f"iterations must be a positive integer, got {self.iterations!r}")
+        for name in ("tol", "feasibility_tol"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise InputDataError(f"{name} must be positive and finite, got {v!r}")
+        if self.check_every < 1 or self.ruiz_iterations < 0:
+            raise InputDataError("check_every must be >= 1 and ruiz_iterations >= 0")
+
+
+def _transform(mode: str):
+    return {"signed": (lambda t: t), "abs": torch.abs, "sq": torch.square}[mode]
+
+
+class LPOperator:
+    """Matrix-free ``K`` of the value-variable LP, for a feasible set with batch ``B``.
+
+    Primal vector ``x (*L, k + mD*H*S)`` = ``[theta, V]``; dual vector
+    ``y (*L, mD*H*S*A + mD + mT + mP)`` = ``[Bellman, demonstrations, trajectory, policy]``,
+    with ``L = (n, B)``.  ``mode`` ``"abs"`` / ``"sq"`` gives (upper bounds of) the entrywise
+    absolute value / square of ``K``, used for the preconditioner.
+    """
+
+    #: Trajectory-comparison entries processed per chunk (bounds the temporaries).
+    CHUNK = 1 << 19
+
+    def __init__(self, fs: FeasibleSet, dynamics, mode: str = "signed", dtype: torch.dtype | None = None) -> None:
+        f = _transform(mode)
+        sp = fs.space
+        dt = dtype or sp.dtype
+        dev = sp.device
+        H, S, A = sp.shape
+        self.H, self.S, self.A = H, S, A
+        self.X = H * S * A
+        self.k = sp.dim
+        self.B = fs.batch_shape[0] if fs.batch_shape else 1
+        self.mode = mode
+        self.signed = mode == "signed"
+        self.phi = None if sp.features is None else f(sp.features.reshape(self.X, self.k).to(dt))
+        self.mD = fs.n_demonstrations
+        self.mT = fs.n_trajectory_comparisons
+        self.mP = fs.n_policy_comparisons
+        self.dtype, self.device = dt, dev
+        if self.mD:
+            if isinstance(dynamics, SparseTransitions):
+                self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
+                                           f(dynamics.prob[:, : H - 1].to(dt)).contiguous(), S)
+            else:
+                self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
+            self.mu = f(fs.demo_initial.to(dt))
+            self.expert = (-fs.demo_expert.to(dt) if self.signed else f(fs.demo_expert.to(dt))).reshape(self.mD, self.X)
+            self.vcoef = -1.0 if self.signed else 1.0
+        if self.mT:
+            self.tc_pref = fs.tc_preferred.reshape(self.B, self.mT * H)
+            self.tc_rej = fs.tc_rejected.reshape(self.B, self.mT * H)
+            self.pref_sign = -1.0 if self.signed else 1.0
+            # |K|, K∘K: an entry where the preferred and rejected pairs coincide is 0 (padding rows too)
+            self.tc_w = None if self.signed else (self.tc_pref != self.tc_rej).to(dt)
+        if self.mP:
+            self.pc = f(fs.pc_coef.to(dt)).reshape(self.B, self.mP, self.X)
+        self.nV = self.mD * H * S
+        self.nB = self.mD * H * S * A
+        self.nx = self.k + self.nV
+        self.ny = self.nB + self.mD + self.mT + self.mP
+
+    # ------------------------------------------------------------------ pieces
+    def reward(self, theta: Tensor) -> Tensor:
+        return theta if self.phi is None else theta @ self.phi.T
+
+    def _cont(self, Vn: Tensor) -> Tensor:
+        """``(*L, mD, H-1, S)`` next values -> ``(*L, mD, H-1, S, A)`` continuations."""
+        L = Vn.shape[:-3]
+        mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
+        if isinstance(self.P, SparseTransitions):
+            K = self.P.k
+            inp = Vn.unsqueeze(-2).expand(*L, mD, Hm, S, S)
+            idx = self.P.index.reshape(mD, Hm, S, A * K).expand(*L, mD, Hm, S, A * K)
+            vals = torch.gather(inp, -1, idx).reshape(*L, mD, Hm, S, A, K)
+            return (vals * self.P.prob).sum(-1)
+        Lf = int(math.prod(L))
+        Vt = Vn.reshape(Lf, mD * Hm, S).permute(1, 2, 0)
+        out = torch.bmm(self.P.reshape(mD * Hm, S * A, S), Vt)  # (mD*Hm, S*A, Lf)
+        return out.permute(2, 0, 1).reshape(*L, mD, Hm, S, A)
+
+    def _flow(self, yB: Tensor) -> Tensor:
+        """``(*L, mD, H-1, S, A)`` multipliers -> ``(*L, mD, H-1, S)`` mass at the next stage."""
+        L = yB.shape[:-4]
+        mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
+        if isinstance(self.P, SparseTransitions):
+            K = self.P.k
+            src = (yB.unsqueeze(-1) * self.P.prob).reshape(*L, mD, Hm, S * A * K)
+            idx = self.P.index.reshape(mD, Hm, S * A * K).expand(*L, mD, Hm, S * A * K)
+            out = torch.zeros(*L, mD, Hm, S, dtype=yB.dtype, device=yB.device)
+            return out.scatter_add_(-1, idx, src)
+        Lf = int(math.prod(L))
+        yt = yB.reshape(Lf, mD * Hm, S * A).permute(1, 0, 2)
+        out = torch.bmm(yt, self.P.reshape(mD * Hm, S * A, S))  # (mD*Hm, Lf, S)
+        return out.permute(1, 0, 2).reshape(*L, mD, Hm, S)
+
+    def _tc_forward(self, r: Tensor) -> Tensor:
+        n = r.shape[0]
+        H, mT = self.H, self.mT
+        step = max(1, self.CHUNK // max(1, n * self.B * H)) * H
+        outs = []
+        for lo in range(0, mT * H, step):
+            hi = min(mT * H, lo + step)
+            rej = torch.gather(r, -1, self.tc_rej[:, lo:hi].expand(n, self.B, hi - lo))
+            pref = torch.gather(r, -1, self.tc_pref[:, lo:hi].expand(n, self.B, hi - lo))
+            val = rej + self.pref_sign * pref
+            if self.tc_w is not None:
+                val = val * self.tc_w[:, lo:hi]
+            outs.append(val.reshape(n, self.B, -1, H).sum(-1))
+        return torch.cat(outs, -1)
+
+    def _tc_transpose(self, g_r: Tensor, yT: Tensor) -> None:
+        n = yT.shape[0]
+        H, mT = self.H, self.mT
+        step_c = max(1, self.CHUNK // max(1, n * self.B * H))
+        for lo in range(0, mT, step_c):
+            hi = min(mT, lo + step_c)
+            src = yT[..., lo:hi].unsqueeze(-1).expand(n, self.B, hi - lo, H).reshape(n, self.B, (hi - lo) * H)
+            if self.tc_w is not None:
+                src = src * self.tc_w[:, lo * H:hi * H]
+            g_r.scatter_add_(-1, self.tc_rej[:, lo * H:hi * H].expand(n, self.B, -1), src)
+            g_r.scatter_add_(-1, self.tc_pref[:, lo * H:hi * H].expand(n, self.B, -1), self.pref_sign * src)
+
+    def comparisons(self, r: Tensor) -> Tensor:
+        """Linear comparison rows ``(n, B, mT + mP)`` at rewards ``r (n, B, X)``."""
+        parts = []
+        if self.mT:
+            parts.append(self._tc_forward(r))
+        if self.mP:
+            parts.append(torch.einsum("nbx,bpx->nbp", r, self.pc))
+        if not parts:
+            return r.new_zeros(*r.shape[:-1], 0)
+        return torch.cat(parts, -1)
+
+    # ------------------------------------------------------------------ K and K^T
+    def forward(self, x: Tensor) -> Tensor:
+        """``K x``: ``(n, B, nx) -> (n, B, ny)``."""
+        L = x.shape[:-1]
+        H, S, A = self.H, self.S, self.A
+        r = self.reward(x[..., : self.k])
+        parts = []
+        if self.mD:
+            V = x[..., self.k:].reshape(*L, self.mD, H, S)
+            bell = r.reshape(*L, 1, H, S, A) + self.vcoef * V.unsqueeze(-1)
+            if H > 1:
+                bell[..., : H - 1, :, :] += self._cont(V[..., 1:, :])
+            demo = (self.mu * V[..., 0, :]).sum(-1) + r @ self.expert.T
+            parts += [bell.reshape(*L, self.nB), demo]
+        if self.mT or self.mP:
+            parts.append(self.comparisons(r))
+        if not parts:
+            return x.new_zeros(*L, 0)
+        return torch.cat(parts, -1)
+
+    def transpose(self, y: Tensor) -> Tensor:
+        """``K^T y``: ``(n, B, ny) -> (n, B, nx)``."""
+        L = y.shape[:-1]
+        H, S, A = self.H, self.S, self.A
+        g_r = y.new_zeros(*L, self.X)
+        parts_v = []
+        off = 0
+        if self.mD:
+            yB = y[..., : self.nB].reshape(*L, self.mD, H, S, A)
+            yD = y[..., self.nB: self.nB + self.mD]
+            off = self.nB + self.mD
+            g_r = g_r + yB.sum(-4).reshape(*L, self.X) + yD @ self.expert
+            gV = self.vcoef * yB.sum(-1)
+            if H > 1:
+                gV[..., 1:, :] += self._flow(yB[..., : H - 1, :, :])
+            gV[..., 0, :] += yD.unsqueeze(-1) * self.mu
+            parts_v.append(gV.reshape(*L, self.nV))
+        if self.mT:
+            self._tc_transpose(g_r, y[..., off: off + self.mT])
+            off += self.mT
+        if self.mP:
+            g_r = g_r + torch.einsum("nbp,bpx->nbx", y[..., off: off + self.mP], self.pc)
+        g_th = g_r if self.phi is None else g_r @ self.phi
+        return torch.cat([g_th] + parts_v, -1)
+
+
+def _box_min(g: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
+    """``sum_j min(g_j lo_j, g_j hi_j)`` over the last axis."""
+    return torch.minimum(g * lo, g * hi).sum(-1)
+
+
+def _value_box(fs: FeasibleSet, dt) -> tuple[Tensor, Tensor]:
+    """Stage-wise range ``(H, )`` of optimal values over the reward box."""
+    sp = fs.space
+    H, S, A = sp.shape
+    lo, hi = sp.lower.to(dt), sp.upper.to(dt)
+    if sp.features is None:
+        rlo, rhi = lo.reshape(H, S, A), hi.reshape(H, S, A)
+    else:
+        phi = sp.features.to(dt)
+        rlo = torch.minimum(phi * lo, phi * hi).sum(-1)
+        rhi = torch.maximum(phi * lo, phi * hi).sum(-1)
+    slo = rlo.reshape(H, -1).min(-1).values.flip(0).cumsum(0).flip(0)
+    shi = rhi.reshape(H, -1).max(-1).values.flip(0).cumsum(0).flip(0)
+    return slo, shi
+
+
+def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
+                senses: tuple[str, ...] = ("min", "max")) -> tuple[BoundResult, ...]:
+    """``min`` / ``max`` of ``<c, r>`` over ``fs`` (single or a batch ``(B,)``) by PDHG.
+
+    Args:
+        fs: a feasible set; a batch from :meth:`FeasibleSet.stack` is solved as one batch.
+        c: ``(*batch, H, S, A)`` objective in reward space.
+        config: :class:`PDHGConfig`.
+        senses: the bounds to compute, solved together as one batch.
+
+    Returns one :class:`BoundResult` per sense (``method="pdhg"``); ``dual_bound`` is a
+    weak-duality bound (a lower bound on ``m`` for ``min``, an upper bound on ``M`` for ``max``)
+    valid whatever the convergence; ``max_violation`` is exact (:meth:`FeasibleSet.violation`).
+    """
+    cfg = config or PDHGConfig()
+    for s in senses:
+        if s not in ("min", "max"):
+            raise InputDataError(f"sense must be 'min' or 'max', got {s!r}")
+    if len(fs.batch_shape) > 1:
+        raise InputDataError("pdhg_bounds: batches must be one-dimensional (FeasibleSet.stack)")
+    t0 = time.perf_counter()
+    sp = fs.space
+    dt = cfg.dtype or sp.dtype
+    dev = sp.device
+    H, S, A = sp.shape
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    n = len(senses)
+    c = torch.as_tensor(c, dtype=dt, device=dev)
+    if tuple(c.shape) not in (tuple(fs.batch_shape) + (H, S, A), (H, S, A)):
+        raise InputDataError(f"c: expected shape {tuple(fs.batch_shape) + (H, S, A)}, got {tuple(c.shape)}")
+    c = c.expand(B, H, S, A)
+
+    # --- dynamics and operators (original space)
+    P = fs.demo_transitions
+    if fs.n_demonstrations:
+        if cfg.sparse is None:
+            dyn = auto_dynamics(P)
+        elif cfg.sparse:
+            dyn = SparseTransitions.from_dense(P)
+        else:
+            dyn = P
+    else:
+        dyn = P
+    dyn = dyn.to(dtype=dt)
+    op = LPOperator(fs, dyn, "signed", dt)
+    op_abs = LPOperator(fs, dyn, "abs", dt)
+    op_sq = LPOperator(fs, dyn, "sq", dt) if cfg.ruiz_iterations else None
+    k, nx, ny, mD = op.k, op.nx, op.ny, op.mD
+    sp_dt = sp.to(dtype=dt)
+    phi = None if sp_dt.features is None else sp_dt.features
+
+    # --- objective, rhs and boxes (original space); leading shape (n, B)
+    sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)
+    c_th = sp_dt.pullback(c)  # (B, k)
+    cvec = torch.cat([c_th, c_th.new_zeros(B, op.nV)], -1).unsqueeze(0) * sign  # (n, B, nx)
+    q_parts = [torch.zeros(B, op.nB, dtype=dt, device=dev), fs.demo_t.to(dt).expand(B, mD)]
+    q_parts += [fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)]
+    q = torch.cat(q_parts, -1).unsqueeze(0)  # (1, B, ny)
+    vlo, vhi = _value_box(fs, dt)
+    vlo_full = vlo.view(1, H, 1).expand(mD, H, S).reshape(-1)
+    vhi_full = vhi.view(1, H, 1).expand(mD, H, S).reshape(-1)
+    xlo = torch.cat([sp_dt.lower, vlo_full])  # (nx,)
+    xhi = torch.cat([sp_dt.upper, vhi_full])
+
+    # --- preconditioning: D1 (1, B, ny) rows, D2 (1, B, nx) columns; scaled x~ = x / D2, y~ = y / D1
+    D1 = torch.ones(1, B, ny, dtype=dt, device=dev)
+    D2 = torch.ones(1, B, nx, dtype=dt, device=dev)
+
+    def safe_inv_sqrt(v: Tensor) -> Tensor:
+        return torch.where(v > 0, v.clamp_min(1e-300).rsqrt(), torch.ones_like(v))
+
+    for _ in range(cfg.ruiz_iterations):
+        rows = D1 ** 2 * op_sq.forward(D2 ** 2)  # squared row norms of D1 K D2
+        D1 = D1 * safe_inv_sqrt(rows.sqrt())
+        cols = D2 ** 2 * op_sq.transpose(D1 ** 2)
+        D2 = D2 * safe_inv_sqrt(cols.sqrt())
+    rows = D1 * op_abs.forward(D2)
+    D1 = D1 * safe_inv_sqrt(rows)
+    cols = D2 * op_abs.transpose(D1)
+    D2 = D2 * safe_inv_sqrt(cols)
+
+    def Kt(xs: Tensor) -> Tensor:  # scaled K x~
+        return D1 * op.forward(D2 * xs)
+
+    def KTt(ys: Tensor) -> Tensor:  # scaled K^T y~
+        return D2 * op.transpose(D1 * ys)
+
+    cs = cvec * D2  # (n, B, nx)
+    qs = q * D1  # (1, B, ny)
+    lo_s, hi_s = xlo / D2, xhi / D2  # (1, B, nx)
+
+    # --- step size from ||K~||_2 (power iteration), per problem
+    v = torch.ones(1, B, nx, dtype=dt, device=dev)
+    norm_est = torch.ones(1, B, 1, dtype=dt, device=dev)
+    if ny:
+        for _ in range(30):
+            w = KTt(Kt(v))
+            nrm = torch.linalg.vector_norm(w, dim=-1, keepdim=True)
+            norm_est = nrm.sqrt()
+            v = w / nrm.clamp_min(1e-300)
+    eta = 0.95 / norm_est.clamp_min(1e-12)  # (1, B, 1)
+    cn = torch.linalg.vector_norm(cs, dim=-1, keepdim=True)
+    qn = torch.linalg.vector_norm(qs, dim=-1, keepdim=True).expand_as(cn)
+    omega = torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
+
+    def proj(xs: Tensor) -> Tensor:
+        return torch.maximum(torch.minimum(xs, hi_s), lo_s)
+
+    # --- state
+    x = proj(torch.zeros(n, B, nx, dtype=dt, device=dev))
+    y = torch.zeros(n, B, ny, dtype=dt, device=dev)
+    Kx = Kt(x)
+    x_avg, y_avg = x.clone(), y.clone()
+    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # iterates in the current averages
+    x_last, y_last = x.clone(), y.clone()  # last restart point
+    kkt_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+    kkt_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+    since = torch.zeros(n, B, dtype=dt, device=dev)  # iterations since restart
+    best_db = torch.full((n, B), -float("inf"), dtype=dt, device=dev)
+    best_y = torch.zeros(n, B, ny, dtype=dt, device=dev)
+    best_theta = (x[..., :k] * D2[..., :k]).clone()
+    best_score = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+    done = torch.zeros(n, B, dtype=torch.bool, device=dev)
+    tol_gap, tol_feas = cfg.tol * H, cfg.feasibility_tol * H
+
+    demo_t = fs.demo_t.to(dt)
+    demo_init = fs.demo_initial.to(dt)
+    comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
+
+    def exact_violation(theta: Tensor) -> Tensor:  # theta (n, B, k) original space -> (n, B)
+        r = op.reward(theta)
+        viol = theta.new_zeros(theta.shape[:-1])
+        if mD:
+            jstar = backward_induction(dyn, demo_init, r.reshape(n, B, 1, H, S, A)).value  # (n, B, mD)
+            g_d = jstar + r @ op.expert.T - demo_t
+            viol = torch.maximum(viol, g_d.max(-1).values)
+        if op.mT or op.mP:
+            g_c = op.comparisons(r) - comp_t
+            viol = torch.maximum(viol, g_c.max(-1).values)
+        return viol.clamp_min(0)
+
+    def dual_bound(ys: Tensor, KTy: Tensor) -> Tensor:  # scaled dual -> (n, B) in scaled = original value
+        lam = cs + KTy
+        return -(qs * ys).sum(-1) + _box_min(lam, lo_s, hi_s)
+
+    def kkt(xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor) -> tuple[Tensor, Tensor]:
+        pres = torch.linalg.vector_norm((Kxs - qs).clamp_min(0), dim=-1)
+        db = dual_bound(ys, KTy)
+        pobj = (cs * xs).sum(-1)
+        gap = (pobj - db).abs()
+        return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2), db
+
+    it = 0
+    total = cfg.iterations
+    status = "max_iterations"
+    while it < total:
+        steps = min(cfg.check_every, total - it)
+        tau, sigma = eta / omega, eta * omega
+        for _ in range(steps):
+            x_new = proj(x - tau * (cs + KTt(y)))
+            Kx_new = Kt(x_new)
+            y = (y + sigma * (2 * Kx_new - Kx - qs)).clamp_min(0)
+            x, Kx = x_new, Kx_new
+            cnt += 1
+            x_avg += (x - x_avg) / cnt
+            y_avg += (y - y_avg) / cnt
+        it += steps
+        since += steps
+        # ---- check: candidates (current, average)
+        KTy = KTt(y)
+        Kxa, KTya = Kt(x_avg), KTt(y_avg)
+        kkt_c, db_c = kkt(x, Kx, y, KTy)
+        kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)
+        # dual bound (certified, monotone)
+        for db, ys in ((db_c, y), (db_a, y_avg)):
+            better = (db > best_db) & ~done
+            best_db = torch.where(better, db, best_db)
+            best_y = torch.where(better.unsqueeze(-1), ys, best_y)
+        # primal candidates in original space
+        for xs in (x, x_avg):
+            theta = xs[..., :k] * D2[..., :k]
+            val = (cvec[..., :k] * theta).sum(-1)
+            viol = exact_violation(theta)
+            gap = (val - best_db).abs()
+            score = torch.maximum(gap / tol_gap, viol / tol_feas)
+            take = (score < best_score) & ~done
+            best_score = torch.where(take, score, best_score)
+            best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
+        done = done | (best_score <= 1.0)
+        if bool(done.all()):
+            status = "converged"
+            break
+        # ---- restarts (cuPDLP criteria), masked per problem
+        use_avg = kkt_a < kkt_c
+        kkt_cand = torch.where(use_avg, kkt_a, kkt_c)
+        restart = (kkt_cand <= 0.2 * kkt_last) | ((kkt_cand <= 0.8 * kkt_last) & (kkt_cand > kkt_prev)) \
+            | (since >= 0.36 * it)
+        kkt_prev = kkt_cand
+        ua = use_avg.unsqueeze(-1)
+        xc = torch.where(ua, x_avg, x)
+        yc = torch.where(ua, y_avg, y)
+        rs = restart.unsqueeze(-1)
+        if bool(restart.any()):
+            dx = torch.linalg.vector_norm(xc - x_last, dim=-1, keepdim=True)
+            dy = torch.linalg.vector_norm(yc - y_last, dim=-1, keepdim=True)
+            upd = rs & (dx > 1e-10) & (dy > 1e-10)
+            new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300)) + 0.5 * torch.log(omega))
+            omega = torch.where(upd, new_omega, omega)
+            x = torch.where(rs, xc, x)
+            y = torch.where(rs, yc, y)
+            x_last = torch.where(rs, xc, x_last)
+            y_last = torch.where(rs, yc, y_last)
+            kkt_last = torch.where(restart, kkt_cand, kkt_last)
+            since = torch.where(restart, torch.zeros_like(since), since)
+            Kx = Kt(x)
+            x_avg = torch.where(rs, x, x_avg)
+            y_avg = torch.where(rs, y, y_avg)
+            cnt = torch.where(rs, torch.zeros_like(cnt), cnt)
+    seconds = time.perf_counter() - t0
+    if status != "converged" and cfg.warn:
+        warnings.warn(f"PDHG stopped after {it} iterations without meeting the tolerances "
+                      f"(worst score {float(best_score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
+    # ---- results
+    y_orig = best_y * D1  # (n, B, ny) original multipliers of min sign*c
+    mult = y_orig[..., op.nB:]
+    out = []
+    for i, s in enumerate(senses):
+        th = best_theta[i]
+        db = best_db[i]
+        if fs.batch_shape == ():
+            th, db, mu_i = th[0], db[0], mult[i, 0]
+        else:
+            mu_i = mult[i]
+        value = (sp_dt.pullback(c if fs.batch_shape else c[0]) * th).sum(-1)
+        theta_fs = th.to(sp.dtype)
+        out.append(BoundResult(
+            sense=s,
+            value=value,
+            theta=th,
+            reward=sp_dt.reward(th),
+            multipliers=mu_i,
+            max_violation=fs.violation(theta_fs).to(dt),
+            status=status,
+            method="pdhg",
+            iterations=it,
+            seconds=seconds,
+            dual_bound=db if s == "min" else -db,
+        ))
+    return tuple(out)

@@ -1,0 +1,102 @@
+"""method="pdhg": PDLP-style PDHG on the value-variable LP, against the exact LP."""
+
+import warnings
+
+import pytest
+import torch
+
+from robrel_torch import FeasibleSet
+from robrel_torch.lp import lp_bound
+from robrel_torch.pdhg import LPOperator, PDHGConfig, pdhg_bounds
+from robrel_torch.sparse_dynamics import SparseTransitions
+from robrel_torch.testing import random_problem
+
+CASES = [
+    dict(S=5, A=3, H=4, demonstrations=1, trajectory_comparisons=5, policy_comparisons=2),
+    dict(S=6, A=2, H=4, demonstrations=2, trajectory_comparisons=8, policy_comparisons=2, features=4),
+    dict(S=24, A=2, H=4, demonstrations=2, trajectory_comparisons=6, policy_comparisons=1, successors=3),
+    dict(S=5, A=2, H=3, demonstrations=0, trajectory_comparisons=6, policy_comparisons=2),
+]
+
+
+def _check(fs, c, lo, hi, H):
+    m = float(lp_bound(fs, c, "min").value)
+    M = float(lp_bound(fs, c, "max").value)
+    assert lo.method == "pdhg" and lo.status == "converged"
+    assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
+    assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
+    assert float(lo.max_violation) <= 1e-3 * H and float(hi.max_violation) <= 1e-3 * H
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_pdhg_matches_lp(case):
+    pr = random_problem(seed=2, **case)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
+    _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
+def test_operator_dense_equals_sparse_and_is_adjoint():
+    pr = random_problem(S=20, A=3, H=4, seed=1, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2,
+                        successors=2)
+    fs = pr.feasible_set
+    dense = LPOperator(fs, fs.demo_transitions)
+    sparse = LPOperator(fs, SparseTransitions.from_dense(fs.demo_transitions))
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 1, dense.nx, generator=g, dtype=torch.float64)
+    y = torch.randn(2, 1, dense.ny, generator=g, dtype=torch.float64)
+    Kx, KTy = dense.forward(x), dense.transpose(y)
+    assert (Kx - sparse.forward(x)).abs().max() <= 1e-12
+    assert (KTy - sparse.transpose(y)).abs().max() <= 1e-12
+    assert abs(float((Kx * y).sum() - (x * KTy).sum())) <= 1e-10
+
+
+def test_forced_sparse_and_dense_agree_with_lp():
+    pr = random_problem(S=10, A=2, H=4, seed=4, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1,
+                        successors=2)
+    for sparse in (True, False):
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(sparse=sparse))
+        _check(pr.feasible_set, pr.c, lo, hi, 4)
+
+
+def test_batched_equals_single():
+    base = random_problem(S=5, A=2, H=3, seed=5, demonstrations=1, trajectory_comparisons=0, policy_comparisons=0)
+    sets, cs = [], []
+    for s in range(3):
+        other = random_problem(S=5, A=2, H=3, seed=10 + s, demonstrations=0, trajectory_comparisons=2 + s,
+                               policy_comparisons=1)
+        fs = base.feasible_set.with_feedback(
+            trajectory_comparisons=[],
+            policy_comparisons=[],
+        )
+        tc = other.feasible_set
+        fs = FeasibleSet._from_tensors(fs.space, {**fs._tensors(), "tc_preferred": tc.tc_preferred,
+                                                  "tc_rejected": tc.tc_rejected, "tc_t": tc.tc_t,
+                                                  "pc_coef": tc.pc_coef, "pc_t": tc.pc_t},
+                                       fs.labels + tc.labels, ())
+        sets.append(fs)
+        cs.append(other.c)
+    batch = FeasibleSet.stack(sets)
+    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs))
+    for b, (fs, c) in enumerate(zip(sets, cs)):
+        lo, hi = pdhg_bounds(fs, c)
+        assert abs(float(lo.value) - float(lo_b.value[b])) <= 1e-8
+        assert abs(float(hi.value) - float(hi_b.value[b])) <= 1e-8
+        assert abs(float(lo.dual_bound) - float(lo_b.dual_bound[b])) <= 1e-8
+        _check(fs, c, lo, hi, 3)
+
+
+def test_float32_and_single_sense():
+    pr = random_problem(S=5, A=2, H=3, seed=6)
+    (hi,) = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(dtype=torch.float32, tol=2e-3, feasibility_tol=1e-3),
+                        senses=("max",))
+    assert hi.value.dtype == torch.float32 and hi.sense == "max"
+    M = float(lp_bound(pr.feasible_set, pr.c, "max").value)
+    assert abs(float(hi.value) - M) <= 0.03
+
+
+def test_max_iterations_warns_and_bound_stays_valid():
+    pr = random_problem(S=5, A=3, H=4, seed=7)
+    with pytest.warns(Warning):
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(iterations=20, check_every=10))
+    assert lo.status == "max_iterations"
+    assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
