@@ -372,6 +372,15 @@ def bench_schedules(dev, seeds, cases, paper_iters):
     return rows
 
 
+def guarded(fn):
+    try:
+        return fn()
+    except Exception as exc:  # a failing section must not lose the others
+        import traceback
+        traceback.print_exc()
+        return {"error": repr(exc)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes and limits (about 10 minutes)")
@@ -390,23 +399,26 @@ def main() -> None:
         sizes.append((200, 5, 20))
     if args.large:
         sizes.append((500, 4, 30))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     res = {"machine": machine(), "device": str(dev), "quick": args.quick, "lp_limit": limit}
     print(f"machine: {res['machine']}")
     if "1" in args.sections:
-        res["vs_lp"] = bench_vs_lp(sizes, limit, dev)
+        res["vs_lp"] = guarded(lambda: bench_vs_lp(sizes, limit, dev))
     if "2" in args.sections:
-        res["iteration_floor"] = bench_floor(dev, args.large)
+        res["iteration_floor"] = guarded(lambda: bench_floor(dev, args.large))
     if "3" in args.sections:
-        res["batch"] = bench_batch(dev, [1, 16, 256], 100 if args.quick else 300)
+        res["batch"] = guarded(lambda: bench_batch(dev, [1, 16, 256], 100 if args.quick else 300))
     if "4" in args.sections:
-        res["comparisons"] = bench_comparisons([10 ** 3, 10 ** 4, 10 ** 5])
+        res["comparisons"] = guarded(lambda: bench_comparisons([10 ** 3, 10 ** 4, 10 ** 5]))
     if "5" in args.sections:
-        res["road"] = bench_road(dev)
+        res["road"] = guarded(lambda: bench_road(dev))
     if "6" in args.sections:
         cases = [dict(S=5, A=3, H=4, demonstrations=1, trajectory_comparisons=5, policy_comparisons=2),
                  dict(S=12, A=3, H=5, **FAMILY)]
-        res["schedules"] = bench_schedules(dev, [0, 1] if args.quick else [0, 1, 2], cases,
-                                           5000 if args.quick else 20000)
+        res["schedules"] = guarded(lambda: bench_schedules(dev, [0, 1] if args.quick else [0, 1, 2], cases,
+                                                           5000 if args.quick else 20000))
+        out.write_text(json.dumps(res, indent=2, default=str) + "\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2, default=str) + "\n")

@@ -67,8 +67,8 @@ class PDHGConfig:
     """
 
     iterations: int = 100000
-    tol: float = 1e-3
-    feasibility_tol: float = 1e-4
+    tol: float = 3e-3
+    feasibility_tol: float = 5e-4
     check_every: int = 64
     ruiz_iterations: int = 10
     sparse: bool | None = None
