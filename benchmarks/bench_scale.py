@@ -8,8 +8,8 @@ subprocess with a time limit (reported ``>limit``).  Sections:
    sparse vs dense iteration at (500, 4, 30);
 3. audits per second for batches 1 / 16 / 256 vs a Python loop (PDHG, fixed iterations;
    PDSM figures from benchmarks/bench_batch.py);
-4. 10^3 / 10^4 / 10^5 trajectory comparisons (H = 50): seconds per iteration and peak RSS growth
-   (fresh subprocess per size);
+4. 10^3 / 10^4 / 10^5 trajectory comparisons (H = 50): seconds per iteration and peak RSS growth over the
+   post-import RSS (VmHWM after /proc/self/clear_refs, fresh subprocess per size);
 5. the road example with the paper's settings: seconds per bound;
 6. iterations and seconds to the accuracy target: paper's fixed step, PDSM default, PDHG.
 
@@ -254,7 +254,15 @@ from robrel_torch import FeasibleSet, RewardSpace, TrajectoryComparisons
 from robrel_torch.pdhg import PDHGConfig, pdhg_bounds
 from robrel_torch.pdsm import PDSMConfig, pdsm_bounds
 S, A, H, m = 20, 4, 50, {m}
-rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1])  # kB
+def reset_peak():
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")  # resets VmHWM to the current RSS (Linux >= 4.0)
+reset_peak()
+rss0 = status("VmRSS")
 g = torch.Generator().manual_seed(0)
 space = RewardSpace.tabular(H, S, A)
 theta = torch.rand(space.dim, generator=g, dtype=torch.float64)
@@ -268,7 +276,7 @@ t = -(G[0] - G[1]).abs() + 0.1 * torch.rand(m, generator=g, dtype=torch.float64)
 fs = FeasibleSet(space, (), TrajectoryComparisons(ps, pa, rs, ra, t))
 del st, ac, G, ps, pa, rs, ra
 c = torch.randn(H, S, A, generator=g, dtype=torch.float64) / H
-rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rss1 = status("VmHWM"); reset_peak(); base = status("VmRSS")
 def per_it(fn):
     vals = []
     for _ in range(3):
@@ -277,15 +285,15 @@ def per_it(fn):
         vals.append((t2 - t1) / 10)
     return sorted(vals)[1]
 pd = per_it(lambda n: pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10**6, warn=False, ruiz_iterations=2)))
-rss2 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rss2 = status("VmHWM"); reset_peak()
 try:
     ps_ = per_it(lambda n: pdsm_bounds(fs, c, PDSMConfig(iterations=n, schedule="paper", warn=False, record_every=10**6)))
 except Exception:
     ps_ = float("nan")
-rss3 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+rss3 = status("VmHWM")
 print(json.dumps({{"m": m, "problem_MB": (rss1 - rss0) / 1024, "pdhg_seconds_per_iteration": pd,
                   "pdhg_peak_MB": (rss2 - rss0) / 1024, "pdsm_paper_seconds_per_iteration": ps_,
-                  "pdsm_peak_MB": (rss3 - rss0) / 1024}}))
+                  "pdsm_peak_MB": (rss3 - rss0) / 1024, "pdhg_solve_growth_MB": (rss2 - base) / 1024}}))
 """
 
 

@@ -316,7 +316,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     P = fs.demo_transitions
     if fs.n_demonstrations:
         if cfg.sparse is None:
-            dyn = auto_dynamics(P)
+            carried = getattr(fs, "demo_dynamics", None)  # a FeasibleSet may carry its chosen form
+            dyn = carried if carried is not None else auto_dynamics(P)
         elif cfg.sparse:
             dyn = SparseTransitions.from_dense(P)
         else:
