@@ -27,13 +27,14 @@ from .errors import InfeasibleFeedbackError, InputDataError, RobrelError, Slater
 from .feasible import FeasibleSet
 from .feedback import check_occupancy
 from .lp import lp_bound, lp_size, minimum_total_violation, slater_slack
+from .pdhg import PDHGConfig, pdhg_bounds
 from .pdsm import PDSMConfig, pdsm_bounds
 from .result import BoundResult
 
 __all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "worst_case_loss", "METHODS",
            "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES"]
 
-METHODS = ("pdsm", "lp")
+METHODS = ("pdsm", "lp", "pdhg")
 #: ``feasibility=`` modes of :func:`audit`.
 FEASIBILITY_MODES = ("auto", "check", "skip", "relax", "relax-total")
 #: ``feasibility="auto"`` runs the Slater-slack LP only below this many LP variables.
@@ -173,8 +174,15 @@ def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "pdsm", config: PD
     """``(min, max)`` bound results of ``<c, r>`` over ``fs`` (single or batched) with ``method``."""
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
+    wanted = {"pdsm": PDSMConfig, "pdhg": PDHGConfig}.get(method)
+    if config is not None and (wanted is None or not isinstance(config, wanted)):
+        raise InputDataError(f"config: method {method!r} takes {wanted.__name__ if wanted else 'no config'}, "
+                             f"got {type(config).__name__}")
     if method == "pdsm":
         lo, hi = pdsm_bounds(fs, c, config, progress=progress)
+        return lo, hi
+    if method == "pdhg":
+        lo, hi = pdhg_bounds(fs, c, config)
         return lo, hi
     if fs.batch_shape == ():
         return lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
@@ -208,8 +216,9 @@ def audit(
         x: estimates to audit (a number or a sequence); their worst-case losses are reported.
         rewards: rewards to audit, each theta ``(k,)`` or a tabular ``(H, S, A)`` reward
             (single feasible sets only).
-        method: ``"pdsm"`` (default) or ``"lp"`` (exact, scipy HiGHS).
-        config: PDSM settings.
+        method: ``"pdsm"`` (default), ``"lp"`` (exact, scipy HiGHS) or ``"pdhg"`` (a PDLP-style
+            first-order method on the value-variable LP, for large problems).
+        config: :class:`~robrel_torch.pdsm.PDSMConfig` (pdsm) or :class:`~robrel_torch.pdhg.PDHGConfig` (pdhg).
         device: run on this device (``"cpu"``, ``"cuda"``); default: the feasible set's.
         certify: also compute a :class:`Certificate` (intervals that provably contain ``m`` and
             ``M``) and report the certified worst-case losses of ``x``.
