@@ -1,8 +1,12 @@
 """Batch audits: every audit of a bundle solved together (one batched PDSM over ``FeasibleSet.stack``).
 
 Empty feasible sets are detected first with the exact Slater-slack LP, per audit, so that a bad
-audit is reported with its error (and, for small sets, the labels of an irreducible conflicting
-subset of constraints) while the others are still solved.
+audit is reported with its error while the others are still solved; the error names the
+conflicting constraints (:mod:`robrel_torch.diagnosis`: contradictory preference cycles first,
+exact and cheap, then an irreducible infeasible subset by deletion filtering).
+
+PDSM audits are solved in chunks of ``chunk_size`` audits (one batched solve per chunk), so that
+a journal (``on_entry``) records progress after every chunk.
 """
 
 from __future__ import annotations
@@ -14,63 +18,16 @@ import torch
 from torch import Tensor
 
 from .audit import FEASIBILITY_TOLERANCE, solve_bounds
-from .errors import InfeasibleFeedbackError, RobrelError
+from .diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
+from .errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .feasible import FeasibleSet
-from .lp import _infeasible_message, slater_slack
 from .pdsm import PDSMConfig
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "subset", "is_empty", "find_conflict", "infeasible_error",
            "solve_audits", "entry_from_solution", "error_entry"]
 
-#: A Slater slack below this means the feasible set is empty.
-EMPTY_SLACK = -1e-9
-#: Deletion filter (naming conflicting constraints) only for sets with at most this many constraints.
-CONFLICT_LIMIT = 60
-#: Largest number of audits stacked into one batched PDSM solve.
+#: Largest number of audits stacked into one batched PDSM solve (``solve_audits(chunk_size=...)``).
 MAX_BATCH = 4096
-
-
-def subset(fs: FeasibleSet, keep: Sequence[bool]) -> FeasibleSet:
-    """The single feasible set made of the constraints ``i`` with ``keep[i]`` (in stacking order)."""
-    mD, mT = fs.n_demonstrations, fs.n_trajectory_comparisons
-    k = torch.as_tensor(list(keep), dtype=torch.bool)
-    kd, kt, kp = k[:mD], k[mD:mD + mT], k[mD + mT:]
-    t = {
-        "demo_transitions": fs.demo_transitions[kd], "demo_initial": fs.demo_initial[kd],
-        "demo_expert": fs.demo_expert[kd], "demo_t": fs.demo_t[kd],
-        "tc_preferred": fs.tc_preferred[kt], "tc_rejected": fs.tc_rejected[kt], "tc_t": fs.tc_t[kt],
-        "pc_coef": fs.pc_coef[kp], "pc_t": fs.pc_t[kp],
-    }
-    labels = tuple(lab for lab, kk in zip(fs.labels, keep) if kk)
-    return FeasibleSet._from_tensors(fs.space, t, labels, ())
-
-
-def is_empty(fs: FeasibleSet) -> bool:
-    return slater_slack(fs).xi < EMPTY_SLACK
-
-
-def find_conflict(fs: FeasibleSet, limit: int = CONFLICT_LIMIT) -> tuple[str, ...]:
-    """Labels of an irreducible infeasible subset (deletion filter), or ``()`` above ``limit`` constraints."""
-    n = fs.n_constraints
-    if n > limit:
-        return ()
-    keep = [True] * n
-    for i in range(n):
-        trial = list(keep)
-        trial[i] = False
-        if is_empty(subset(fs, trial)):
-            keep = trial
-    return tuple(lab for lab, kk in zip(fs.labels, keep) if kk)
-
-
-def infeasible_error(fs: FeasibleSet) -> InfeasibleFeedbackError:
-    names = find_conflict(fs)
-    msg = _infeasible_message(fs)
-    if names:
-        msg += "; conflicting constraints: " + ", ".join(names)
-    elif fs.n_constraints > CONFLICT_LIMIT:
-        msg += f"; too many constraints ({fs.n_constraints} > {CONFLICT_LIMIT}) to name a conflicting subset"
-    return InfeasibleFeedbackError(msg, names)
 
 
 def error_entry(name: str, exc: BaseException) -> dict:
@@ -138,14 +95,19 @@ def solve_audits(
     progress: Callable[[int, int], None] | None = None,
     on_entry: Callable[[dict], None] | None = None,
     check_feasibility: bool = True,
+    chunk_size: int | None = None,
 ) -> list[dict]:
     """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
 
     PDSM: one batched solve over every feasible audit (``FeasibleSet.stack``); LP: one exact
     solve per audit.  Returns one report entry per audit, in the given order; ``on_entry`` is
     called with each finished entry (for a journal).  ``progress(k, K)``: PDSM iterations or
-    LP audits done.
+    LP audits done.  ``chunk_size``: audits per batched PDSM solve (default ``MAX_BATCH``);
+    the results do not depend on it (each audit of a batch is solved independently).
     """
+    chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
+    if chunk < 1:
+        raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
     entries: dict[str, dict] = {}
 
     def done(entry: dict) -> None:
@@ -184,23 +146,23 @@ def solve_audits(
             if progress is not None:
                 progress(i + 1, len(ok))
     else:
-        for start in range(0, len(ok), MAX_BATCH):
-            chunk = ok[start:start + MAX_BATCH]
+        for start in range(0, len(ok), chunk):
+            part = ok[start:start + chunk]
             t0 = time.perf_counter()
             try:
-                batch = FeasibleSet.stack([fs for _, fs in chunk])
+                batch = FeasibleSet.stack([fs for _, fs in part])
                 if device is not None:
                     batch = batch.to(device)
-                cb = c.to(batch.space.device, batch.space.dtype).expand(len(chunk), *c.shape).contiguous()
+                cb = c.to(batch.space.device, batch.space.dtype).expand(len(part), *c.shape).contiguous()
                 lo, hi = solve_bounds(batch, cb, method="pdsm", config=config, progress=progress)
             except RobrelError as exc:
-                for name, _ in chunk:
+                for name, _ in part:
                     done(error_entry(name, exc))
                 continue
-            secs = (time.perf_counter() - t0) / len(chunk)
+            secs = (time.perf_counter() - t0) / len(part)
             vio = torch.maximum(lo.max_violation, hi.max_violation).cpu()
             lv, hv = lo.value.cpu().to(torch.float64), hi.value.cpu().to(torch.float64)
-            for b, (name, fs) in enumerate(chunk):
+            for b, (name, fs) in enumerate(part):
                 done(entry_from_solution(name, fs, c, float(lv[b]), float(hv[b]), lo.theta[b].cpu(),
                                          hi.theta[b].cpu(), float(vio[b]), "pdsm", lo.iterations, secs,
                                          estimates, reward_models))

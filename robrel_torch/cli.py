@@ -1,7 +1,8 @@
 """The ``robrel`` command: ``robrel audit [BUNDLE]`` and ``robrel validate BUNDLE``.
 
 Exit status: 0 every audit succeeded; 1 some audit failed (the others are reported);
-2 bad input or usage (nothing solved).  Errors are one line on stderr (``--debug``: traceback).
+2 bad input or usage, or an output file that cannot be written (disk full, permission): no
+report is written then (solved audits stay in the journal, so ``--resume`` redoes nothing).  Errors are one line on stderr (``--debug``: traceback).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from typing import Any, Sequence
 __all__ = ["main", "default_bundle"]
 
 JOURNAL_FORMAT = "robrel-journal/1"
+#: PDSM audits per batched solve (``--chunk-size``); a chunk is journaled and resumed as a whole.
+DEFAULT_CHUNK = 64
 
 
 class _Usage(Exception):
@@ -79,6 +82,8 @@ def _parser() -> argparse.ArgumentParser:
                    "audits/road_paper_settings.toml); command-line options override it in turn")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.add_argument("--chunk-size", type=_positive_int, help="PDSM: audits per batched solve, journaled together "
+                   f"(default {DEFAULT_CHUNK})")
     a.add_argument("--resume", action="store_true", help="skip audits already in FILE.partial.jsonl (needs --json FILE)")
     a.add_argument("--debug", action="store_true", help="show tracebacks")
     pl = sub.add_parser("plot", help="write the figures of an audit as PNG (default: the bundled road example)")
@@ -159,19 +164,56 @@ def _inside(p: Path, root: Path) -> bool:
     return p == root or root in p.parents
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+class OutputError(OSError):
+    """An output file could not be written (exit 2, no partial file left)."""
+
+
+def _output_error(what: str, path: Path, exc: OSError) -> OutputError:
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return OutputError(f"cannot write {what} {path}: {reason}")
+
+
+def _atomic_write(path: Path, text: str, what: str = "the output file") -> None:
+    """Write ``text`` to a temporary file in ``path``'s folder, fsync it, rename it over ``path``.
+
+    On any failure (disk full, permission, interruption) the temporary file is removed, ``path``
+    is untouched, and an :class:`OutputError` names the file and the reason.
+    """
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+        tmp = None
+    except OSError as exc:
+        raise _output_error(what, path, exc) from exc
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
+def _check_writable(path: Path, what: str) -> None:
+    """Fail before solving when ``path``'s folder cannot take a new file."""
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.close(fd)
+    except OSError as exc:
+        raise _output_error(what, path, exc) from exc
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
 
 
 def _clean_temps(path: Path) -> None:
@@ -291,6 +333,9 @@ def _audit(args: argparse.Namespace) -> int:
     for opt, val in (("--json", args.json), ("--csv", args.csv)):
         if val not in (None, "-") and _inside(Path(val), root):
             raise _Usage(f"{opt} {val}: refusing to write inside the bundle directory {root}")
+    for opt, val in (("--json", args.json), ("--csv", args.csv)):
+        if val not in (None, "-"):
+            _check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
 
     solver = dict(bundle.solver)
     if args.settings is not None:
@@ -309,7 +354,13 @@ def _audit(args: argparse.Namespace) -> int:
     else:
         config = PDSMConfig.from_options(**cfg_opts)
         settings = {"method": "pdsm", "iterations": config.iterations, "step_size": config.step_size,
-                    "radius": config.radius, "schedule": config.schedule, "tol": config.tol}
+                    "radius": config.radius, "schedule": config.schedule, "tol": config.tol,
+                    "chunk_size": args.chunk_size or DEFAULT_CHUNK}
+    # audits solved (and journaled) together; PDSM chunks are fixed by position, so a resumed run
+    # solves exactly the batches of an uninterrupted one (a batch stops when all its audits converge)
+    names_all = list(bundle.audits)
+    size = 1 if method == "lp" else (args.chunk_size or DEFAULT_CHUNK)
+    chunks = [names_all[i:i + size] for i in range(0, len(names_all), size)]
 
     names = list(bundle.audits)
     done: dict[str, dict] = {}
@@ -324,26 +375,45 @@ def _audit(args: argparse.Namespace) -> int:
         _clean_temps(journal)
         header = {"journal": JOURNAL_FORMAT, "bundle_sha256": bundle_digest(root), "settings": settings}
         if args.resume and journal.exists():
-            done = {k: v for k, v in _load_journal(journal, header).items() if k in bundle.audits}
+            try:
+                got = _load_journal(journal, header)
+            except UnicodeDecodeError:
+                raise _Usage(f"{journal}: not UTF-8 text (corrupted journal; delete it or run without --resume)") from None
+            # only whole chunks count as done: a chunk is always solved as one batch
+            done = {n: got[n] for ch in chunks if all(n in got for n in ch) for n in ch}
         lines = [json.dumps(header)] + [json.dumps({"entry": done[n]}) for n in names if n in done]
-        _atomic_write(journal, "\n".join(lines) + "\n")
-        jf = open(journal, "a", encoding="utf-8")
+        _atomic_write(journal, "\n".join(lines) + "\n", "the journal")
+        try:
+            jf = open(journal, "a", encoding="utf-8")
+        except OSError as exc:
+            raise _output_error("the journal", journal, exc) from exc
 
     def on_entry(entry: dict) -> None:
         if jf is not None:
-            jf.write(json.dumps({"entry": entry}) + "\n")
-            jf.flush()
+            try:
+                jf.write(json.dumps({"entry": entry}) + "\n")
+                jf.flush()
+            except OSError as exc:
+                raise _output_error("the journal", journal, exc) from exc
 
-    todo = [(n, bundle.audits[n]) for n in names if n not in done]
-    bar = _Progress(not args.quiet and sys.stderr.isatty() and bool(todo), f"auditing {len(todo)} audit(s)")
+    todo_chunks = [[(n, bundle.audits[n]) for n in ch] for ch in chunks if not all(n in done for n in ch)]
+    n_todo = sum(len(ch) for ch in todo_chunks)
+    bar = _Progress(not args.quiet and sys.stderr.isatty() and bool(n_todo), f"auditing {n_todo} audit(s)")
+    solved: list[dict] = []
     try:
-        solved = solve_audits(todo, bundle.c, method=method, config=config, device=args.device,
-                              estimates=bundle.estimates, reward_models=bundle.reward_models,
-                              progress=bar, on_entry=on_entry) if todo else []
+        if method == "lp":  # one exact LP per audit, each journaled as it finishes
+            todo_chunks = [[it for ch in todo_chunks for it in ch]] if todo_chunks else []
+        for part in todo_chunks:
+            solved += solve_audits(part, bundle.c, method=method, config=config, device=args.device,
+                                   estimates=bundle.estimates, reward_models=bundle.reward_models,
+                                   progress=bar, on_entry=on_entry, chunk_size=len(part))
     finally:
         bar.close()
         if jf is not None:
-            jf.close()
+            try:
+                jf.close()
+            except OSError:
+                pass
     by_name = {**done, **{e["audit"]: e for e in solved}}
     entries = [by_name[n] for n in names]
     report = build_report(shown, entries, time.perf_counter() - t_start)
@@ -352,12 +422,12 @@ def _audit(args: argparse.Namespace) -> int:
     if args.json == "-":
         sys.stdout.write(text_json)
     elif args.json is not None:
-        _atomic_write(Path(args.json), text_json)
+        _atomic_write(Path(args.json), text_json, "the report")
     if args.csv == "-":
         sys.stdout.write(csv_text(report))
     elif args.csv is not None:
         _clean_temps(Path(args.csv))
-        _atomic_write(Path(args.csv), csv_text(report))
+        _atomic_write(Path(args.csv), csv_text(report), "the CSV report")
     tables = format_tables(report)
     print(tables, file=sys.stderr if "-" in (args.json, args.csv) else sys.stdout)
     if journal is not None:
@@ -370,7 +440,7 @@ def _audit(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- validate
 def _validate(args: argparse.Namespace) -> int:
-    from .batch import infeasible_error
+    from .diagnosis import infeasible_error
     from .io.bundle import read_bundle
     from .lp import slater_slack
 
