@@ -138,17 +138,45 @@ def _str(v: Any, key: str) -> str:
     return v
 
 
+def _real(p: Path, what: str) -> Path:
+    """``p.resolve()``; a symlink loop, a NUL byte or an over-long name is an :class:`InputDataError`."""
+    try:
+        return p.resolve()
+    except RuntimeError:  # Python < 3.13: symlink loop
+        raise InputDataError(f"{what}: symlink loop") from None
+    except ValueError as exc:  # embedded NUL byte
+        raise InputDataError(f"{what}: invalid path ({exc})") from None
+    except OSError as exc:
+        raise InputDataError(f"{what}: invalid path ({exc.strerror or exc})") from None
+
+
+def _is_file(p: Path) -> bool:
+    try:
+        return p.is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _is_dir(p: Path) -> bool:
+    try:
+        return p.is_dir()
+    except (OSError, ValueError):
+        return False
+
+
 def _resolve(root: Path, rel: Any, key: str) -> Path:
     """``root / rel`` after checking that it stays inside the bundle (symlinks resolved) and exists."""
     rel = _str(rel, key)
+    if "\x00" in rel:
+        raise _err(key, f"path {rel!r} contains a NUL character")
     if Path(rel).is_absolute():
         raise _err(key, f"path '{rel}' is absolute; expected a path relative to the bundle directory")
-    base = root.resolve()
-    p = (root / rel).resolve()
+    base = _real(root, str(root))
+    p = _real(root / rel, f"{MANIFEST}: {key}: path '{rel}'")
     if p != base and base not in p.parents:
         raise _err(key, f"path '{rel}' leaves the bundle directory")
-    if not p.is_file():
-        raise _err(key, f"file '{rel}' not found in the bundle")
+    if not _is_file(p):
+        raise _err(key, f"file '{rel}' not found in the bundle" + (" (it is a directory)" if _is_dir(p) else ""))
     return p
 
 
@@ -156,8 +184,8 @@ def _fixed_file(root: Path, name: str) -> Path | None:
     p = root / name
     if not (p.exists() or p.is_symlink()):
         return None
-    base = root.resolve()
-    rp = p.resolve()
+    base = _real(root, str(root))
+    rp = _real(p, name)
     if base not in rp.parents:
         raise InputDataError(f"{name}: the file leaves the bundle directory (symlink to {rp})")
     return rp
@@ -487,6 +515,8 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     try:
         text = mpath.read_bytes().decode("utf-8-sig")
         man = tomllib.loads(text)
+    except OSError as exc:
+        raise InputDataError(f"{MANIFEST}: cannot be read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise InputDataError(f"{MANIFEST}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
