@@ -115,8 +115,20 @@ def solve_audits(
         if on_entry is not None:
             on_entry(entry)
 
+    def feasible(name: str, fs: FeasibleSet) -> bool:
+        if not check_feasibility:
+            return True
+        try:
+            if is_empty(fs):
+                done(error_entry(name, infeasible_error(fs)))
+                return False
+        except RobrelError as exc:
+            done(error_entry(name, exc))
+            return False
+        return True
+
     ok: list[tuple[str, FeasibleSet]] = []
-    for name, fs in audits:
+    for name, fs in audits if method != "lp" else ():  # LP: checked audit by audit, just before solving
         if check_feasibility:
             try:
                 if is_empty(fs):
@@ -128,8 +140,12 @@ def solve_audits(
         ok.append((name, fs))
 
     if method == "lp":
-        for i, (name, fs) in enumerate(ok):
+        for i, (name, fs) in enumerate(audits):
             t0 = time.perf_counter()
+            if not feasible(name, fs):
+                if progress is not None:
+                    progress(i + 1, len(audits))
+                continue
             try:
                 fsd = fs if device is None else fs.to(device)
                 cd = c.to(fsd.space.device, fsd.space.dtype)
@@ -144,7 +160,7 @@ def solve_audits(
                                          float(torch.maximum(lo.max_violation, hi.max_violation)), "lp", None,
                                          secs, estimates, reward_models))
             if progress is not None:
-                progress(i + 1, len(ok))
+                progress(i + 1, len(audits))
     else:
         for start in range(0, len(ok), chunk):
             part = ok[start:start + chunk]

@@ -42,6 +42,9 @@ POLICIES = "policies.csv"
 PREFERENCES = "preferences.csv"
 DEFAULT_AUDIT = "default"
 _FEATURE_COL = re.compile(r"f(0|[1-9][0-9]*)")
+#: Size limits (dense float64 tensors): reward entries H*S*A and transition entries H*S*A*S per environment.
+MAX_REWARD_ENTRIES = 2 ** 26
+MAX_TRANSITION_ENTRIES = 2 ** 28
 _TOP_KEYS = {"format", "horizon", "states", "actions", "reward", "environment", "application", "demonstration",
              "policy_comparison", "solver"}
 
@@ -230,10 +233,11 @@ def _read_transitions(root: Path, rel: str, key: str, H: int, S: int, A: int) ->
         else:
             p[:, s, a, s2] = q
     sums = p.sum(-1)
-    steps = range(H - 1) if staged else range(1)
-    for h in steps:
-        for s in range(S):
-            for a in range(A):
+    nsteps = H - 1 if staged else 1
+    bad = ((sums[:nsteps] - 1).abs() > PROBABILITY_TOLERANCE).nonzero().tolist()  # vectorised
+    for h, s, a in bad[:1]:
+        if True:
+            if True:
                 kk = (h if staged else None, s, a)
                 total = float(sums[h, s, a])
                 if abs(total - 1) > PROBABILITY_TOLERANCE:
@@ -245,8 +249,15 @@ def _read_transitions(root: Path, rel: str, key: str, H: int, S: int, A: int) ->
                                                      f"sum to {total:.9g}, expected 1")
     if staged:  # step H-1 is unused: keep given rows when valid, else a placeholder law
         last = H - 1
-        for s in range(S):
-            for a in range(A):
+        given = {(s, a) for (h, s, a) in first if h == last}
+        missing = torch.ones(S, A, dtype=torch.bool)
+        for s, a in given:
+            missing[s, a] = False
+        ms, ma = missing.nonzero(as_tuple=True)
+        p[last, ms, ma] = 0.0
+        p[last, ms, ma, ms] = 1.0
+        for s, a in sorted(given):
+            if True:
                 total = float(sums[last, s, a])
                 if (last, s, a) in first and abs(total - 1) > PROBABILITY_TOLERANCE:
                     raise t.error(first[(last, s, a)], "prob", f"probabilities of step {last}, state {s}, "
@@ -347,8 +358,9 @@ def _read_policies(path: Path, H: int, S: int, A: int) -> dict[str, Tensor]:
         pols[name][h, s, a] = q
     for name, pi in pols.items():
         sums = pi.sum(-1)
-        for h in range(H):
-            for s in range(S):
+        bad = ((sums - 1).abs() > PROBABILITY_TOLERANCE).nonzero().tolist()  # vectorised: S may be large
+        for h, s in bad[:1]:
+            if True:
                 total = float(sums[h, s])
                 if abs(total - 1) > PROBABILITY_TOLERANCE:
                     r = first.get((name, h, s), first_row[name])
@@ -528,6 +540,12 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     H = _int(man["horizon"], "horizon", 1)
     S = _int(man["states"], "states", 1)
     A = _int(man["actions"], "actions", 1)
+    if H * S * A > MAX_REWARD_ENTRIES:
+        raise _err("horizon", f"H*S*A = {H}*{S}*{A} = {H * S * A} reward entries exceed this reader's limit "
+                              f"{MAX_REWARD_ENTRIES}")
+    if isinstance(man.get("environment"), dict) and man["environment"] and H * S * A * S > MAX_TRANSITION_ENTRIES:
+        raise _err("states", f"H*S*A*S = {H * S * A * S} dense transition entries per environment exceed this "
+                             f"reader's limit {MAX_TRANSITION_ENTRIES}")
 
     # reward space
     rew = _check_keys(man.get("reward", {}), "reward", ("features", "lower", "upper"))
