@@ -109,7 +109,11 @@ def _kill_and_resume(tmp_path: Path, bundle: Path, kills: int, extra: tuple[str,
         proc = subprocess.Popen(_cmd(bundle, out, "--resume", *extra), env=_env(), stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
         _journal_started(journal, proc, before)  # kill while solving, not while importing torch
-        time.sleep(rng.uniform(0.0, span))
+        if rng.random() < 0.75:  # most kills after the first new entry (past the scipy import)
+            n0 = len(journal.read_bytes().splitlines())
+            while proc.poll() is None and len(journal.read_bytes().splitlines()) <= n0:
+                time.sleep(0.002)
+        time.sleep(rng.uniform(0.0, span / 2))
         if proc.poll() is not None:  # finished before the kill: start over from scratch
             stats["finished_early"] += 1
             out.unlink()
