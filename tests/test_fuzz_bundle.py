@@ -33,7 +33,7 @@ from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
 from conftest import Problem
 
 N = int(os.environ.get("ROBREL_FUZZ_EXAMPLES", "0")) or None
-FUZZ = settings(max_examples=N or 500, deadline=None, derandomize=N is None, database=None,
+FUZZ = settings(max_examples=N or 700, deadline=None, derandomize=N is None, database=None,
                 suppress_health_check=list(HealthCheck))
 COUNTS: collections.Counter = collections.Counter()
 PKG = Path(__file__).resolve().parents[1] / "robrel_torch"
@@ -306,7 +306,7 @@ def test_fuzz_read_bundle_random_bytes(data):
         shutil.rmtree(work, ignore_errors=True)
 
 
-@settings(FUZZ, max_examples=max((N or 500) // 5, 20))
+@settings(FUZZ, max_examples=max((N or 700) // 5, 20))
 @given(data=st.data())
 def test_fuzz_validate_command(data):
     """``robrel validate`` on a mutated bundle: exit 0 or 2, one line, never an internal error."""
