@@ -21,6 +21,7 @@ from typing import Sequence
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from .errors import InputDataError
 from .feedback import Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
@@ -289,6 +290,20 @@ class FeasibleSet:
                 _, occ = optimal_return(r, self.demo_transitions, self.demo_initial)
         return self._evaluate(w, occ, thresholds=False)
 
+    def _global_tc_indices(self) -> tuple[Tensor, Tensor]:
+        """Trajectory-comparison indices ``(B, mT, H)`` into the flattened batch of rewards ``(B * H*S*A,)``."""
+        H, S, A = self.space.shape
+        B = self.batch_shape[0] if self.batch_shape else 1
+        if B == 1:
+            return self.tc_preferred.reshape(1, -1, H), self.tc_rejected.reshape(1, -1, H)
+        cached = self.__dict__.get("_tc_global")
+        if cached is None or cached[0] is not self.tc_preferred or cached[1] is not self.tc_rejected:
+            offs = (torch.arange(B, device=self.tc_preferred.device) * (H * S * A)).view(B, 1, 1)
+            cached = (self.tc_preferred, self.tc_rejected,
+                      self.tc_preferred.reshape(B, -1, H) + offs, self.tc_rejected.reshape(B, -1, H) + offs)
+            self.__dict__["_tc_global"] = cached
+        return cached[2], cached[3]
+
     def _evaluate(self, theta: Tensor, demo_occ: Tensor | None, thresholds: bool = True) -> Tensor:
         rf, lead = self._flat(theta)
         E, B, X = rf.shape
@@ -304,11 +319,9 @@ class FeasibleSet:
             expert = torch.einsum("ebx,dx->ebd", rf, self.demo_expert.reshape(-1, X))
             parts.append(jstar - expert - z * self.demo_t)
         if self.n_trajectory_comparisons:
-            offs = (torch.arange(B, device=rf.device) * X).view(B, 1, 1)
-            pref = self.tc_preferred.reshape(B, -1, H) + offs
-            rej = self.tc_rejected.reshape(B, -1, H) + offs
+            pref, rej = self._global_tc_indices()
             flat = rf.reshape(E, B * X)
-            parts.append(flat[:, rej].sum(-1) - flat[:, pref].sum(-1) - z * self.tc_t.reshape(B, -1))
+            parts.append(_ReturnDifferences.apply(flat, rej, pref) - z * self.tc_t.reshape(B, -1))
         if self.n_policy_comparisons:
             coef = self.pc_coef.reshape(B, -1, X)
             parts.append(torch.einsum("ebx,bpx->ebp", rf, coef) - z * self.pc_t.reshape(B, -1))
@@ -390,3 +403,46 @@ class FeasibleSet:
         return (f"FeasibleSet(shape={self.space.shape}, k={self.space.dim}, batch={self.batch_shape}, "
                 f"demonstrations={self.n_demonstrations}, trajectory_comparisons={self.n_trajectory_comparisons}, "
                 f"policy_comparisons={self.n_policy_comparisons})")
+
+
+#: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values).
+RETURN_CHUNK = 4096
+
+
+class _ReturnDifferences(torch.autograd.Function):
+    """``G(rejected) - G(preferred)`` for index tensors: forward gathers, backward ``index_add``, both chunked.
+
+    Inputs: ``flat (E, N)`` rewards, ``rej``/``pref`` ``(B, m, H)`` indices into ``N``; output ``(E, B, m)``.
+    Temporaries are ``O(E * RETURN_CHUNK * H)``: ``10^5`` comparisons with ``H = 50`` never build an
+    ``(E, B, m, H)`` tensor.
+    """
+
+    @staticmethod
+    def forward(flat: Tensor, rej: Tensor, pref: Tensor) -> Tensor:  # type: ignore[override]
+        E = flat.shape[0]
+        B, m, _ = rej.shape
+        out = flat.new_empty(E, B, m)
+        for a in range(0, m, RETURN_CHUNK):
+            b = min(m, a + RETURN_CHUNK)
+            out[:, :, a:b] = flat[:, rej[:, a:b]].sum(-1) - flat[:, pref[:, a:b]].sum(-1)
+        return out
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:  # type: ignore[override]
+        flat, rej, pref = inputs
+        ctx.save_for_backward(rej, pref)
+        ctx.flat_shape = flat.shape
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out: Tensor):  # type: ignore[override]
+        rej, pref = ctx.saved_tensors
+        E, N = ctx.flat_shape
+        B, m, H = rej.shape
+        grad = grad_out.new_zeros(E, N)
+        for a in range(0, m, RETURN_CHUNK):
+            b = min(m, a + RETURN_CHUNK)
+            g = grad_out[:, :, a:b, None].expand(E, B, b - a, H).reshape(E, -1)
+            grad.index_add_(1, rej[:, a:b].reshape(-1), g)
+            grad.index_add_(1, pref[:, a:b].reshape(-1), -g)
+        return grad, None, None

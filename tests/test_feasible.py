@@ -122,3 +122,23 @@ def test_contains_and_violation():
     # pushing a preferred trajectory's reward to 0 and the rejected one's up violates it
     far = torch.full_like(pr.theta_star, 5.0)
     assert not bool(fs.contains(far))
+
+
+def test_chunked_return_differences_match_dense_and_gradcheck(monkeypatch):
+    import robrel_torch.feasible as feasible_mod
+
+    monkeypatch.setattr(feasible_mod, "RETURN_CHUNK", 3)  # several chunks, one partial
+    g = torch.Generator().manual_seed(9)
+    H, S, A, m = 4, 3, 2, 8
+    space = RewardSpace.tabular(H, S, A)
+    tc = TrajectoryComparisons(torch.randint(S, (m, H), generator=g), torch.randint(A, (m, H), generator=g),
+                               torch.randint(S, (m, H), generator=g), torch.randint(A, (m, H), generator=g),
+                               torch.randn(m, generator=g, dtype=torch.float64))
+    fs = FeasibleSet(space, trajectory_comparisons=tc)
+    theta = torch.rand(2, space.dim, generator=g, dtype=torch.float64, requires_grad=True)
+    r = space.reward(theta)
+    h = torch.arange(H)
+    dense = (r[:, h, tc.rejected_states, tc.rejected_actions].sum(-1)
+             - r[:, h, tc.preferred_states, tc.preferred_actions].sum(-1) - tc.t)
+    assert torch.allclose(fs.values(theta), dense, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda th: fs.values(th), (theta,), eps=1e-6, atol=1e-8)
