@@ -34,7 +34,12 @@ from .result import BoundResult
 __all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "worst_case_loss", "METHODS",
            "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES"]
 
-METHODS = ("pdsm", "lp", "pdhg")
+METHODS = ("pdsm", "lp", "pdhg", "auto")
+#: ``method="auto"``: the exact LP up to this many LP variables (measured faster there, benchmarks/bench_scale.py).
+AUTO_LP_LIMIT = 5_000
+#: ``method="auto"``: PDSM for reward spaces with at most this many parameters (it converges in a few hundred
+#: iterations on feature rewards), PDHG for larger (tabular) ones.
+AUTO_PDSM_PARAMETERS = 64
 #: ``feasibility=`` modes of :func:`audit`.
 FEASIBILITY_MODES = ("auto", "check", "skip", "relax", "relax-total")
 #: ``feasibility="auto"`` runs the Slater-slack LP only below this many LP variables.
@@ -169,11 +174,24 @@ def _stack_results(results: Sequence[BoundResult]) -> BoundResult:
     )
 
 
+def choose_method(fs: FeasibleSet) -> str:
+    """The solver ``method="auto"`` runs: ``"lp"`` for small LPs, ``"pdsm"`` for few reward parameters, else ``"pdhg"``.
+
+    The thresholds come from the scale benchmark on a 2-core CPU (README): HiGHS wins below a
+    few thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
+    """
+    if lp_size(fs) <= AUTO_LP_LIMIT:
+        return "lp"
+    return "pdsm" if fs.space.dim <= AUTO_PDSM_PARAMETERS else "pdhg"
+
+
 def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "pdsm", config: PDSMConfig | None = None,
                  progress=None) -> tuple[BoundResult, BoundResult]:
     """``(min, max)`` bound results of ``<c, r>`` over ``fs`` (single or batched) with ``method``."""
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        method = choose_method(fs)
     wanted = {"pdsm": PDSMConfig, "pdhg": PDHGConfig}.get(method)
     if config is not None and (wanted is None or not isinstance(config, wanted)):
         raise InputDataError(f"config: method {method!r} takes {wanted.__name__ if wanted else 'no config'}, "
@@ -216,8 +234,9 @@ def audit(
         x: estimates to audit (a number or a sequence); their worst-case losses are reported.
         rewards: rewards to audit, each theta ``(k,)`` or a tabular ``(H, S, A)`` reward
             (single feasible sets only).
-        method: ``"pdsm"`` (default), ``"lp"`` (exact, scipy HiGHS) or ``"pdhg"`` (a PDLP-style
-            first-order method on the value-variable LP, for large problems).
+        method: ``"pdsm"`` (default), ``"lp"`` (exact, scipy HiGHS), ``"pdhg"`` (a PDLP-style
+            first-order method on the value-variable LP, for large problems) or ``"auto"``
+            (:func:`choose_method`; ``report.method`` says which ran).
         config: :class:`~robrel_torch.pdsm.PDSMConfig` (pdsm) or :class:`~robrel_torch.pdhg.PDHGConfig` (pdhg).
         device: run on this device (``"cpu"``, ``"cuda"``); default: the feasible set's.
         certify: also compute a :class:`Certificate` (intervals that provably contain ``m`` and
@@ -249,6 +268,8 @@ def audit(
             check_occupancy(row, name, shape)
     c = (d1.to(space.device, space.dtype) - d2.to(space.device, space.dtype)).expand(*batch, *shape).contiguous()
     fs, xi, theta_slater, relaxation = _check_feasibility(fs, feasibility, certify)
+    if method == "auto":
+        method = choose_method(fs)
     t0 = time.perf_counter()
     lo, hi = solve_bounds(fs, c, method=method, config=config, progress=progress)
     seconds = time.perf_counter() - t0

@@ -81,3 +81,17 @@ def test_audit_bad_occupancy():
         audit(pr.feasible_set, pr.d_pi1[:, :2], pr.d_pi2)
     with pytest.raises(InputDataError, match="method"):
         audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="simplex")
+
+
+def test_auto_method_reports_what_ran():
+    from robrel_torch.audit import choose_method
+
+    small = random_problem(4, 2, 3, seed=0)
+    rep = audit(small.feasible_set, small.d_pi1, small.d_pi2, method="auto")
+    assert rep.method == "lp" == choose_method(small.feasible_set)
+    # 3 + 2 demonstrations x H x S = 6,003 LP variables: too many for "lp"
+    big_features = random_problem(150, 2, 20, seed=0, features=3, demonstrations=2, trajectory_comparisons=5,
+                                  successors=3)
+    assert choose_method(big_features.feasible_set) == "pdsm"
+    big_tabular = random_problem(150, 2, 20, seed=0, demonstrations=2, trajectory_comparisons=5, successors=3)
+    assert choose_method(big_tabular.feasible_set) == "pdhg"
