@@ -12,15 +12,17 @@ a journal (``on_entry``) records progress after every chunk.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Callable, Sequence
 
 import torch
 from torch import Tensor
 
-from .audit import FEASIBILITY_TOLERANCE, solve_bounds
+from .audit import FEASIBILITY_TOLERANCE, SLATER_TOLERANCE, solve_bounds
 from .diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
-from .errors import InfeasibleFeedbackError, InputDataError, RobrelError
+from .errors import InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from .feasible import FeasibleSet
+from .lp import slater_slack
 from .pdsm import PDSMConfig
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "subset", "is_empty", "find_conflict", "infeasible_error",
@@ -116,28 +118,24 @@ def solve_audits(
             on_entry(entry)
 
     def feasible(name: str, fs: FeasibleSet) -> bool:
+        """Slater-slack check: an empty set is reported with its conflicts; xi ~ 0 is warned about."""
         if not check_feasibility:
             return True
         try:
-            if is_empty(fs):
+            xi = slater_slack(fs).xi
+            if xi < EMPTY_SLACK:
                 done(error_entry(name, infeasible_error(fs)))
                 return False
         except RobrelError as exc:
             done(error_entry(name, exc))
             return False
+        if xi < SLATER_TOLERANCE * fs.space.shape[0]:
+            warnings.warn(f"audit {name}: no strictly feasible reward (Slater slack {xi:.3g}); the theorem's "
+                          "guarantees for PDSM do not apply", SlaterWarning, stacklevel=2)
         return True
 
-    ok: list[tuple[str, FeasibleSet]] = []
-    for name, fs in audits if method != "lp" else ():  # LP: checked audit by audit, just before solving
-        if check_feasibility:
-            try:
-                if is_empty(fs):
-                    done(error_entry(name, infeasible_error(fs)))
-                    continue
-            except RobrelError as exc:
-                done(error_entry(name, exc))
-                continue
-        ok.append((name, fs))
+    # LP: checked audit by audit, just before solving
+    ok = [(name, fs) for name, fs in (audits if method != "lp" else ()) if feasible(name, fs)]
 
     if method == "lp":
         for i, (name, fs) in enumerate(audits):

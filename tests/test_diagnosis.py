@@ -57,3 +57,21 @@ def test_cycles_agree_with_lp(edges):
         assert is_empty(subset(fs, iis))
         for i in iis:
             assert not is_empty(subset(fs, [j for j in iis if j != i]))
+
+
+def test_batch_warns_when_an_audit_has_no_strictly_feasible_reward():
+    import pytest
+    import torch
+
+    from robrel_torch import SlaterWarning, TrajectoryComparisons
+    from robrel_torch.batch import solve_audits
+    from robrel_torch.testing import random_problem
+
+    pr = random_problem(4, 2, 2, seed=2, demonstrations=0, trajectory_comparisons=0, policy_comparisons=0)
+    s = torch.tensor([[0, 0], [1, 1]])
+    a = torch.zeros_like(s)
+    tight = pr.feasible_set.with_feedback(
+        trajectory_comparisons=TrajectoryComparisons(s, a, s.flip(0), a, torch.zeros(2)))
+    with pytest.warns(SlaterWarning, match="audit tight: no strictly feasible reward"):
+        entries = solve_audits([("tight", tight)], pr.c, method="lp")
+    assert "error" not in entries[0]
