@@ -20,8 +20,8 @@ from robrel_torch.audit import audit
 from robrel_torch.estimation import empirical_occupancy
 from robrel_torch.exploration import rf_express
 from robrel_torch.forward_model import TabularSimulator
+from robrel_torch.testing import chain_mdp
 from robrel_torch.from_data import audit_from_data
-from robrel_torch.mdp import TabularMDP
 from robrel_torch.sample_complexity import estimate_slater_slack, sample_complexity
 from robrel_torch.synthetic_data import synthetic_problem
 from robrel_torch.testing import random_mdp, random_policy
@@ -44,13 +44,7 @@ def occupancy_table(reps: int) -> None:
 def chain_table() -> None:
     K, N = 8, 3000
     S = H = K + 1
-    p = torch.zeros(H, S, 2, S, dtype=torch.float64)
-    for s in range(S):
-        p[:, s, 1, min(s + 1, K)] = 1.0
-        p[:, s, 0, 0] = 1.0
-    mu = torch.zeros(S, dtype=torch.float64)
-    mu[0] = 1.0
-    sim = TabularSimulator(TabularMDP(p, mu))
+    sim = TabularSimulator(chain_mdp(K))
     print(f"\n2. chain K={K}, N={N}: visits of state K at the last stage")
     uni = sim.rollouts(torch.full((H, S, 2), 0.5, dtype=torch.float64), N, generator=torch.Generator().manual_seed(0))
     print(f"   uniform exploration          {int((uni.states[:, K] == K).sum()):>6}   (expected N/2^K = {N / 2 ** K:.1f})")

@@ -8,7 +8,6 @@ report is written then (solved audits stay in the journal, so ``--resume`` redoe
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import sys
@@ -192,11 +191,15 @@ def _atomic_write(path: Path, text: str, what: str = "the output file") -> None:
     except OSError as exc:
         raise _output_error(what, path, exc) from exc
     finally:
-        if tmp is not None:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
+        _remove_quietly(tmp)
+
+
+def _remove_quietly(path: str | None) -> None:
+    if path is not None:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
 
 
 def _check_writable(path: Path, what: str) -> None:
@@ -209,11 +212,7 @@ def _check_writable(path: Path, what: str) -> None:
     except OSError as exc:
         raise _output_error(what, path, exc) from exc
     finally:
-        if tmp is not None:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
+        _remove_quietly(tmp)
 
 
 def _clean_temps(path: Path) -> None:
@@ -452,7 +451,7 @@ def _validate(args: argparse.Namespace) -> int:
     kind = "tabular" if sp.is_tabular else f"linear, {sp.dim} features"
     print(f"  reward: {kind}, box [{float(lo.min()):g}, {float(hi.max()):g}]")
     print(f"  environments: {', '.join(b.environments) or 'none'}")
-    print(f"  datasets: " + (", ".join(f"{n} ({int(st.shape[0])} trajectories)" for n, (st, _) in b.datasets.items())
+    print("  datasets: " + (", ".join(f"{n} ({int(st.shape[0])} trajectories)" for n, (st, _) in b.datasets.items())
                              or "none"))
     print(f"  policies: {', '.join(b.policies) or 'none'}")
     print(f"  application: {b.manifest['application']['policy1']} vs {b.manifest['application']['policy2']}, "

@@ -330,7 +330,6 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     op_sq = LPOperator(fs, dyn, "sq", dt) if cfg.ruiz_iterations else None
     k, nx, ny, mD = op.k, op.nx, op.ny, op.mD
     sp_dt = sp.to(dtype=dt)
-    phi = None if sp_dt.features is None else sp_dt.features
 
     # --- objective, rhs and boxes (original space); leading shape (n, B)
     sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)

@@ -489,7 +489,6 @@ def _violation(fs: FeasibleSet, theta: Tensor) -> Tensor:
 def _paper(fs, obj, c_theta, cfg, progress, callback):
     """Algorithm 2 / PDSM-MAX: fixed step, plain average of ``r_0 .. r_K``."""
     space = fs.space
-    P = obj.shape[0]
     n = fs.n_constraints
     alpha = 0.01 if cfg.step_size is None else float(cfg.step_size)
     radius = 1e3 if cfg.radius is None else float(cfg.radius)

@@ -17,7 +17,7 @@ from .feedback import Demonstration, PolicyComparison, TrajectoryComparisons
 from .mdp import TabularMDP, backward_induction, occupancy
 from .rewards import RewardSpace
 
-__all__ = ["random_mdp", "random_policy", "sample_trajectories", "RandomProblem", "random_problem"]
+__all__ = ["random_mdp", "random_policy", "sample_trajectories", "RandomProblem", "random_problem", "chain_mdp"]
 
 
 def random_mdp(S: int, A: int, H: int, *, generator: torch.Generator, successors: int | None = None,
@@ -31,6 +31,22 @@ def random_mdp(S: int, A: int, H: int, *, generator: torch.Generator, successors
     p = logits / logits.sum(-1, keepdim=True)
     mu = torch.zeros(S, dtype=dtype)
     mu[int(torch.randint(S, (1,), generator=generator))] = 1.0
+    return TabularMDP(p, mu)
+
+
+def chain_mdp(K: int) -> TabularMDP:
+    """States ``0..K``, ``H = K + 1``; action 1 moves right, action 0 back to 0.
+
+    Uniform exploration reaches state ``K`` at the last stage with probability ``2^-K``: the
+    hard-exploration chain of the RF-Express tests.
+    """
+    S = H = K + 1
+    p = torch.zeros(H, S, 2, S, dtype=torch.float64)
+    for s in range(S):
+        p[:, s, 1, min(s + 1, K)] = 1.0
+        p[:, s, 0, 0] = 1.0
+    mu = torch.zeros(S, dtype=torch.float64)
+    mu[0] = 1.0
     return TabularMDP(p, mu)
 
 

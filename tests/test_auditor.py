@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, TrajectoryComparisons, audit, lp_bound
+from robrel_torch import TrajectoryComparisons, lp_bound
 from robrel_torch.auditor import RobustAuditor
 from robrel_torch.callbacks import CSVRoundLogger
 from robrel_torch.envelope import differentiable_bounds

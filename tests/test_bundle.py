@@ -6,7 +6,7 @@ import torch
 from robrel_torch import audit
 from robrel_torch.batch import solve_audits
 from robrel_torch.cli import main
-from robrel_torch.io import read_bundle, write_bundle
+from robrel_torch.io import read_bundle
 from robrel_torch.pdsm import PDSMConfig
 
 from conftest import Problem

@@ -7,7 +7,7 @@ import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from robrel_torch import (
-    FeasibleSet, InfeasibleFeedbackError, PDSMConfig, SlaterWarning, TrajectoryComparisons, audit, lp_bound,
+    InfeasibleFeedbackError, PDSMConfig, SlaterWarning, TrajectoryComparisons, audit, lp_bound,
 )
 from robrel_torch.testing import random_problem
 

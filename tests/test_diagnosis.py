@@ -60,7 +60,6 @@ def test_cycles_agree_with_lp(edges):
 
 
 def test_batch_warns_when_an_audit_has_no_strictly_feasible_reward():
-    import pytest
     import torch
 
     from robrel_torch import SlaterWarning, TrajectoryComparisons

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from robrel_torch.testing import chain_mdp as _chain
+
 from robrel_torch.errors import InputDataError
 from robrel_torch.exploration import beta_threshold, rf_express, rf_express_bound
 from robrel_torch.forward_model import TabularSimulator
@@ -14,15 +16,8 @@ from robrel_torch.testing import random_mdp
 
 
 def chain_mdp(K: int) -> TabularMDP:
-    """States 0..K, H = K + 1; action 1 moves right, action 0 back to 0: uniform play reaches K at stage K w.p. 2^-K."""
-    S = H = K + 1
-    p = torch.zeros(H, S, 2, S, dtype=torch.float64)
-    for s in range(S):
-        p[:, s, 1, min(s + 1, K)] = 1.0
-        p[:, s, 0, 0] = 1.0
-    mu = torch.zeros(S, dtype=torch.float64)
-    mu[0] = 1.0
-    return TabularMDP(p, mu)
+    """The hard-exploration chain (see :func:`robrel_torch.testing.chain_mdp`)."""
+    return _chain(K)
 
 
 def _reference_W(counts, delta, clip):

@@ -1,6 +1,5 @@
 """method="pdhg": PDLP-style PDHG on the value-variable LP, against the exact LP."""
 
-import warnings
 
 import pytest
 import torch
