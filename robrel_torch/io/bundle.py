@@ -210,8 +210,8 @@ def bundle_digest(path: str | os.PathLike) -> str:
 
 # ---------------------------------------------------------------------------------------- sections
 def _read_transitions(root: Path, rel: str, key: str, H: int, S: int, A: int) -> Tensor:
-    _resolve(root, rel, key)
-    t = read_table(root / rel, rel, ("state", "action", "next_state", "prob"), ("step",))
+    path = _resolve(root, rel, key)
+    t = read_table(path, rel, ("state", "action", "next_state", "prob"), ("step",))
     staged = t.has("step")
     p = torch.zeros(H, S, A, S, dtype=torch.float64)
     seen: dict[tuple, int] = {}
@@ -235,18 +235,15 @@ def _read_transitions(root: Path, rel: str, key: str, H: int, S: int, A: int) ->
     sums = p.sum(-1)
     nsteps = H - 1 if staged else 1
     bad = ((sums[:nsteps] - 1).abs() > PROBABILITY_TOLERANCE).nonzero().tolist()  # vectorised
-    for h, s, a in bad[:1]:
-        if True:
-            if True:
-                kk = (h if staged else None, s, a)
-                total = float(sums[h, s, a])
-                if abs(total - 1) > PROBABILITY_TOLERANCE:
-                    where = f"step {h}, " if staged else ""
-                    if kk not in first:
-                        raise InputDataError(f"{rel}: no rows for {where}state {s}, action {a}; "
-                                             "expected next_state probabilities summing to 1")
-                    raise t.error(first[kk], "prob", f"probabilities of {where}state {s}, action {a} "
-                                                     f"sum to {total:.9g}, expected 1")
+    for h, s, a in bad[:1]:  # the first offending (step, state, action)
+        kk = (h if staged else None, s, a)
+        total = float(sums[h, s, a])
+        where = f"step {h}, " if staged else ""
+        if kk not in first:
+            raise InputDataError(f"{rel}: no rows for {where}state {s}, action {a}; "
+                                 "expected next_state probabilities summing to 1")
+        raise t.error(first[kk], "prob", f"probabilities of {where}state {s}, action {a} "
+                                         f"sum to {total:.9g}, expected 1")
     if staged:  # step H-1 is unused: keep given rows when valid, else a placeholder law
         last = H - 1
         given = {(s, a) for (h, s, a) in first if h == last}
@@ -257,14 +254,10 @@ def _read_transitions(root: Path, rel: str, key: str, H: int, S: int, A: int) ->
         p[last, ms, ma] = 0.0
         p[last, ms, ma, ms] = 1.0
         for s, a in sorted(given):
-            if True:
-                total = float(sums[last, s, a])
-                if (last, s, a) in first and abs(total - 1) > PROBABILITY_TOLERANCE:
-                    raise t.error(first[(last, s, a)], "prob", f"probabilities of step {last}, state {s}, "
-                                                               f"action {a} sum to {total:.9g}, expected 1")
-                if (last, s, a) not in first:
-                    p[last, s, a] = 0.0
-                    p[last, s, a, s] = 1.0
+            total = float(sums[last, s, a])
+            if abs(total - 1) > PROBABILITY_TOLERANCE:
+                raise t.error(first[(last, s, a)], "prob", f"probabilities of step {last}, state {s}, "
+                                                           f"action {a} sum to {total:.9g}, expected 1")
     return p
 
 
@@ -359,20 +352,18 @@ def _read_policies(path: Path, H: int, S: int, A: int) -> dict[str, Tensor]:
     for name, pi in pols.items():
         sums = pi.sum(-1)
         bad = ((sums - 1).abs() > PROBABILITY_TOLERANCE).nonzero().tolist()  # vectorised: S may be large
-        for h, s in bad[:1]:
-            if True:
-                total = float(sums[h, s])
-                if abs(total - 1) > PROBABILITY_TOLERANCE:
-                    r = first.get((name, h, s), first_row[name])
-                    what = "no rows" if (name, h, s) not in first else f"probabilities sum to {total:.9g}"
-                    raise t.error(r, "prob", f"policy '{name}', step {h}, state {s}: {what}, expected action "
-                                             "probabilities summing to 1")
+        for h, s in bad[:1]:  # the first offending (step, state)
+            total = float(sums[h, s])
+            r = first.get((name, h, s), first_row[name])
+            what = "no rows" if (name, h, s) not in first else f"probabilities sum to {total:.9g}"
+            raise t.error(r, "prob", f"policy '{name}', step {h}, state {s}: {what}, expected action "
+                                     "probabilities summing to 1")
     return pols
 
 
 def _read_features(root: Path, rel: str, key: str, H: int, S: int, A: int) -> Tensor:
-    _resolve(root, rel, key)
-    probe = read_table(root / rel, rel, ("state",), ("step", "action"), extra=_FEATURE_COL)
+    path = _resolve(root, rel, key)
+    probe = read_table(path, rel, ("state",), ("step", "action"), extra=_FEATURE_COL)
     fcols = [c for c in probe.columns if _FEATURE_COL.fullmatch(c)]
     k = len(fcols)
     if k == 0:
@@ -413,9 +404,9 @@ def _read_features(root: Path, rel: str, key: str, H: int, S: int, A: int) -> Te
 
 
 def _read_reward_model(root: Path, rel: str, key: str, space: RewardSpace) -> Tensor:
-    _resolve(root, rel, key)
+    path = _resolve(root, rel, key)
     H, S, A = space.shape
-    probe = read_table(root / rel, rel, (), ("step", "state", "action", "reward", "feature", "weight"))
+    probe = read_table(path, rel, (), ("step", "state", "action", "reward", "feature", "weight"))
     cols = set(probe.columns)
     if cols == {"feature", "weight"}:
         if space.is_tabular:
