@@ -82,6 +82,14 @@ def _stamp(journal: Path):
         return None
 
 
+def _lines(journal: Path) -> int:
+    """Lines in the journal, 0 when it is absent (a run that finished has removed it)."""
+    try:
+        return len(journal.read_bytes().splitlines())
+    except FileNotFoundError:
+        return 0
+
+
 def _journal_started(journal: Path, proc, before=None) -> float:
     """Wait until the run has (re)written its journal header: the bundle is read, solving starts."""
     while proc.poll() is None:
@@ -110,8 +118,8 @@ def _kill_and_resume(tmp_path: Path, bundle: Path, kills: int, extra: tuple[str,
                                 stderr=subprocess.DEVNULL)
         _journal_started(journal, proc, before)  # kill while solving, not while importing torch
         if rng.random() < 0.75:  # most kills after the first new entry (past the scipy import)
-            n0 = len(journal.read_bytes().splitlines())
-            while proc.poll() is None and len(journal.read_bytes().splitlines()) <= n0:
+            n0 = _lines(journal)
+            while proc.poll() is None and _lines(journal) <= n0:
                 time.sleep(0.002)
         time.sleep(rng.uniform(0.0, span / 2))
         if proc.poll() is not None:  # finished before the kill: start over from scratch
