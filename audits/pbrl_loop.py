@@ -1,12 +1,11 @@
 """A seeded preference-learning loop audited after every round of labels.
 
-    python audits/pbrl_loop.py [--rounds 12] [--per-round 6] [--threshold 0.1] [--out out/pbrl]
+    python audits/pbrl_loop.py [--rounds 12] [--per-round 6] [--threshold 0.07] [--out out/pbrl]
 
 A small tabular environment (12 states, 3 actions, H = 5) with a reward linear in 3 state
 features (theta* hidden); pi1 and pi2 are optimal for two different features. Each round,
 pairs of rollouts (one of each policy, with 50% random actions) are labelled by their true return
-with a margin (the annotator guarantees 90% of the true return gap: ``t = -0.9 |gap|``,
-so theta* stays feasible) and a Bradley-Terry reward model (torch, theta = sigmoid(w)) is trained on
+gap to within +-0.1 (two comparisons per pair, so theta* stays feasible) and a Bradley-Terry reward model (torch, theta = sigmoid(w)) is trained on
 all labels so far. After each round a :class:`~robrel_torch.auditor.RobustAuditor` (warm
 started) reports [m_hat, M_hat], the model's verdict x = J^pi1 - J^pi2 under its reward, the
 worst-case loss of x and whether the model's reward is in the feasible set; the loop stops
@@ -26,8 +25,11 @@ from robrel_torch.auditor import RobustAuditor
 from robrel_torch.callbacks import CSVRoundLogger
 from robrel_torch.testing import random_mdp, sample_trajectories
 
+#: Accuracy of the annotators' reported return gaps.
+ACCURACY = 0.1
 
-def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.1, out: Path = Path("out/pbrl"),
+
+def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.07, out: Path = Path("out/pbrl"),
         seed: int = 0, plot: bool = True) -> list[dict]:
     torch.set_num_threads(1)
     g = torch.Generator().manual_seed(seed)
@@ -62,9 +64,12 @@ def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.1, out: Path 
         first = (G[:, 0] >= G[:, 1])
         pref_s = torch.where(first[:, None], s[:, 0], s[:, 1]); rej_s = torch.where(first[:, None], s[:, 1], s[:, 0])
         pref_a = torch.where(first[:, None], a[:, 0], a[:, 1]); rej_a = torch.where(first[:, None], a[:, 1], a[:, 0])
-        # graded labels: the annotator guarantees 90% of the true return gap as a margin, t = -0.9 |gap|
-        t = -0.9 * (G[:, 0] - G[:, 1]).abs()
-        auditor.add_trajectory_comparisons(pref_s, pref_a, rej_s, rej_a, t)
+        # graded labels: the annotator reports the return gap to within +-0.1, i.e. two comparisons per pair,
+        # G(rej) - G(pref) <= -(gap - 0.1) and G(pref) - G(rej) <= gap + 0.1 (hard preferences alone leave
+        # the reward's scale free: every lambda * theta* with lambda >= 0 would stay feasible)
+        gap = (G[:, 0] - G[:, 1]).abs()
+        auditor.add_trajectory_comparisons(pref_s, pref_a, rej_s, rej_a, -(gap - ACCURACY))
+        auditor.add_trajectory_comparisons(rej_s, rej_a, pref_s, pref_a, gap + ACCURACY)
         labels_s.append((pref_s, rej_s)); labels_a.append((pref_a, rej_a))
         # Bradley-Terry training on every label so far
         ps = torch.cat([p for p, _ in labels_s]); rs = torch.cat([r for _, r in labels_s])
@@ -108,7 +113,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--per-round", type=int, default=6)
-    ap.add_argument("--threshold", type=float, default=0.1)
+    ap.add_argument("--threshold", type=float, default=0.07)
     ap.add_argument("--out", type=Path, default=Path("out/pbrl"))
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()

@@ -126,7 +126,7 @@ def test_pbrl_loop_example(tmp_path):
         import pbrl_loop
     finally:
         sys.path.pop(0)
-    hist = pbrl_loop.run(rounds=3, per_round=4, out=tmp_path, plot=True)
+    hist = pbrl_loop.run(rounds=3, per_round=4, threshold=0.0, out=tmp_path, plot=True)
     assert len(hist) == 3 and (tmp_path / "interval.png").stat().st_size > 1000
     for h in hist:
         # the hidden reward is feasible, so the truth lies in the interval (PDSM accuracy 0.01 H)
@@ -135,3 +135,7 @@ def test_pbrl_loop_example(tmp_path):
     # more labels never widen the interval (beyond solver accuracy)
     assert hist[-1]["M"] - hist[-1]["m"] <= hist[0]["M"] - hist[0]["m"] + 0.05
     assert len((tmp_path / "rounds.csv").read_text().splitlines()) == 4
+    # the stopping rule: with a threshold above the first round's uninformativeness, one round only
+    first = hist[0]["uninformativeness"]
+    stopped = pbrl_loop.run(rounds=3, per_round=4, threshold=first + 1e-6, out=tmp_path / "again", plot=False)
+    assert len(stopped) == 1
