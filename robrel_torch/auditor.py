@@ -101,13 +101,10 @@ class RobustAuditor(nn.Module):
         return FeasibleSet._from_tensors(self.space, tensors, tuple(self.labels), ())
 
     def _append(self, extra: FeasibleSet) -> None:
+        merged = self.feasible_set.concat(extra)
         for name in _FS_BUFFERS:
-            setattr(self, name, torch.cat([getattr(self, name), getattr(extra, name).to(getattr(self, name).device)]))
-        mD, mT = self.demo_t.shape[0] - extra.n_demonstrations, self.tc_t.shape[0] - extra.n_trajectory_comparisons
-        eD, eT = extra.n_demonstrations, extra.n_trajectory_comparisons
-        old = self.labels
-        self.labels = (old[:mD] + list(extra.labels[:eD]) + old[mD:mD + mT] + list(extra.labels[eD:eD + eT])
-                       + old[mD + mT:] + list(extra.labels[eD + eT:]))
+            setattr(self, name, getattr(merged, name))
+        self.labels = list(merged.labels)
         self._stale = True
 
     def add_trajectory_comparisons(

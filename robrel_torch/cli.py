@@ -278,10 +278,20 @@ class _Progress:
             self.bar.close()
 
 
+def _solver_table(args: argparse.Namespace, bundle) -> dict:
+    """The manifest's ``[solver]`` table overridden by ``--settings TOML`` (command-line options come later)."""
+    from .io.bundle import read_solver_settings
+
+    solver = dict(bundle.solver)
+    if args.settings is not None:
+        solver.update(read_solver_settings(Path(args.settings)))
+    return solver
+
+
 # ---------------------------------------------------------------------------------------- plot
 def _plot(args: argparse.Namespace) -> int:
     from .errors import InputDataError
-    from .io.bundle import read_bundle, read_solver_settings
+    from .io.bundle import read_bundle
     from .pdsm import PDSMConfig
     from .plots import bundle_figures
 
@@ -292,9 +302,7 @@ def _plot(args: argparse.Namespace) -> int:
     if _inside(out, root):
         raise _Usage(f"--out {out}: refusing to write inside the bundle directory {root}")
     bundle = read_bundle(root)
-    solver = dict(bundle.solver)
-    if args.settings is not None:
-        solver.update(read_solver_settings(Path(args.settings)))
+    solver = _solver_table(args, bundle)
     opts = {k: solver[k] for k in ("iterations", "step_size", "radius") if k in solver}
     opts.update({k: v for k, v in (("iterations", args.iterations), ("step_size", args.step_size)) if v is not None})
     for path in bundle_figures(bundle, out, audit=args.audit, config=PDSMConfig.from_options(**opts),
@@ -309,7 +317,7 @@ def _audit(args: argparse.Namespace) -> int:
 
     from .batch import solve_audits
     from .errors import InputDataError
-    from .io.bundle import bundle_digest, read_bundle, read_solver_settings
+    from .io.bundle import bundle_digest, read_bundle
     from .pdsm import PDSMConfig
     from .report import build_report, csv_text, format_tables
 
@@ -336,9 +344,7 @@ def _audit(args: argparse.Namespace) -> int:
         if val not in (None, "-"):
             _check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
 
-    solver = dict(bundle.solver)
-    if args.settings is not None:
-        solver.update(read_solver_settings(Path(args.settings)))
+    solver = _solver_table(args, bundle)
     method = args.method or solver.get("method", "pdsm")
     cfg_opts: dict[str, Any] = {k: solver[k] for k in ("iterations", "step_size", "radius") if k in solver}
     cli_opts = {k: v for k, v in (("iterations", args.iterations), ("step_size", args.step_size),

@@ -207,13 +207,18 @@ class FeasibleSet:
         """A new single feasible set with more feedback appended (this one is unchanged)."""
         if self.batch_shape != ():
             raise InputDataError("with_feedback: not available on a batch of feasible sets")
-        extra = FeasibleSet(self.space, demonstrations, trajectory_comparisons, policy_comparisons, labels)
+        return self.concat(FeasibleSet(self.space, demonstrations, trajectory_comparisons, policy_comparisons, labels))
+
+    def concat(self, extra: "FeasibleSet") -> "FeasibleSet":
+        """A new single feasible set with ``extra``'s constraints appended to each block (same space)."""
+        if self.batch_shape != () or extra.batch_shape != ():
+            raise InputDataError("concat: not available on batches of feasible sets")
         mD, mT = self.n_demonstrations, self.n_trajectory_comparisons
         eD, eT = extra.n_demonstrations, extra.n_trajectory_comparisons
-        tensors = {n: torch.cat([getattr(self, n), getattr(extra, n)]) for n in self._tensors()}
-        new_labels = (self.labels[:mD] + extra.labels[:eD] + self.labels[mD:mD + mT] + extra.labels[eD:eD + eT]
-                      + self.labels[mD + mT:] + extra.labels[eD + eT:])
-        return FeasibleSet._from_tensors(self.space, tensors, new_labels, ())
+        tensors = {n: torch.cat([x, getattr(extra, n).to(x.device)]) for n, x in self._tensors().items()}
+        labels = (tuple(self.labels[:mD]) + tuple(extra.labels[:eD]) + tuple(self.labels[mD:mD + mT])
+                  + tuple(extra.labels[eD:eD + eT]) + tuple(self.labels[mD + mT:]) + tuple(extra.labels[eD + eT:]))
+        return FeasibleSet._from_tensors(self.space, tensors, labels, ())
 
     def with_thresholds(self, delta: Tensor) -> "FeasibleSet":
         """A new single feasible set with every threshold raised: ``t_i + delta_i``, ``delta (n,)`` (a relaxation if ``>= 0``)."""
