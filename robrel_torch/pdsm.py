@@ -284,14 +284,10 @@ class _LinearPart:
 
     def values(self, theta: Tensor, lead: tuple[int, ...]) -> Tensor:
         """Scaled values ``(N, C + nL)`` at ``theta (N, k)``; differentiable in ``theta``."""
-        if self.sparse is not None:
-            return torch.cat([self.cut_values(theta), self._sparse_values(theta) - self.sparse_t], -1)
-        if self.dense is not None or not self.nL:
-            G, t = self._fused()
-            return torch.bmm(G, theta.unsqueeze(-1)).squeeze(-1) - t
-        parts = [self.cut_values(theta)]
-        parts.append(self.lin.values(theta.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale)
-        return torch.cat(parts, -1)
+        if self.sparse is not None or self.dense is not None or not self.nL:
+            return self.forward(theta, lead)[0]  # materialised rows: already differentiable
+        g_lin = self.lin.values(theta.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale
+        return torch.cat([self.cut_values(theta), g_lin], -1)
 
     def jvp(self, theta: Tensor, v: Tensor, lead: tuple[int, ...]) -> Tensor:
         if self.sparse is not None:
