@@ -98,7 +98,15 @@ class RobustAuditor(nn.Module):
     @property
     def feasible_set(self) -> FeasibleSet:
         tensors = {name: getattr(self, name) for name in _FS_BUFFERS}
-        return FeasibleSet._from_tensors(self.space, tensors, tuple(self.labels), ())
+        fs = FeasibleSet._from_tensors(self.space, tensors, tuple(self.labels), ())
+        # keep the storage chosen for the transitions (dense or sparse) across calls while the buffer is the same
+        cached = self.__dict__.get("_demo_dynamics")
+        if cached is not None and cached[0] is fs.demo_transitions:
+            fs.__dict__["_demo_dynamics"] = cached
+        else:
+            fs.demo_dynamics
+            self.__dict__["_demo_dynamics"] = fs.__dict__["_demo_dynamics"]
+        return fs
 
     def _append(self, extra: FeasibleSet) -> None:
         merged = self.feasible_set.concat(extra)

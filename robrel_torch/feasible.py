@@ -27,6 +27,7 @@ from .errors import InputDataError
 from .feedback import Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
 from .mdp import optimal_return
 from .rewards import RewardSpace
+from .sparse_dynamics import SparseTransitions, auto_dynamics
 
 __all__ = ["FeasibleSet"]
 
@@ -168,7 +169,7 @@ class FeasibleSet:
         labels = tuple(s.labels for s in sets)
         out = cls._from_tensors(first.space, tensors, labels, (len(sets),))
         out.block_sizes = tuple((s.n_trajectory_comparisons, s.n_policy_comparisons) for s in sets)
-        return out
+        return first._share_dynamics(out)
 
     def __getitem__(self, b: int) -> "FeasibleSet":
         """Element ``b`` of a batch, without its padding constraints."""
@@ -181,7 +182,7 @@ class FeasibleSet:
         tensors["tc_t"] = self.tc_t[b, :mT_b]
         tensors["pc_coef"] = self.pc_coef[b, :mP_b]
         tensors["pc_t"] = self.pc_t[b, :mP_b]
-        return FeasibleSet._from_tensors(self.space, tensors, self.labels[b], ())
+        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, self.labels[b], ()))
 
     def constraint_labels(self, b: int | None = None) -> tuple[str | None, ...]:
         """Label of each of the ``n`` stacked constraints (``None`` for padding) of element ``b`` of a batch."""
@@ -215,10 +216,11 @@ class FeasibleSet:
             raise InputDataError("concat: not available on batches of feasible sets")
         mD, mT = self.n_demonstrations, self.n_trajectory_comparisons
         eD, eT = extra.n_demonstrations, extra.n_trajectory_comparisons
-        tensors = {n: torch.cat([x, getattr(extra, n).to(x.device)]) for n, x in self._tensors().items()}
+        tensors = {n: torch.cat([x, getattr(extra, n).to(x.device)]) if getattr(extra, n).shape[0] else x
+                   for n, x in self._tensors().items()}
         labels = (tuple(self.labels[:mD]) + tuple(extra.labels[:eD]) + tuple(self.labels[mD:mD + mT])
                   + tuple(extra.labels[eD:eD + eT]) + tuple(self.labels[mD + mT:]) + tuple(extra.labels[eD + eT:]))
-        return FeasibleSet._from_tensors(self.space, tensors, labels, ())
+        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, labels, ()))
 
     def with_thresholds(self, delta: Tensor) -> "FeasibleSet":
         """A new single feasible set with every threshold raised: ``t_i + delta_i``, ``delta (n,)`` (a relaxation if ``>= 0``)."""
@@ -232,7 +234,30 @@ class FeasibleSet:
         tensors["demo_t"] = self.demo_t + delta[:mD]
         tensors["tc_t"] = self.tc_t + delta[mD:mD + mT]
         tensors["pc_t"] = self.pc_t + delta[mD + mT:]
-        return FeasibleSet._from_tensors(self.space, tensors, self.labels, ())
+        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, self.labels, ()))
+
+    # ------------------------------------------------------------------ dynamics
+    @property
+    def demo_dynamics(self) -> "Tensor | SparseTransitions":
+        """The demonstrations' transitions ``(mD, H, S, A, S)`` in the storage chosen from their density.
+
+        :func:`~robrel_torch.sparse_dynamics.auto_dynamics`: :class:`SparseTransitions` (``O(nnz)``
+        backward induction and occupancy passes) when every ``(h, s, a)`` has at most ``S / 8``
+        successors and ``S >= 64``, else the dense tensor.  Computed once and cached while
+        ``demo_transitions`` is the same tensor; every solver and constraint evaluation uses it.
+        """
+        cached = self.__dict__.get("_demo_dynamics")
+        if cached is None or cached[0] is not self.demo_transitions:
+            cached = (self.demo_transitions, auto_dynamics(self.demo_transitions))
+            self.__dict__["_demo_dynamics"] = cached
+        return cached[1]
+
+    def _share_dynamics(self, other: "FeasibleSet") -> "FeasibleSet":
+        """Give ``other`` this set's cached dynamics when both hold the same transition tensor."""
+        cached = self.__dict__.get("_demo_dynamics")
+        if cached is not None and other.demo_transitions is cached[0]:
+            other.__dict__["_demo_dynamics"] = cached
+        return other
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -292,7 +317,7 @@ class FeasibleSet:
         if self.n_demonstrations:
             with torch.no_grad():
                 r = self.space.reward(theta).reshape(-1, B, 1, H, S, A)
-                _, occ = optimal_return(r, self.demo_transitions, self.demo_initial)
+                _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)
         return self._evaluate(w, occ, thresholds=False)
 
     def _global_tc_indices(self) -> tuple[Tensor, Tensor]:
@@ -318,7 +343,7 @@ class FeasibleSet:
         if self.n_demonstrations:
             if demo_occ is None:
                 r = rf.reshape(E, B, 1, H, S, A)
-                jstar, _ = optimal_return(r, self.demo_transitions, self.demo_initial)  # (E, B, mD)
+                jstar, _ = optimal_return(r, self.demo_dynamics, self.demo_initial)  # (E, B, mD)
             else:
                 jstar = (rf.reshape(E, B, 1, X) * demo_occ.reshape(-1, B, self.n_demonstrations, X)).sum(-1)
             expert = torch.einsum("ebx,dx->ebd", rf, self.demo_expert.reshape(-1, X))
@@ -358,7 +383,7 @@ class FeasibleSet:
         with torch.no_grad():
             if self.n_demonstrations:
                 r = self.space.reward(theta).reshape(B, 1, H, S, A)
-                _, occ = optimal_return(r, self.demo_transitions, self.demo_initial)  # (B, mD, H, S, A)
+                _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)  # (B, mD, H, S, A)
                 g = self.space.pullback(occ - self.demo_expert)
                 parts.append(torch.linalg.vector_norm(g, dim=-1))
             if self.n_trajectory_comparisons:
@@ -401,7 +426,7 @@ class FeasibleSet:
     def expert_optimal_occupancy(self, theta: Tensor) -> Tensor:
         """``(mD, H, S, A)`` occupancy of each demonstration MDP's greedy optimal policy for ``theta (k,)``."""
         r = self.space.reward(theta)
-        _, occ = optimal_return(r.unsqueeze(0), self.demo_transitions, self.demo_initial)
+        _, occ = optimal_return(r.unsqueeze(0), self.demo_dynamics, self.demo_initial)
         return occ
 
     def __repr__(self) -> str:

@@ -24,7 +24,7 @@ from .errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .feasible import FeasibleSet
 from .result import BoundResult
 
-__all__ = ["lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size"]
+__all__ = ["lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size", "LP_SOLVERS"]
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,15 @@ def _infeasible_message(fs: FeasibleSet) -> str:
             f"{fs.n_policy_comparisons} policy comparisons)")
 
 
-def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", *, time_limit: float | None = None) -> BoundResult:
+#: HiGHS algorithms :func:`lp_bound` accepts: ``"auto"`` or scipy's ``linprog`` method names.
+LP_SOLVERS = ("auto", "highs", "highs-ipm", "highs-ds")
+#: ``solver="auto"`` runs interior point (with crossover) above this many LP variables, HiGHS' own choice
+#: (dual simplex) below: both bounds at (50, 4, 10), 3,000 variables, 3.1 s vs 7.8 s; at (12, 3, 5) equal.
+LP_IPM_VARIABLES = 2_000
+
+
+def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", *, time_limit: float | None = None,
+             solver: str = "auto") -> BoundResult:
     """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set.
 
     Args:
@@ -141,6 +149,10 @@ def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", *, time_limit: floa
         c: ``(H, S, A)`` objective in reward space (``d^pi1 - d^pi2`` for an audit).
         sense: ``"min"`` or ``"max"``.
         time_limit: optional HiGHS time limit in seconds.
+        solver: ``"auto"`` (interior point above :data:`LP_IPM_VARIABLES` variables, else HiGHS'
+            choice), ``"highs"`` (HiGHS picks the algorithm), ``"highs-ipm"`` (interior point with
+            crossover: an exact vertex, faster on the large value-variable LPs) or ``"highs-ds"``
+            (dual simplex).
 
     Raises:
         InfeasibleFeedbackError: the feasible set is empty.
@@ -150,6 +162,8 @@ def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", *, time_limit: floa
 
     if sense not in ("min", "max"):
         raise InputDataError(f"sense must be 'min' or 'max', got {sense!r}")
+    if solver not in LP_SOLVERS:
+        raise InputDataError(f"solver must be one of {LP_SOLVERS}, got {solver!r}")
     t0 = time.perf_counter()
     data = _build(fs)
     ctheta = fs.space.pullback(c.to(fs.space.device, fs.space.dtype)).cpu().numpy()
@@ -159,7 +173,9 @@ def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", *, time_limit: floa
     options = {"presolve": True}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
-    res = linprog(obj, A_ub=data.A, b_ub=data.b, bounds=_bounds(fs, data.n_vars), method="highs", options=options)
+    res = linprog(obj, A_ub=data.A, b_ub=data.b, bounds=_bounds(fs, data.n_vars),
+                  method=("highs-ipm" if data.n_vars > LP_IPM_VARIABLES else "highs") if solver == "auto" else solver,
+                  options=options)
     if res.status == 2:
         raise InfeasibleFeedbackError(_infeasible_message(fs))
     if res.status != 0:

@@ -599,7 +599,7 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
             r = space.reward(theta.reshape(*lead, k))
             Hh, S, A = space.shape
             r = r.reshape(N, 1, Hh, S, A) if not batch else r.reshape(P, *batch, 1, Hh, S, A)
-            jstar, occ = optimal_return(r, fs.demo_transitions, fs.demo_initial)
+            jstar, occ = optimal_return(r, fs.demo_dynamics, fs.demo_initial)
             occ = occ.reshape(N, mD, Hh, S, A)
             rows = space.pullback(occ - fs.demo_expert.unsqueeze(0))  # (N, mD, k)
             rhs = fs.demo_t.expand(N, mD)
@@ -607,15 +607,17 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
         ids = torch.arange(mD, device=dev).expand(N, mD)
         return rows, rhs, ids, val
 
-    def add_cuts_at(points: list[Tensor], only_violated: bool) -> int:
-        if not mD:
-            return 0
+    def add_cuts(cuts: list[tuple[Tensor, Tensor, Tensor, Tensor]], only_violated: bool) -> int:
         added = 0
-        for th in points:
-            rows, rhs, ids, val = demo_cuts(th)
+        for rows, rhs, ids, val in cuts:
             keep = val > 0 if only_violated else torch.ones_like(val, dtype=torch.bool)
             added += part.add_cuts(rows, rhs, ids, keep)
         return added
+
+    def add_cuts_at(points: list[Tensor], only_violated: bool) -> int:
+        if not mD:
+            return 0
+        return add_cuts([demo_cuts(th) for th in points], only_violated)
 
     nT, nP = fs.n_trajectory_comparisons, fs.n_policy_comparisons
     warm = (state is not None and tuple(state.theta.shape) == (N, k) and state.n_tc <= nT and state.n_pc <= nP)
@@ -652,15 +654,23 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
     K = cfg.iterations
     it = 0
 
-    def assess(th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Objective, exact max violation and weak-duality bound, all ``(N,)``, at ``(th, lm)``."""
+    def assess(th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple | None]:
+        """Objective, exact max violation and weak-duality bound, all ``(N,)``, at ``(th, lm)``, and the
+        demonstrations' cuts at ``th`` (one backward induction serves the violation and the cuts)."""
         th_ = th.detach().requires_grad_(True)
         g = part.values(th_, lead)
         lag = (obj_s * th_).sum(-1) + (lm * g).sum(-1)
         (grad,) = torch.autograd.grad(lag.sum(), th_)
         lb = (lag.detach() + _box_min_linear(grad, th.detach(), lower, upper)) * cscale.squeeze(-1)
-        vio = _violation(fs, th.reshape(*lead, k)).reshape(N)
-        return (objf * th).sum(-1).detach(), vio, lb
+        th = th.detach()
+        vio = torch.zeros(N, dtype=dt, device=dev)
+        cuts = None
+        if mD:
+            cuts = demo_cuts(th)
+            vio = cuts[3].max(-1).values.clamp_min(0)
+        if lin.n_constraints:
+            vio = torch.maximum(vio, _violation(lin, th.reshape(*lead, k)).reshape(N))
+        return (objf * th).sum(-1), vio, lb, cuts
 
     for it in range(K):
         g, ctx = part.forward(theta, lead)
@@ -680,8 +690,8 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
             if not (torch.isfinite(theta).all() and torch.isfinite(lam).all()):
                 raise InputDataError(f"PDSM: non-finite iterate at iteration {it + 1} (check the inputs for inf/NaN)")
             avg_theta, avg_lam = sum_theta / count, sum_lam / count
-            o_a, v_a, lb_a = assess(avg_theta, avg_lam)
-            o_c, v_c, lb_c = assess(theta, lam)
+            o_a, v_a, lb_a, cuts_a = assess(avg_theta, avg_lam)
+            o_c, v_c, lb_c, cuts_c = assess(theta, lam)
             dual_best = torch.maximum(dual_best, torch.maximum(lb_a, lb_c))
             score_a = torch.maximum(v_a, o_a - dual_best)
             score_c = torch.maximum(v_c, o_c - dual_best)
@@ -717,7 +727,7 @@ def _adaptive(fs, obj, c_theta, cfg, progress, callback, state: "PDSMState | Non
                     lam, cand_lam, best_lam, sum_lam, anchor_lam = (
                         x[:, sel] for x in (lam, cand_lam, best_lam, sum_lam, anchor_lam))
                     op = part.operator_norm(theta, lead)
-            added = add_cuts_at([theta, avg_theta], only_violated=True)
+            added = add_cuts([cuts_c, cuts_a], only_violated=True) if mD else 0
             if added:
                 idle = torch.cat([idle, torch.zeros(added, dtype=idle.dtype, device=dev)])
                 pad = torch.zeros(N, added, dtype=dt, device=dev)

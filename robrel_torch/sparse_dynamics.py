@@ -9,7 +9,9 @@ occupancy propagation scatter-adds mass (``O(nnz)`` per stage) instead of the de
 ``optimal_return``) accept either a dense ``(*B, H, S, A, S)`` tensor or this object.
 
 :func:`auto_dynamics` picks the representation from the density: sparse when the largest
-number of successors is at most ``S / 8`` (:data:`SPARSE_DENSITY`).
+number of successors is at most ``S / 8`` (:data:`SPARSE_DENSITY`) and there are at least
+:data:`SPARSE_MIN_STATES` states (below that the per-call overhead of gathers makes the dense
+products faster: measured crossover between 32 and 64 states, ``benchmarks/bench_scale.py``).
 """
 
 from __future__ import annotations
@@ -21,10 +23,14 @@ from torch import Tensor
 
 from .errors import InputDataError
 
-__all__ = ["SparseTransitions", "auto_dynamics", "max_successors", "SPARSE_DENSITY", "is_sparse"]
+__all__ = ["SparseTransitions", "auto_dynamics", "max_successors", "SPARSE_DENSITY", "SPARSE_MIN_STATES",
+           "is_sparse"]
 
-#: Sparse storage is chosen when ``max successors <= SPARSE_DENSITY * S``.
+#: Sparse storage is chosen when ``max successors <= SPARSE_DENSITY * S`` ...
 SPARSE_DENSITY = 1.0 / 8.0
+#: ... and ``S >= SPARSE_MIN_STATES`` (backward induction with 5 successors, A = 4, H = 20, one
+#: thread: dense/sparse time 0.61 at S = 32, 1.3 at 64, 6.5 at 128, 19 at 256).
+SPARSE_MIN_STATES = 64
 
 
 def max_successors(p: Tensor) -> int:
@@ -113,11 +119,15 @@ def is_sparse(p: object) -> bool:
     return isinstance(p, SparseTransitions)
 
 
-def auto_dynamics(p: "Tensor | SparseTransitions", density: float = SPARSE_DENSITY) -> "Tensor | SparseTransitions":
-    """``p`` as :class:`SparseTransitions` when its largest successor count is ``<= density * S``, else ``p``."""
+def auto_dynamics(p: "Tensor | SparseTransitions", density: float = SPARSE_DENSITY,
+                  min_states: int = SPARSE_MIN_STATES) -> "Tensor | SparseTransitions":
+    """``p`` as :class:`SparseTransitions` when ``S >= min_states`` and its largest successor count is
+    ``<= density * S``, else ``p`` unchanged."""
     if isinstance(p, SparseTransitions) or p.numel() == 0:
         return p
     S = int(p.shape[-1])
+    if S < min_states:
+        return p
     k = max_successors(p)
     if k <= density * S:
         return SparseTransitions.from_dense(p, max(k, 1))

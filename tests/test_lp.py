@@ -47,3 +47,22 @@ def test_lp_infeasible_raises():
     assert slater_slack(bad).xi < 0
     slack = slater_slack(fs)
     assert slack.xi > 0 and bool(fs.contains(slack.theta))
+
+
+def test_lp_algorithms_agree():
+    """Interior point (the default above 2,000 variables), dual simplex and HiGHS' choice reach the same optimum."""
+    from robrel_torch import InputDataError
+    from robrel_torch.lp import lp_size
+
+    pr = random_problem(45, 3, 10, seed=1, demonstrations=2, trajectory_comparisons=10, policy_comparisons=3)
+    fs, c = pr.feasible_set, pr.c
+    assert lp_size(fs) > 2000  # "auto" runs interior point
+    for sense in ("min", "max"):
+        ref = float(lp_bound(fs, c, sense, solver="highs-ds").value)
+        for solver in ("auto", "highs", "highs-ipm"):
+            res = lp_bound(fs, c, sense, solver=solver)
+            # HiGHS' primal/dual feasibility tolerances are 1e-7; crossover ends at a vertex
+            assert abs(float(res.value) - ref) <= 1e-6 * (1 + abs(ref))
+            assert float(res.max_violation) <= 1e-6
+    with pytest.raises(InputDataError, match="solver must be one of"):
+        lp_bound(fs, c, "min", solver="simplex")

@@ -20,8 +20,14 @@ def test_round_trip_and_auto_choice():
     sp = m.sparse()
     assert sp.k == 3 and sp.shape == m.transitions.shape
     assert torch.equal(sp.to_dense(), m.transitions)
-    assert isinstance(auto_dynamics(m.transitions), SparseTransitions)
-    assert isinstance(m.dynamics, SparseTransitions)
+    # 3 successors of 30 states: sparse by density, but below SPARSE_MIN_STATES dense is faster
+    assert auto_dynamics(m.transitions) is m.transitions
+    assert isinstance(auto_dynamics(m.transitions, min_states=16), SparseTransitions)
+    big, _ = _mdp(S=64, H=2, succ=5)
+    assert isinstance(auto_dynamics(big.transitions), SparseTransitions)
+    assert isinstance(big.dynamics, SparseTransitions)
+    crowded, _ = _mdp(S=64, H=2, succ=9)  # 9 > 64 / 8 successors: dense
+    assert auto_dynamics(crowded.transitions) is crowded.transitions
     dense, _ = _mdp(S=8, succ=None)
     assert auto_dynamics(dense.transitions) is dense.transitions
 
@@ -78,3 +84,53 @@ def test_tabular_mdp_behaviour_unchanged():
     sol = m.solve(r)
     assert sol.V.shape == (6, 30)
     assert isinstance(TabularMDP(m.transitions, m.initial).transitions, torch.Tensor)
+
+
+def test_feasible_set_uses_cached_sparse_dynamics_and_matches_dense():
+    """FeasibleSet picks sparse storage for 64 states with 5 successors, caches it, hands it to derived
+    sets, and every constraint evaluation (values, jvp, gradient norms) equals the dense definition."""
+    from robrel_torch import FeasibleSet
+    from robrel_torch.testing import random_problem
+
+    pr = random_problem(64, 2, 3, seed=4, successors=5, demonstrations=2, trajectory_comparisons=6,
+                        policy_comparisons=2)
+    fs = pr.feasible_set
+    dyn = fs.demo_dynamics
+    assert isinstance(dyn, SparseTransitions) and fs.demo_dynamics is dyn
+    assert torch.equal(dyn.to_dense(), fs.demo_transitions)
+    assert FeasibleSet.stack([fs, fs]).demo_dynamics is dyn
+    assert FeasibleSet.stack([fs, fs])[1].demo_dynamics is dyn
+    assert fs.with_thresholds(torch.zeros(fs.n_constraints)).demo_dynamics is dyn
+    assert fs.concat(FeasibleSet(fs.space)).demo_dynamics is dyn
+    g = torch.Generator().manual_seed(0)
+    theta = torch.rand(3, fs.space.dim, generator=g, dtype=torch.float64)
+    r = fs.space.reward(theta).reshape(3, 1, 3, 64, 2)
+    jstar, occ = optimal_return(r, fs.demo_transitions, fs.demo_initial)  # dense reference
+    expert = torch.einsum("ex,dx->ed", r.reshape(3, -1), fs.demo_expert.reshape(2, -1))
+    assert (fs.values(theta)[:, :2] - (jstar - expert - fs.demo_t)).abs().max() <= 1e-12
+    w = torch.randn(3, fs.space.dim, generator=g, dtype=torch.float64)
+    ref = torch.einsum("ex,edx->ed", w, (occ - fs.demo_expert).reshape(3, 2, -1))
+    assert (fs.jvp(theta, w)[:, :2] - ref).abs().max() <= 1e-12
+    # moving the tensors (a new transition tensor) refreshes the cache
+    moved = fs.to(dtype=torch.float32)
+    assert isinstance(moved.demo_dynamics, SparseTransitions) and moved.demo_dynamics.dtype == torch.float32
+
+
+def test_pdsm_and_pdhg_on_sparse_dynamics_match_the_lp():
+    """Both first-order solvers run the sparse path (64 states, 5 successors) and agree with the LP to 0.01 H."""
+    from robrel_torch.lp import lp_bound
+    from robrel_torch.pdhg import pdhg_bounds
+    from robrel_torch.pdsm import pdsm_bounds
+
+    from robrel_torch.testing import random_problem
+
+    H = 3
+    pr = random_problem(64, 2, H, seed=5, successors=5, demonstrations=2, trajectory_comparisons=10,
+                        policy_comparisons=3)
+    fs, c = pr.feasible_set, pr.c
+    assert isinstance(fs.demo_dynamics, SparseTransitions)
+    m, M = float(lp_bound(fs, c, "min").value), float(lp_bound(fs, c, "max").value)
+    for lo, hi in (pdsm_bounds(fs, c), pdhg_bounds(fs, c)):
+        assert lo.status == "converged" and hi.status == "converged"
+        assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
+        assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
