@@ -31,7 +31,7 @@ from .pdhg import PDHGConfig, pdhg_bounds
 from .pdsm import PDSMConfig, pdsm_bounds
 from .result import BoundResult
 
-__all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "worst_case_loss", "METHODS",
+__all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "choose_method", "solve_bounds", "worst_case_loss", "METHODS",
            "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES"]
 
 METHODS = ("pdsm", "lp", "pdhg", "auto")
@@ -174,24 +174,32 @@ def _stack_results(results: Sequence[BoundResult]) -> BoundResult:
     )
 
 
-def choose_method(fs: FeasibleSet) -> str:
-    """The solver ``method="auto"`` runs: ``"lp"`` for small LPs, ``"pdsm"`` for few reward parameters, else ``"pdhg"``.
+def choose_method(fs: FeasibleSet, config: PDSMConfig | PDHGConfig | None = None) -> str:
+    """The solver ``method="auto"`` runs.
 
-    The thresholds come from the scale benchmark on a 2-core CPU (README): HiGHS wins below a
-    few thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
+    A :class:`PDSMConfig` / :class:`PDHGConfig` names its solver.  Otherwise: ``"lp"`` up to
+    :data:`AUTO_LP_LIMIT` LP variables, ``"pdsm"`` for at most :data:`AUTO_PDSM_PARAMETERS`
+    reward parameters, else ``"pdhg"``.  The thresholds are the crossovers measured by
+    ``benchmarks/bench_scale.py`` on a 2-core CPU, one thread (README): HiGHS wins below a few
+    thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
     """
+    if isinstance(config, PDSMConfig):
+        return "pdsm"
+    if isinstance(config, PDHGConfig):
+        return "pdhg"
     if lp_size(fs) <= AUTO_LP_LIMIT:
         return "lp"
     return "pdsm" if fs.space.dim <= AUTO_PDSM_PARAMETERS else "pdhg"
 
 
-def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "pdsm", config: PDSMConfig | None = None,
-                 progress=None) -> tuple[BoundResult, BoundResult]:
-    """``(min, max)`` bound results of ``<c, r>`` over ``fs`` (single or batched) with ``method``."""
+def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "auto",
+                 config: PDSMConfig | PDHGConfig | None = None, progress=None) -> tuple[BoundResult, BoundResult]:
+    """``(min, max)`` bound results of ``<c, r>`` over ``fs`` (single or batched) with ``method``
+    (``"auto"``: :func:`choose_method`; ``BoundResult.method`` says which ran)."""
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
-        method = choose_method(fs)
+        method = choose_method(fs, config)
     wanted = {"pdsm": PDSMConfig, "pdhg": PDHGConfig}.get(method)
     if config is not None and (wanted is None or not isinstance(config, wanted)):
         raise InputDataError(f"config: method {method!r} takes {wanted.__name__ if wanted else 'no config'}, "
@@ -218,8 +226,8 @@ def audit(
     x: Tensor | float | Sequence[float] | None = None,
     *,
     rewards: Sequence[Tensor] = (),
-    method: str = "pdsm",
-    config: PDSMConfig | None = None,
+    method: str = "auto",
+    config: PDSMConfig | PDHGConfig | None = None,
     device: torch.device | str | None = None,
     progress=None,
     certify: bool = False,
@@ -234,9 +242,11 @@ def audit(
         x: estimates to audit (a number or a sequence); their worst-case losses are reported.
         rewards: rewards to audit, each theta ``(k,)`` or a tabular ``(H, S, A)`` reward
             (single feasible sets only).
-        method: ``"pdsm"`` (default), ``"lp"`` (exact, scipy HiGHS), ``"pdhg"`` (a PDLP-style
-            first-order method on the value-variable LP, for large problems) or ``"auto"``
-            (:func:`choose_method`; ``report.method`` says which ran).
+        method: ``"auto"`` (default: the fastest solver for the problem's size, see
+            :func:`choose_method`; a ``config`` names its solver), ``"pdsm"`` (the paper's
+            primal-dual subgradient method), ``"lp"`` (exact, scipy HiGHS) or ``"pdhg"`` (a
+            PDLP-style first-order method on the value-variable LP, for large problems).
+            ``report.method`` says which ran.
         config: :class:`~robrel_torch.pdsm.PDSMConfig` (pdsm) or :class:`~robrel_torch.pdhg.PDHGConfig` (pdhg).
         device: run on this device (``"cpu"``, ``"cuda"``); default: the feasible set's.
         certify: also compute a :class:`Certificate` (intervals that provably contain ``m`` and
@@ -268,8 +278,10 @@ def audit(
             check_occupancy(row, name, shape)
     c = (d1.to(space.device, space.dtype) - d2.to(space.device, space.dtype)).expand(*batch, *shape).contiguous()
     fs, xi, theta_slater, relaxation = _check_feasibility(fs, feasibility, certify)
+    if method not in METHODS:
+        raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
-        method = choose_method(fs)
+        method = choose_method(fs, config)
     t0 = time.perf_counter()
     lo, hi = solve_bounds(fs, c, method=method, config=config, progress=progress)
     seconds = time.perf_counter() - t0

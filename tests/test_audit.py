@@ -64,8 +64,9 @@ def test_audit_reports_estimates_and_rewards():
 
 def test_pdsm_audit_agrees_with_lp_audit():
     pr = random_problem(6, 3, 4, seed=5)
-    a = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2)
+    a = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="pdsm")
     b = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp")
+    assert a.method == "pdsm" and b.method == "lp"
     assert abs(float(a.m - b.m)) <= 0.04 and abs(float(a.M - b.M)) <= 0.04
 
 
@@ -86,9 +87,22 @@ def test_audit_bad_occupancy():
 def test_auto_method_reports_what_ran():
     from robrel_torch.audit import choose_method
 
+    from robrel_torch.pdhg import PDHGConfig
+    from robrel_torch.pdsm import PDSMConfig
+
     small = random_problem(4, 2, 3, seed=0)
     rep = audit(small.feasible_set, small.d_pi1, small.d_pi2, method="auto")
     assert rep.method == "lp" == choose_method(small.feasible_set)
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2).method == "lp"  # "auto" is the default
+    # a solver's config names the solver
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2, config=PDSMConfig(iterations=50, warn=False)).method \
+        == "pdsm"
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2, config=PDHGConfig(iterations=50, warn=False)).method \
+        == "pdhg"
+    with pytest.raises(InputDataError, match="takes PDSMConfig"):
+        audit(small.feasible_set, small.d_pi1, small.d_pi2, method="pdsm", config=PDHGConfig())
+    with pytest.raises(InputDataError, match="method must be one of"):
+        audit(small.feasible_set, small.d_pi1, small.d_pi2, method="simplex")
     # 3 + 2 demonstrations x H x S = 6,003 LP variables: too many for "lp"
     big_features = random_problem(150, 2, 20, seed=0, features=3, demonstrations=2, trajectory_comparisons=5,
                                   successors=3)

@@ -93,11 +93,13 @@ def test_slater_warning_without_strictly_feasible_reward():
         audit(tight, pr.d_pi1, pr.d_pi2, feasibility="check", method="lp")
 
 
+@pytest.mark.parametrize("method", ["pdsm", "pdhg"])
 @pytest.mark.parametrize("H,S,A", [(1, 3, 2), (3, 1, 2), (3, 3, 1), (1, 1, 1)])
-def test_degenerate_shapes(H, S, A):
+def test_degenerate_shapes(H, S, A, method):
     pr = random_problem(S, A, H, seed=3, demonstrations=1, trajectory_comparisons=2, policy_comparisons=1)
     lo, hi = lp_bound(pr.feasible_set, pr.c, "min"), lp_bound(pr.feasible_set, pr.c, "max")
-    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2)
+    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method=method)
+    assert rep.method == method
     assert abs(float(rep.m - lo.value)) <= 0.01 * H and abs(float(rep.M - hi.value)) <= 0.01 * H
 
 
@@ -107,7 +109,7 @@ def test_zero_objective_and_identical_trajectories():
     s = torch.tensor([[1, 2, 3]] * 3)
     a = torch.tensor([[0, 1, 0]] * 3)
     same = fs.with_feedback(trajectory_comparisons=TrajectoryComparisons(s, a, s, a, torch.zeros(3)))
-    rep = audit(same, pr.d_pi1, pr.d_pi1, certify=True)  # c = 0
+    rep = audit(same, pr.d_pi1, pr.d_pi1, certify=True, method="pdsm")  # c = 0
     assert float(rep.m) == 0.0 and float(rep.M) == 0.0
     assert float(rep.certificate.m_lower) <= 0.0 <= float(rep.certificate.M_upper)
 
