@@ -119,14 +119,19 @@ class LPOperator:
         self.mT = fs.n_trajectory_comparisons
         self.mP = fs.n_policy_comparisons
         self.dtype, self.device = dt, dev
+        self.csr = None
         if self.mD:
             if isinstance(dynamics, SparseTransitions):
                 self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
                                            f(dynamics.prob[:, : H - 1].to(dt)).contiguous(), S)
+                if H > 1:
+                    self.csr = _block_csr(self.P)
             else:
                 self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
             self.mu = f(fs.demo_initial.to(dt))
             self.expert = (-fs.demo_expert.to(dt) if self.signed else f(fs.demo_expert.to(dt))).reshape(self.mD, self.X)
+            self.expert_t = self.expert.T.contiguous()
+            self.ones_a = torch.ones(A, dtype=dt, device=dev)
             self.vcoef = -1.0 if self.signed else 1.0
         if self.mT:
             self.tc_pref = fs.tc_preferred.reshape(self.B, self.mT * H)
@@ -149,13 +154,10 @@ class LPOperator:
         """``(*L, mD, H-1, S)`` next values -> ``(*L, mD, H-1, S, A)`` continuations."""
         L = Vn.shape[:-3]
         mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
-        if isinstance(self.P, SparseTransitions):
-            K = self.P.k
-            inp = Vn.unsqueeze(-2).expand(*L, mD, Hm, S, S)
-            idx = self.P.index.reshape(mD, Hm, S, A * K).expand(*L, mD, Hm, S, A * K)
-            vals = torch.gather(inp, -1, idx).reshape(*L, mD, Hm, S, A, K)
-            return (vals * self.P.prob).sum(-1)
         Lf = int(math.prod(L))
+        if self.csr is not None:  # one block-diagonal CSR product over every demonstration and stage
+            out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T  # (mD*Hm*S*A, Lf)
+            return out.T.reshape(*L, mD, Hm, S, A)
         Vt = Vn.reshape(Lf, mD * Hm, S).permute(1, 2, 0)
         out = torch.bmm(self.P.reshape(mD * Hm, S * A, S), Vt)  # (mD*Hm, S*A, Lf)
         return out.permute(2, 0, 1).reshape(*L, mD, Hm, S, A)
@@ -164,13 +166,10 @@ class LPOperator:
         """``(*L, mD, H-1, S, A)`` multipliers -> ``(*L, mD, H-1, S)`` mass at the next stage."""
         L = yB.shape[:-4]
         mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
-        if isinstance(self.P, SparseTransitions):
-            K = self.P.k
-            src = (yB.unsqueeze(-1) * self.P.prob).reshape(*L, mD, Hm, S * A * K)
-            idx = self.P.index.reshape(mD, Hm, S * A * K).expand(*L, mD, Hm, S * A * K)
-            out = torch.zeros(*L, mD, Hm, S, dtype=yB.dtype, device=yB.device)
-            return out.scatter_add_(-1, idx, src)
         Lf = int(math.prod(L))
+        if self.csr is not None:
+            out = self.csr[1] @ yB.reshape(Lf, mD * Hm * S * A).T  # (mD*Hm*S, Lf)
+            return out.T.reshape(*L, mD, Hm, S)
         yt = yB.reshape(Lf, mD * Hm, S * A).permute(1, 0, 2)
         out = torch.bmm(yt, self.P.reshape(mD * Hm, S * A, S))  # (mD*Hm, Lf, S)
         return out.permute(1, 0, 2).reshape(*L, mD, Hm, S)
@@ -219,44 +218,73 @@ class LPOperator:
         L = x.shape[:-1]
         H, S, A = self.H, self.S, self.A
         r = self.reward(x[..., : self.k])
-        parts = []
+        out = x.new_empty(*L, self.ny)
+        off = 0
         if self.mD:
             V = x[..., self.k:].reshape(*L, self.mD, H, S)
-            bell = r.reshape(*L, 1, H, S, A) + self.vcoef * V.unsqueeze(-1)
+            bell = out[..., : self.nB].view(*L, self.mD, H, S, A)
+            torch.add(r.reshape(*L, 1, H, S, A), V.unsqueeze(-1), alpha=self.vcoef, out=bell)
             if H > 1:
                 bell[..., : H - 1, :, :] += self._cont(V[..., 1:, :])
-            demo = (self.mu * V[..., 0, :]).sum(-1) + r @ self.expert.T
-            parts += [bell.reshape(*L, self.nB), demo]
+            demo = out[..., self.nB: self.nB + self.mD]
+            torch.matmul(r, self.expert_t, out=demo)
+            demo += (self.mu * V[..., 0, :]).sum(-1)
+            off = self.nB + self.mD
         if self.mT or self.mP:
-            parts.append(self.comparisons(r))
-        if not parts:
-            return x.new_zeros(*L, 0)
-        return torch.cat(parts, -1)
+            out[..., off:] = self.comparisons(r)
+        return out
 
     def transpose(self, y: Tensor) -> Tensor:
         """``K^T y``: ``(n, B, ny) -> (n, B, nx)``."""
         L = y.shape[:-1]
         H, S, A = self.H, self.S, self.A
-        g_r = y.new_zeros(*L, self.X)
-        parts_v = []
+        out = y.new_empty(*L, self.nx)
+        g_r = out[..., : self.k] if self.phi is None else y.new_empty(*L, self.X)
         off = 0
         if self.mD:
             yB = y[..., : self.nB].reshape(*L, self.mD, H, S, A)
             yD = y[..., self.nB: self.nB + self.mD]
             off = self.nB + self.mD
-            g_r = g_r + yB.sum(-4).reshape(*L, self.X) + yD @ self.expert
-            gV = self.vcoef * yB.sum(-1)
+            torch.matmul(yD, self.expert, out=g_r)
+            g_r += yB.sum(-4).reshape(*L, self.X)
+            gV = out[..., self.k:].view(*L, self.mD, H, S)
+            torch.matmul(yB, self.ones_a, out=gV)
+            if self.vcoef != 1.0:
+                gV *= self.vcoef
             if H > 1:
                 gV[..., 1:, :] += self._flow(yB[..., : H - 1, :, :])
             gV[..., 0, :] += yD.unsqueeze(-1) * self.mu
-            parts_v.append(gV.reshape(*L, self.nV))
+        else:
+            g_r.zero_()
         if self.mT:
             self._tc_transpose(g_r, y[..., off: off + self.mT])
             off += self.mT
         if self.mP:
-            g_r = g_r + torch.einsum("nbp,bpx->nbx", y[..., off: off + self.mP], self.pc)
-        g_th = g_r if self.phi is None else g_r @ self.phi
-        return torch.cat([g_th] + parts_v, -1)
+            g_r += torch.einsum("nbp,bpx->nbx", y[..., off: off + self.mP], self.pc)
+        if self.phi is not None:
+            torch.matmul(g_r, self.phi, out=out[..., : self.k])
+        return out
+
+
+def _block_csr(P: SparseTransitions) -> tuple[Tensor, Tensor]:
+    """Sparse ``(*, H-1)`` transitions as one block-diagonal CSR matrix and its transpose.
+
+    Rows ``(d, h, s, a)``, columns ``(d, h, s')``: ``(mD*Hm*S*A, mD*Hm*S)`` with ``K`` entries a
+    row (padding entries have probability 0), so ``K x`` and ``K^T y`` are one sparse-dense
+    product each, ``O(nnz)`` (MKL / cuSPARSE) instead of gathers and scatters.
+    """
+    mD, Hm, S, A, K = P.index.shape
+    dev = P.index.device
+    offsets = (torch.arange(mD * Hm, device=dev) * S).view(mD, Hm, 1, 1, 1)
+    cols = (P.index + offsets).reshape(-1)
+    rows = mD * Hm * S * A
+    crow = torch.arange(0, rows * K + 1, K, device=dev)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+        mat = torch.sparse_csr_tensor(crow, cols, P.prob.reshape(-1), size=(rows, mD * Hm * S),
+                                      check_invariants=False)
+        mat_t = mat.t().to_sparse_csr()
+    return mat, mat_t
 
 
 def _box_min(g: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
@@ -281,7 +309,7 @@ def _value_box(fs: FeasibleSet, dt) -> tuple[Tensor, Tensor]:
 
 
 def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
-                senses: tuple[str, ...] = ("min", "max")) -> tuple[BoundResult, ...]:
+                senses: tuple[str, ...] = ("min", "max"), callback=None) -> tuple[BoundResult, ...]:
     """``min`` / ``max`` of ``<c, r>`` over ``fs`` (single or a batch ``(B,)``) by PDHG.
 
     Args:
@@ -289,6 +317,10 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
         c: ``(*batch, H, S, A)`` objective in reward space.
         config: :class:`PDHGConfig`.
         senses: the bounds to compute, solved together as one batch.
+        callback: ``callback(iteration, theta, value, dual_bound, violation)`` at every check, with
+            the best candidate so far: ``theta (n, B, k)``, its objective ``<c, r>``, the certified
+            dual bound and its exact violation, each ``(n, B)`` (``n = len(senses)``; for
+            ``"max"`` the value and dual bound are those of ``max``).
 
     Returns one :class:`BoundResult` per sense (``method="pdhg"``); ``dual_bound`` is a
     weak-duality bound (a lower bound on ``m`` for ``min``, an upper bound on ``M`` for ``max``)
@@ -386,14 +418,14 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     omega = torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
 
     def proj(xs: Tensor) -> Tensor:
-        return torch.maximum(torch.minimum(xs, hi_s), lo_s)
+        return torch.clamp(xs, min=lo_s, max=hi_s)
 
     # --- state
     x = proj(torch.zeros(n, B, nx, dtype=dt, device=dev))
     y = torch.zeros(n, B, ny, dtype=dt, device=dev)
     Kx = Kt(x)
-    x_avg, y_avg = x.clone(), y.clone()
-    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # iterates in the current averages
+    x_sum, y_sum = torch.zeros_like(x), torch.zeros_like(y)  # sums of the iterates since the last restart
+    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # iterates in those sums
     x_last, y_last = x.clone(), y.clone()  # last restart point
     kkt_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
     kkt_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
@@ -402,6 +434,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     best_y = torch.zeros(n, B, ny, dtype=dt, device=dev)
     best_theta = (x[..., :k] * D2[..., :k]).clone()
     best_score = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+    best_viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
     done = torch.zeros(n, B, dtype=torch.bool, device=dev)
     tol_gap, tol_feas = cfg.tol * H, cfg.feasibility_tol * H
 
@@ -439,17 +472,28 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
         steps = min(cfg.check_every, total - it)
         tau, sigma = eta / omega, eta * omega
         for _ in range(steps):
-            x_new = proj(x - tau * (cs + KTt(y)))
+            # x+ = proj(x - tau (c + K^T y)); y+ = max(0, y + sigma (2 K x+ - K x - q)); in place on fresh tensors
+            g = KTt(y)
+            g += cs
+            g *= -tau
+            g += x
+            x_new = proj(g)
             Kx_new = Kt(x_new)
-            y = (y + sigma * (2 * Kx_new - Kx - qs)).clamp_min(0)
+            d = Kx_new * 2
+            d -= Kx
+            d -= qs
+            d *= sigma
+            d += y
+            y = d.clamp_min_(0)
             x, Kx = x_new, Kx_new
-            cnt += 1
-            x_avg += (x - x_avg) / cnt
-            y_avg += (y - y_avg) / cnt
+            x_sum += x
+            y_sum += y
+        cnt += steps
         it += steps
         since += steps
         # ---- check: candidates (current, average)
         KTy = KTt(y)
+        x_avg, y_avg = x_sum / cnt, y_sum / cnt
         Kxa, KTya = Kt(x_avg), KTt(y_avg)
         kkt_c, db_c = kkt(x, Kx, y, KTy)
         kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)
@@ -468,7 +512,11 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             take = (score < best_score) & ~done
             best_score = torch.where(take, score, best_score)
             best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
+            best_viol = torch.where(take, viol, best_viol)
         done = done | (best_score <= 1.0)
+        if callback is not None:
+            value = (cvec[..., :k] * best_theta).sum(-1)
+            callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
         if bool(done.all()):
             status = "converged"
             break
@@ -495,8 +543,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             kkt_last = torch.where(restart, kkt_cand, kkt_last)
             since = torch.where(restart, torch.zeros_like(since), since)
             Kx = Kt(x)
-            x_avg = torch.where(rs, x, x_avg)
-            y_avg = torch.where(rs, y, y_avg)
+            x_sum = torch.where(rs, torch.zeros_like(x_sum), x_sum)
+            y_sum = torch.where(rs, torch.zeros_like(y_sum), y_sum)
             cnt = torch.where(rs, torch.zeros_like(cnt), cnt)
     seconds = time.perf_counter() - t0
     if status != "converged" and cfg.warn:
