@@ -252,6 +252,22 @@ class FeasibleSet:
             self.__dict__["_demo_dynamics"] = cached
         return cached[1]
 
+    def with_dynamics(self, sparse: bool | None) -> "FeasibleSet":
+        """The same feasible set with the transitions' storage forced: ``True`` sparse
+        (:class:`SparseTransitions`), ``False`` dense, ``None`` chosen from the density.
+
+        Values are unchanged (both storages are exact); only the cost of the backward-induction
+        and occupancy passes differs.  The tensors are shared, not copied.
+        """
+        out = FeasibleSet._from_tensors(self.space, self._tensors(), self.labels, self.batch_shape)
+        out.block_sizes = self.block_sizes
+        P = self.demo_transitions
+        if sparse is None:
+            return self._share_dynamics(out)
+        dyn = SparseTransitions.from_dense(P) if sparse and P.numel() else P
+        out.__dict__["_demo_dynamics"] = (P, dyn)
+        return out
+
     def _share_dynamics(self, other: "FeasibleSet") -> "FeasibleSet":
         """Give ``other`` this set's cached dynamics when both hold the same transition tensor."""
         cached = self.__dict__.get("_demo_dynamics")

@@ -24,8 +24,6 @@ from torch.autograd.function import once_differentiable
 
 from .errors import InputDataError
 from .sparse_dynamics import SparseTransitions, auto_dynamics
-from .sparse_dynamics import continuation as _sparse_continuation
-from .sparse_dynamics import propagate as _sparse_propagate
 
 __all__ = [
     "PROBABILITY_TOLERANCE",
@@ -223,16 +221,14 @@ def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
 def _stage_continuation(transitions: "Tensor | SparseTransitions", h: int, v_next: Tensor) -> Tensor:
     """Continuation values of stage ``h`` for dense or sparse transitions: ``(*B, S, A)``."""
     if isinstance(transitions, SparseTransitions):
-        idx, prob = transitions.stage(h)
-        return _sparse_continuation(idx, prob, v_next)
+        return transitions.continuation(h, v_next)
     return _continuation(transitions[..., h, :, :, :], v_next)
 
 
 def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Tensor) -> Tensor:
     """Law of ``s_{h+1}`` from the stage-``h`` occupancy ``d_h (*B, S, A)``: ``(*B, S)``."""
     if isinstance(transitions, SparseTransitions):
-        idx, prob = transitions.stage(h)
-        return _sparse_propagate(idx, prob, d_h, transitions.n_states)
+        return transitions.propagate(h, d_h)
     S, A = d_h.shape[-2:]
     p_h = transitions[..., h, :, :, :].reshape(*transitions.shape[:-4], S * A, S)
     return torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
@@ -255,17 +251,18 @@ def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> 
         batch = torch.broadcast_shapes(transitions.shape[:-4], initial.shape[:-1], reward.shape[:-3])
         v_next = torch.zeros(batch + (S,), dtype=reward.dtype, device=reward.device)
         Vs = [v_next]
-        Qs = []
+        Qs, pis = [], []
         for h in range(H - 1, -1, -1):
             q = reward[..., h, :, :].expand(batch + (S, A))
             if h < H - 1:
                 q = q + _stage_continuation(transitions, h, v_next)
-            v_next = q.max(-1).values
+            v_next, a = q.max(-1)  # indices of the first maximal value: lowest-index tie-break
             Qs.append(q)
             Vs.append(v_next)
+            pis.append(a)
         Q = torch.stack(Qs[::-1], dim=-3)
         V = torch.stack(Vs[::-1], dim=-2)
-        policy = Q.argmax(-1)  # first maximal index: lowest-index tie-break
+        policy = torch.stack(pis[::-1], dim=-2)
         value = (initial * V[..., 0, :]).sum(-1)
         occ = deterministic_occupancy(transitions, initial, policy)
     return OptimalSolution(V=V, Q=Q, policy=policy, value=value, occupancy=occ)

@@ -45,7 +45,7 @@ from .errors import ConvergenceWarning, InputDataError
 from .feasible import FeasibleSet
 from .mdp import backward_induction
 from .result import BoundResult
-from .sparse_dynamics import SparseTransitions, auto_dynamics
+from .sparse_dynamics import SparseTransitions
 
 __all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
 
@@ -345,17 +345,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     c = c.expand(B, H, S, A)
 
     # --- dynamics and operators (original space)
-    P = fs.demo_transitions
-    if fs.n_demonstrations:
-        if cfg.sparse is None:
-            carried = getattr(fs, "demo_dynamics", None)  # a FeasibleSet may carry its chosen form
-            dyn = carried if carried is not None else auto_dynamics(P)
-        elif cfg.sparse:
-            dyn = SparseTransitions.from_dense(P)
-        else:
-            dyn = P
-    else:
-        dyn = P
+    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics
     dyn = dyn.to(dtype=dt)
     op = LPOperator(fs, dyn, "signed", dt)
     op_abs = LPOperator(fs, dyn, "abs", dt)

@@ -16,6 +16,8 @@ products faster: measured crossover between 32 and 64 states, ``benchmarks/bench
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -113,6 +115,60 @@ class SparseTransitions:
     def __getitem__(self, item) -> "SparseTransitions":
         """Index the batch dimensions only (e.g. ``p[0]``, ``p[:2]``)."""
         return SparseTransitions(self.index[item], self.prob[item], self.n_states)
+
+    # ------------------------------------------------------------------ stage products
+    def _stage_csr(self, h: int) -> tuple[Tensor, Tensor]:
+        """Stage ``h`` as one block-diagonal CSR matrix over the batch ``(nb*S*A, nb*S)`` and its transpose, cached."""
+        cache = self.__dict__.get("_csr")
+        if cache is None:
+            cache = {}
+            object.__setattr__(self, "_csr", cache)
+        if h not in cache:
+            idx, prob = self.stage(h)  # (*Bp, S, A, K)
+            S, A, K = idx.shape[-3:]
+            nb = int(idx[..., 0, 0, 0].numel())
+            dev = idx.device
+            offsets = (torch.arange(nb, device=dev) * S).view(*idx.shape[:-3], 1, 1, 1)
+            rows = nb * S * A
+            crow = torch.arange(0, rows * K + 1, K, device=dev)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+                mat = torch.sparse_csr_tensor(crow, (idx + offsets).reshape(-1), prob.reshape(-1),
+                                              size=(rows, nb * S), check_invariants=False)
+                cache[h] = (mat, mat.t().to_sparse_csr())
+        return cache[h]
+
+    def _csr_ok(self, x: Tensor, trailing: int) -> bool:
+        """The CSR path applies: no autograd through it, and ``x``'s batch ends with exactly this batch shape."""
+        bp = tuple(self.index.shape[:-4])
+        lead = x.shape[: x.dim() - trailing]
+        return (not (torch.is_grad_enabled() and (x.requires_grad or self.prob.requires_grad))
+                and len(lead) >= len(bp) and tuple(lead[len(lead) - len(bp):]) == bp)
+
+    def continuation(self, h: int, v_next: Tensor) -> Tensor:
+        """``sum_k prob[h,s,a,k] v[index[h,s,a,k]]`` for ``v_next (*Bv, S)`` -> ``(*B, S, A)``, ``O(nnz)``."""
+        idx, prob = self.stage(h)
+        if not self._csr_ok(v_next, 1) or v_next.dtype != prob.dtype:
+            return continuation(idx, prob, v_next)
+        S, A = idx.shape[-3], idx.shape[-2]
+        bp = tuple(idx.shape[:-3])
+        extra = tuple(v_next.shape[: v_next.dim() - 1 - len(bp)])
+        ne = math.prod(extra)
+        mat, _ = self._stage_csr(h)
+        out = mat @ v_next.reshape(ne, -1).T  # (nb*S*A, ne)
+        return out.T.reshape(*extra, *bp, S, A)
+
+    def propagate(self, h: int, d_h: Tensor) -> Tensor:
+        """Next-state law ``sum_{s,a} d_h(s,a) p_h(.|s,a)`` for ``d_h (*Bd, S, A)`` -> ``(*B, S')``, ``O(nnz)``."""
+        idx, prob = self.stage(h)
+        if not self._csr_ok(d_h, 2) or d_h.dtype != prob.dtype:
+            return propagate(idx, prob, d_h, self.n_states)
+        bp = tuple(idx.shape[:-3])
+        extra = tuple(d_h.shape[: d_h.dim() - 2 - len(bp)])
+        ne = math.prod(extra)
+        _, mat_t = self._stage_csr(h)
+        out = mat_t @ d_h.reshape(ne, -1).T  # (nb*S, ne)
+        return out.T.reshape(*extra, *bp, self.n_states)
 
 
 def is_sparse(p: object) -> bool:

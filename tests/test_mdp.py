@@ -144,3 +144,20 @@ def test_mdp_validation_errors(transitions, initial, match):
 def test_stationary_needs_horizon():
     with pytest.raises(InputDataError, match="horizon"):
         TabularMDP(torch.ones(2, 1, 2, dtype=torch.float64) / 2, torch.tensor([1.0, 0.0], dtype=torch.float64))
+
+
+def test_tie_break_on_many_ties_dense_and_sparse():
+    """Integer rewards and deterministic moves tie most Q values; both storages pick the first maximal action."""
+    from robrel_torch.mdp import SparseTransitions
+
+    g = torch.Generator().manual_seed(11)
+    H, S, A = 4, 70, 4
+    nxt = torch.randint(0, S, (H, S, A), generator=g)
+    P = torch.nn.functional.one_hot(nxt, S).to(torch.float64)
+    mu = torch.full((S,), 1.0 / S, dtype=torch.float64)
+    r = torch.randint(0, 2, (5, H, S, A), generator=g).to(torch.float64)
+    for dyn in (P, SparseTransitions.from_dense(P)):
+        sol = backward_induction(dyn, mu, r)
+        first = (sol.Q == sol.Q.max(-1, keepdim=True).values).to(torch.int64).argmax(-1)
+        assert (sol.Q == sol.Q.max(-1, keepdim=True).values).sum(-1).max() > 1  # ties do occur
+        assert torch.equal(sol.policy, first)

@@ -111,6 +111,11 @@ def test_feasible_set_uses_cached_sparse_dynamics_and_matches_dense():
     w = torch.randn(3, fs.space.dim, generator=g, dtype=torch.float64)
     ref = torch.einsum("ex,edx->ed", w, (occ - fs.demo_expert).reshape(3, 2, -1))
     assert (fs.jvp(theta, w)[:, :2] - ref).abs().max() <= 1e-12
+    dense = fs.with_dynamics(False)
+    assert dense.demo_dynamics is fs.demo_transitions and fs.demo_dynamics is dyn
+    assert (dense.values(theta) - fs.values(theta)).abs().max() <= 1e-12
+    assert isinstance(fs.with_dynamics(False).with_dynamics(True).demo_dynamics, SparseTransitions)
+    assert fs.with_dynamics(None).demo_dynamics is dyn
     # moving the tensors (a new transition tensor) refreshes the cache
     moved = fs.to(dtype=torch.float32)
     assert isinstance(moved.demo_dynamics, SparseTransitions) and moved.demo_dynamics.dtype == torch.float32
