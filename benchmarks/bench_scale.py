@@ -289,10 +289,15 @@ try:
     ps_ = per_it(lambda n: pdsm_bounds(fs, c, PDSMConfig(iterations=n, schedule="paper", warn=False, record_every=10**6)))
 except Exception:
     ps_ = float("nan")
-rss3 = status("VmHWM")
+rss3 = status("VmHWM"); reset_peak()
+pa = per_it(lambda n: pdsm_bounds(fs, c, PDSMConfig(iterations=n, check_every=5, warn=False, record_every=10**6)))
+rss4 = status("VmHWM")
+from robrel_torch.audit import choose_method
 print(json.dumps({{"m": m, "problem_MB": (rss1 - rss0) / 1024, "pdhg_seconds_per_iteration": pd,
                   "pdhg_peak_MB": (rss2 - rss0) / 1024, "pdsm_paper_seconds_per_iteration": ps_,
-                  "pdsm_peak_MB": (rss3 - rss0) / 1024, "pdhg_solve_growth_MB": (rss2 - base) / 1024}}))
+                  "pdsm_peak_MB": (rss3 - rss0) / 1024, "pdhg_solve_growth_MB": (rss2 - base) / 1024,
+                  "pdsm_adaptive_seconds_per_iteration": pa, "pdsm_adaptive_peak_MB": (rss4 - rss0) / 1024,
+                  "default_method": choose_method(fs)}}))
 """
 
 
@@ -309,7 +314,9 @@ def bench_comparisons(counts):
         rows.append(row)
         print(f"  [4] m={m:>6} H=50: PDHG {row['pdhg_seconds_per_iteration'] * 1e3:.1f} ms/it, peak +{row['pdhg_peak_MB']:.0f} MB "
               f"(problem {row['problem_MB']:.0f} MB); PDSM(paper) {row['pdsm_paper_seconds_per_iteration'] * 1e3:.1f} ms/it, "
-              f"peak +{row['pdsm_peak_MB']:.0f} MB", flush=True)
+              f"peak +{row['pdsm_peak_MB']:.0f} MB; PDSM(adaptive, check every 5) "
+              f"{row['pdsm_adaptive_seconds_per_iteration'] * 1e3:.1f} ms/it, peak +{row['pdsm_adaptive_peak_MB']:.0f} MB; "
+              f"default {row['default_method']}", flush=True)
     return rows
 
 
@@ -395,6 +402,7 @@ def main() -> None:
     ap.add_argument("--lp-limit", type=float, default=None)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--sections", default="123456")
+    ap.add_argument("--comparisons", default="1000,10000,100000", help="section 4 sizes")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "scale.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -417,7 +425,7 @@ def main() -> None:
     if "3" in args.sections:
         res["batch"] = guarded(lambda: bench_batch(dev, [1, 16, 256], 100 if args.quick else 300))
     if "4" in args.sections:
-        res["comparisons"] = guarded(lambda: bench_comparisons([10 ** 3, 10 ** 4, 10 ** 5]))
+        res["comparisons"] = guarded(lambda: bench_comparisons([int(x) for x in args.comparisons.split(",")]))
     if "5" in args.sections:
         res["road"] = guarded(lambda: bench_road(dev))
     if "6" in args.sections:

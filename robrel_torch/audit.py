@@ -26,7 +26,7 @@ import warnings
 from .errors import InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from .feasible import FeasibleSet
 from .feedback import check_occupancy
-from .lp import lp_bound, lp_size, minimum_total_violation, slater_slack
+from .lp import lp_bound, lp_nonzeros, lp_size, minimum_total_violation, slater_slack
 from .pdhg import PDHGConfig, pdhg_bounds
 from .pdsm import PDSMConfig, pdsm_bounds
 from .result import BoundResult
@@ -35,8 +35,12 @@ __all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "choose_meth
            "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES"]
 
 METHODS = ("pdsm", "lp", "pdhg", "auto")
-#: ``method="auto"``: the exact LP up to this many LP variables (measured faster there, benchmarks/bench_scale.py).
+#: ``method="auto"``: the exact LP up to this many LP variables ...
 AUTO_LP_LIMIT = 5_000
+#: ... and this many constraint-matrix non-zeros (measured faster there, benchmarks/bench_scale.py: at
+#: (50, 4, 10) dense, 3,000 variables and 1.9e5 non-zeros, HiGHS takes 3.1 s and PDHG 5 s; at (100, 5, 20),
+#: 1.4e4 variables and 1.9e6 non-zeros, HiGHS 77 s and PDHG 30-40 s).
+AUTO_LP_NONZEROS = 500_000
 #: ``method="auto"``: PDSM for reward spaces with at most this many parameters (it converges in a few hundred
 #: iterations on feature rewards), PDHG for larger (tabular) ones.
 AUTO_PDSM_PARAMETERS = 64
@@ -178,7 +182,7 @@ def choose_method(fs: FeasibleSet, config: PDSMConfig | PDHGConfig | None = None
     """The solver ``method="auto"`` runs.
 
     A :class:`PDSMConfig` / :class:`PDHGConfig` names its solver.  Otherwise: ``"lp"`` up to
-    :data:`AUTO_LP_LIMIT` LP variables, ``"pdsm"`` for at most :data:`AUTO_PDSM_PARAMETERS`
+    :data:`AUTO_LP_LIMIT` LP variables and :data:`AUTO_LP_NONZEROS` non-zeros (:func:`~robrel_torch.lp.lp_nonzeros`), ``"pdsm"`` for at most :data:`AUTO_PDSM_PARAMETERS`
     reward parameters, else ``"pdhg"``.  The thresholds are the crossovers measured by
     ``benchmarks/bench_scale.py`` on a 2-core CPU, one thread (README): HiGHS wins below a few
     thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
@@ -187,7 +191,7 @@ def choose_method(fs: FeasibleSet, config: PDSMConfig | PDHGConfig | None = None
         return "pdsm"
     if isinstance(config, PDHGConfig):
         return "pdhg"
-    if lp_size(fs) <= AUTO_LP_LIMIT:
+    if lp_size(fs) <= AUTO_LP_LIMIT and lp_nonzeros(fs) <= AUTO_LP_NONZEROS:
         return "lp"
     return "pdsm" if fs.space.dim <= AUTO_PDSM_PARAMETERS else "pdhg"
 

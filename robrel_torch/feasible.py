@@ -6,7 +6,8 @@ written ``g_i(theta) <= 0`` with ``g_i = (feedback quantity) - t_i``.  Storage:
 - demonstrations (shared by every element of a batch): transitions ``(mD, H, S, A, S)``,
   initial ``(mD, S)``, expert occupancies ``(mD, H, S, A)``, thresholds ``(mD,)``;
 - trajectory comparisons: flat indices into the reward ``(*batch, mT, H)`` (preferred and
-  rejected) and thresholds ``(*batch, mT)``: ``O(mT H)`` memory;
+  rejected; int32 while the batch's rewards have fewer than ``2**31`` entries) and thresholds
+  ``(*batch, mT)``: ``O(mT H)`` memory;
 - policy comparisons: coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)`` and
   thresholds ``(*batch, mP)``.
 
@@ -30,6 +31,11 @@ from .rewards import RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 
 __all__ = ["FeasibleSet"]
+
+
+def _index_dtype(n: int) -> torch.dtype:
+    """int32 for flat reward indices below ``2**31`` (half the memory of 10^5 comparisons), else int64."""
+    return torch.int32 if n < 2 ** 31 else torch.int64
 
 
 class FeasibleSet:
@@ -89,8 +95,9 @@ class FeasibleSet:
         self.labels: tuple[str, ...] = tuple(labels) if labels is not None else tuple(default_labels)
         trajectory_comparisons.check_indices(space.shape, self.labels[mD:mD + len(trajectory_comparisons)])
         pref, rej = trajectory_comparisons.flat_indices(space.shape)
-        self.tc_preferred = pref.to(dev)
-        self.tc_rejected = rej.to(dev)
+        dt_idx = _index_dtype(H * S * A)
+        self.tc_preferred = pref.to(dev, dt_idx)
+        self.tc_rejected = rej.to(dev, dt_idx)
         self.tc_t = trajectory_comparisons.t.to(dev, dt)
 
         for i, c in enumerate(policy_comparisons):
@@ -161,8 +168,10 @@ class FeasibleSet:
             return torch.cat([x, torch.full((extra, *x.shape[1:]), fill, dtype=x.dtype, device=x.device)])
 
         tensors = {n: getattr(first, n) for n in ("demo_transitions", "demo_initial", "demo_expert", "demo_t")}
-        tensors["tc_preferred"] = torch.stack([pad(s.tc_preferred, mT) for s in sets])
-        tensors["tc_rejected"] = torch.stack([pad(s.tc_rejected, mT) for s in sets])
+        H, S, A = first.space.shape
+        dt_idx = _index_dtype(len(sets) * H * S * A)
+        tensors["tc_preferred"] = torch.stack([pad(s.tc_preferred, mT) for s in sets]).to(dt_idx)
+        tensors["tc_rejected"] = torch.stack([pad(s.tc_rejected, mT) for s in sets]).to(dt_idx)
         tensors["tc_t"] = torch.stack([pad(s.tc_t, mT) for s in sets])
         tensors["pc_coef"] = torch.stack([pad(s.pc_coef, mP) for s in sets])
         tensors["pc_t"] = torch.stack([pad(s.pc_t, mP) for s in sets])
@@ -344,7 +353,8 @@ class FeasibleSet:
             return self.tc_preferred.reshape(1, -1, H), self.tc_rejected.reshape(1, -1, H)
         cached = self.__dict__.get("_tc_global")
         if cached is None or cached[0] is not self.tc_preferred or cached[1] is not self.tc_rejected:
-            offs = (torch.arange(B, device=self.tc_preferred.device) * (H * S * A)).view(B, 1, 1)
+            offs = (torch.arange(B, device=self.tc_preferred.device, dtype=self.tc_preferred.dtype)
+                    * (H * S * A)).view(B, 1, 1)
             cached = (self.tc_preferred, self.tc_rejected,
                       self.tc_preferred.reshape(B, -1, H) + offs, self.tc_rejected.reshape(B, -1, H) + offs)
             self.__dict__["_tc_global"] = cached
@@ -432,8 +442,8 @@ class FeasibleSet:
         tc = torch.zeros(B, mT, X, dtype=dt, device=dev)
         if mT:
             ones = torch.ones(B, mT, H, dtype=dt, device=dev)
-            tc.scatter_add_(-1, self.tc_rejected.reshape(B, mT, H), ones)
-            tc.scatter_add_(-1, self.tc_preferred.reshape(B, mT, H), -ones)
+            tc.scatter_add_(-1, self.tc_rejected.reshape(B, mT, H).long(), ones)
+            tc.scatter_add_(-1, self.tc_preferred.reshape(B, mT, H).long(), -ones)
         rows = torch.cat([tc, self.pc_coef.reshape(B, -1, X)], 1)
         rows = self.space.pullback(rows.reshape(B, -1, H, S, A))
         rhs = torch.cat([self.tc_t.reshape(B, -1), self.pc_t.reshape(B, -1)], -1)
@@ -451,8 +461,9 @@ class FeasibleSet:
                 f"policy_comparisons={self.n_policy_comparisons})")
 
 
-#: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values).
-RETURN_CHUNK = 4096
+#: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values;
+#: 10^5 comparisons, H = 50: peak growth 16 MB at 1024 vs 74 MB at 4096, and no slower).
+RETURN_CHUNK = 1024
 
 
 class _ReturnDifferences(torch.autograd.Function):
@@ -470,7 +481,7 @@ class _ReturnDifferences(torch.autograd.Function):
         out = flat.new_empty(E, B, m)
         for a in range(0, m, RETURN_CHUNK):
             b = min(m, a + RETURN_CHUNK)
-            out[:, :, a:b] = flat[:, rej[:, a:b]].sum(-1) - flat[:, pref[:, a:b]].sum(-1)
+            out[:, :, a:b] = flat[:, rej[:, a:b].long()].sum(-1) - flat[:, pref[:, a:b].long()].sum(-1)
         return out
 
     @staticmethod
@@ -489,6 +500,7 @@ class _ReturnDifferences(torch.autograd.Function):
         for a in range(0, m, RETURN_CHUNK):
             b = min(m, a + RETURN_CHUNK)
             g = grad_out[:, :, a:b, None].expand(E, B, b - a, H).reshape(E, -1)
-            grad.index_add_(1, rej[:, a:b].reshape(-1), g)
-            grad.index_add_(1, pref[:, a:b].reshape(-1), -g)
+            # int64 chunks: index_add_ with int32 indices is ~10x slower on CPU (torch 2.13)
+            grad.index_add_(1, rej[:, a:b].reshape(-1).long(), g)
+            grad.index_add_(1, pref[:, a:b].reshape(-1).long(), -g)
         return grad, None, None

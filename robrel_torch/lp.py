@@ -24,7 +24,8 @@ from .errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .feasible import FeasibleSet
 from .result import BoundResult
 
-__all__ = ["lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size", "LP_SOLVERS"]
+__all__ = ["lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size", "lp_nonzeros",
+           "LP_SOLVERS"]
 
 
 @dataclass(frozen=True)
@@ -243,6 +244,34 @@ def lp_size(fs: FeasibleSet) -> int:
     """Number of LP variables (theta plus value variables): a proxy for the exact backends' cost."""
     H, S, _ = fs.space.shape
     return fs.space.dim + fs.n_demonstrations * H * S
+
+
+def lp_nonzeros(fs: FeasibleSet) -> int:
+    """Non-zeros of the LP's constraint matrix, counted without building it (per element of a batch).
+
+    Bellman rows: the reward part (1 entry tabular, the features' non-zeros otherwise), ``-V_h(s)``
+    and the successors of ``(h, s, a)``; feedback rows: ``2 H`` a trajectory comparison, the
+    occupancy's support (times the features' width) for expert and policy terms.
+    """
+    H, S, A = fs.space.shape
+    k = fs.space.dim
+    mD = fs.n_demonstrations
+    feats = fs.space.features
+    per_entry = 1 if feats is None else max(1, int((feats != 0).sum(-1).max()))
+
+    def theta_row(support: Tensor) -> int:  # non-zeros of theta-space rows with this many reward entries each
+        return int(torch.clamp(support * per_entry, max=k).sum())
+
+    nnz = 0
+    if mD:
+        nnz += mD * H * S * A * (per_entry + 1)
+        nnz += int((fs.demo_transitions[:, : H - 1] > 0).sum()) if H > 1 else 0
+        nnz += int((fs.demo_initial > 0).sum()) + theta_row((fs.demo_expert != 0).reshape(mD, -1).sum(-1))
+    nnz += fs.n_trajectory_comparisons * min(2 * H * per_entry, k)
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    if fs.n_policy_comparisons:
+        nnz += theta_row((fs.pc_coef != 0).reshape(B, fs.n_policy_comparisons, -1).sum(-1)) // B
+    return nnz
 
 
 def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:

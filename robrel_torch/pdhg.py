@@ -100,7 +100,7 @@ class LPOperator:
     """
 
     #: Trajectory-comparison entries processed per chunk (bounds the temporaries).
-    CHUNK = 1 << 19
+    CHUNK = 1 << 16
 
     def __init__(self, fs: FeasibleSet, dynamics, mode: str = "signed", dtype: torch.dtype | None = None) -> None:
         f = _transform(mode)
@@ -138,7 +138,7 @@ class LPOperator:
             self.tc_rej = fs.tc_rejected.reshape(self.B, self.mT * H)
             self.pref_sign = -1.0 if self.signed else 1.0
             # |K|, K∘K: an entry where the preferred and rejected pairs coincide is 0 (padding rows too)
-            self.tc_w = None if self.signed else (self.tc_pref != self.tc_rej).to(dt)
+            self.tc_w = None if self.signed else (self.tc_pref != self.tc_rej)  # bool: 1 byte an entry
         if self.mP:
             self.pc = f(fs.pc_coef.to(dt)).reshape(self.B, self.mP, self.X)
         self.nV = self.mD * H * S
@@ -181,8 +181,8 @@ class LPOperator:
         outs = []
         for lo in range(0, mT * H, step):
             hi = min(mT * H, lo + step)
-            rej = torch.gather(r, -1, self.tc_rej[:, lo:hi].expand(n, self.B, hi - lo))
-            pref = torch.gather(r, -1, self.tc_pref[:, lo:hi].expand(n, self.B, hi - lo))
+            rej = torch.gather(r, -1, self.tc_rej[:, lo:hi].long().expand(n, self.B, hi - lo))
+            pref = torch.gather(r, -1, self.tc_pref[:, lo:hi].long().expand(n, self.B, hi - lo))
             val = rej + self.pref_sign * pref
             if self.tc_w is not None:
                 val = val * self.tc_w[:, lo:hi]
@@ -198,8 +198,8 @@ class LPOperator:
             src = yT[..., lo:hi].unsqueeze(-1).expand(n, self.B, hi - lo, H).reshape(n, self.B, (hi - lo) * H)
             if self.tc_w is not None:
                 src = src * self.tc_w[:, lo * H:hi * H]
-            g_r.scatter_add_(-1, self.tc_rej[:, lo * H:hi * H].expand(n, self.B, -1), src)
-            g_r.scatter_add_(-1, self.tc_pref[:, lo * H:hi * H].expand(n, self.B, -1), self.pref_sign * src)
+            g_r.scatter_add_(-1, self.tc_rej[:, lo * H:hi * H].long().expand(n, self.B, -1), src)
+            g_r.scatter_add_(-1, self.tc_pref[:, lo * H:hi * H].long().expand(n, self.B, -1), self.pref_sign * src)
 
     def comparisons(self, r: Tensor) -> Tensor:
         """Linear comparison rows ``(n, B, mT + mP)`` at rewards ``r (n, B, X)``."""

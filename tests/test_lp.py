@@ -66,3 +66,15 @@ def test_lp_algorithms_agree():
             assert float(res.max_violation) <= 1e-6
     with pytest.raises(InputDataError, match="solver must be one of"):
         lp_bound(fs, c, "min", solver="simplex")
+
+
+@pytest.mark.parametrize("features,successors", [(None, None), (3, None), (None, 2)])
+def test_lp_nonzeros_counts_the_built_matrix(features, successors):
+    from robrel_torch.lp import _build, lp_nonzeros
+
+    pr = random_problem(6, 3, 4, seed=2, features=features, successors=successors, demonstrations=2,
+                        trajectory_comparisons=5, policy_comparisons=2)
+    built = _build(pr.feasible_set).A.nnz
+    est = lp_nonzeros(pr.feasible_set)
+    # exact up to entries that cancel or merge in the built matrix (a trajectory visiting a pair twice)
+    assert built <= est <= built * 1.2 + 10
