@@ -62,6 +62,12 @@ class PDHGConfig:
         check_every: iterations between two checks (stopping rule, restarts).
         ruiz_iterations: l2 Ruiz equilibration passes before Pock-Chambolle scaling.
         sparse: ``True`` / ``False`` force the transition storage; ``None`` chooses from the density.
+        scheme: ``"halpern"`` (reflected restarted Halpern PDHG, r2HPDHG / cuPDLPx: anchors the
+            iterates to the last restart point, restarts on the fixed-point residual) or
+            ``"average"`` (restarted averaged PDHG, PDLP / cuPDLP: restarts to the better of
+            the current and averaged iterate on the KKT error).
+        reflection: the Halpern scheme's reflection ``rho`` in ``[0, 1]`` (``0``: plain Halpern).
+        time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
         dtype: computation dtype (default: the feasible set's, float64 by default).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
@@ -72,6 +78,9 @@ class PDHGConfig:
     check_every: int = 64
     ruiz_iterations: int = 10
     sparse: bool | None = None
+    scheme: str = "average"
+    reflection: float = 1.0
+    time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
 
@@ -84,6 +93,12 @@ class PDHGConfig:
                 raise InputDataError(f"{name} must be positive and finite, got {v!r}")
         if self.check_every < 1 or self.ruiz_iterations < 0:
             raise InputDataError("check_every must be >= 1 and ruiz_iterations >= 0")
+        if self.scheme not in ("halpern", "average"):
+            raise InputDataError(f"scheme must be 'halpern' or 'average', got {self.scheme!r}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise InputDataError(f"time_limit must be positive, got {self.time_limit!r}")
+        if not 0.0 <= self.reflection <= 1.0:
+            raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
 
 
 def _transform(mode: str):
@@ -458,87 +473,170 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     it = 0
     total = cfg.iterations
     status = "max_iterations"
-    while it < total:
-        steps = min(cfg.check_every, total - it)
-        tau, sigma = eta / omega, eta * omega
-        for _ in range(steps):
-            # x+ = proj(x - tau (c + K^T y)); y+ = max(0, y + sigma (2 K x+ - K x - q)); in place on fresh tensors
-            g = KTt(y)
-            g += cs
-            g *= -tau
-            g += x
-            x_new = proj(g)
-            Kx_new = Kt(x_new)
-            d = Kx_new * 2
-            d -= Kx
-            d -= qs
-            d *= sigma
-            d += y
-            y = d.clamp_min_(0)
-            x, Kx = x_new, Kx_new
-            x_sum += x
-            y_sum += y
-        cnt += steps
-        it += steps
-        since += steps
-        # ---- check: candidates (current, average)
-        KTy = KTt(y)
-        x_avg, y_avg = x_sum / cnt, y_sum / cnt
-        Kxa, KTya = Kt(x_avg), KTt(y_avg)
-        kkt_c, db_c = kkt(x, Kx, y, KTy)
-        kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)
-        # dual bound (certified, monotone)
-        for db, ys in ((db_c, y), (db_a, y_avg)):
+    if cfg.scheme == "halpern":
+        # reflected Halpern iteration on the PDHG operator T (Lu & Yang 2024, r2HPDHG; cuPDLPx):
+        # z <- w ((1 + rho) T(z) - rho z) + (1 - w) z0, w = (j + 1) / (j + 2), j iterations since the restart
+        rho = cfg.reflection
+        x0, y0, Kx0 = x.clone(), y.clone(), Kx.clone()
+        j = torch.zeros(n, B, 1, dtype=dt, device=dev)
+        res_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+        res_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+        x_last, y_last = x.clone(), y.clone()  # anchors of the last restart (primal weight)
+        while it < total:
+            steps = min(cfg.check_every, total - it)
+            tau, sigma = eta / omega, eta * omega
+            for _ in range(steps):
+                g = KTt(y)
+                g += cs
+                g *= -tau
+                g += x
+                xh = proj(g)
+                Kxh = Kt(xh)
+                d = Kxh * 2
+                d -= Kx
+                d -= qs
+                d *= sigma
+                d += y
+                yh = d.clamp_min_(0)
+                w = (j + 1) / (j + 2)
+                xp, yp = x, y
+                x = w * ((1 + rho) * xh - rho * x) + (1 - w) * x0
+                y = w * ((1 + rho) * yh - rho * y) + (1 - w) * y0
+                Kx = w * ((1 + rho) * Kxh - rho * Kx) + (1 - w) * Kx0
+                j += 1
+            it += steps
+            # ---- check: the candidate T(z) = (xh, yh)
+            KTyh = KTt(yh)
+            _, db = kkt(xh, Kxh, yh, KTyh)
             better = (db > best_db) & ~done
             best_db = torch.where(better, db, best_db)
-            best_y = torch.where(better.unsqueeze(-1), ys, best_y)
-        # primal candidates in original space
-        for xs in (x, x_avg):
-            theta = xs[..., :k] * D2[..., :k]
+            best_y = torch.where(better.unsqueeze(-1), yh, best_y)
+            theta = xh[..., :k] * D2[..., :k]
             val = (cvec[..., :k] * theta).sum(-1)
             viol = exact_violation(theta)
-            gap = (val - best_db).abs()
-            score = torch.maximum(gap / tol_gap, viol / tol_feas)
+            score = torch.maximum((val - best_db).abs() / tol_gap, viol / tol_feas)
             take = (score < best_score) & ~done
             best_score = torch.where(take, score, best_score)
             best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
             best_viol = torch.where(take, viol, best_viol)
-        done = done | (best_score <= 1.0)
-        if callback is not None:
-            value = (cvec[..., :k] * best_theta).sum(-1)
-            callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
-        if bool(done.all()):
-            status = "converged"
-            break
-        # ---- restarts (cuPDLP criteria), masked per problem
-        use_avg = kkt_a < kkt_c
-        kkt_cand = torch.where(use_avg, kkt_a, kkt_c)
-        restart = (kkt_cand <= 0.2 * kkt_last) | ((kkt_cand <= 0.8 * kkt_last) & (kkt_cand > kkt_prev)) \
-            | (since >= 0.36 * it)
-        kkt_prev = kkt_cand
-        ua = use_avg.unsqueeze(-1)
-        xc = torch.where(ua, x_avg, x)
-        yc = torch.where(ua, y_avg, y)
-        rs = restart.unsqueeze(-1)
-        if bool(restart.any()):
-            dx = torch.linalg.vector_norm(xc - x_last, dim=-1, keepdim=True)
-            dy = torch.linalg.vector_norm(yc - y_last, dim=-1, keepdim=True)
-            upd = rs & (dx > 1e-10) & (dy > 1e-10)
-            new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300)) + 0.5 * torch.log(omega))
-            omega = torch.where(upd, new_omega, omega)
-            x = torch.where(rs, xc, x)
-            y = torch.where(rs, yc, y)
-            x_last = torch.where(rs, xc, x_last)
-            y_last = torch.where(rs, yc, y_last)
-            kkt_last = torch.where(restart, kkt_cand, kkt_last)
-            since = torch.where(restart, torch.zeros_like(since), since)
-            Kx = Kt(x)
-            x_sum = torch.where(rs, torch.zeros_like(x_sum), x_sum)
-            y_sum = torch.where(rs, torch.zeros_like(y_sum), y_sum)
-            cnt = torch.where(rs, torch.zeros_like(cnt), cnt)
+            done = done | (best_score <= 1.0)
+            if callback is not None:
+                value = (cvec[..., :k] * best_theta).sum(-1)
+                callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
+            if bool(done.all()):
+                status = "converged"
+                break
+            if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
+                status = "time_limit"
+                break
+            # ---- restarts on the fixed-point residual ||z - T(z)|| in the primal-weighted norm
+            om = omega.squeeze(-1)
+            res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
+                             + torch.linalg.vector_norm(yh - yp, dim=-1) ** 2 / om)
+            restart = (res <= 0.2 * res_last) | ((res <= 0.8 * res_last) & (res > res_prev)) \
+                | (j.squeeze(-1) >= 0.36 * it)
+            res_prev = res
+            if bool(restart.any()):
+                rs = restart.unsqueeze(-1)
+                dx = torch.linalg.vector_norm(xh - x_last, dim=-1, keepdim=True)
+                dy = torch.linalg.vector_norm(yh - y_last, dim=-1, keepdim=True)
+                upd = rs & (dx > 1e-10) & (dy > 1e-10)
+                new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300))
+                                      + 0.5 * torch.log(omega))
+                omega = torch.where(upd, new_omega, omega)
+                x = torch.where(rs, xh, x)
+                y = torch.where(rs, yh, y)
+                Kx = torch.where(rs, Kxh, Kx)
+                x0, y0, Kx0 = torch.where(rs, xh, x0), torch.where(rs, yh, y0), torch.where(rs, Kxh, Kx0)
+                x_last, y_last = torch.where(rs, xh, x_last), torch.where(rs, yh, y_last)
+                j = torch.where(rs, torch.zeros_like(j), j)
+                res_last = torch.where(restart, res, res_last)
+                res_prev = torch.where(restart, torch.full_like(res, float("inf")), res_prev)
+    if cfg.scheme == "average":
+        while it < total:
+            steps = min(cfg.check_every, total - it)
+            tau, sigma = eta / omega, eta * omega
+            for _ in range(steps):
+                # x+ = proj(x - tau (c + K^T y)); y+ = max(0, y + sigma (2 K x+ - K x - q)); in place on fresh tensors
+                g = KTt(y)
+                g += cs
+                g *= -tau
+                g += x
+                x_new = proj(g)
+                Kx_new = Kt(x_new)
+                d = Kx_new * 2
+                d -= Kx
+                d -= qs
+                d *= sigma
+                d += y
+                y = d.clamp_min_(0)
+                x, Kx = x_new, Kx_new
+                x_sum += x
+                y_sum += y
+            cnt += steps
+            it += steps
+            since += steps
+            # ---- check: candidates (current, average)
+            KTy = KTt(y)
+            x_avg, y_avg = x_sum / cnt, y_sum / cnt
+            Kxa, KTya = Kt(x_avg), KTt(y_avg)
+            kkt_c, db_c = kkt(x, Kx, y, KTy)
+            kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)
+            # dual bound (certified, monotone)
+            for db, ys in ((db_c, y), (db_a, y_avg)):
+                better = (db > best_db) & ~done
+                best_db = torch.where(better, db, best_db)
+                best_y = torch.where(better.unsqueeze(-1), ys, best_y)
+            # primal candidates in original space
+            for xs in (x, x_avg):
+                theta = xs[..., :k] * D2[..., :k]
+                val = (cvec[..., :k] * theta).sum(-1)
+                viol = exact_violation(theta)
+                gap = (val - best_db).abs()
+                score = torch.maximum(gap / tol_gap, viol / tol_feas)
+                take = (score < best_score) & ~done
+                best_score = torch.where(take, score, best_score)
+                best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
+                best_viol = torch.where(take, viol, best_viol)
+            done = done | (best_score <= 1.0)
+            if callback is not None:
+                value = (cvec[..., :k] * best_theta).sum(-1)
+                callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
+            if bool(done.all()):
+                status = "converged"
+                break
+            if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
+                status = "time_limit"
+                break
+            # ---- restarts (cuPDLP criteria), masked per problem
+            use_avg = kkt_a < kkt_c
+            kkt_cand = torch.where(use_avg, kkt_a, kkt_c)
+            restart = (kkt_cand <= 0.2 * kkt_last) | ((kkt_cand <= 0.8 * kkt_last) & (kkt_cand > kkt_prev)) \
+                | (since >= 0.36 * it)
+            kkt_prev = kkt_cand
+            ua = use_avg.unsqueeze(-1)
+            xc = torch.where(ua, x_avg, x)
+            yc = torch.where(ua, y_avg, y)
+            rs = restart.unsqueeze(-1)
+            if bool(restart.any()):
+                dx = torch.linalg.vector_norm(xc - x_last, dim=-1, keepdim=True)
+                dy = torch.linalg.vector_norm(yc - y_last, dim=-1, keepdim=True)
+                upd = rs & (dx > 1e-10) & (dy > 1e-10)
+                new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300)) + 0.5 * torch.log(omega))
+                omega = torch.where(upd, new_omega, omega)
+                x = torch.where(rs, xc, x)
+                y = torch.where(rs, yc, y)
+                x_last = torch.where(rs, xc, x_last)
+                y_last = torch.where(rs, yc, y_last)
+                kkt_last = torch.where(restart, kkt_cand, kkt_last)
+                since = torch.where(restart, torch.zeros_like(since), since)
+                Kx = Kt(x)
+                x_sum = torch.where(rs, torch.zeros_like(x_sum), x_sum)
+                y_sum = torch.where(rs, torch.zeros_like(y_sum), y_sum)
+                cnt = torch.where(rs, torch.zeros_like(cnt), cnt)
     seconds = time.perf_counter() - t0
     if status != "converged" and cfg.warn:
-        warnings.warn(f"PDHG stopped after {it} iterations without meeting the tolerances "
+        warnings.warn(f"PDHG stopped ({status}) after {it} iterations without meeting the tolerances "
                       f"(worst score {float(best_score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
     # ---- results
     y_orig = best_y * D1  # (n, B, ny) original multipliers of min sign*c

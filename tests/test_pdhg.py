@@ -99,3 +99,24 @@ def test_max_iterations_warns_and_bound_stays_valid():
         lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(iterations=20, check_every=10))
     assert lo.status == "max_iterations"
     assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
+
+
+@pytest.mark.parametrize("case,reflection", [(CASES[0], 1.0), (CASES[1], 1.0), (CASES[2], 1.0), (CASES[0], 0.0)])
+def test_halpern_scheme_matches_lp(case, reflection):
+    """The reflected (and plain) restarted Halpern scheme reaches the same bounds, with valid dual bounds."""
+    pr = random_problem(seed=2, **case)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(scheme="halpern", reflection=reflection))
+    _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
+def test_time_limit_and_config_validation():
+    from robrel_torch import InputDataError
+
+    pr = random_problem(S=30, A=3, H=6, seed=1, demonstrations=2, trajectory_comparisons=10)
+    with pytest.warns(Warning, match="time_limit"):
+        lo, _ = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(time_limit=1e-6, check_every=5, tol=1e-9))
+    assert lo.status == "time_limit" and lo.iterations == 5
+    assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
+    for bad in (dict(scheme="nesterov"), dict(reflection=1.5), dict(time_limit=0.0)):
+        with pytest.raises(InputDataError):
+            PDHGConfig(**bad)
