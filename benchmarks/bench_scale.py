@@ -94,6 +94,9 @@ def run_lp(S, A, H, succ, limit, seed=0):
 
 
 def bench_vs_lp(sizes, limit, dev):
+    """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables)."""
+    from robrel_torch.audit import choose_method, solve_bounds
+
     rows = []
     for (S, A, H) in sizes:
         for succ in (None, 5):
@@ -101,26 +104,44 @@ def bench_vs_lp(sizes, limit, dev):
             fs = pr.feasible_set.to(dev)
             c = pr.c.to(dev)
             lp = run_lp(S, A, H, succ, limit)
+            default = choose_method(fs)
             sync(dev)
             t = time.perf_counter()
-            lo, hi = pdhg_bounds(fs, c, PDHGConfig(warn=False))
+            lo, hi = pdhg_bounds(fs, c, PDHGConfig(warn=False, time_limit=limit))
             sync(dev)
             tp = time.perf_counter() - t
             row = {"S": S, "A": A, "H": H, "dynamics": "dense" if succ is None else f"sparse({succ})",
+                   "storage": type(fs.demo_dynamics).__name__, "default_method": default,
                    "pdhg_seconds": tp, "pdhg_iterations": lo.iterations, "pdhg_status": lo.status,
                    "lp_seconds": None if lp is None else lp.get("seconds"), "lp_limit": limit}
+            if default == "pdhg":
+                td, dlo, dhi = tp, lo, hi
+            elif default == "lp":
+                td, dlo, dhi = (lp["seconds"] if lp and "seconds" in lp else float("nan")), None, None
+            else:
+                t = time.perf_counter()
+                dlo, dhi = solve_bounds(fs, c, method=default)
+                sync(dev)
+                td = time.perf_counter() - t
+            row["default_seconds"] = td
             if lp is not None and "m" in lp:
-                row["err_over_H"] = max(abs(float(lo.value) - lp["m"]), abs(float(hi.value) - lp["M"])) / H
-                row["speedup_vs_lp"] = lp["seconds"] / tp
+                row["pdhg_err_over_H"] = max(abs(float(lo.value) - lp["m"]), abs(float(hi.value) - lp["M"])) / H
+                row["pdhg_speedup_vs_lp"] = lp["seconds"] / tp
+                if dlo is not None:
+                    row["default_err_over_H"] = max(abs(float(dlo.value) - lp["m"]), abs(float(dhi.value) - lp["M"])) / H
+                row["default_speedup_vs_lp"] = lp["seconds"] / td
                 row["dual_bounds_valid"] = bool(float(lo.dual_bound) <= lp["m"] + 1e-9
                                                 and float(hi.dual_bound) >= lp["M"] - 1e-9)
             else:
-                row["speedup_vs_lp"] = f">{limit / tp:.1f}"
+                row["pdhg_speedup_vs_lp"] = f">{limit / tp:.1f}" if lo.status == "converged" else "n/a (both over the limit)"
+                row["default_speedup_vs_lp"] = row["pdhg_speedup_vs_lp"] if default == "pdhg" else "n/a"
             rows.append(row)
-            print(f"  [1] {S:>4} {A} {H:>3} {row['dynamics']:>10}: pdhg {tp:7.2f}s ({lo.iterations} it) "
+            sp = row["pdhg_speedup_vs_lp"]
+            print(f"  [1] {S:>4} {A} {H:>3} {row['dynamics']:>10} ({row['storage']}): default={default} "
+                  f"pdhg {tp:7.2f}s ({lo.iterations} it, {lo.status}) "
                   f"lp {'>%ds' % limit if lp is None else '%.2fs' % lp.get('seconds', float('nan'))} "
-                  f"speedup {row['speedup_vs_lp'] if isinstance(row['speedup_vs_lp'], str) else '%.1f' % row['speedup_vs_lp']} "
-                  f"err/H {row.get('err_over_H', float('nan')):.1e}", flush=True)
+                  f"speedup {sp if isinstance(sp, str) else '%.1f' % sp} "
+                  f"err/H {row.get('pdhg_err_over_H', float('nan')):.1e}", flush=True)
     return rows
 
 
@@ -150,7 +171,7 @@ def per_iteration(fn, n1=40, n2=120, reps=3):
 
 def pdhg_runner(fs, c, sparse, dev):
     def run(n):
-        pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10 ** 6, warn=False, sparse=sparse))
+        pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10 ** 6, warn=False, sparse=sparse, ruiz_iterations=2))
         sync(dev)
     return run
 
@@ -196,6 +217,8 @@ def bench_floor(dev, large):
     fs, c = pr.feasible_set.to(dev), pr.c.to(dev)
     t_d = per_iteration(pdhg_runner(fs, c, False, dev), 10, 30)
     t_s = per_iteration(pdhg_runner(fs, c, True, dev), 10, 30)
+    m_d = per_iteration(pdsm_runner(fs.with_dynamics(False), c, dev), 2, 8)
+    m_s = per_iteration(pdsm_runner(fs.with_dynamics(True), c, dev), 4, 24)
     P = fs.demo_transitions
     spP = SparseTransitions.from_dense(P)
     r = torch.rand(2, 1, H, S, A, dtype=P.dtype, device=dev)
@@ -207,12 +230,15 @@ def bench_floor(dev, large):
             sync(dev)
         return run
     b_d = per_iteration(bi(P), 2, 6)
-    b_s = per_iteration(bi(spP), 2, 6)
+    b_s = per_iteration(bi(spP), 4, 24)
     out[f"sparse_{S}_{A}_{H}"] = {"pdhg_dense_seconds_per_iteration": t_d, "pdhg_sparse_seconds_per_iteration": t_s,
                                   "pdhg_speedup": t_d / t_s, "backward_induction_dense_seconds": b_d,
-                                  "backward_induction_sparse_seconds": b_s, "backward_induction_speedup": b_d / b_s}
+                                  "backward_induction_sparse_seconds": b_s, "backward_induction_speedup": b_d / b_s,
+                                  "pdsm_paper_dense_seconds_per_iteration": m_d,
+                                  "pdsm_paper_sparse_seconds_per_iteration": m_s, "pdsm_paper_speedup": m_d / m_s}
     print(f"  [2] ({S},{A},{H}) 5 successors: PDHG iteration dense {t_d * 1e3:.1f} ms, sparse {t_s * 1e3:.2f} ms "
-          f"({t_d / t_s:.1f}x); backward induction {b_d * 1e3:.1f} vs {b_s * 1e3:.2f} ms ({b_d / b_s:.1f}x)", flush=True)
+          f"({t_d / t_s:.1f}x); PDSM(paper) iteration {m_d * 1e3:.1f} vs {m_s * 1e3:.2f} ms ({m_d / m_s:.1f}x); "
+          f"backward induction {b_d * 1e3:.1f} vs {b_s * 1e3:.2f} ms ({b_d / b_s:.1f}x)", flush=True)
     return out
 
 
@@ -403,6 +429,7 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--sections", default="123456")
     ap.add_argument("--comparisons", default="1000,10000,100000", help="section 4 sizes")
+    ap.add_argument("--sizes", default=None, help='section 1 sizes, e.g. "12,3,5;50,4,10" (default: the issue\'s)')
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "scale.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -414,6 +441,8 @@ def main() -> None:
         sizes.append((200, 5, 20))
     if args.large:
         sizes.append((500, 4, 30))
+    if args.sizes:
+        sizes = [tuple(int(v) for v in part.split(",")) for part in args.sizes.split(";")]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     res = {"machine": machine(), "device": str(dev), "quick": args.quick, "lp_limit": limit}
