@@ -470,6 +470,49 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
         gap = (pobj - db).abs()
         return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2), db
 
+    def pdhg_step(x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """One PDHG step ``T``: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
+
+        Returns ``(x+, K x+, y+)``; the arithmetic runs in place on fresh tensors.
+        """
+        g = KTt(y)
+        g += cs
+        g *= -tau
+        g += x
+        x_new = proj(g)
+        Kx_new = Kt(x_new)
+        d = Kx_new * 2
+        d -= Kx
+        d -= qs
+        d *= sigma
+        d += y
+        return x_new, Kx_new, d.clamp_min_(0)
+
+    def offer(xs: Tensor) -> None:
+        """Keep the scaled primal iterate ``xs`` as the candidate where its score (gap and exact violation) is best."""
+        nonlocal best_score, best_theta, best_viol
+        theta = xs[..., :k] * D2[..., :k]
+        val = (cvec[..., :k] * theta).sum(-1)
+        viol = exact_violation(theta)
+        score = torch.maximum((val - best_db).abs() / tol_gap, viol / tol_feas)
+        take = (score < best_score) & ~done
+        best_score = torch.where(take, score, best_score)
+        best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
+        best_viol = torch.where(take, viol, best_viol)
+
+    def finish_check(it: int) -> str | None:
+        """Mark converged problems, report to the callback; the stopping status, or ``None`` to go on."""
+        nonlocal done
+        done = done | (best_score <= 1.0)
+        if callback is not None:
+            value = (cvec[..., :k] * best_theta).sum(-1)
+            callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
+        if bool(done.all()):
+            return "converged"
+        if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
+            return "time_limit"
+        return None
+
     it = 0
     total = cfg.iterations
     status = "max_iterations"
@@ -486,18 +529,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             steps = min(cfg.check_every, total - it)
             tau, sigma = eta / omega, eta * omega
             for _ in range(steps):
-                g = KTt(y)
-                g += cs
-                g *= -tau
-                g += x
-                xh = proj(g)
-                Kxh = Kt(xh)
-                d = Kxh * 2
-                d -= Kx
-                d -= qs
-                d *= sigma
-                d += y
-                yh = d.clamp_min_(0)
+                xh, Kxh, yh = pdhg_step(x, Kx, y, tau, sigma)
                 w = (j + 1) / (j + 2)
                 xp, yp = x, y
                 x = w * ((1 + rho) * xh - rho * x) + (1 - w) * x0
@@ -511,23 +543,10 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             better = (db > best_db) & ~done
             best_db = torch.where(better, db, best_db)
             best_y = torch.where(better.unsqueeze(-1), yh, best_y)
-            theta = xh[..., :k] * D2[..., :k]
-            val = (cvec[..., :k] * theta).sum(-1)
-            viol = exact_violation(theta)
-            score = torch.maximum((val - best_db).abs() / tol_gap, viol / tol_feas)
-            take = (score < best_score) & ~done
-            best_score = torch.where(take, score, best_score)
-            best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
-            best_viol = torch.where(take, viol, best_viol)
-            done = done | (best_score <= 1.0)
-            if callback is not None:
-                value = (cvec[..., :k] * best_theta).sum(-1)
-                callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
-            if bool(done.all()):
-                status = "converged"
-                break
-            if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
-                status = "time_limit"
+            offer(xh)
+            stop = finish_check(it)
+            if stop:
+                status = stop
                 break
             # ---- restarts on the fixed-point residual ||z - T(z)|| in the primal-weighted norm
             om = omega.squeeze(-1)
@@ -557,20 +576,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             steps = min(cfg.check_every, total - it)
             tau, sigma = eta / omega, eta * omega
             for _ in range(steps):
-                # x+ = proj(x - tau (c + K^T y)); y+ = max(0, y + sigma (2 K x+ - K x - q)); in place on fresh tensors
-                g = KTt(y)
-                g += cs
-                g *= -tau
-                g += x
-                x_new = proj(g)
-                Kx_new = Kt(x_new)
-                d = Kx_new * 2
-                d -= Kx
-                d -= qs
-                d *= sigma
-                d += y
-                y = d.clamp_min_(0)
-                x, Kx = x_new, Kx_new
+                x, Kx, y = pdhg_step(x, Kx, y, tau, sigma)
                 x_sum += x
                 y_sum += y
             cnt += steps
@@ -588,25 +594,11 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
                 best_db = torch.where(better, db, best_db)
                 best_y = torch.where(better.unsqueeze(-1), ys, best_y)
             # primal candidates in original space
-            for xs in (x, x_avg):
-                theta = xs[..., :k] * D2[..., :k]
-                val = (cvec[..., :k] * theta).sum(-1)
-                viol = exact_violation(theta)
-                gap = (val - best_db).abs()
-                score = torch.maximum(gap / tol_gap, viol / tol_feas)
-                take = (score < best_score) & ~done
-                best_score = torch.where(take, score, best_score)
-                best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
-                best_viol = torch.where(take, viol, best_viol)
-            done = done | (best_score <= 1.0)
-            if callback is not None:
-                value = (cvec[..., :k] * best_theta).sum(-1)
-                callback(it, best_theta, sign.view(n, 1) * value, sign.view(n, 1) * best_db, best_viol)
-            if bool(done.all()):
-                status = "converged"
-                break
-            if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
-                status = "time_limit"
+            offer(x)
+            offer(x_avg)
+            stop = finish_check(it)
+            if stop:
+                status = stop
                 break
             # ---- restarts (cuPDLP criteria), masked per problem
             use_avg = kkt_a < kkt_c
