@@ -213,7 +213,9 @@ class _LinearPart:
         self.sparse_T: Tensor | None = None
         self.sparse_t: Tensor | None = None
         self.N, self.k = N, k
-        if self.nL and self.nL * k <= DENSE_LIMIT:
+        if self.nL and lin.space.features is None:
+            self._tabular_rows(lin, lscale, N, k, P)
+        elif self.nL and self.nL * k <= DENSE_LIMIT:
             rows, rhs = lin.comparison_rows()  # (*batch, nL, k)
             rows = rows.reshape(1, -1, self.nL, k).expand(P, -1, -1, -1).reshape(N, self.nL, k)
             rhs = rhs.reshape(1, -1, self.nL).expand(P, -1, -1).reshape(N, self.nL)
@@ -236,6 +238,44 @@ class _LinearPart:
                 self.sparse_t = rhs
         self._G: Tensor | None = None
         self._t: Tensor | None = None
+
+    def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
+        """Comparison rows of a tabular space straight from their supports (never an ``(N, nL, k)`` tensor
+        on the way): block-diagonal sparse CSR over the ``N`` problems, or dense rows when they are dense
+        and small enough."""
+        H = lin.space.shape[0]
+        B = lin.batch_shape[0] if lin.batch_shape else 1
+        mT, mP, nL = lin.n_trajectory_comparisons, lin.n_policy_comparisons, self.nL
+        dev, dt = lscale.device, lscale.dtype
+        bs, rs, cs, vs = [], [], [], []
+        if mT:
+            grid_b = torch.arange(B, device=dev).view(B, 1, 1).expand(B, mT, H).reshape(-1)
+            grid_r = torch.arange(mT, device=dev).view(1, mT, 1).expand(B, mT, H).reshape(-1)
+            ones = torch.ones(B * mT * H, dtype=dt, device=dev)
+            for idx, sgn in ((lin.tc_rejected, 1.0), (lin.tc_preferred, -1.0)):
+                bs.append(grid_b); rs.append(grid_r); cs.append(idx.reshape(-1).long()); vs.append(sgn * ones)
+        if mP:
+            coef = lin.pc_coef.reshape(B, mP, k)
+            bb, rr, cc = coef.nonzero(as_tuple=True)
+            bs.append(bb); rs.append(rr + mT); cs.append(cc); vs.append(coef[bb, rr, cc].to(dt))
+        b, r, c, v = (torch.cat(x) for x in (bs, rs, cs, vs))
+        n = (torch.arange(P, device=dev).view(P, 1) * B + b.view(1, -1)).reshape(-1)  # problem n = p * B + b
+        r, c, v = r.repeat(P), c.repeat(P), v.repeat(P) / lscale[n, r.repeat(P)]
+        rhs = torch.cat([lin.tc_t.reshape(B, mT), lin.pc_t.reshape(B, mP)], -1).to(dt)
+        rhs = rhs.reshape(1, B, nL).expand(P, -1, -1).reshape(N, nL) / lscale
+        with warnings.catch_warnings():  # torch flags sparse CSR as beta; the products used here are stable
+            warnings.simplefilter("ignore", UserWarning)
+            coo = torch.sparse_coo_tensor(torch.stack([n * nL + r, n * k + c]), v, (N * nL, N * k)).coalesce()
+            density = coo._nnz() / max(N * nL * k, 1)
+            if density >= SPARSE_BELOW and nL * k <= DENSE_LIMIT:
+                ij, vals = coo.indices(), coo.values()
+                dense = torch.zeros(N, nL, k, dtype=dt, device=dev)  # the diagonal blocks
+                dense[ij[0] // nL, ij[0] % nL, ij[1] % k] = vals
+                self.dense, self.dense_t = dense, rhs
+            else:
+                self.sparse = coo.to_sparse_csr()
+                self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
+                self.sparse_t = rhs
 
     @property
     def C(self) -> int:
