@@ -213,7 +213,7 @@ class _LinearPart:
         self.sparse_T: Tensor | None = None
         self.sparse_t: Tensor | None = None
         self.N, self.k = N, k
-        if self.nL and lin.space.features is None:
+        if self.nL and self.nL * k <= DENSE_LIMIT and lin.space.features is None:
             self._tabular_rows(lin, lscale, N, k, P)
         elif self.nL and self.nL * k <= DENSE_LIMIT:
             rows, rhs = lin.comparison_rows()  # (*batch, nL, k)
