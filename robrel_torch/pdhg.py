@@ -45,7 +45,7 @@ from .errors import ConvergenceWarning, InputDataError
 from .feasible import FeasibleSet
 from .mdp import backward_induction
 from .result import BoundResult
-from .sparse_dynamics import SparseTransitions
+from .sparse_dynamics import SparseTransitions, block_csr
 
 __all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
 
@@ -140,7 +140,7 @@ class LPOperator:
                 self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
                                            f(dynamics.prob[:, : H - 1].to(dt)).contiguous(), S)
                 if H > 1:
-                    self.csr = _block_csr(self.P)
+                    self.csr = block_csr(self.P.index, self.P.prob)  # over (demonstration, stage) blocks
             else:
                 self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
             self.mu = f(fs.demo_initial.to(dt))
@@ -279,27 +279,6 @@ class LPOperator:
         if self.phi is not None:
             torch.matmul(g_r, self.phi, out=out[..., : self.k])
         return out
-
-
-def _block_csr(P: SparseTransitions) -> tuple[Tensor, Tensor]:
-    """Sparse ``(*, H-1)`` transitions as one block-diagonal CSR matrix and its transpose.
-
-    Rows ``(d, h, s, a)``, columns ``(d, h, s')``: ``(mD*Hm*S*A, mD*Hm*S)`` with ``K`` entries a
-    row (padding entries have probability 0), so ``K x`` and ``K^T y`` are one sparse-dense
-    product each, ``O(nnz)`` (MKL / cuSPARSE) instead of gathers and scatters.
-    """
-    mD, Hm, S, A, K = P.index.shape
-    dev = P.index.device
-    offsets = (torch.arange(mD * Hm, device=dev) * S).view(mD, Hm, 1, 1, 1)
-    cols = (P.index + offsets).reshape(-1)
-    rows = mD * Hm * S * A
-    crow = torch.arange(0, rows * K + 1, K, device=dev)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
-        mat = torch.sparse_csr_tensor(crow, cols, P.prob.reshape(-1), size=(rows, mD * Hm * S),
-                                      check_invariants=False)
-        mat_t = mat.t().to_sparse_csr()
-    return mat, mat_t
 
 
 def _box_min(g: Tensor, lo: Tensor, hi: Tensor) -> Tensor:

@@ -124,18 +124,7 @@ class SparseTransitions:
             cache = {}
             object.__setattr__(self, "_csr", cache)
         if h not in cache:
-            idx, prob = self.stage(h)  # (*Bp, S, A, K)
-            S, A, K = idx.shape[-3:]
-            nb = int(idx[..., 0, 0, 0].numel())
-            dev = idx.device
-            offsets = (torch.arange(nb, device=dev) * S).view(*idx.shape[:-3], 1, 1, 1)
-            rows = nb * S * A
-            crow = torch.arange(0, rows * K + 1, K, device=dev)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
-                mat = torch.sparse_csr_tensor(crow, (idx + offsets).reshape(-1), prob.reshape(-1),
-                                              size=(rows, nb * S), check_invariants=False)
-                cache[h] = (mat, mat.t().to_sparse_csr())
+            cache[h] = block_csr(*self.stage(h))
         return cache[h]
 
     def _csr_ok(self, x: Tensor, trailing: int) -> bool:
@@ -169,6 +158,26 @@ class SparseTransitions:
         _, mat_t = self._stage_csr(h)
         out = mat_t @ d_h.reshape(ne, -1).T  # (nb*S, ne)
         return out.T.reshape(*extra, *bp, self.n_states)
+
+
+def block_csr(index: Tensor, prob: Tensor) -> tuple[Tensor, Tensor]:
+    """Successor lists ``(*G, S, A, K)`` as one block-diagonal CSR matrix and its transpose.
+
+    Rows ``(g, s, a)``, columns ``(g, s')``: ``(nG*S*A, nG*S)`` with ``K`` entries a row (padding
+    entries have probability 0), so that ``mat @ V`` is every continuation ``sum_k p V[s']`` and
+    ``mat_t @ d`` every next-state law, each one sparse-dense product (MKL on CPU, cuSPARSE on CUDA).
+    """
+    S, A, K = index.shape[-3:]
+    ng = int(index[..., 0, 0, 0].numel())
+    dev = index.device
+    offsets = (torch.arange(ng, device=dev) * S).view(*index.shape[:-3], 1, 1, 1)
+    rows = ng * S * A
+    crow = torch.arange(0, rows * K + 1, K, device=dev)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+        mat = torch.sparse_csr_tensor(crow, (index + offsets).reshape(-1), prob.reshape(-1),
+                                      size=(rows, ng * S), check_invariants=False)
+        return mat, mat.t().to_sparse_csr()
 
 
 def is_sparse(p: object) -> bool:
