@@ -375,6 +375,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     rows = D1 * op_abs.forward(D2)
     D1 = D1 * safe_inv_sqrt(rows)
     cols = D2 * op_abs.transpose(D1)
+    del op_abs, op_sq  # only the preconditioner needs |K| and K∘K
     D2 = D2 * safe_inv_sqrt(cols)
 
     def Kt(xs: Tensor) -> Tensor:  # scaled K x~
