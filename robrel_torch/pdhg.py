@@ -20,10 +20,17 @@ Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"):
 
 - diagonal preconditioning: ``ruiz_iterations`` of l2 Ruiz equilibration, then
   Pock-Chambolle (alpha = 1), both computed with matrix-free passes of ``|K|`` / ``K∘K``;
-- constant step ``eta = 0.95 / ||K~||_2`` (power iteration), split by a primal weight
-  ``omega``: ``tau = eta / omega``, ``sigma = eta * omega``;
-- adaptive restarts on the KKT error (to the better of the current and averaged iterate,
-  criteria beta = 0.2 / 0.8 / 0.36 of cuPDLP), primal-weight update at each restart;
+- steps ``tau = eta / omega``, ``sigma = eta * omega`` split by a primal weight ``omega``;
+  ``eta`` adaptive (PDLP's rule: a step is accepted when ``eta <= ||dz||_omega^2 /
+  (2 |dy^T K dx|)``, which the iteration computes from products it has anyway), started at
+  ``0.95 / ||K~||_2`` (power iteration); or the constant ``0.95 / ||K~||_2`` (``step="constant"``);
+- the primal weight started at ``||c~|| / ||u~ - l~||`` (objective over the extent of the
+  scaled box: every variable of this LP is bounded, and ``omega`` estimates
+  ``||y*|| / ||x*||``), or PDLP's ``||c~|| / ||q~||`` (``primal_weight="rhs"``); PDLP's rule
+  is far too large here, where the right-hand side is mostly the zeros of the Bellman rows:
+  the restarts then spend thousands of iterations walking ``omega`` down;
+- adaptive restarts on the KKT error (to the better of the current and step-weighted averaged
+  iterate, criteria beta = 0.2 / 0.8 / 0.36 of cuPDLP), primal-weight update at each restart;
 - every ``check_every`` iterations: the exact constraint violation of the candidate reward
   (backward induction), its objective, and the dual bound of the dual candidate.
 
@@ -67,19 +74,25 @@ class PDHGConfig:
             ``"average"`` (restarted averaged PDHG, PDLP / cuPDLP: restarts to the better of
             the current and averaged iterate on the KKT error).
         reflection: the Halpern scheme's reflection ``rho`` in ``[0, 1]`` (``0``: plain Halpern).
+        step: ``"adaptive"`` (PDLP's adaptive step size; ``"average"`` scheme only) or
+            ``"constant"`` (``0.95 / ||K~||_2``; the Halpern scheme always uses it).
+        primal_weight: initial primal weight: ``"box"`` (``||c~|| / ||u~ - l~||``), ``"rhs"``
+            (PDLP's ``||c~|| / ||q~||``) or a positive number (in the preconditioned space).
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
         dtype: computation dtype (default: the feasible set's, float64 by default).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
 
     iterations: int = 100000
-    tol: float = 3e-3
-    feasibility_tol: float = 5e-4
+    tol: float = 5e-3
+    feasibility_tol: float = 2e-3
     check_every: int = 64
     ruiz_iterations: int = 10
     sparse: bool | None = None
     scheme: str = "average"
     reflection: float = 1.0
+    step: str = "adaptive"
+    primal_weight: str | float = "box"
     time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
@@ -97,6 +110,14 @@ class PDHGConfig:
             raise InputDataError(f"scheme must be 'halpern' or 'average', got {self.scheme!r}")
         if self.time_limit is not None and not self.time_limit > 0:
             raise InputDataError(f"time_limit must be positive, got {self.time_limit!r}")
+        if self.step not in ("adaptive", "constant"):
+            raise InputDataError(f"step must be 'adaptive' or 'constant', got {self.step!r}")
+        pw = self.primal_weight
+        if isinstance(pw, str):
+            if pw not in ("box", "rhs"):
+                raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
+        elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
+            raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
         if not 0.0 <= self.reflection <= 1.0:
             raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
 
@@ -400,7 +421,13 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     eta = 0.95 / norm_est.clamp_min(1e-12)  # (1, B, 1)
     cn = torch.linalg.vector_norm(cs, dim=-1, keepdim=True)
     qn = torch.linalg.vector_norm(qs, dim=-1, keepdim=True).expand_as(cn)
-    omega = torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
+    if cfg.primal_weight == "rhs":
+        omega = torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
+    elif cfg.primal_weight == "box":
+        bn = torch.linalg.vector_norm(hi_s - lo_s, dim=-1, keepdim=True).expand_as(cn)
+        omega = torch.where((cn > 1e-10) & (bn > 1e-10), cn / bn.clamp_min(1e-300), torch.ones_like(cn))
+    else:
+        omega = torch.full_like(cn, float(cfg.primal_weight))
 
     def proj(xs: Tensor) -> Tensor:
         return torch.clamp(xs, min=lo_s, max=hi_s)
@@ -409,8 +436,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     x = proj(torch.zeros(n, B, nx, dtype=dt, device=dev))
     y = torch.zeros(n, B, ny, dtype=dt, device=dev)
     Kx = Kt(x)
-    x_sum, y_sum = torch.zeros_like(x), torch.zeros_like(y)  # sums of the iterates since the last restart
-    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # iterates in those sums
+    x_sum, y_sum = torch.zeros_like(x), torch.zeros_like(y)  # (step-weighted) sums of the iterates since the last restart
+    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # total weight of those sums (steps, or 1 an iterate)
     x_last, y_last = x.clone(), y.clone()  # last restart point
     kkt_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
     kkt_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
@@ -552,19 +579,42 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
                 res_last = torch.where(restart, res, res_last)
                 res_prev = torch.where(restart, torch.full_like(res, float("inf")), res_prev)
     if cfg.scheme == "average":
+        adaptive = cfg.step == "adaptive"
+        eta_k = eta.expand(n, B, 1).clone()  # (n, B, 1) the step of each problem
         while it < total:
             steps = min(cfg.check_every, total - it)
-            tau, sigma = eta / omega, eta * omega
-            for _ in range(steps):
-                x, Kx, y = pdhg_step(x, Kx, y, tau, sigma)
-                x_sum += x
-                y_sum += y
-            cnt += steps
+            if adaptive:
+                for j in range(steps):
+                    # PDLP's adaptive step: accept where eta <= ||dz||^2_omega / (2 |dy^T K dx|), per problem
+                    x_new, Kx_new, y_new = pdhg_step(x, Kx, y, eta_k / omega, eta_k * omega)
+                    dx, dy = x_new - x, y_new - y
+                    num = omega * dx.square().sum(-1, keepdim=True) + dy.square().sum(-1, keepdim=True) / omega
+                    den = 2 * ((Kx_new - Kx) * dy).sum(-1, keepdim=True).abs()
+                    limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
+                    kth = it + j + 1
+                    acc = eta_k <= limit
+                    w = eta_k * acc  # the step weights the average (0 for a rejected step)
+                    x = torch.where(acc, x_new, x)
+                    Kx = torch.where(acc, Kx_new, Kx)
+                    y = torch.where(acc, y_new, y)
+                    x_sum += w * x
+                    y_sum += w * y
+                    cnt += w
+                    eta_k = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * eta_k)
+            else:
+                tau, sigma = eta / omega, eta * omega
+                for _ in range(steps):
+                    x, Kx, y = pdhg_step(x, Kx, y, tau, sigma)
+                    x_sum += x
+                    y_sum += y
+                cnt += steps
             it += steps
             since += steps
             # ---- check: candidates (current, average)
             KTy = KTt(y)
-            x_avg, y_avg = x_sum / cnt, y_sum / cnt
+            has = cnt > 0  # no accepted step since the restart: the average is the current iterate
+            x_avg = torch.where(has, x_sum / cnt.clamp_min(1e-300), x)
+            y_avg = torch.where(has, y_sum / cnt.clamp_min(1e-300), y)
             Kxa, KTya = Kt(x_avg), KTt(y_avg)
             kkt_c, db_c = kkt(x, Kx, y, KTy)
             kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)

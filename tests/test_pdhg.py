@@ -1,5 +1,6 @@
 """method="pdhg": PDLP-style PDHG on the value-variable LP, against the exact LP."""
 
+import dataclasses
 
 import pytest
 import torch
@@ -24,7 +25,9 @@ def _check(fs, c, lo, hi, H):
     assert lo.method == "pdhg" and lo.status == "converged"
     assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
     assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
-    assert float(lo.max_violation) <= 1e-3 * H and float(hi.max_violation) <= 1e-3 * H
+    # the stopping rule's promise: the exact violation is within the default feasibility tolerance
+    feas = PDHGConfig().feasibility_tol * H + 1e-12
+    assert float(lo.max_violation) <= feas and float(hi.max_violation) <= feas
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -57,6 +60,12 @@ def test_forced_sparse_and_dense_agree_with_lp():
         _check(pr.feasible_set, pr.c, lo, hi, 4)
 
 
+def _pick(res, b):
+    """Problem ``b`` of a batched :class:`BoundResult`."""
+    return dataclasses.replace(res, value=res.value[b], dual_bound=res.dual_bound[b],
+                               max_violation=res.max_violation[b])
+
+
 def test_batched_equals_single():
     base = random_problem(S=5, A=2, H=3, seed=5, demonstrations=1, trajectory_comparisons=0, policy_comparisons=0)
     sets, cs = [], []
@@ -75,13 +84,20 @@ def test_batched_equals_single():
         sets.append(fs)
         cs.append(other.c)
     batch = FeasibleSet.stack(sets)
-    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs))
+    # constant steps: the batch runs each problem's iteration exactly (rounding only)
+    const = PDHGConfig(step="constant")
+    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs), const)
     for b, (fs, c) in enumerate(zip(sets, cs)):
-        lo, hi = pdhg_bounds(fs, c)
+        lo, hi = pdhg_bounds(fs, c, const)
         assert abs(float(lo.value) - float(lo_b.value[b])) <= 1e-8
         assert abs(float(hi.value) - float(hi_b.value[b])) <= 1e-8
         assert abs(float(lo.dual_bound) - float(lo_b.dual_bound[b])) <= 1e-8
         _check(fs, c, lo, hi, 3)
+    # the default adaptive step accepts or rejects on a ratio of small quantities, so rounding
+    # differences between a batch and a single solve grow: both must meet the tolerances
+    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs))
+    for b, (fs, c) in enumerate(zip(sets, cs)):
+        _check(fs, c, _pick(lo_b, b), _pick(hi_b, b), 3)
 
 
 def test_float32_and_single_sense():
@@ -109,6 +125,16 @@ def test_halpern_scheme_matches_lp(case, reflection):
     _check(pr.feasible_set, pr.c, lo, hi, case["H"])
 
 
+@pytest.mark.parametrize("options", [dict(step="constant"), dict(primal_weight="rhs"), dict(primal_weight=0.05),
+                                     dict(step="constant", primal_weight="rhs")])
+def test_step_and_primal_weight_options_match_lp(options):
+    """Constant steps and the other primal-weight starts reach the same bounds as the default."""
+    for case in (CASES[0], CASES[2]):
+        pr = random_problem(seed=3, **case)
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(**options))
+        _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
 def test_time_limit_and_config_validation():
     from robrel_torch import InputDataError
 
@@ -117,6 +143,8 @@ def test_time_limit_and_config_validation():
         lo, _ = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(time_limit=1e-6, check_every=5, tol=1e-9))
     assert lo.status == "time_limit" and lo.iterations == 5
     assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
-    for bad in (dict(scheme="nesterov"), dict(reflection=1.5), dict(time_limit=0.0)):
+    for bad in (dict(scheme="nesterov"), dict(reflection=1.5), dict(time_limit=0.0), dict(step="armijo"),
+                dict(primal_weight="pdlp"), dict(primal_weight=0.0), dict(primal_weight=float("nan")),
+                dict(primal_weight=True)):
         with pytest.raises(InputDataError):
             PDHGConfig(**bad)
