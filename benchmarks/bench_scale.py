@@ -93,6 +93,10 @@ def run_lp(S, A, H, succ, limit, seed=0):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+#: Section 1 also times PDHG with a constant step and PDLP's primal-weight start up to this many states.
+PREVIOUS_PDHG_MAX_S = 100
+
+
 def bench_vs_lp(sizes, limit, dev):
     """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables)."""
     from robrel_torch.audit import choose_method, solve_bounds
@@ -124,6 +128,15 @@ def bench_vs_lp(sizes, limit, dev):
                 sync(dev)
                 td = time.perf_counter() - t
             row["default_seconds"] = td
+            if S <= PREVIOUS_PDHG_MAX_S:  # the constant step and PDLP's primal-weight start, in the same run
+                sync(dev)
+                t = time.perf_counter()
+                plo, phi = pdhg_bounds(fs, c, PDHGConfig(warn=False, time_limit=limit, step="constant",
+                                                         primal_weight="rhs"))
+                sync(dev)
+                row["pdhg_constant_rhs_seconds"] = time.perf_counter() - t
+                row["pdhg_constant_rhs_iterations"] = plo.iterations
+                row["pdhg_adaptive_vs_constant"] = row["pdhg_constant_rhs_seconds"] / tp
             if lp is not None and "m" in lp:
                 row["pdhg_err_over_H"] = max(abs(float(lo.value) - lp["m"]), abs(float(hi.value) - lp["M"])) / H
                 row["pdhg_speedup_vs_lp"] = lp["seconds"] / tp
@@ -141,7 +154,10 @@ def bench_vs_lp(sizes, limit, dev):
                   f"pdhg {tp:7.2f}s ({lo.iterations} it, {lo.status}) "
                   f"lp {'>%ds' % limit if lp is None else '%.2fs' % lp.get('seconds', float('nan'))} "
                   f"speedup {sp if isinstance(sp, str) else '%.1f' % sp} "
-                  f"err/H {row.get('pdhg_err_over_H', float('nan')):.1e}", flush=True)
+                  f"err/H {row.get('pdhg_err_over_H', float('nan')):.1e}"
+                  + (f" | constant step, rhs weight {row['pdhg_constant_rhs_seconds']:.2f}s "
+                     f"({row['pdhg_constant_rhs_iterations']} it)" if "pdhg_constant_rhs_seconds" in row else ""),
+                  flush=True)
     return rows
 
 
@@ -302,12 +318,12 @@ fs = FeasibleSet(space, (), TrajectoryComparisons(ps, pa, rs, ra, t))
 del st, ac, G, ps, pa, rs, ra
 c = torch.randn(H, S, A, generator=g, dtype=torch.float64) / H
 rss1 = status("VmHWM"); reset_peak(); base = status("VmRSS")
-def per_it(fn):
+def per_it(fn):  # difference of 10 and 40 iterations: the set-up cancels; median of 3
     vals = []
     for _ in range(3):
-        a = time.perf_counter(); fn(5); t1 = time.perf_counter() - a
-        a = time.perf_counter(); fn(15); t2 = time.perf_counter() - a
-        vals.append((t2 - t1) / 10)
+        a = time.perf_counter(); fn(10); t1 = time.perf_counter() - a
+        a = time.perf_counter(); fn(40); t2 = time.perf_counter() - a
+        vals.append((t2 - t1) / 30)
     return sorted(vals)[1]
 pd = per_it(lambda n: pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10**6, warn=False, ruiz_iterations=2)))
 rss2 = status("VmHWM"); reset_peak()
@@ -462,9 +478,6 @@ def main() -> None:
                  dict(S=12, A=3, H=5, **FAMILY)]
         res["schedules"] = guarded(lambda: bench_schedules(dev, [0, 1] if args.quick else [0, 1, 2], cases,
                                                            5000 if args.quick else 20000))
-        out.write_text(json.dumps(res, indent=2, default=str) + "\n")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2, default=str) + "\n")
     print(f"wrote {out}")
 
