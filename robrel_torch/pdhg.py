@@ -470,12 +470,16 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
         lam = cs + KTy
         return -(qs * ys).sum(-1) + _box_min(lam, lo_s, hi_s)
 
-    def kkt(xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor) -> tuple[Tensor, Tensor]:
+    def kkt_error(pres: Tensor, gap: Tensor) -> Tensor:  # in the current primal weight
+        return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2)
+
+    def kkt(xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """KKT error, dual bound, primal residual norm and gap, each ``(n, B)``."""
         pres = torch.linalg.vector_norm((Kxs - qs).clamp_min(0), dim=-1)
         db = dual_bound(ys, KTy)
         pobj = (cs * xs).sum(-1)
         gap = (pobj - db).abs()
-        return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2), db
+        return kkt_error(pres, gap), db, pres, gap
 
     def pdhg_step(x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """One PDHG step ``T``: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
@@ -546,7 +550,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             it += steps
             # ---- check: the candidate T(z) = (xh, yh)
             KTyh = KTt(yh)
-            _, db = kkt(xh, Kxh, yh, KTyh)
+            _, db, _, _ = kkt(xh, Kxh, yh, KTyh)
             better = (db > best_db) & ~done
             best_db = torch.where(better, db, best_db)
             best_y = torch.where(better.unsqueeze(-1), yh, best_y)
@@ -616,8 +620,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             x_avg = torch.where(has, x_sum / cnt.clamp_min(1e-300), x)
             y_avg = torch.where(has, y_sum / cnt.clamp_min(1e-300), y)
             Kxa, KTya = Kt(x_avg), KTt(y_avg)
-            kkt_c, db_c = kkt(x, Kx, y, KTy)
-            kkt_a, db_a = kkt(x_avg, Kxa, y_avg, KTya)
+            kkt_c, db_c, pres_c, gap_c = kkt(x, Kx, y, KTy)
+            kkt_a, db_a, pres_a, gap_a = kkt(x_avg, Kxa, y_avg, KTya)
             # dual bound (certified, monotone)
             for db, ys in ((db_c, y), (db_a, y_avg)):
                 better = (db > best_db) & ~done
@@ -636,6 +640,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
             restart = (kkt_cand <= 0.2 * kkt_last) | ((kkt_cand <= 0.8 * kkt_last) & (kkt_cand > kkt_prev)) \
                 | (since >= 0.36 * it)
             kkt_prev = kkt_cand
+            pres_cand = torch.where(use_avg, pres_a, pres_c)
+            gap_cand = torch.where(use_avg, gap_a, gap_c)
             ua = use_avg.unsqueeze(-1)
             xc = torch.where(ua, x_avg, x)
             yc = torch.where(ua, y_avg, y)
@@ -646,11 +652,14 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
                 upd = rs & (dx > 1e-10) & (dy > 1e-10)
                 new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300)) + 0.5 * torch.log(omega))
                 omega = torch.where(upd, new_omega, omega)
+                # the KKT error weighs the residual by omega: re-measure the restart point (and the
+                # previous candidate) in the new weight, or a growing omega blocks every later restart
+                kkt_prev = kkt_error(pres_cand, gap_cand)
                 x = torch.where(rs, xc, x)
                 y = torch.where(rs, yc, y)
                 x_last = torch.where(rs, xc, x_last)
                 y_last = torch.where(rs, yc, y_last)
-                kkt_last = torch.where(restart, kkt_cand, kkt_last)
+                kkt_last = torch.where(restart, kkt_prev, kkt_last)
                 since = torch.where(restart, torch.zeros_like(since), since)
                 Kx = Kt(x)
                 x_sum = torch.where(rs, torch.zeros_like(x_sum), x_sum)
