@@ -152,8 +152,8 @@ def test_time_limit_and_config_validation():
 
 def test_adaptive_step_and_box_weight_take_fewer_iterations():
     """The defaults (PDLP's adaptive step, primal weight from the box) against the constant step
-    with PDLP's primal-weight start: on this family they need 3x fewer iterations (1,280 vs
-    4,160 and 1,600 vs 4,800 when written); the test asks for 2x, and the same accuracy."""
+    with PDLP's primal-weight start: on this problem they need 3.25x fewer iterations (1,280 vs
+    4,160 when written); the test asks for 2x, and the same accuracy against the LP."""
     pr = random_problem(S=40, A=3, H=8, seed=0, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
     fs, c = pr.feasible_set, pr.c
     new = pdhg_bounds(fs, c)
