@@ -16,14 +16,14 @@ import time
 
 import torch
 
-from robrel_torch.audit import audit
-from robrel_torch.estimation import empirical_occupancy
-from robrel_torch.exploration import rf_express
-from robrel_torch.forward_model import TabularSimulator
+from robrel_torch.auditing.pipeline import audit
+from robrel_torch.finite_sample.estimation import empirical_occupancy
+from robrel_torch.finite_sample.exploration import rf_express
+from robrel_torch.finite_sample.forward_model import TabularSimulator
 from robrel_torch.testing import chain_mdp
-from robrel_torch.from_data import audit_from_data
-from robrel_torch.sample_complexity import estimate_slater_slack, sample_complexity
-from robrel_torch.synthetic_data import synthetic_problem
+from robrel_torch.finite_sample.from_data import audit_from_data
+from robrel_torch.finite_sample.sample_complexity import estimate_slater_slack, sample_complexity
+from robrel_torch.finite_sample.synthetic_problem import synthetic_problem
 from robrel_torch.testing import random_mdp, random_policy
 
 

@@ -6,7 +6,7 @@ A small tabular environment (12 states, 3 actions, H = 5) with a reward linear i
 features (theta* hidden); pi1 and pi2 are optimal for two different features. Each round,
 pairs of rollouts (one of each policy, with 50% random actions) are labelled by their true return
 gap to within +-0.1 (two comparisons per pair, so theta* stays feasible) and a Bradley-Terry reward model (torch, theta = sigmoid(w)) is trained on
-all labels so far. After each round a :class:`~robrel_torch.auditor.RobustAuditor` (warm
+all labels so far. After each round a :class:`~robrel_torch.training.auditor.RobustAuditor` (warm
 started) reports [m_hat, M_hat], the model's verdict x = J^pi1 - J^pi2 under its reward, the
 worst-case loss of x and whether the model's reward is in the feasible set; the loop stops
 asking for labels once the uninformativeness (M_hat - m_hat)/2 is below the threshold.
@@ -21,8 +21,8 @@ from pathlib import Path
 import torch
 
 from robrel_torch import RewardSpace, state_features
-from robrel_torch.auditor import RobustAuditor
-from robrel_torch.callbacks import CSVRoundLogger
+from robrel_torch.training.auditor import RobustAuditor
+from robrel_torch.training.callbacks import CSVRoundLogger
 from robrel_torch.testing import random_mdp, sample_trajectories
 
 #: Accuracy of the annotators' reported return gaps.

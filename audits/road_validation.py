@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from robrel_torch import PDSMConfig, lp_bound, pdsm_bounds
-from robrel_torch.discretization import grid_bounds
+from robrel_torch.auditing.discretization import grid_bounds
 from robrel_torch.io.bundle import read_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def main() -> None:
         sec = "" if r["seconds"] is None else f"{r['seconds']:.2f}"
         print(f"| {r['name']} | {r['m']:.4f} | {r['M']:.4f} | {r['x_robust']:.4f} | {r['uninformativeness']:.4f} | {sec} |")
     if a.figures is not None:
-        from robrel_torch.pdsm import PDSMConfig as Cfg
+        from robrel_torch.solvers.pdsm import PDSMConfig as Cfg
         from robrel_torch.plots import bundle_figures
 
         for p in bundle_figures(b, a.figures, grid_step=0.02):

@@ -34,11 +34,11 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from robrel_torch.lp import lp_bound  # noqa: E402
-from robrel_torch.mdp import backward_induction  # noqa: E402
-from robrel_torch.pdhg import PDHGConfig, pdhg_bounds  # noqa: E402
-from robrel_torch.pdsm import PDSMConfig, pdsm_bounds  # noqa: E402
-from robrel_torch.sparse_dynamics import SparseTransitions  # noqa: E402
+from robrel_torch.solvers.lp import lp_bound  # noqa: E402
+from robrel_torch.model.mdp import backward_induction  # noqa: E402
+from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds  # noqa: E402
+from robrel_torch.solvers.pdsm import PDSMConfig, pdsm_bounds  # noqa: E402
+from robrel_torch.model.sparse_dynamics import SparseTransitions  # noqa: E402
 from robrel_torch.testing import random_problem  # noqa: E402
 
 FAMILY = dict(demonstrations=2, trajectory_comparisons=50, policy_comparisons=10)
@@ -73,7 +73,7 @@ import json, sys, time, torch
 torch.set_num_threads(1)
 sys.path.insert(0, {root!r})
 from robrel_torch.testing import random_problem
-from robrel_torch.lp import lp_bound
+from robrel_torch.solvers.lp import lp_bound
 pr = random_problem({S}, {A}, {H}, seed={seed}, successors={succ}, **{family!r})
 t = time.perf_counter()
 m = float(lp_bound(pr.feasible_set, pr.c, "min").value)
@@ -99,7 +99,7 @@ PREVIOUS_PDHG_MAX_S = 100
 
 def bench_vs_lp(sizes, limit, dev):
     """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables)."""
-    from robrel_torch.audit import choose_method, solve_bounds
+    from robrel_torch.solvers.table import choose_method, solve_bounds
 
     rows = []
     for (S, A, H) in sizes:
@@ -292,8 +292,8 @@ import json, resource, sys, time, torch
 torch.set_num_threads(1)
 sys.path.insert(0, {root!r})
 from robrel_torch import FeasibleSet, RewardSpace, TrajectoryComparisons
-from robrel_torch.pdhg import PDHGConfig, pdhg_bounds
-from robrel_torch.pdsm import PDSMConfig, pdsm_bounds
+from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
+from robrel_torch.solvers.pdsm import PDSMConfig, pdsm_bounds
 S, A, H, m = 20, 4, 50, {m}
 def status(key):
     for line in open("/proc/self/status"):
@@ -334,7 +334,7 @@ except Exception:
 rss3 = status("VmHWM"); reset_peak()
 pa = per_it(lambda n: pdsm_bounds(fs, c, PDSMConfig(iterations=n, check_every=5, warn=False, record_every=10**6)))
 rss4 = status("VmHWM")
-from robrel_torch.audit import choose_method
+from robrel_torch.solvers.table import choose_method
 print(json.dumps({{"m": m, "problem_MB": (rss1 - rss0) / 1024, "pdhg_seconds_per_iteration": pd,
                   "pdhg_peak_MB": (rss2 - rss0) / 1024, "pdsm_paper_seconds_per_iteration": ps_,
                   "pdsm_peak_MB": (rss3 - rss0) / 1024, "pdhg_solve_growth_MB": (rss2 - base) / 1024,

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from robrel_torch import Demonstration, TabularMDP, TrajectoryComparisons, lp_bound
-from robrel_torch.auditor import RobustAuditor
+from robrel_torch.training.auditor import RobustAuditor
 from robrel_torch.testing import random_problem
 
 

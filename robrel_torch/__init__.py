@@ -5,12 +5,13 @@ Data flows one way: MDPs and feedback -> :class:`FeasibleSet` (stacked constrain
 Importing the package has no side effects.
 """
 
-from .audit import AuditReport, Certificate, RewardEstimate, audit, solve_bounds, worst_case_loss
+from .auditing.pipeline import AuditReport, Certificate, RewardEstimate, audit, worst_case_loss
+from .solvers.table import solve_bounds
 from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
-from .feasible import FeasibleSet
-from .feedback import Demonstration, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
-from .lp import lp_bound, slater_slack
-from .mdp import (
+from .model.feasible_set import FeasibleSet
+from .model.feedback import Demonstration, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
+from .solvers.lp import lp_bound, slater_slack
+from .model.mdp import (
     TabularMDP,
     backward_induction,
     deterministic_occupancy,
@@ -18,15 +19,17 @@ from .mdp import (
     occupancy,
     optimal_return,
 )
-from .pdsm import PDSMConfig, pdsm_bound, pdsm_bounds, theorem_parameters
-from .result import BoundResult, SolverHistory
-from .rewards import RewardSpace, state_features, stationary_features
+from .solvers.pdsm import PDSMConfig, pdsm_bound, pdsm_bounds, theorem_parameters
+from .solvers.lp import LPConfig
+from .solvers.pdhg import PDHGConfig
+from .solvers.result import BoundResult, SolverHistory
+from .model.rewards import RewardSpace, state_features, stationary_features
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AuditReport", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
-    "InputDataError", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
+    "InputDataError", "LPConfig", "PDHGConfig", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
     "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
     "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",
     "pdsm_bound", "pdsm_bounds", "slater_slack", "solve_bounds", "state_features", "stationary_features",

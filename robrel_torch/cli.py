@@ -267,10 +267,11 @@ class _Progress:
             from tqdm import tqdm
             self.bar = tqdm(total=1, file=sys.stderr, desc=desc, leave=False, dynamic_ncols=True)
 
-    def __call__(self, k: int, K: int) -> None:
+    def __call__(self, progress) -> None:
+        """A :class:`~robrel_torch.solvers.result.SolverProgress`: iterations done of the budget."""
         if self.bar is not None:
-            self.bar.total = K
-            self.bar.n = k
+            self.bar.total = progress.max_iterations
+            self.bar.n = progress.iteration
             self.bar.refresh()
 
     def close(self) -> None:
@@ -292,7 +293,7 @@ def _solver_table(args: argparse.Namespace, bundle) -> dict:
 def _plot(args: argparse.Namespace) -> int:
     from .errors import InputDataError
     from .io.bundle import read_bundle
-    from .pdsm import PDSMConfig
+    from .solvers.pdsm import PDSMConfig
     from .plots import bundle_figures
 
     root = default_bundle() if args.bundle is None else Path(args.bundle)
@@ -315,11 +316,11 @@ def _plot(args: argparse.Namespace) -> int:
 def _audit(args: argparse.Namespace) -> int:
     import torch
 
-    from .batch import solve_audits
+    from .auditing.named_audits import solve_audits
     from .errors import InputDataError
     from .io.bundle import bundle_digest, read_bundle
-    from .pdsm import PDSMConfig
-    from .report import build_report, csv_text, format_tables
+    from .solvers.pdsm import PDSMConfig
+    from .io.report_format import build_report, csv_text, format_tables
 
     t_start = time.perf_counter()
     if args.json == "-" and args.csv == "-":
@@ -411,7 +412,7 @@ def _audit(args: argparse.Namespace) -> int:
         for part in todo_chunks:
             solved += solve_audits(part, bundle.c, method=method, config=config, device=args.device,
                                    estimates=bundle.estimates, reward_models=bundle.reward_models,
-                                   progress=bar, on_entry=on_entry, chunk_size=len(part))
+                                   callback=bar, on_entry=on_entry, chunk_size=len(part))
     finally:
         bar.close()
         if jf is not None:
@@ -445,9 +446,9 @@ def _audit(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- validate
 def _validate(args: argparse.Namespace) -> int:
-    from .diagnosis import infeasible_error
+    from .auditing.diagnosis import infeasible_error
     from .io.bundle import read_bundle
-    from .lp import slater_slack
+    from .solvers.lp import slater_slack
 
     b = read_bundle(args.bundle)
     sp = b.space

@@ -1,7 +1,7 @@
 """Batch audits on a dask cluster (the optional ``dask`` extra: ``pip install robrel_torch[dask]``).
 
 ``preferences.csv`` is read with :mod:`dask.dataframe`, shuffled so that each partition holds
-whole audits, and every partition is solved as one batch (:func:`robrel_torch.batch.solve_audits`)
+whole audits, and every partition is solved as one batch (:func:`robrel_torch.auditing.named_audits.solve_audits`)
 on the cluster's workers.  The rest of the bundle (environments, trajectories, demonstrations,
 policy comparisons, application) is read locally and sent to the workers once.  Only this
 module imports dask; the core package never does.
@@ -24,9 +24,9 @@ __all__ = ["audit_bundle_distributed"]
 def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "Any":
     import pandas as pd
 
-    from .batch import solve_audits
+    from .auditing.named_audits import solve_audits
     from .io.bundle import build_audits
-    from .io.csvread import Table
+    from .io.csv_table import Table
 
     torch.set_num_threads(1)
     b = shared
@@ -53,7 +53,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", con
                              n_workers: int = 2, blocksize: str | int = "64MB", npartitions: int | None = None
                              ) -> list[dict]:
     """Audit every audit of the bundle at ``path`` on a dask cluster; return the report entries
-    (as :func:`robrel_torch.batch.solve_audits`) in order of first appearance.
+    (as :func:`robrel_torch.auditing.named_audits.solve_audits`) in order of first appearance.
 
     ``client``: a ``dask.distributed.Client``; default: a ``LocalCluster`` with ``n_workers``
     worker processes, closed afterwards.
@@ -63,7 +63,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", con
         from dask.distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover
         raise ImportError("robrel_torch.distributed needs the dask extra: pip install 'robrel_torch[dask]'") from exc
-    from .batch import solve_audits
+    from .auditing.named_audits import solve_audits
     from .io.bundle import PREFERENCES, Table, parse_preferences, read_bundle
 
     bundle = read_bundle(path, preferences=False)

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from .errors import InputDataError
-from .result import BoundResult
+from .solvers.result import BoundResult
 
 __all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories"]
 
@@ -149,8 +149,8 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, config=
     (when the bundle has ``maps.csv``; start lanes read with the road encoding
     ``state = 4 * lane + item``) and ``pdsm_trajectories.png``.
     """
-    from .discretization import grid_bounds
-    from .pdsm import pdsm_bounds
+    from .auditing.discretization import grid_bounds
+    from .solvers.pdsm import pdsm_bounds
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

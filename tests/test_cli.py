@@ -250,7 +250,7 @@ def _snapshot(root: Path):
 
 
 def _interrupt_after(monkeypatch, n):
-    import robrel_torch.batch as batch
+    import robrel_torch.auditing.named_audits as batch
     real = batch.solve_audits
 
     def fake(*a, on_entry=None, **k):
@@ -282,7 +282,7 @@ def test_resume(tmp_path, capsys, monkeypatch):
     journal.write_text("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])
     (out.parent / ".r.json.abc.tmp").write_text("stale")
     calls = []
-    import robrel_torch.batch as batch
+    import robrel_torch.auditing.named_audits as batch
     real = batch.solve_audits
     monkeypatch.setattr(batch, "solve_audits", lambda audits, *a, **k: calls.append([n for n, _ in audits]) or real(audits, *a, **k))
     rc, _, err = run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet", "--resume")

@@ -3,7 +3,7 @@ import pytest
 pytest.importorskip("dask.dataframe", reason="the dask extra is not installed")
 pytest.importorskip("dask.distributed", reason="the dask extra is not installed")
 
-from robrel_torch.batch import solve_audits  # noqa: E402
+from robrel_torch.auditing.named_audits import solve_audits  # noqa: E402
 from robrel_torch.io import read_bundle  # noqa: E402
 
 from conftest import Problem  # noqa: E402
@@ -24,6 +24,6 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
 def test_core_does_not_import_dask():
     import subprocess
     import sys
-    code = ("import sys, robrel_torch, robrel_torch.cli, robrel_torch.io, robrel_torch.batch; "
+    code = ("import sys, robrel_torch, robrel_torch.cli, robrel_torch.io, robrel_torch.auditing.named_audits; "
             "assert not any(m == 'dask' or m.startswith('dask.') for m in sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

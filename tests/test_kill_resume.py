@@ -155,7 +155,7 @@ def test_kill_resume_pdsm_chunks(tmp_path):
 
 def test_partial_chunk_is_redone(tmp_path, capsys, monkeypatch):
     """A chunk journaled only in part is solved again as a whole (same batch, same result)."""
-    import robrel_torch.batch as batch
+    import robrel_torch.auditing.named_audits as batch
 
     bundle = many_audits(tmp_path / "bundle", n_audits=5)
     out = tmp_path / "r.json"
@@ -222,7 +222,7 @@ def test_output_parent_not_a_directory(tmp_path, capsys):
 def test_disk_full_on_report(tmp_path, capsys, monkeypatch):
     """ENOSPC while writing the report: exit 2, one line, no partial file; the journal keeps every
     solved audit, so --resume (disk freed) solves nothing again."""
-    import robrel_torch.batch as batch
+    import robrel_torch.auditing.named_audits as batch
     import robrel_torch.cli as cli
 
     bundle = many_audits(tmp_path / "bundle", n_audits=3)

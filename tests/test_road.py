@@ -11,7 +11,7 @@ import torch
 
 from robrel_torch import PDSMConfig, audit, lp_bound, pdsm_bounds
 from robrel_torch.cli import main
-from robrel_torch.discretization import grid_bounds
+from robrel_torch.auditing.discretization import grid_bounds
 from robrel_torch.io.bundle import read_bundle
 
 ROOT = Path(__file__).resolve().parents[1]

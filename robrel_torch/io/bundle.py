@@ -22,11 +22,11 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
-from ..feasible import FeasibleSet
-from ..feedback import Demonstration, PolicyComparison, TrajectoryComparisons
-from ..mdp import PROBABILITY_TOLERANCE, TabularMDP
-from ..rewards import RewardSpace
-from .csvread import Table, read_table
+from ..model.feasible_set import FeasibleSet
+from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
+from ..model.mdp import PROBABILITY_TOLERANCE, TabularMDP
+from ..model.rewards import RewardSpace
+from .csv_table import Table, read_table
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -1,0 +1,119 @@
+"""Validation through discretization (appendix G.4 of the paper): a grid over a small theta box.
+
+Every grid point is tested against every constraint; the feasible ones give
+
+- ``m_grid = min <c_theta, theta>`` and ``M_grid = max <c_theta, theta>`` over feasible points,
+- ``theta_min``, ``theta_max`` (the grid rewards attaining them) and their average, the
+  grid's robust reward.
+
+Since grid points are feasible, ``m <= m_grid`` and ``M_grid <= M`` exactly.  When the
+feasible set contains a grid point within one cell of each optimiser, the gaps are at most
+``||c_theta||_1 * step`` (:attr:`GridBounds.resolution`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from ..model.feasible_set import FeasibleSet
+
+__all__ = ["GridBounds", "grid_bounds", "grid_points"]
+
+#: Largest number of grid points :func:`grid_bounds` accepts.
+MAX_POINTS = 50_000_000
+
+
+@dataclass(frozen=True, eq=False)
+class GridBounds:
+    """Bounds found on a grid.
+
+    Attributes:
+        m, M: min and max of ``<c, r>`` over feasible grid points.
+        theta_min, theta_max: ``(k,)`` the grid points attaining them; ``theta_robust`` their average.
+        feasible: ``(F, k)`` the feasible grid points (for plots), or an empty tensor when not kept.
+        n_points, n_feasible: grid size and how many points are feasible.
+        step: the grid step; resolution: ``||c_theta||_1 * step``.
+    """
+
+    m: float
+    M: float
+    theta_min: Tensor
+    theta_max: Tensor
+    theta_robust: Tensor
+    feasible: Tensor
+    n_points: int
+    n_feasible: int
+    step: float
+    resolution: float
+
+
+def grid_points(lower: Tensor, upper: Tensor, step: float) -> Tensor:
+    """All points ``(n, k)`` of the grid ``lower + step * i`` inside the box (the upper corner included)."""
+    axes = []
+    for lo, hi in zip(lower.tolist(), upper.tolist()):
+        n = int(math.floor((hi - lo) / step + 1e-9)) + 1
+        ax = lo + step * torch.arange(n, dtype=lower.dtype)
+        if hi - float(ax[-1]) > 1e-12:
+            ax = torch.cat([ax, torch.tensor([hi], dtype=lower.dtype)])
+        axes.append(ax)
+    return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes)).to(lower.device)
+
+
+def grid_bounds(fs: FeasibleSet, c: Tensor, *, step: float = 0.01, tol: float = 1e-12, chunk: int = 65536,
+                keep_points: bool = False) -> GridBounds:
+    """Min and max of ``<c, r>`` over the feasible points of a grid over the theta box.
+
+    Args:
+        fs: a single feasible set whose reward space has few parameters (``k <= 4``).
+        c: ``(H, S, A)`` objective (``d^pi1 - d^pi2``).
+        step: grid step in theta units.
+        tol: a point is feasible when every constraint value is ``<= tol``.
+        keep_points: also return the feasible points (for the feasible-set figure).
+
+    Raises:
+        InputDataError: the space is too large for a grid, or no grid point is feasible.
+    """
+    space = fs.space
+    k = space.dim
+    if fs.batch_shape != ():
+        raise InputDataError("grid_bounds: takes a single feasible set")
+    if k > 4:
+        raise InputDataError(f"grid_bounds: a grid over k={k} parameters is too large (at most 4)")
+    if not step > 0:
+        raise InputDataError(f"grid_bounds: step must be positive, got {step}")
+    sizes = [int(math.floor((float(h) - float(lo)) / step + 1e-9)) + 2 for lo, h in zip(space.lower, space.upper)]
+    if math.prod(sizes) > MAX_POINTS:
+        raise InputDataError(f"grid_bounds: {math.prod(sizes)} points exceed {MAX_POINTS}; use a larger step")
+    pts = grid_points(space.lower, space.upper, step)
+    ctheta = space.pullback(torch.as_tensor(c, dtype=space.dtype, device=space.device))
+    best_lo, best_hi = math.inf, -math.inf
+    th_lo = th_hi = None
+    kept = []
+    n_feas = 0
+    with torch.no_grad():
+        for start in range(0, pts.shape[0], chunk):
+            p = pts[start:start + chunk]
+            ok = fs.values(p).max(-1).values <= tol if fs.n_constraints else torch.ones(p.shape[0], dtype=torch.bool)
+            if not bool(ok.any()):
+                continue
+            q = p[ok]
+            n_feas += int(q.shape[0])
+            val = q @ ctheta
+            i, j = int(val.argmin()), int(val.argmax())
+            if float(val[i]) < best_lo:
+                best_lo, th_lo = float(val[i]), q[i].clone()
+            if float(val[j]) > best_hi:
+                best_hi, th_hi = float(val[j]), q[j].clone()
+            if keep_points:
+                kept.append(q)
+    if th_lo is None or th_hi is None:
+        raise InputDataError(f"grid_bounds: no grid point with step {step} is feasible (the set may be empty or thin)")
+    feasible = torch.cat(kept) if kept else torch.zeros(0, k, dtype=space.dtype)
+    return GridBounds(m=best_lo, M=best_hi, theta_min=th_lo, theta_max=th_hi, theta_robust=(th_lo + th_hi) / 2,
+                      feasible=feasible, n_points=int(pts.shape[0]), n_feasible=n_feas, step=float(step),
+                      resolution=float(ctheta.abs().sum()) * step)

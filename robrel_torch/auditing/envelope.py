@@ -1,0 +1,68 @@
+"""Differentiable bounds: ``m`` and ``M`` as functions of the application occupancies.
+
+``m(c) = min_{r in R} <c, r>`` is concave in ``c`` (a minimum of linear functions) and, by the
+envelope theorem, ``dm/dc = r_m`` (the minimising reward) wherever the minimiser is unique;
+likewise ``dM/dc = r_M``.  The feasible set does not depend on the application, so with
+``c = d^pi1 - d^pi2`` the gradients are ``dm/dd^pi1 = r_m``, ``dm/dd^pi2 = -r_m``.  A policy can
+then be trained to maximise its worst-case improvement ``m``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.autograd.function import once_differentiable
+
+from ..solvers.table import SolverConfig, solve_bounds
+from ..errors import InputDataError
+from ..model.feasible_set import FeasibleSet
+
+__all__ = ["differentiable_bounds"]
+
+
+class _Bounds(torch.autograd.Function):
+    @staticmethod
+    def forward(d_pi1: Tensor, d_pi2: Tensor, fs: FeasibleSet, method: str, config):  # type: ignore[override]
+        c = (d_pi1 - d_pi2).detach().to(fs.space.device, fs.space.dtype)
+        lo, hi = solve_bounds(fs, c, method=method, config=config)
+        return lo.value.to(d_pi1.dtype), hi.value.to(d_pi1.dtype), lo.reward.to(d_pi1.dtype), hi.reward.to(d_pi1.dtype)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:  # type: ignore[override]
+        _, _, r_min, r_max = output
+        ctx.save_for_backward(r_min, r_max)
+        ctx.mark_non_differentiable(r_min, r_max)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g_m: Tensor, g_M: Tensor, _g_rmin: Tensor, _g_rmax: Tensor):  # type: ignore[override]
+        r_min, r_max = ctx.saved_tensors
+        grad = g_m[..., None, None, None] * r_min + g_M[..., None, None, None] * r_max
+        return grad, -grad, None, None, None
+
+
+def differentiable_bounds(
+    fs: FeasibleSet,
+    d_pi1: Tensor,
+    d_pi2: Tensor,
+    *,
+    method: str = "lp",
+    config: SolverConfig | None = None,
+) -> tuple[Tensor, Tensor]:
+    """``(m, M)`` of ``<d_pi1 - d_pi2, r>`` over ``fs``, differentiable in both occupancies.
+
+    Args:
+        fs: a single or batched feasible set.
+        d_pi1, d_pi2: ``(*batch, H, S, A)`` occupancies (may require grad).
+        method: ``"lp"`` (default: exact minimisers, hence exact envelope gradients) or ``"pdsm"``.
+
+    Backward: ``dm/dd_pi1 = r_m``, ``dM/dd_pi1 = r_M`` and the negatives for ``d_pi2`` (a
+    supergradient of the concave ``m`` / subgradient of the convex ``M`` where the optimum is
+    not unique).
+    """
+    shape = fs.batch_shape + tuple(fs.space.shape)
+    for name, d in (("d_pi1", d_pi1), ("d_pi2", d_pi2)):
+        if tuple(d.shape) != shape:
+            raise InputDataError(f"{name}: expected shape {shape}, got {tuple(d.shape)}")
+    m, M, _, _ = _Bounds.apply(d_pi1, d_pi2, fs, method, config)
+    return m, M

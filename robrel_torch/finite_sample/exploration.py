@@ -1,0 +1,285 @@
+"""RF-Express (Ménard et al. 2021): reward-free exploration of a forward model, stage-dependent.
+
+Rob-ReL (Algorithm 1, line "RF-Express") explores each demonstration environment
+``M_D,i`` with RF-Express and uses the resulting transition estimate ``p_hat_D,i``.
+With stages ``h = 0 .. H-1`` (the paper writes ``1 .. H``):
+
+- counts ``n_h(s, a)`` and ``n_h(s, a, s')``; ``p_hat_h(s'|s, a) = n_h(s, a, s') / n_h(s, a)``,
+  ``1/S`` where ``n_h(s, a) = 0``;
+- threshold ``beta(n, delta) = log(3 S A H / delta) + S log(8 e (n + 1))``;
+- the **clipped** upper bound (the paper's ``W``), ``W_H = 0`` and
+
+      W_h(s, a) = min(H, 15 H^2 beta(n, delta) / n + (1 + 1/H) sum_s' p_hat_h(s'|s, a) max_a' W_{h+1}(s', a')),
+
+  ``W_h(s, a) = H`` where ``n = 0``;
+- the **unclipped** bound: the same recursion without ``min(H, .)``, and an unvisited pair
+  ``n = 0`` gets the bonus of a pair visited once, ``15 H^2 beta(1, delta)`` (and the
+  uniform ``p_hat``).  It is finite everywhere and strictly decreasing in the counts;
+- after every episode the exploration policy is recomputed: greedy in the sampling bound,
+  ``pi_h(s) in argmax_a W_h(s, a)``, **ties broken uniformly at random** with the seeded
+  generator;
+- stopping rule (always with the clipped bound): ``3 e sqrt(max_a W_0(s_0, a)) +
+  max_a W_0(s_0, a) <= epsilon / 2``, where ``s_0`` ranges over the initial states seen so
+  far (the max is taken; with a deterministic start it is the paper's rule), or the episode
+  budget ``N`` is spent.
+
+Why two bounds (a known trap): with the clip, every ``W`` equals ``H`` until
+``15 H^2 beta(n) / n < H``, that is until each pair has ``n > 15 H beta(n)`` visits
+(thousands even on small MDPs).  Until then every action ties; a lowest-index argmax would
+play action 0 forever and a random tie-break plays uniformly at random.  The unclipped bound
+(``sampling="unclipped"``, the default, as in the authors' experiments) still ranks actions
+by their sums of bonuses and drives the agent to rarely visited pairs from the first
+episode.  The clipped bound keeps the theoretical stopping rule.  ``sampling="clipped"``
+gives the paper's rule verbatim.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from .estimation import TrajectoryData
+from .forward_model import ForwardModel
+from ..model.mdp import TabularMDP
+
+__all__ = ["SAMPLING_RULES", "ExplorationResult", "beta_threshold", "rf_express_bound", "stopping_value", "rf_express"]
+
+SAMPLING_RULES = ("unclipped", "clipped")
+
+
+def _check_delta(delta: float, name: str = "delta") -> float:
+    try:
+        d = float(delta)
+    except (TypeError, ValueError):
+        raise InputDataError(f"{name} must be a number in (0, 1), got {delta!r}") from None
+    if not 0.0 < d < 1.0:
+        raise InputDataError(f"{name} must lie in (0, 1), got {d}")
+    return d
+
+
+def _check_epsilon(epsilon: float, upper: float | None = None, name: str = "epsilon") -> float:
+    try:
+        e = float(epsilon)
+    except (TypeError, ValueError):
+        raise InputDataError(f"{name} must be a positive number, got {epsilon!r}") from None
+    if not (math.isfinite(e) and e > 0):
+        raise InputDataError(f"{name} must be a finite number > 0, got {e}")
+    if upper is not None and e > upper:
+        raise InputDataError(f"{name} must lie in (0, {upper:g}], got {e}")
+    return e
+
+
+def beta_threshold(n: Tensor | float, *, delta: float, shape: tuple[int, int, int]) -> Tensor:
+    """``beta(n, delta) = log(3 S A H / delta) + S log(8 e (n + 1))`` elementwise for counts ``n`` (any shape)."""
+    H, S, A = shape
+    delta = _check_delta(delta)
+    n = torch.as_tensor(n, dtype=torch.float64) if not torch.is_tensor(n) else n.to(torch.float64)
+    return math.log(3 * S * A * H / delta) + S * torch.log(8 * math.e * (n + 1))
+
+
+def rf_express_bound(
+    counts: Tensor,
+    *,
+    delta: float,
+    clip: bool = True,
+) -> Tensor:
+    """The RF-Express upper bound ``W (H, S, A)`` from transition counts ``n_h(s, a, s') (H, S, A, S)``.
+
+    ``clip=True``: the paper's ``W`` (``min(H, .)``, ``H`` where unvisited).  ``clip=False``: the
+    unclipped sampling bound (no ``min``, unvisited pairs get the bonus of ``n = 1``).
+    """
+    H, S, A, _ = counts.shape
+    c = counts.to(torch.float64)
+    n = c.sum(-1)
+    log_term = math.log(3 * S * A * H / _check_delta(delta))
+    visited = n > 0
+    if clip:
+        beta = log_term + S * torch.log(8 * math.e * (n + 1))
+        bonus = torch.where(visited, 15 * H * H * beta / n.clamp_min(1), torch.full_like(n, math.inf))
+    else:
+        m = n.clamp_min(1)
+        bonus = 15 * H * H * (log_term + S * torch.log(8 * math.e * (m + 1))) / m
+    p = torch.where(visited.unsqueeze(-1), c / n.clamp_min(1).unsqueeze(-1), torch.full_like(c, 1.0 / S))
+    W = torch.empty_like(n)
+    v = torch.zeros(S, dtype=torch.float64, device=c.device)
+    grow = 1.0 + 1.0 / H
+    for h in range(H - 1, -1, -1):
+        w = bonus[h] + grow * (p[h] @ v)
+        if clip:
+            w = w.clamp(max=float(H))
+        W[h] = w
+        v = w.max(-1).values
+    return W
+
+
+def stopping_value(W: Tensor, initial_states: Tensor) -> float:
+    """``3 e sqrt(w) + w`` with ``w = max_{s_0 seen} max_a W_0(s_0, a)``; ``initial_states`` a bool ``(S,)`` mask."""
+    w = float(W[0][initial_states].max())
+    return 3 * math.e * math.sqrt(w) + w
+
+
+@dataclass(frozen=True, eq=False)
+class ExplorationResult:
+    """Output of :func:`rf_express`.
+
+    Attributes:
+        transitions: ``(H, S, A, S)`` ``p_hat`` (uniform ``1/S`` where unvisited).
+        counts: ``(H, S, A, S)`` int64 ``n_h(s, a, s')`` (stage ``H-1`` counts ``s_H``).
+        visits: ``(H, S, A)`` int64 ``n_h(s, a)``.
+        initial: ``(S,)`` empirical law of ``s_0``.
+        data: the collected episodes (``states, actions (N, H)``, ``final_states (N,)``).
+        episodes: ``N``, episodes played.
+        stopped: the stopping rule was met (else the budget ran out).
+        stopping_value: final ``3 e sqrt(max_a W_0) + max_a W_0`` with the clipped bound.
+        bound: ``(H, S, A)`` final clipped ``W``.
+        history: ``(N,)`` stopping value after each episode when ``epsilon`` was given, else ``None``.
+        epsilon, delta, sampling: the settings used.
+    """
+
+    transitions: Tensor
+    counts: Tensor
+    visits: Tensor
+    initial: Tensor
+    data: TrajectoryData
+    episodes: int
+    stopped: bool
+    stopping_value: float
+    bound: Tensor
+    history: Tensor | None
+    epsilon: float | None
+    delta: float
+    sampling: str
+
+    @property
+    def mdp(self) -> TabularMDP:
+        """The estimated MDP ``(p_hat, initial)``."""
+        return TabularMDP(self.transitions, self.initial)
+
+
+def _greedy(W: Tensor, generator: torch.Generator) -> list[list[int]]:
+    """``argmax_a W (H, S, A)`` per ``(h, s)``, uniform among (relative 1e-12) ties, as nested lists."""
+    top = W.max(-1, keepdim=True).values
+    ties = W >= top - 1e-12 * top.abs().clamp_min(1.0)
+    u = torch.rand(W.shape, generator=generator, dtype=torch.float64).to(W.device)
+    return torch.where(ties, u, torch.full_like(u, -1.0)).argmax(-1).tolist()
+
+
+def rf_express(
+    model: ForwardModel,
+    *,
+    episodes: int | None = None,
+    epsilon: float | None = None,
+    delta: float = 0.1,
+    sampling: str = "unclipped",
+    seed: int | None = None,
+    generator: torch.Generator | None = None,
+    progress: bool = True,
+    device: torch.device | str | None = None,
+) -> ExplorationResult:
+    """Explore ``model`` with RF-Express and estimate its transitions.
+
+    Args:
+        model: a :class:`~robrel_torch.finite_sample.forward_model.ForwardModel` (``TabularSimulator``, ``GymnasiumModel``...).
+        episodes: budget ``N`` (maximum number of episodes).
+        epsilon: accuracy of the stopping rule ``3e sqrt(max_a W_0) + max_a W_0 <= epsilon/2``
+            (clipped bound); ``None``: run the whole budget.  At least one of the two is needed.
+        delta: confidence in ``(0, 1)``.
+        sampling: ``"unclipped"`` (default) or ``"clipped"``: which bound the greedy
+            exploration policy maximises (see the module docstring).
+        seed / generator: randomness of the tie-breaks and of the per-episode reset seeds
+            (``seed`` builds a fresh ``torch.Generator``; default seed 0).
+        progress: show a tqdm progress bar over episodes.
+        device: where counts and bounds are computed.
+
+    Raises:
+        InputDataError: ``epsilon`` not > 0, ``delta`` outside ``(0, 1)``, no budget and no
+            ``epsilon``, an unknown ``sampling``, a state returned outside ``0..S-1``.
+    """
+    from tqdm.auto import tqdm
+
+    if sampling not in SAMPLING_RULES:
+        raise InputDataError(f"sampling must be one of {SAMPLING_RULES}, got {sampling!r}")
+    delta = _check_delta(delta)
+    if epsilon is not None:
+        epsilon = _check_epsilon(epsilon)
+    if episodes is None and epsilon is None:
+        raise InputDataError("rf_express: give an episode budget (episodes=N), an accuracy (epsilon=...), or both")
+    if episodes is not None and int(episodes) < 1:
+        raise InputDataError(f"episodes must be >= 1, got {episodes}")
+    if generator is None:
+        generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
+    H, S, A = model.horizon, model.n_states, model.n_actions
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    counts = torch.zeros(H, S, A, S, dtype=torch.int64, device=dev)
+    seen0 = torch.zeros(S, dtype=torch.bool, device=dev)
+    states_l: list[list[int]] = []
+    actions_l: list[list[int]] = []
+    final_l: list[int] = []
+    history: list[float] = []
+    clip_sampling = sampling == "clipped"
+    W_sample = torch.full((H, S, A), float(H), dtype=torch.float64, device=dev)
+    stopped = False
+    hh = torch.arange(H, device=dev)
+    bar = tqdm(total=episodes, disable=not progress, desc="RF-Express", unit="ep", leave=False)
+    try:
+        k = 0
+        while episodes is None or k < int(episodes):
+            pol = _greedy(W_sample, generator)
+            ep_seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            s = model.reset(seed=ep_seed)
+            ss, aa = [], []
+            for h in range(H):
+                if not 0 <= int(s) < S:
+                    where = "reset" if h == 0 else f"step {h - 1}"
+                    raise InputDataError(f"rf_express: the model returned state {s} at {where}, outside 0..{S - 1}")
+                a = pol[h][s]
+                ss.append(int(s)); aa.append(a)
+                s = model.step(a)
+            if not 0 <= int(s) < S:
+                raise InputDataError(f"rf_express: the model returned state {s} at step {H - 1}, outside 0..{S - 1}")
+            states_l.append(ss); actions_l.append(aa); final_l.append(int(s))
+            st = torch.tensor(ss, device=dev)
+            nxt = torch.tensor(ss[1:] + [int(s)], device=dev)
+            counts.index_put_((hh, st, torch.tensor(aa, device=dev), nxt),
+                              torch.ones(H, dtype=torch.int64, device=dev), accumulate=True)
+            seen0[ss[0]] = True
+            k += 1
+            bar.update(1)
+            W_sample = rf_express_bound(counts, delta=delta, clip=clip_sampling)
+            if epsilon is not None:
+                W_clip = W_sample if clip_sampling else rf_express_bound(counts, delta=delta, clip=True)
+                value = stopping_value(W_clip, seen0)
+                history.append(value)
+                if value <= epsilon / 2:
+                    stopped = True
+                    break
+    finally:
+        bar.close()
+    W_clip = rf_express_bound(counts, delta=delta, clip=True)
+    final_value = stopping_value(W_clip, seen0)
+    visits = counts.sum(-1)
+    p = torch.where((visits > 0).unsqueeze(-1), counts.to(torch.float64) / visits.clamp_min(1).unsqueeze(-1),
+                    torch.full((H, S, A, S), 1.0 / S, dtype=torch.float64, device=dev))
+    s0 = torch.tensor([x[0] for x in states_l], device=dev)
+    mu = torch.bincount(s0, minlength=S).to(torch.float64)
+    data = TrajectoryData(torch.tensor(states_l, dtype=torch.int64), torch.tensor(actions_l, dtype=torch.int64),
+                          torch.tensor(final_l, dtype=torch.int64), "RF-Express episodes")
+    return ExplorationResult(
+        transitions=p,
+        counts=counts,
+        visits=visits,
+        initial=mu / mu.sum(),
+        data=data,
+        episodes=k,
+        stopped=stopped,
+        stopping_value=final_value,
+        bound=W_clip,
+        history=torch.tensor(history, dtype=torch.float64) if epsilon is not None else None,
+        epsilon=epsilon,
+        delta=delta,
+        sampling=sampling,
+    )

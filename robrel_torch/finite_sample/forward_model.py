@@ -1,0 +1,292 @@
+"""Forward sampling models (section 5, "Finite data"): simulators one can explore at will.
+
+A forward model is anything with the :class:`ForwardModel` protocol: sizes ``n_states``,
+``n_actions``, ``horizon`` and two methods
+
+- ``reset(*, seed) -> s_0``: start an episode (``seed`` makes it reproducible);
+- ``step(action) -> s_{h+1}``: play ``action`` at the current stage ``h`` and return the next
+  state.  An episode is exactly ``horizon`` calls to ``step`` (the last one returns
+  ``s_H``, the paper's ``s_{H+1}``); a further call raises.
+
+Two implementations:
+
+- :class:`TabularSimulator`: samples a :class:`~robrel_torch.model.mdp.TabularMDP` (stage-dependent
+  transitions) with a ``torch.Generator`` seeded at every reset; :meth:`TabularSimulator.rollouts`
+  collects a whole dataset in a few vectorised calls.
+- :class:`GymnasiumModel`: adapts a Gymnasium environment with ``Discrete`` observation and
+  action spaces.  Gymnasium is imported lazily inside it (the package never imports it).
+
+**Absorbing-state convention (Gymnasium).** Every episode runs exactly ``H`` steps even if the
+environment ends sooner.  With ``absorbing_state=True`` (default) the adapter adds one state,
+index ``n_obs`` (so ``n_states = n_obs + 1``): the step on which the environment reports
+``terminated`` or ``truncated`` returns the observation it reported (a real state, which is
+then visited at the next stage); after it, the environment is not stepped again and every
+transition leads to the absorbing state, which loops to itself under every action.  With
+``absorbing_state=False`` an episode that ends before ``H`` steps raises
+:class:`~robrel_torch.errors.InputDataError`.  Observations are shifted by the space's
+``start`` so that states are ``0 .. n_obs - 1`` (likewise actions).
+
+:func:`collect` plays a policy ``(H, S, A)`` on any forward model to build a
+:class:`~robrel_torch.finite_sample.estimation.TrajectoryData`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from .estimation import TrajectoryData
+from ..model.mdp import TabularMDP
+
+__all__ = ["ForwardModel", "TabularSimulator", "GymnasiumModel", "collect", "check_policy"]
+
+
+@runtime_checkable
+class ForwardModel(Protocol):
+    """An episodic simulator of an MDP without reward, stepped one action at a time."""
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+    @property
+    def horizon(self) -> int: ...
+
+    def reset(self, *, seed: int) -> int: ...
+
+    def step(self, action: int) -> int: ...
+
+
+def check_policy(policy: Tensor, shape: tuple[int, int, int], name: str = "policy") -> Tensor:
+    """A stochastic ``(H, S, A)`` policy (rows summing to 1), or a deterministic ``(H, S)`` one made one-hot."""
+    H, S, A = shape
+    p = torch.as_tensor(policy)
+    if not p.is_floating_point():
+        if p.shape != (H, S):
+            raise InputDataError(f"{name}: a deterministic policy must have shape {(H, S)}, got {tuple(p.shape)}")
+        if ((p < 0) | (p >= A)).any():
+            raise InputDataError(f"{name}: action indices must lie in 0..{A - 1}")
+        return torch.nn.functional.one_hot(p.to(torch.int64), A).to(torch.float64)
+    if p.shape != (H, S, A):
+        raise InputDataError(f"{name}: expected shape {(H, S, A)}, got {tuple(p.shape)}")
+    if not torch.isfinite(p).all() or (p < 0).any() or ((p.sum(-1) - 1).abs() > 1e-6).any():
+        raise InputDataError(f"{name}: every row must be a probability vector over the {A} actions")
+    return p.to(torch.float64)
+
+
+class TabularSimulator:
+    """A :class:`ForwardModel` sampling a known :class:`TabularMDP` (the paper's forward model of ``M_D,i``).
+
+    ``reset(seed=k)`` seeds a private ``torch.Generator`` with ``k``: the same seeds give the
+    same episodes.  No state is shared between simulators.
+    """
+
+    def __init__(self, mdp: TabularMDP) -> None:
+        if not isinstance(mdp, TabularMDP):
+            raise InputDataError(f"TabularSimulator: expected a TabularMDP, got {type(mdp).__name__}")
+        self.mdp = mdp
+        self._p = mdp.transitions.detach().to("cpu", torch.float64)
+        self._mu = mdp.initial.detach().to("cpu", torch.float64)
+        self._gen = torch.Generator()
+        self._h: int | None = None
+        self._s = 0
+
+    @property
+    def n_states(self) -> int:
+        return self.mdp.S
+
+    @property
+    def n_actions(self) -> int:
+        return self.mdp.A
+
+    @property
+    def horizon(self) -> int:
+        return self.mdp.H
+
+    def reset(self, *, seed: int) -> int:
+        self._gen.manual_seed(int(seed))
+        self._s = int(torch.multinomial(self._mu, 1, generator=self._gen))
+        self._h = 0
+        return self._s
+
+    def step(self, action: int) -> int:
+        if self._h is None:
+            raise InputDataError("TabularSimulator.step called before reset")
+        if self._h >= self.horizon:
+            raise InputDataError(f"TabularSimulator.step: the episode already has H={self.horizon} steps")
+        a = int(action)
+        if not 0 <= a < self.n_actions:
+            raise InputDataError(f"TabularSimulator.step: action {a} is outside 0..{self.n_actions - 1}")
+        self._s = int(torch.multinomial(self._p[self._h, self._s, a], 1, generator=self._gen))
+        self._h += 1
+        return self._s
+
+    def rollouts(self, policy: Tensor, n: int, *, generator: torch.Generator, name: str = "dataset") -> TrajectoryData:
+        """``n`` episodes of a policy ``(H, S, A)`` (or deterministic ``(H, S)``), vectorised over episodes.
+
+        Returns a :class:`TrajectoryData` with ``states, actions (n, H)`` and ``final_states (n,)``.
+        """
+        if int(n) < 1:
+            raise InputDataError(f"{name}: the number of rollouts must be >= 1, got {n}")
+        H, S, A = self.mdp.shape
+        pol = check_policy(policy, (H, S, A)).cpu()
+        n = int(n)
+        states = torch.empty(n, H, dtype=torch.int64)
+        actions = torch.empty(n, H, dtype=torch.int64)
+        s = torch.multinomial(self._mu.expand(n, S), 1, replacement=True, generator=generator).squeeze(-1)
+        for h in range(H):
+            a = torch.multinomial(pol[h, s], 1, generator=generator).squeeze(-1)
+            states[:, h], actions[:, h] = s, a
+            s = torch.multinomial(self._p[h, s, a], 1, generator=generator).squeeze(-1)
+        return TrajectoryData(states, actions, s, name)
+
+
+def _discrete_size(space: Any, what: str, env: Any) -> tuple[int, int]:
+    try:
+        import gymnasium
+    except ImportError:
+        raise ImportError("GymnasiumModel needs gymnasium: pip install 'robrel_torch[gym]'") from None
+
+    if not isinstance(space, gymnasium.spaces.Discrete):
+        raise InputDataError(
+            f"GymnasiumModel: the {what} space of {type(env).__name__} is {space!r}; only "
+            f"gymnasium.spaces.Discrete {what} spaces are supported"
+        )
+    return int(space.n), int(space.start)
+
+
+class GymnasiumModel:
+    """A :class:`ForwardModel` over a Gymnasium environment with ``Discrete`` spaces.
+
+    Args:
+        env: a ``gymnasium.Env`` (``reset(seed=...)`` returns ``(obs, info)``, ``step`` the
+            5-tuple ``(obs, reward, terminated, truncated, info)``); rewards are ignored.
+        horizon: ``H``, the number of steps of every episode.
+        absorbing_state: add the absorbing state ``n_obs`` (see the module docstring); if
+            ``False``, an episode ending before ``H`` steps raises.
+
+    Raises:
+        InputDataError: a non-discrete space, ``horizon < 1``; later, an observation outside
+            the observation space or an action outside the action space.
+    """
+
+    def __init__(self, env: Any, *, horizon: int, absorbing_state: bool = True) -> None:
+        n_obs, self._obs_start = _discrete_size(getattr(env, "observation_space", None), "observation", env)
+        n_act, self._act_start = _discrete_size(getattr(env, "action_space", None), "action", env)
+        if int(horizon) < 1:
+            raise InputDataError(f"GymnasiumModel: horizon must be >= 1, got {horizon}")
+        self.env = env
+        self.n_obs = n_obs
+        self._n_actions = n_act
+        self._horizon = int(horizon)
+        self.absorbing_state = bool(absorbing_state)
+        self._h: int | None = None
+        self._done = False
+        self._s = 0
+
+    @property
+    def n_states(self) -> int:
+        return self.n_obs + (1 if self.absorbing_state else 0)
+
+    @property
+    def n_actions(self) -> int:
+        return self._n_actions
+
+    @property
+    def horizon(self) -> int:
+        return self._horizon
+
+    @property
+    def absorbing_index(self) -> int | None:
+        """Index of the absorbing state (``n_obs``), or ``None`` without one."""
+        return self.n_obs if self.absorbing_state else None
+
+    def _state(self, obs: Any, where: str) -> int:
+        try:
+            o = int(obs)
+            ok = o == obs
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise InputDataError(f"GymnasiumModel: {where} returned the observation {obs!r}, not an integer state")
+        s = o - self._obs_start
+        if not 0 <= s < self.n_obs:
+            raise InputDataError(
+                f"GymnasiumModel: {where} returned the observation {o}, outside the observation space "
+                f"Discrete({self.n_obs}, start={self._obs_start})"
+            )
+        return s
+
+    def reset(self, *, seed: int) -> int:
+        out = self.env.reset(seed=int(seed))
+        obs = out[0] if isinstance(out, tuple) else out
+        self._s = self._state(obs, "reset")
+        self._h = 0
+        self._done = False
+        return self._s
+
+    def step(self, action: int) -> int:
+        if self._h is None:
+            raise InputDataError("GymnasiumModel.step called before reset")
+        if self._h >= self._horizon:
+            raise InputDataError(f"GymnasiumModel.step: the episode already has H={self._horizon} steps")
+        a = int(action)
+        if not 0 <= a < self._n_actions:
+            raise InputDataError(f"GymnasiumModel.step: action {a} is outside 0..{self._n_actions - 1}")
+        h = self._h
+        self._h += 1
+        if self._done:
+            self._s = self.n_obs  # absorbing state, loops to itself
+            return self._s
+        out = self.env.step(a + self._act_start)
+        if not isinstance(out, tuple) or len(out) != 5:
+            raise InputDataError("GymnasiumModel: env.step must return (obs, reward, terminated, truncated, info)")
+        obs, _, terminated, truncated, _ = out
+        self._s = self._state(obs, f"step {h}")
+        if terminated or truncated:
+            if not self.absorbing_state and self._h < self._horizon:
+                raise InputDataError(
+                    f"GymnasiumModel: the episode ended after {self._h} steps, shorter than the horizon "
+                    f"H={self._horizon}; pass absorbing_state=True to continue in an absorbing state"
+                )
+            self._done = True
+        return self._s
+
+
+def collect(
+    model: ForwardModel,
+    policy: Tensor,
+    n: int,
+    *,
+    generator: torch.Generator,
+    name: str = "dataset",
+) -> TrajectoryData:
+    """``n`` episodes of ``policy`` (``(H, S, A)`` or deterministic ``(H, S)``) on any forward model.
+
+    Each episode is reset with a seed drawn from ``generator``; actions are drawn from
+    ``generator`` too.  Returns ``states, actions (n, H)``, ``final_states (n,)``.
+    """
+    if int(n) < 1:
+        raise InputDataError(f"{name}: the number of rollouts must be >= 1, got {n}")
+    H, S, A = model.horizon, model.n_states, model.n_actions
+    pol = check_policy(policy, (H, S, A)).cpu()
+    n = int(n)
+    seeds = torch.randint(0, 2**62, (n,), generator=generator).tolist()
+    u = torch.rand(n, H, generator=generator, dtype=torch.float64)
+    cdf = pol.cumsum(-1)
+    states = torch.empty(n, H, dtype=torch.int64)
+    actions = torch.empty(n, H, dtype=torch.int64)
+    final = torch.empty(n, dtype=torch.int64)
+    for j in range(n):
+        s = model.reset(seed=seeds[j])
+        for h in range(H):
+            a = min(int(torch.searchsorted(cdf[h, s], u[j, h])), A - 1)
+            states[j, h], actions[j, h] = s, a
+            s = model.step(a)
+        final[j] = s
+    return TrajectoryData(states, actions, final, name)

@@ -1,0 +1,369 @@
+"""Exact LP backend (scipy ``linprog`` with HiGHS, sparse matrices): the reference for m and M.
+
+The demonstration constraint ``J*(r; p_D) - <d^E, r> <= t`` is convex but not linear; with
+value variables ``V_h(s)`` for ``h = 0..H-1`` (``V_H = 0``) it becomes the linear system
+
+    V_h(s) >= r_h(s, a) + sum_s' p_h(s'|s, a) V_{h+1}(s')   for all (h, s, a)
+    <mu_D, V_0> - <d^E, r> <= t,
+
+exact because the smallest ``V`` satisfying the first family is the optimal value ``V*``.
+Variables: ``theta (k)`` in its box, then ``V`` per demonstration (free).  scipy is imported
+lazily: only this backend needs it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
+from ..model.feasible_set import FeasibleSet
+from .result import BoundResult, ProgressCallback, SolverProgress, Status
+from .shared import check_objective, check_senses
+
+__all__ = ["LPConfig", "lp_bounds", "lp_bound", "slater_slack", "SlackResult", "minimum_total_violation", "lp_size", "lp_nonzeros",
+           "LP_SOLVERS"]
+
+
+@dataclass(frozen=True)
+class _LPData:
+    A: object  # scipy.sparse.csr_matrix, rows = [Bellman rows..., constraint rows...]
+    b: np.ndarray
+    n_bellman: int
+    k: int
+    n_vars: int
+
+
+def _theta_rows(fs: FeasibleSet) -> tuple[object, np.ndarray]:
+    """Constraint rows in theta-space: linear parts of every constraint ``(n, k)`` and the rhs ``(n,)``.
+
+    For demonstrations the row holds only ``-Phi^T d^E``; the ``V`` part is added separately.
+    """
+    import scipy.sparse as sp
+
+    H, S, A = fs.space.shape
+    X = H * S * A
+    mD, mT = fs.n_demonstrations, fs.n_trajectory_comparisons
+    blocks = []
+    if mD:
+        blocks.append(sp.csr_matrix(-fs.demo_expert.reshape(mD, X).cpu().numpy()))
+    if mT:
+        pref = fs.tc_preferred.cpu().numpy()
+        rej = fs.tc_rejected.cpu().numpy()
+        rows = np.repeat(np.arange(mT), H)
+        data = np.concatenate([np.ones(mT * H), -np.ones(mT * H)])
+        blocks.append(sp.coo_matrix((data, (np.concatenate([rows, rows]), np.concatenate([rej.ravel(), pref.ravel()]))),
+                                    shape=(mT, X)).tocsr())
+    if fs.n_policy_comparisons:
+        blocks.append(sp.csr_matrix(fs.pc_coef.reshape(-1, X).cpu().numpy()))
+    R = sp.vstack(blocks).tocsr() if blocks else sp.csr_matrix((0, X))
+    if fs.space.features is not None:
+        R = sp.csr_matrix(R @ fs.space.features.reshape(X, -1).cpu().numpy())
+    rhs = np.concatenate([fs.demo_t.cpu().numpy(), fs.tc_t.cpu().numpy(), fs.pc_t.cpu().numpy()])
+    return R, rhs
+
+
+def _build(fs: FeasibleSet) -> _LPData:
+    import scipy.sparse as sp
+
+    if fs.batch_shape != ():
+        raise InputDataError("the LP backend takes a single feasible set (solve batches element by element)")
+    H, S, A = fs.space.shape
+    k = fs.space.dim
+    mD = fs.n_demonstrations
+    nV = mD * H * S
+    n_vars = k + nV
+    R, rhs = _theta_rows(fs)
+    n = R.shape[0]
+    # --- Bellman rows: r_h(s,a) - V_h(s) + sum_s' p V_{h+1}(s') <= 0
+    bell_rows, bell_cols, bell_data = [], [], []
+    if mD:
+        P = fs.demo_transitions.cpu().numpy()  # (mD, H, S, A, S)
+        row_id = np.arange(mD * H * S * A).reshape(mD, H, S, A)
+        vcol = k + np.arange(nV).reshape(mD, H, S)
+        # reward part
+        if fs.space.features is None:
+            th = np.broadcast_to(np.arange(H * S * A).reshape(1, H, S, A), (mD, H, S, A))
+            bell_rows.append(row_id.ravel()); bell_cols.append(th.ravel()); bell_data.append(np.ones(row_id.size))
+        else:
+            phi = fs.space.features.cpu().numpy()  # (H, S, A, k)
+            hh, ss, aa, jj = np.nonzero(phi)
+            for i in range(mD):
+                bell_rows.append(row_id[i, hh, ss, aa]); bell_cols.append(jj); bell_data.append(phi[hh, ss, aa, jj])
+        # -V_h(s)
+        bell_rows.append(row_id.ravel())
+        bell_cols.append(np.broadcast_to(vcol[:, :, :, None], (mD, H, S, A)).ravel())
+        bell_data.append(-np.ones(row_id.size))
+        # + p_h(s'|s,a) V_{h+1}(s') for h < H-1
+        if H > 1:
+            ii, hh, ss, aa, tt = np.nonzero(P[:, : H - 1])
+            bell_rows.append(row_id[ii, hh, ss, aa]); bell_cols.append(vcol[ii, hh + 1, tt])
+            bell_data.append(P[ii, hh, ss, aa, tt])
+    n_bell = mD * H * S * A
+    Bm = sp.coo_matrix(
+        (np.concatenate(bell_data) if bell_data else np.zeros(0),
+         (np.concatenate(bell_rows) if bell_rows else np.zeros(0, int),
+          np.concatenate(bell_cols) if bell_cols else np.zeros(0, int))),
+        shape=(n_bell, n_vars),
+    )
+    # --- feedback rows: theta part, plus <mu, V_0> for demonstrations
+    Rfull = sp.hstack([R, sp.csr_matrix((n, nV))]).tocsr() if nV else R.tocsr()
+    if mD:
+        mu = fs.demo_initial.cpu().numpy()
+        vcol = k + np.arange(nV).reshape(mD, H, S)
+        ii, ss = np.nonzero(mu)
+        Vpart = sp.coo_matrix((mu[ii, ss], (ii, vcol[ii, 0, ss])), shape=(n, n_vars))
+        Rfull = (Rfull + Vpart).tocsr()
+    A_ub = sp.vstack([Bm.tocsr(), Rfull]).tocsr()
+    b_ub = np.concatenate([np.zeros(n_bell), rhs])
+    return _LPData(A=A_ub, b=b_ub, n_bellman=n_bell, k=k, n_vars=n_vars)
+
+
+def _bounds(fs: FeasibleSet, n_vars: int) -> list[tuple[float | None, float | None]]:
+    lo = fs.space.lower.cpu().numpy()
+    hi = fs.space.upper.cpu().numpy()
+    return [(float(a), float(b)) for a, b in zip(lo, hi)] + [(None, None)] * (n_vars - fs.space.dim)
+
+
+def _infeasible_message(fs: FeasibleSet) -> str:
+    return (f"the feasible set is empty: no reward in the box satisfies all {fs.n_constraints} constraints "
+            f"({fs.n_demonstrations} demonstrations, {fs.n_trajectory_comparisons} trajectory comparisons, "
+            f"{fs.n_policy_comparisons} policy comparisons)")
+
+
+#: HiGHS algorithms :class:`LPConfig` accepts: ``"auto"`` or scipy's ``linprog`` method names.
+LP_SOLVERS = ("auto", "highs", "highs-ipm", "highs-ds")
+#: ``solver="auto"`` runs interior point (with crossover) above this many LP variables, HiGHS' own choice
+#: (dual simplex) below: both bounds at (50, 4, 10), 3,000 variables, 3.1 s vs 7.8 s; at (12, 3, 5) equal.
+LP_IPM_VARIABLES = 2_000
+
+
+@dataclass(frozen=True)
+class LPConfig:
+    """Settings of :func:`lp_bounds`.
+
+    Attributes:
+        solver: ``"auto"`` (interior point above :data:`LP_IPM_VARIABLES` variables, else HiGHS'
+            choice), ``"highs"`` (HiGHS picks the algorithm), ``"highs-ipm"`` (interior point with
+            crossover: an exact vertex, faster on the large value-variable LPs) or ``"highs-ds"``
+            (dual simplex).
+        time_limit: HiGHS time limit in seconds per bound, or ``None``.
+    """
+
+    solver: str = "auto"
+    time_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.solver not in LP_SOLVERS:
+            raise InputDataError(f"solver must be one of {LP_SOLVERS}, got {self.solver!r}")
+        if self.time_limit is not None and not (isinstance(self.time_limit, (int, float)) and self.time_limit > 0):
+            raise InputDataError(f"time_limit must be a positive number of seconds, got {self.time_limit!r}")
+
+
+def lp_bounds(fs: FeasibleSet, c: Tensor, config: LPConfig | None = None, *,
+              senses: Sequence[str] = ("min", "max"),
+              callback: ProgressCallback | None = None) -> tuple[BoundResult, ...]:
+    """Exact ``senses`` bounds of ``<c, r>`` over ``fs`` (single or a batch, solved one problem at a time).
+
+    Args:
+        fs: a feasible set (a batch is solved element by element, in this process).
+        c: ``(*batch, H, S, A)`` or ``(H, S, A)`` objective in reward space (``d^pi1 - d^pi2``).
+        config: :class:`LPConfig`.
+        senses: the bounds, ``"min"`` and/or ``"max"``.
+        callback: a :class:`SolverProgress` after each solved problem (``iteration`` counts them).
+
+    Raises:
+        InfeasibleFeedbackError: a feasible set is empty.
+        RobrelError: HiGHS stopped without an optimal solution (time limit, numerical trouble).
+    """
+    cfg = config or LPConfig()
+    senses = check_senses(senses)
+    c = check_objective(fs, c)
+    t0 = time.perf_counter()
+    if fs.batch_shape == ():
+        results = [[_solve_one(fs, c, s, cfg)] for s in senses]
+    else:
+        results = [[] for _ in senses]
+        B = fs.batch_shape[0]
+        for b in range(B):
+            for i, s in enumerate(senses):
+                results[i].append(_solve_one(fs[b], c[b], s, cfg))
+            if callback is not None:
+                callback(_progress(senses, results, b + 1, B, t0))
+        results = [[_stack(r)] for r in results]
+    out = tuple(r[0] for r in results)
+    if callback is not None and fs.batch_shape == ():
+        callback(_progress(senses, [[r] for r in out], 1, 1, t0))
+    return out
+
+
+def lp_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", config: LPConfig | None = None) -> BoundResult:
+    """One exact bound (``"min"`` or ``"max"``): :func:`lp_bounds` with one sense."""
+    return lp_bounds(fs, c, config, senses=(sense,))[0]
+
+
+def _progress(senses, results, done: int, total: int, t0: float) -> SolverProgress:
+    last = [r[-1] for r in results]
+    return SolverProgress(method="lp", senses=tuple(senses), iteration=done, max_iterations=total,
+                          value=torch.stack([r.value for r in last]), dual_bound=torch.stack([r.dual_bound for r in last]),
+                          violation=torch.stack([r.max_violation for r in last]),
+                          theta=torch.stack([r.theta for r in last]), seconds=time.perf_counter() - t0)
+
+
+def _stack(results: Sequence[BoundResult]) -> BoundResult:
+    """One batched result from per-problem LP results (multipliers padded to the longest)."""
+    first = results[0]
+    return BoundResult(
+        sense=first.sense,
+        value=torch.stack([r.value for r in results]),
+        theta=torch.stack([r.theta for r in results]),
+        reward=torch.stack([r.reward for r in results]),
+        multipliers=torch.nn.utils.rnn.pad_sequence([r.multipliers for r in results], batch_first=True),
+        max_violation=torch.stack([r.max_violation for r in results]),
+        status=Status.OPTIMAL,
+        method="lp",
+        iterations=None,
+        seconds=sum(r.seconds for r in results),
+        dual_bound=torch.stack([r.dual_bound for r in results]),
+    )
+
+
+def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig) -> BoundResult:
+    """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set, ``c (H, S, A)``."""
+    from scipy.optimize import linprog
+
+    t0 = time.perf_counter()
+    data = _build(fs)
+    ctheta = fs.space.pullback(c.to(fs.space.device, fs.space.dtype)).cpu().numpy()
+    sign = 1.0 if sense == "min" else -1.0
+    obj = np.zeros(data.n_vars)
+    obj[: data.k] = sign * ctheta
+    options = {"presolve": True}
+    if cfg.time_limit is not None:
+        options["time_limit"] = float(cfg.time_limit)
+    solver = cfg.solver
+    if solver == "auto":
+        solver = "highs-ipm" if data.n_vars > LP_IPM_VARIABLES else "highs"
+    res = linprog(obj, A_ub=data.A, b_ub=data.b, bounds=_bounds(fs, data.n_vars), method=solver, options=options)
+    if res.status == 2:
+        raise InfeasibleFeedbackError(_infeasible_message(fs))
+    if res.status != 0:
+        raise RobrelError(f"LP solver stopped without an optimal solution (HiGHS status {res.status}: {res.message})")
+    theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
+    marg = np.asarray(res.ineqlin.marginals)[data.n_bellman:]
+    lam = torch.as_tensor(-marg, dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)
+    value = torch.as_tensor(sign * res.fun, dtype=fs.space.dtype, device=fs.space.device)
+    return BoundResult(
+        sense=sense,
+        value=value,
+        theta=theta,
+        reward=fs.space.reward(theta),
+        multipliers=lam,
+        max_violation=fs.violation(theta),
+        status=Status.OPTIMAL,
+        method="lp",
+        iterations=None,
+        seconds=time.perf_counter() - t0,
+        dual_bound=value,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class SlackResult:
+    """Slater slack of a feasible set.
+
+    Attributes:
+        xi: largest ``xi`` (capped at ``cap``) such that some reward in the box has
+            ``g_i <= -xi`` for every constraint; negative when the feasible set is empty.
+        theta: ``(k,)`` a reward attaining it (the most strictly feasible reward).
+    """
+
+    xi: float
+    theta: Tensor
+
+
+def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
+    """Largest margin ``xi`` with which some reward in the box satisfies every constraint (an LP).
+
+    ``xi > 0``: Slater's condition holds (strictly feasible reward); ``xi < 0``: the feasible
+    set is empty; ``xi ~ 0``: feasible but without a strictly feasible point.  With no
+    constraints the slack is ``cap`` (default ``H``, the scale of every constraint).
+    """
+    import scipy.sparse as sp
+    from scipy.optimize import linprog
+
+    H = fs.space.shape[0]
+    cap = float(H if cap is None else cap)
+    data = _build(fs)
+    n = data.A.shape[0] - data.n_bellman
+    col = sp.vstack([sp.csr_matrix((data.n_bellman, 1)), sp.csr_matrix(np.ones((n, 1)))])
+    A = sp.hstack([data.A, col]).tocsr()
+    obj = np.zeros(data.n_vars + 1)
+    obj[-1] = -1.0
+    bounds = _bounds(fs, data.n_vars) + [(None, cap)]
+    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs")
+    if res.status != 0:
+        raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
+    theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
+    return SlackResult(xi=float(res.x[-1]), theta=theta)
+
+
+def lp_size(fs: FeasibleSet) -> int:
+    """Number of LP variables (theta plus value variables): a proxy for the exact backends' cost."""
+    H, S, _ = fs.space.shape
+    return fs.space.dim + fs.n_demonstrations * H * S
+
+
+def lp_nonzeros(fs: FeasibleSet) -> int:
+    """Non-zeros of the LP's constraint matrix, counted without building it (per element of a batch).
+
+    Bellman rows: the reward part (1 entry tabular, the features' non-zeros otherwise), ``-V_h(s)``
+    and the successors of ``(h, s, a)``; feedback rows: ``2 H`` a trajectory comparison, the
+    occupancy's support (times the features' width) for expert and policy terms.
+    """
+    H, S, A = fs.space.shape
+    k = fs.space.dim
+    mD = fs.n_demonstrations
+    feats = fs.space.features
+    per_entry = 1 if feats is None else max(1, int((feats != 0).sum(-1).max()))
+
+    def theta_row(support: Tensor) -> int:  # non-zeros of theta-space rows with this many reward entries each
+        return int(torch.clamp(support * per_entry, max=k).sum())
+
+    nnz = 0
+    if mD:
+        nnz += mD * H * S * A * (per_entry + 1)
+        nnz += int((fs.demo_transitions[:, : H - 1] > 0).sum()) if H > 1 else 0
+        nnz += int((fs.demo_initial > 0).sum()) + theta_row((fs.demo_expert != 0).reshape(mD, -1).sum(-1))
+    nnz += fs.n_trajectory_comparisons * min(2 * H * per_entry, k)
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    if fs.n_policy_comparisons:
+        nnz += theta_row((fs.pc_coef != 0).reshape(B, fs.n_policy_comparisons, -1).sum(-1)) // B
+    return nnz
+
+
+def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
+    """Per-constraint relaxation ``s (n,) >= 0`` of least total ``sum_i s_i`` making the set non-empty.
+
+    Solves ``min sum_i s_i`` s.t. ``g_i(theta) <= s_i``, ``s >= 0``, theta in the box (an LP).
+    Returns ``(sum_i s_i, s)``; ``t_i + s_i`` is then the smallest relaxation in total.
+    """
+    import scipy.sparse as sp
+    from scipy.optimize import linprog
+
+    data = _build(fs)
+    n = data.A.shape[0] - data.n_bellman
+    col = sp.vstack([sp.csr_matrix((data.n_bellman, n)), -sp.identity(n, format="csr")])
+    A = sp.hstack([data.A, col]).tocsr()
+    obj = np.concatenate([np.zeros(data.n_vars), np.ones(n)])
+    bounds = _bounds(fs, data.n_vars) + [(0.0, None)] * n
+    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs")
+    if res.status != 0:
+        raise RobrelError(f"relaxation LP failed (HiGHS status {res.status}: {res.message})")
+    s = torch.as_tensor(res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)
+    return float(res.fun), s

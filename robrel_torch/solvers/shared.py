@@ -1,0 +1,96 @@
+"""Pieces every bound solver shares: input checks, the box minimum, power iteration, primal weight, restarts.
+
+Each lives here once; :mod:`~robrel_torch.solvers.lp`, :mod:`~robrel_torch.solvers.pdsm` and
+:mod:`~robrel_torch.solvers.pdhg` call them.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from ..model.feasible_set import FeasibleSet
+
+__all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration",
+           "update_primal_weight", "restart_due", "RESTART_SUFFICIENT", "RESTART_NECESSARY", "RESTART_ARTIFICIAL"]
+
+SENSES = ("min", "max")
+#: cuPDLP's adaptive-restart criteria (Lu & Yang 2023): restart when the candidate's error is below
+#: ``0.2`` of the last restart's, or below ``0.8`` and no longer falling, or after ``0.36`` of all iterations.
+RESTART_SUFFICIENT = 0.2
+RESTART_NECESSARY = 0.8
+RESTART_ARTIFICIAL = 0.36
+
+
+def check_senses(senses: Sequence[str]) -> tuple[str, ...]:
+    """``senses`` as a tuple, each ``"min"`` or ``"max"``."""
+    senses = tuple(senses)
+    if not senses:
+        raise InputDataError("senses: ask for at least one of 'min', 'max'")
+    for s in senses:
+        if s not in SENSES:
+            raise InputDataError(f"sense must be 'min' or 'max', got {s!r}")
+    return senses
+
+
+def sense_signs(senses: Sequence[str], dtype: torch.dtype, device: torch.device | str) -> Tensor:
+    """``(P,)``: ``+1`` for ``"min"``, ``-1`` for ``"max"`` (every bound is solved as a minimisation)."""
+    return torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dtype, device=device)
+
+
+def check_objective(fs: FeasibleSet, c: object, dtype: torch.dtype | None = None) -> Tensor:
+    """The application's ``c`` as a ``(*batch, H, S, A)`` tensor on the feasible set's device.
+
+    Accepts ``(*batch, H, S, A)`` or ``(H, S, A)`` (one application for every problem of a batch);
+    rejects other shapes and non-finite entries.
+    """
+    space = fs.space
+    shape = tuple(space.shape)
+    full = tuple(fs.batch_shape) + shape
+    c = torch.as_tensor(c, dtype=dtype or space.dtype, device=space.device)
+    if tuple(c.shape) not in (full, shape):
+        raise InputDataError(f"c: expected shape {full}" + (f" or {shape}" if full != shape else "")
+                             + f", got {tuple(c.shape)}")
+    if not bool(torch.isfinite(c).all()):
+        raise InputDataError("c: the application's occupancy difference has non-finite entries")
+    return c.expand(full)
+
+
+def box_min(g: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
+    """``min_{lower <= u <= upper} <g, u>`` in closed form: ``sum_j min(g_j lower_j, g_j upper_j)`` (last axis)."""
+    return torch.minimum(g * lower, g * upper).sum(-1)
+
+
+def power_iteration(normal: Callable[[Tensor], Tensor], v: Tensor, iterations: int) -> Tensor:
+    """Largest singular value ``(*L, 1)`` of an operator ``K`` from ``normal(v) = K^T K v`` on ``v (*L, n)``.
+
+    Each problem of the leading shape ``*L`` is normalised on its own.
+    """
+    sigma = torch.ones(*v.shape[:-1], 1, dtype=v.dtype, device=v.device)
+    for _ in range(iterations):
+        v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
+        v = normal(v)
+        sigma = torch.linalg.vector_norm(v, dim=-1, keepdim=True).sqrt()
+    return sigma
+
+
+def update_primal_weight(omega: Tensor, d_primal: Tensor, d_dual: Tensor, mask: Tensor | None = None) -> Tensor:
+    """PDLP's primal-weight update at a restart: ``omega <- sqrt(omega * d_dual / d_primal)``.
+
+    ``d_primal``, ``d_dual``: the distances ``(*L, 1)`` the primal and dual iterates moved since the
+    last restart; problems where either is ~0 (or where ``mask`` is false) keep their weight.
+    """
+    ok = (d_primal > 1e-10) & (d_dual > 1e-10)
+    if mask is not None:
+        ok = ok & mask
+    new = torch.exp(0.5 * torch.log(d_dual.clamp_min(1e-300) / d_primal.clamp_min(1e-300)) + 0.5 * torch.log(omega))
+    return torch.where(ok, new, omega)
+
+
+def restart_due(error: Tensor, last: Tensor, previous: Tensor, since: Tensor, iteration: int) -> Tensor:
+    """cuPDLP's restart test ``(*L,)`` on a candidate's error against the last restart's and the previous check's."""
+    return ((error <= RESTART_SUFFICIENT * last) | ((error <= RESTART_NECESSARY * last) & (error > previous))
+            | (since >= RESTART_ARTIFICIAL * iteration))

@@ -1,0 +1,5 @@
+"""Seeded random problems for tests and benchmarks (shipped in the package so that users can test with them)."""
+
+from .random_problems import RandomProblem, chain_mdp, random_mdp, random_policy, random_problem, sample_trajectories
+
+__all__ = ["RandomProblem", "chain_mdp", "random_mdp", "random_policy", "random_problem", "sample_trajectories"]

@@ -1,0 +1,225 @@
+"""``RobustAuditor``: the audit as a ``torch.nn.Module`` for training loops.
+
+It holds the feasible set's constraint tensors and the application's occupancies as buffers
+(``.to(device)`` and ``state_dict()`` work), grows the feedback during training without
+rebuilding, and keeps the PDSM state (primal iterate, multipliers, subgradient cuts, dual
+bounds) so that :meth:`RobustAuditor.refresh` warm-starts from the previous solve.
+
+    auditor = RobustAuditor(space, d_pi1, d_pi2)
+    for round in rounds:
+        auditor.add_trajectory_comparisons(pref_s, pref_a, rej_s, rej_a, t)
+        m, M = auditor.refresh()
+        loss = auditor(x_model)            # max(x - m, M - x), differentiable in x
+        penalty = auditor.penalty(theta)   # relu(g(theta)).sum(): hard feedback as a penalty
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Protocol, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ..auditing.pipeline import AuditReport, worst_case_loss
+from ..errors import InputDataError
+from ..model.feasible_set import FeasibleSet
+from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons, check_occupancy
+from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
+from ..solvers.result import BoundResult
+from ..model.rewards import RewardSpace
+
+__all__ = ["RobustAuditor", "RoundCallback"]
+
+_FS_BUFFERS = ("demo_transitions", "demo_initial", "demo_expert", "demo_t", "tc_preferred", "tc_rejected", "tc_t",
+               "pc_coef", "pc_t")
+_STATE_TENSORS = ("theta", "lam", "omega", "cuts", "cut_t", "cut_demo", "cut_norm", "objective", "dual_best")
+
+
+class RoundCallback(Protocol):
+    """What a user's training loop calls after each round of feedback."""
+
+    def on_round(self, auditor: "RobustAuditor", round: int) -> None: ...
+
+
+class RobustAuditor(nn.Module):
+    """Robust audit of ``J^pi1 - J^pi2`` whose feedback grows during training.
+
+    Args:
+        space: the reward space (its bounds and features become buffers).
+        d_pi1, d_pi2: ``(H, S, A)`` occupancies of the compared policies.
+        demonstrations, trajectory_comparisons, policy_comparisons: initial feedback.
+        config: PDSM settings for :meth:`refresh` (adaptive schedule; default
+            ``PDSMConfig()``).
+    """
+
+    def __init__(
+        self,
+        space: RewardSpace,
+        d_pi1: Tensor,
+        d_pi2: Tensor,
+        *,
+        demonstrations: Sequence[Demonstration] = (),
+        trajectory_comparisons: TrajectoryComparisons | Sequence = (),
+        policy_comparisons: Sequence[PolicyComparison] = (),
+        config: PDSMConfig | None = None,
+    ) -> None:
+        super().__init__()
+        self.config = config or PDSMConfig()
+        if self.config.schedule != "adaptive":
+            raise InputDataError("RobustAuditor warm-starts the adaptive PDSM schedule; use schedule='adaptive'")
+        shape = tuple(space.shape)
+        self.shape = shape
+        self.register_buffer("d_pi1", check_occupancy(d_pi1, "d_pi1", shape).to(space.device, space.dtype))
+        self.register_buffer("d_pi2", check_occupancy(d_pi2, "d_pi2", shape).to(space.device, space.dtype))
+        self.register_buffer("lower", space.lower.clone())
+        self.register_buffer("upper", space.upper.clone())
+        self.register_buffer("features", None if space.features is None else space.features.clone())
+        fs = FeasibleSet(space, demonstrations, trajectory_comparisons, policy_comparisons)
+        for name in _FS_BUFFERS:
+            self.register_buffer(name, getattr(fs, name).clone())
+        self.labels: list[str] = list(fs.labels)
+        for name in _STATE_TENSORS:
+            self.register_buffer(f"pdsm_{name}", None)
+        self.register_buffer("pdsm_counts", torch.zeros(3, dtype=torch.int64))  # n_tc, n_pc, iterations
+        self.register_buffer("m_hat", torch.tensor(float("nan"), dtype=space.dtype))
+        self.register_buffer("M_hat", torch.tensor(float("nan"), dtype=space.dtype))
+        self.register_buffer("reward_min", torch.zeros(space.dim, dtype=space.dtype))
+        self.register_buffer("reward_max", torch.zeros(space.dim, dtype=space.dtype))
+        self._results: tuple[BoundResult, BoundResult] | None = None
+        self._stale = True
+        self.last_iterations = 0
+
+    # ------------------------------------------------------------------ feasible set from buffers
+    @property
+    def space(self) -> RewardSpace:
+        return RewardSpace(self.shape, self.lower, self.upper, self.features)  # type: ignore[arg-type]
+
+    @property
+    def feasible_set(self) -> FeasibleSet:
+        tensors = {name: getattr(self, name) for name in _FS_BUFFERS}
+        fs = FeasibleSet._from_tensors(self.space, tensors, tuple(self.labels), ())
+        # keep the storage chosen for the transitions (dense or sparse) across calls while the buffer is the same
+        cached = self.__dict__.get("_demo_dynamics")
+        if cached is not None and cached[0] is fs.demo_transitions:
+            fs.__dict__["_demo_dynamics"] = cached
+        else:
+            fs.demo_dynamics
+            self.__dict__["_demo_dynamics"] = fs.__dict__["_demo_dynamics"]
+        return fs
+
+    def _append(self, extra: FeasibleSet) -> None:
+        merged = self.feasible_set.concat(extra)
+        for name in _FS_BUFFERS:
+            setattr(self, name, getattr(merged, name))
+        self.labels = list(merged.labels)
+        self._stale = True
+
+    def add_trajectory_comparisons(
+        self,
+        preferred_states: Tensor | TrajectoryComparisons,
+        preferred_actions: Tensor | None = None,
+        rejected_states: Tensor | None = None,
+        rejected_actions: Tensor | None = None,
+        t: Tensor | float = 0.0,
+        labels: Sequence[str] | None = None,
+    ) -> None:
+        """Append comparisons ``G(rejected) - G(preferred) <= t``: index tensors ``(m, H)`` or a batch object."""
+        if isinstance(preferred_states, TrajectoryComparisons):
+            tc = preferred_states
+        else:
+            m = preferred_states.shape[0]
+            tt = torch.as_tensor(t, dtype=torch.float64)
+            tc = TrajectoryComparisons(preferred_states, preferred_actions, rejected_states, rejected_actions,
+                                       tt.expand(m) if tt.dim() == 0 else tt)
+        n0 = self.tc_t.shape[0]
+        lab = labels or [f"trajectory comparison {n0 + i + 1}" for i in range(len(tc))]
+        self._append(FeasibleSet(self.space, (), tc, (), labels=lab))
+
+    def add_policy_comparisons(self, comparisons: Sequence[PolicyComparison], labels: Sequence[str] | None = None) -> None:
+        n0 = self.pc_t.shape[0]
+        lab = labels or [f"policy comparison {n0 + i + 1}" for i in range(len(comparisons))]
+        self._append(FeasibleSet(self.space, (), (), comparisons, labels=lab))
+
+    def add_demonstrations(self, demonstrations: Sequence[Demonstration], labels: Sequence[str] | None = None) -> None:
+        n0 = self.demo_t.shape[0]
+        lab = labels or [f"demonstration {n0 + i + 1}" for i in range(len(demonstrations))]
+        self._append(FeasibleSet(self.space, demonstrations, (), (), labels=lab))
+
+    # ------------------------------------------------------------------ solving
+    def _state(self) -> PDSMState | None:
+        if self.pdsm_theta is None:
+            return None
+        n_tc, n_pc, its = (int(v) for v in self.pdsm_counts)
+        return PDSMState(**{n: getattr(self, f"pdsm_{n}") for n in _STATE_TENSORS}, n_tc=n_tc, n_pc=n_pc,
+                         iterations=its)
+
+    def refresh(self, iterations: int | None = None, *, warm: bool = True) -> tuple[Tensor, Tensor]:
+        """Continue PDSM from the previous state (``warm=False``: cold start); returns ``(m_hat, M_hat)``."""
+        cfg = self.config if iterations is None else replace(self.config, iterations=int(iterations))
+        fs = self.feasible_set
+        (lo, hi), state = pdsm_solve(fs, self.d_pi1 - self.d_pi2, cfg, state=self._state() if warm else None)
+        for name in _STATE_TENSORS:
+            setattr(self, f"pdsm_{name}", getattr(state, name))
+        self.pdsm_counts = torch.tensor([state.n_tc, state.n_pc, state.iterations], dtype=torch.int64,
+                                        device=self.pdsm_counts.device)
+        self.m_hat, self.M_hat = lo.value.detach().clone(), hi.value.detach().clone()
+        self.reward_min, self.reward_max = lo.theta.detach().clone(), hi.theta.detach().clone()
+        self._results = (lo, hi)
+        self._stale = False
+        self.last_iterations = int(lo.iterations or 0)
+        return self.m_hat, self.M_hat
+
+    def bounds(self) -> tuple[Tensor, Tensor]:
+        """``(m_hat, M_hat)``; solves first if the bounds were never computed or the feedback changed."""
+        if self._stale or torch.isnan(self.m_hat):
+            self.refresh()
+        return self.m_hat, self.M_hat
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Worst-case loss ``max(x - m_hat, M_hat - x)`` of estimates ``x (*q)``, differentiable in ``x``."""
+        m, M = self.bounds()
+        return worst_case_loss(x, m, M)
+
+    def penalty(self, theta: Tensor) -> Tensor:
+        """``sum_i relu(g_i(theta))`` over the feedback constraints, for ``theta (*E, k)`` -> ``(*E,)``."""
+        vals = self.feasible_set.values(theta)
+        return torch.relu(vals).sum(-1)
+
+    def contains(self, theta: Tensor, tol: float = 1e-6) -> bool:
+        return bool(self.feasible_set.contains(theta, tol))
+
+    def implied_estimate(self, theta: Tensor) -> Tensor:
+        """``x = <d^pi1 - d^pi2, r(theta)>``, differentiable in ``theta (*E, k)``."""
+        return (self.space.reward(theta) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
+
+    def report(self, x: Tensor | Sequence[float] | None = None) -> AuditReport:
+        """An :class:`~robrel_torch.auditing.pipeline.AuditReport` of the latest bounds."""
+        self.bounds()
+        if self._results is None:  # after load_state_dict: solve again from the loaded warm state
+            self.refresh()
+        lo, hi = self._results  # type: ignore[misc]
+        m, M = self.m_hat.to(torch.float64), self.M_hat.to(torch.float64)
+        est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64).reshape(-1)
+        return AuditReport(m=m, M=M, x_robust=(M + m) / 2, uninformativeness=(M - m) / 2, reward_min=lo.theta,
+                           reward_max=hi.theta, min_result=lo, max_result=hi, estimates=est,
+                           estimate_losses=worst_case_loss(est.to(m.device), m, M), reward_estimates=(),
+                           method="pdsm", max_violation=torch.maximum(lo.max_violation, hi.max_violation),
+                           seconds=lo.seconds)
+
+    # ------------------------------------------------------------------ state_dict with growing buffers
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):  # type: ignore[override]
+        for name in list(self._buffers):
+            key = prefix + name
+            if key in state_dict:
+                self._buffers[name] = torch.empty_like(state_dict[key])
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+        self._stale = True
+        self._results = None
+        mD, mT, mP = (int(getattr(self, n).shape[0]) for n in ("demo_t", "tc_t", "pc_t"))
+        if len(self.labels) != mD + mT + mP:
+            self.labels = ([f"demonstration {i + 1}" for i in range(mD)]
+                           + [f"trajectory comparison {i + 1}" for i in range(mT)]
+                           + [f"policy comparison {i + 1}" for i in range(mP)])

@@ -1,0 +1,111 @@
+"""The audit API and the paper's properties (hypothesis), with the exact LP as the solver."""
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from robrel_torch import InputDataError, TrajectoryComparisons, audit, worst_case_loss
+from robrel_torch.testing import random_problem
+
+problems = st.builds(
+    lambda seed, S, A, H, feats, nd, nt, npc: random_problem(S, A, H, seed=seed, features=feats, demonstrations=nd,
+                                                             trajectory_comparisons=nt, policy_comparisons=npc),
+    seed=st.integers(0, 100_000), S=st.integers(2, 5), A=st.integers(1, 3), H=st.integers(1, 4),
+    feats=st.sampled_from([None, 2, 3]), nd=st.integers(0, 2), nt=st.integers(0, 6), npc=st.integers(0, 2),
+)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pr=problems)
+def test_paper_properties(pr):
+    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp")
+    m, M = float(rep.m), float(rep.M)
+    assert m <= M + 1e-9
+    x_star = float((pr.c * pr.feasible_set.space.reward(pr.theta_star)).sum())
+    assert m - 1e-7 <= x_star <= M + 1e-7  # the generating reward is feasible
+    xs = torch.linspace(m - 1, M + 1, 11, dtype=torch.float64)
+    assert torch.all(rep.worst_case_loss(xs) >= rep.uninformativeness - 1e-12)
+    assert float(rep.worst_case_loss(rep.x_robust)) == pytest.approx(float(rep.uninformativeness), abs=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 100_000), t=st.floats(-0.5, 0.5))
+def test_adding_a_constraint_never_widens(seed, t):
+    pr = random_problem(4, 2, 3, seed=seed, demonstrations=1, trajectory_comparisons=2, policy_comparisons=1)
+    fs = pr.feasible_set
+    base = audit(fs, pr.d_pi1, pr.d_pi2, method="lp")
+    g = torch.Generator().manual_seed(seed)
+    s = torch.randint(4, (2, 3), generator=g)
+    a = torch.randint(2, (2, 3), generator=g)
+    # orient the new comparison so that theta_star satisfies it (the set stays non-empty)
+    r = fs.space.reward(pr.theta_star)
+    G = r[torch.arange(3), s, a].sum(-1)
+    i, j = (0, 1) if G[0] >= G[1] else (1, 0)
+    tc = TrajectoryComparisons(s[i:i + 1], a[i:i + 1], s[j:j + 1], a[j:j + 1],
+                               torch.tensor([float(G[j] - G[i]) + abs(t)]))
+    more = audit(fs.with_feedback(trajectory_comparisons=tc), pr.d_pi1, pr.d_pi2, method="lp")
+    assert float(more.m) >= float(base.m) - 1e-7
+    assert float(more.M) <= float(base.M) + 1e-7
+
+
+def test_audit_reports_estimates_and_rewards():
+    pr = random_problem(5, 3, 4, seed=0, features=3)
+    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, x=[0.0, 0.1], rewards=[pr.theta_star, torch.full((3,), 9.0)],
+                method="lp")
+    m, M = float(rep.m), float(rep.M)
+    assert torch.allclose(rep.estimate_losses.squeeze(-1) if rep.estimate_losses.dim() > 1 else rep.estimate_losses,
+                          torch.tensor([max(0 - m, M - 0), max(0.1 - m, M - 0.1)], dtype=torch.float64))
+    good, bad = rep.reward_estimates
+    assert good.in_feasible_set and good.max_violation == 0.0
+    assert good.x == pytest.approx(float((pr.c * pr.feasible_set.space.reward(pr.theta_star)).sum()))
+    assert not bad.in_feasible_set  # outside the box [0, 1]^3
+    assert good.worst_case_loss == pytest.approx(max(good.x - m, M - good.x))
+
+
+def test_pdsm_audit_agrees_with_lp_audit():
+    pr = random_problem(6, 3, 4, seed=5)
+    a = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="pdsm")
+    b = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp")
+    assert a.method == "pdsm" and b.method == "lp"
+    assert abs(float(a.m - b.m)) <= 0.04 and abs(float(a.M - b.M)) <= 0.04
+
+
+def test_worst_case_loss_is_differentiable():
+    x = torch.tensor([0.3], dtype=torch.float64, requires_grad=True)
+    worst_case_loss(x, -1.0, 1.0).sum().backward()
+    assert float(x.grad) == 1.0
+
+
+def test_audit_bad_occupancy():
+    pr = random_problem(4, 2, 3, seed=0)
+    with pytest.raises(InputDataError, match="d_pi1"):
+        audit(pr.feasible_set, pr.d_pi1[:, :2], pr.d_pi2)
+    with pytest.raises(InputDataError, match="method"):
+        audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="simplex")
+
+
+def test_auto_method_reports_what_ran():
+    from robrel_torch.solvers.table import choose_method
+
+    from robrel_torch.solvers.pdhg import PDHGConfig
+    from robrel_torch.solvers.pdsm import PDSMConfig
+
+    small = random_problem(4, 2, 3, seed=0)
+    rep = audit(small.feasible_set, small.d_pi1, small.d_pi2, method="auto")
+    assert rep.method == "lp" == choose_method(small.feasible_set)
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2).method == "lp"  # "auto" is the default
+    # a solver's config names the solver
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2, config=PDSMConfig(iterations=50, warn=False)).method \
+        == "pdsm"
+    assert audit(small.feasible_set, small.d_pi1, small.d_pi2, config=PDHGConfig(iterations=50, warn=False)).method \
+        == "pdhg"
+    with pytest.raises(InputDataError, match="takes PDSMConfig"):
+        audit(small.feasible_set, small.d_pi1, small.d_pi2, method="pdsm", config=PDHGConfig())
+    with pytest.raises(InputDataError, match="method must be one of"):
+        audit(small.feasible_set, small.d_pi1, small.d_pi2, method="simplex")
+    # 3 + 2 demonstrations x H x S = 6,003 LP variables: too many for "lp"
+    big_features = random_problem(150, 2, 20, seed=0, features=3, demonstrations=2, trajectory_comparisons=5,
+                                  successors=3)
+    assert choose_method(big_features.feasible_set) == "pdsm"
+    big_tabular = random_problem(150, 2, 20, seed=0, demonstrations=2, trajectory_comparisons=5, successors=3)
+    assert choose_method(big_tabular.feasible_set) == "pdhg"

@@ -1,0 +1,162 @@
+"""method="pdhg": PDLP-style PDHG on the value-variable LP, against the exact LP."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from robrel_torch import FeasibleSet
+from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdhg import LPOperator, PDHGConfig, pdhg_bounds
+from robrel_torch.model.sparse_dynamics import SparseTransitions
+from robrel_torch.testing import random_problem
+
+CASES = [
+    dict(S=5, A=3, H=4, demonstrations=1, trajectory_comparisons=5, policy_comparisons=2),
+    dict(S=6, A=2, H=4, demonstrations=2, trajectory_comparisons=8, policy_comparisons=2, features=4),
+    dict(S=24, A=2, H=4, demonstrations=2, trajectory_comparisons=6, policy_comparisons=1, successors=3),
+    dict(S=5, A=2, H=3, demonstrations=0, trajectory_comparisons=6, policy_comparisons=2),
+]
+
+
+def _check(fs, c, lo, hi, H):
+    m = float(lp_bound(fs, c, "min").value)
+    M = float(lp_bound(fs, c, "max").value)
+    assert lo.method == "pdhg" and lo.status == "converged"
+    assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
+    assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
+    # the stopping rule's promise: the exact violation is within the default feasibility tolerance
+    feas = PDHGConfig().feasibility_tol * H + 1e-12
+    assert float(lo.max_violation) <= feas and float(hi.max_violation) <= feas
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_pdhg_matches_lp(case):
+    pr = random_problem(seed=2, **case)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
+    _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
+def test_operator_dense_equals_sparse_and_is_adjoint():
+    pr = random_problem(S=20, A=3, H=4, seed=1, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2,
+                        successors=2)
+    fs = pr.feasible_set
+    dense = LPOperator(fs, fs.demo_transitions)
+    sparse = LPOperator(fs, SparseTransitions.from_dense(fs.demo_transitions))
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 1, dense.nx, generator=g, dtype=torch.float64)
+    y = torch.randn(2, 1, dense.ny, generator=g, dtype=torch.float64)
+    Kx, KTy = dense.forward(x), dense.transpose(y)
+    assert (Kx - sparse.forward(x)).abs().max() <= 1e-12
+    assert (KTy - sparse.transpose(y)).abs().max() <= 1e-12
+    assert abs(float((Kx * y).sum() - (x * KTy).sum())) <= 1e-10
+
+
+def test_forced_sparse_and_dense_agree_with_lp():
+    pr = random_problem(S=10, A=2, H=4, seed=4, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1,
+                        successors=2)
+    for sparse in (True, False):
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(sparse=sparse))
+        _check(pr.feasible_set, pr.c, lo, hi, 4)
+
+
+def _pick(res, b):
+    """Problem ``b`` of a batched :class:`BoundResult`."""
+    return dataclasses.replace(res, value=res.value[b], dual_bound=res.dual_bound[b],
+                               max_violation=res.max_violation[b])
+
+
+def test_batched_equals_single():
+    base = random_problem(S=5, A=2, H=3, seed=5, demonstrations=1, trajectory_comparisons=0, policy_comparisons=0)
+    sets, cs = [], []
+    for s in range(3):
+        other = random_problem(S=5, A=2, H=3, seed=10 + s, demonstrations=0, trajectory_comparisons=2 + s,
+                               policy_comparisons=1)
+        fs = base.feasible_set.with_feedback(
+            trajectory_comparisons=[],
+            policy_comparisons=[],
+        )
+        tc = other.feasible_set
+        fs = FeasibleSet._from_tensors(fs.space, {**fs._tensors(), "tc_preferred": tc.tc_preferred,
+                                                  "tc_rejected": tc.tc_rejected, "tc_t": tc.tc_t,
+                                                  "pc_coef": tc.pc_coef, "pc_t": tc.pc_t},
+                                       fs.labels + tc.labels, ())
+        sets.append(fs)
+        cs.append(other.c)
+    batch = FeasibleSet.stack(sets)
+    # constant steps: the batch runs each problem's iteration exactly (rounding only)
+    const = PDHGConfig(step="constant")
+    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs), const)
+    for b, (fs, c) in enumerate(zip(sets, cs)):
+        lo, hi = pdhg_bounds(fs, c, const)
+        assert abs(float(lo.value) - float(lo_b.value[b])) <= 1e-8
+        assert abs(float(hi.value) - float(hi_b.value[b])) <= 1e-8
+        assert abs(float(lo.dual_bound) - float(lo_b.dual_bound[b])) <= 1e-8
+        _check(fs, c, lo, hi, 3)
+    # the default adaptive step accepts or rejects on a ratio of small quantities, so rounding
+    # differences between a batch and a single solve grow: both must meet the tolerances
+    lo_b, hi_b = pdhg_bounds(batch, torch.stack(cs))
+    for b, (fs, c) in enumerate(zip(sets, cs)):
+        _check(fs, c, _pick(lo_b, b), _pick(hi_b, b), 3)
+
+
+def test_float32_and_single_sense():
+    pr = random_problem(S=5, A=2, H=3, seed=6)
+    (hi,) = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(dtype=torch.float32, tol=2e-3, feasibility_tol=1e-3),
+                        senses=("max",))
+    assert hi.value.dtype == torch.float32 and hi.sense == "max"
+    M = float(lp_bound(pr.feasible_set, pr.c, "max").value)
+    assert abs(float(hi.value) - M) <= 0.03
+
+
+def test_max_iterations_warns_and_bound_stays_valid():
+    pr = random_problem(S=5, A=3, H=4, seed=7)
+    with pytest.warns(Warning):
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(iterations=20, check_every=10))
+    assert lo.status == "max_iterations"
+    assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
+
+
+@pytest.mark.parametrize("case,reflection", [(CASES[0], 1.0), (CASES[1], 1.0), (CASES[2], 1.0), (CASES[0], 0.0)])
+def test_halpern_scheme_matches_lp(case, reflection):
+    """The reflected (and plain) restarted Halpern scheme reaches the same bounds, with valid dual bounds."""
+    pr = random_problem(seed=2, **case)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(scheme="halpern", reflection=reflection))
+    _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
+@pytest.mark.parametrize("options", [dict(step="constant"), dict(primal_weight="rhs"), dict(primal_weight=0.05),
+                                     dict(step="constant", primal_weight="rhs")])
+def test_step_and_primal_weight_options_match_lp(options):
+    """Constant steps and the other primal-weight starts reach the same bounds as the default."""
+    for case in (CASES[0], CASES[2]):
+        pr = random_problem(seed=3, **case)
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(**options))
+        _check(pr.feasible_set, pr.c, lo, hi, case["H"])
+
+
+def test_time_limit_and_config_validation():
+    from robrel_torch import InputDataError
+
+    pr = random_problem(S=30, A=3, H=6, seed=1, demonstrations=2, trajectory_comparisons=10)
+    with pytest.warns(Warning, match="time_limit"):
+        lo, _ = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(time_limit=1e-6, check_every=5, tol=1e-9))
+    assert lo.status == "time_limit" and lo.iterations == 5
+    assert float(lo.dual_bound) <= float(lp_bound(pr.feasible_set, pr.c, "min").value) + 1e-9
+    for bad in (dict(scheme="nesterov"), dict(reflection=1.5), dict(time_limit=0.0), dict(step="armijo"),
+                dict(primal_weight="pdlp"), dict(primal_weight=0.0), dict(primal_weight=float("nan")),
+                dict(primal_weight=True)):
+        with pytest.raises(InputDataError):
+            PDHGConfig(**bad)
+
+
+def test_adaptive_step_and_box_weight_take_fewer_iterations():
+    """The defaults (PDLP's adaptive step, primal weight from the box) against the constant step
+    with PDLP's primal-weight start: on this problem they need 3.25x fewer iterations (1,280 vs
+    4,160 when written); the test asks for 2x, and the same accuracy against the LP."""
+    pr = random_problem(S=40, A=3, H=8, seed=0, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
+    fs, c = pr.feasible_set, pr.c
+    new = pdhg_bounds(fs, c)
+    old = pdhg_bounds(fs, c, PDHGConfig(step="constant", primal_weight="rhs"))
+    assert 2 * new[0].iterations <= old[0].iterations
+    _check(fs, c, *new, 8)

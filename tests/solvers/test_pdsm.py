@@ -1,0 +1,134 @@
+"""PDSM against the exact LP (scipy HiGHS).
+
+Tolerance: the issue's target is |m_hat - m|, |M_hat - M| <= 0.01 H and a reported maximum
+violation below 0.01 H with the default settings.  The adaptive schedule stops at a
+weak-duality gap and violation of 2e-3 H, so the asserted 0.01 H leaves a 5x margin.
+"""
+
+import warnings
+
+import pytest
+import torch
+
+from robrel_torch import ConvergenceWarning, FeasibleSet, PDSMConfig, lp_bound, pdsm_bounds, theorem_parameters
+from robrel_torch.testing import random_problem
+
+CASES = [
+    dict(S=6, A=3, H=4, seed=0),
+    dict(S=8, A=2, H=5, seed=1),
+    dict(S=10, A=3, H=5, seed=2, features=3),
+    dict(S=12, A=3, H=5, seed=3, features=None),
+    dict(S=5, A=4, H=6, seed=4, features=5, successors=2),
+]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_default_pdsm_matches_lp(case):
+    pr = random_problem(demonstrations=2, trajectory_comparisons=20, policy_comparisons=4, **case)
+    fs, c, H = pr.feasible_set, pr.c, case["H"]
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        rm, rM = pdsm_bounds(fs, c)
+    assert rm.status == "converged" and rM.status == "converged"
+    assert abs(float(rm.value - lo.value)) <= 0.01 * H
+    assert abs(float(rM.value - hi.value)) <= 0.01 * H
+    assert float(rm.max_violation) <= 0.01 * H and float(rM.max_violation) <= 0.01 * H
+    # weak duality: the dual bounds are certified outer bounds
+    assert float(rm.dual_bound) <= float(lo.value) + 1e-9
+    assert float(rM.dual_bound) >= float(hi.value) - 1e-9
+    # the reported violation is the exact one of the returned reward
+    assert torch.isclose(rm.max_violation, fs.violation(rm.theta))
+
+
+def test_paper_schedule_runs_the_fixed_step_and_is_less_accurate():
+    pr = random_problem(6, 3, 4, seed=0, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
+    fs, c = pr.feasible_set, pr.c
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    rm, rM = pdsm_bounds(fs, c, PDSMConfig.paper(iterations=300, step_size=0.01))
+    assert rm.iterations == 300 and rm.status == "max_iterations"
+    assert rm.history.iteration[-1] == 300
+    # its dual bound is still certified
+    assert float(rm.dual_bound) <= float(lo.value) + 1e-9
+    assert float(rM.dual_bound) >= float(hi.value) - 1e-9
+    err_paper = max(abs(float(rm.value - lo.value)), abs(float(rM.value - hi.value)))
+    am, aM = pdsm_bounds(fs, c)
+    err_default = max(abs(float(am.value - lo.value)), abs(float(aM.value - hi.value)))
+    assert err_default < err_paper
+
+
+def test_batched_pdsm_equals_single_solves():
+    probs = [random_problem(5, 2, 3, seed=s, demonstrations=0, trajectory_comparisons=4 + s, policy_comparisons=1)
+             for s in range(3)]
+    # same reward space object for stacking
+    space = probs[0].feasible_set.space
+    sets = [FeasibleSet(space, (), _tc(p.feasible_set), ()) for p in probs]
+    batch = FeasibleSet.stack(sets)
+    c = torch.stack([p.c for p in probs])
+    bm, bM = pdsm_bounds(batch, c)
+    assert bm.value.shape == (3,)
+    for b, p in enumerate(probs):
+        lo, hi = lp_bound(sets[b], p.c, "min"), lp_bound(sets[b], p.c, "max")
+        assert abs(float(bm.value[b] - lo.value)) <= 0.01 * 3
+        assert abs(float(bM.value[b] - hi.value)) <= 0.01 * 3
+
+
+def _tc(fs):
+    from robrel_torch.model.feedback import TrajectoryComparisons
+    H, S, A = fs.space.shape
+    def unflat(idx):
+        rem = idx - torch.arange(H) * S * A
+        return rem // A, rem % A
+    ps, pa = unflat(fs.tc_preferred)
+    rs, ra = unflat(fs.tc_rejected)
+    return TrajectoryComparisons(ps, pa, rs, ra, fs.tc_t)
+
+
+def test_no_constraints_gives_box_extremes():
+    pr = random_problem(4, 2, 3, seed=0, demonstrations=0, trajectory_comparisons=0, policy_comparisons=0)
+    rm, rM = pdsm_bounds(pr.feasible_set, pr.c)
+    c = pr.c
+    assert abs(float(rm.value) - float(c.clamp(max=0).sum())) < 1e-6
+    assert abs(float(rM.value) - float(c.clamp(min=0).sum())) < 1e-6
+
+
+def test_theorem_parameters_formula():
+    p = theorem_parameters(0.5, 0.2, (5, 12, 3), 6)  # (H, S, A)
+    s = 4 * 5 / 0.2 + ((4 * 5 / 0.2) ** 2 + 12 * 3 * 5 / 4) ** 0.5
+    assert p.radius == pytest.approx(s)
+    assert p.step_size == pytest.approx(0.5 / (16 * 5 * (1 + s * 6 ** 0.5) ** 2))
+    with pytest.raises(ValueError):
+        theorem_parameters(11.0, 0.2, (5, 12, 3), 6)
+
+
+def test_config_rejects_unknown_keys():
+    with pytest.raises(ValueError, match="unknown PDSM option"):
+        PDSMConfig.from_dict({"iterations": 10, "stepsize": 0.1})
+    with pytest.raises(ValueError, match="schedule"):
+        PDSMConfig(schedule="fast")
+
+
+@pytest.mark.parametrize("S,trajectory_comparisons,policy_comparisons,storage",
+                         [(4, 6, 2, "dense"), (4, 0, 3, "dense"), (30, 40, 0, "sparse"), (30, 40, 1, "sparse")])
+def test_linear_part_tabular_rows_match_the_dense_rows(S, trajectory_comparisons, policy_comparisons, storage):
+    """The adaptive schedule's comparison rows (built from the supports, sparse or dense) equal
+    ``FeasibleSet.comparison_rows`` for a batch of two sets and both bounds."""
+    from robrel_torch.solvers.pdsm import _LinearPart, _without_demonstrations
+
+    sets = [random_problem(S, 2, 3, seed=s, demonstrations=0, trajectory_comparisons=trajectory_comparisons,
+                           policy_comparisons=policy_comparisons).feasible_set for s in (0, 1)]
+    fs = _without_demonstrations(FeasibleSet.stack(sets))
+    B, P, k, nL = 2, 2, fs.space.dim, fs.n_constraints
+    N = P * B
+    g = torch.Generator().manual_seed(0)
+    lscale = torch.rand(N, nL, generator=g, dtype=torch.float64) + 0.5
+    part = _LinearPart(fs, lscale, N, k, torch.float64, torch.device("cpu"), P)
+    assert (part.sparse is not None) == (storage == "sparse") and (part.dense is not None) == (storage == "dense")
+    theta = torch.rand(N, k, generator=g, dtype=torch.float64)
+    rows, rhs = fs.comparison_rows()  # (B, nL, k), (B, nL)
+    ref = (torch.einsum("bik,pbk->pbi", rows, theta.reshape(P, B, k)) - rhs).reshape(N, nL) / lscale
+    got, ctx = part.forward(theta, (P, B))
+    assert (got - ref).abs().max() <= 1e-12
+    lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
+    ref_t = torch.einsum("pbi,bik->pbk", (lam / lscale).reshape(P, B, nL), rows).reshape(N, k)
+    assert (part.transpose(ctx, lam) - ref_t).abs().max() <= 1e-12

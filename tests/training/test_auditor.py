@@ -1,0 +1,141 @@
+"""RobustAuditor (warm refresh, buffers, state_dict), differentiable bounds, callbacks, the PbRL loop."""
+
+import csv
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from robrel_torch import TrajectoryComparisons, lp_bound
+from robrel_torch.training.auditor import RobustAuditor
+from robrel_torch.training.callbacks import CSVRoundLogger
+from robrel_torch.auditing.envelope import differentiable_bounds
+from robrel_torch.testing import random_problem
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _split(fs):
+    """The feasible set's trajectory comparisons as index tensors (preferred/rejected states and actions)."""
+    H, S, A = fs.space.shape
+    base = torch.arange(H) * S * A
+
+    def unflat(idx):
+        rem = idx - base
+        return rem // A, rem % A
+
+    ps, pa = unflat(fs.tc_preferred)
+    rs, ra = unflat(fs.tc_rejected)
+    return ps, pa, rs, ra, fs.tc_t
+
+
+def make(seed=0):
+    pr = random_problem(8, 3, 4, seed=seed, demonstrations=1, trajectory_comparisons=12, policy_comparisons=2)
+    fs = pr.feasible_set
+    ps, pa, rs, ra, t = _split(fs)
+    demo = [__import__("robrel_torch").Demonstration(
+        __import__("robrel_torch").TabularMDP(fs.demo_transitions[0], fs.demo_initial[0]), fs.demo_expert[0],
+        float(fs.demo_t[0]))]
+    return pr, fs, (ps, pa, rs, ra, t), demo
+
+
+def test_auditor_matches_lp_and_warm_refresh_is_cheaper():
+    pr, fs, (ps, pa, rs, ra, t), demo = make()
+    auditor = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo)
+    auditor.add_trajectory_comparisons(ps[:-1], pa[:-1], rs[:-1], ra[:-1], t[:-1])
+    m, M = auditor.refresh()
+    cold_first = auditor.last_iterations
+    # one more comparison: warm refresh versus a cold solve of the same set
+    auditor.add_trajectory_comparisons(ps[-1:], pa[-1:], rs[-1:], ra[-1:], t[-1:])
+    m, M = auditor.refresh()
+    warm = auditor.last_iterations
+    full = auditor.feasible_set
+    lo, hi = lp_bound(full, pr.c, "min"), lp_bound(full, pr.c, "max")
+    H = 4
+    assert abs(float(m - lo.value)) <= 0.01 * H and abs(float(M - hi.value)) <= 0.01 * H
+    cold = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo)
+    cold.add_trajectory_comparisons(ps, pa, rs, ra, t)
+    cold.refresh()
+    assert warm < cold.last_iterations, (warm, cold.last_iterations, cold_first)
+    # forward: the worst-case loss, differentiable in x
+    x = torch.tensor([0.0, float(m)], dtype=torch.float64, requires_grad=True)
+    loss = auditor(x)
+    assert torch.allclose(loss.detach(), torch.maximum(x.detach() - m, M - x.detach()))
+    loss.sum().backward()
+    assert x.grad is not None
+    rep = auditor.report(x=[0.0])
+    assert float(rep.m) == float(m) and rep.estimate_losses.shape == (1,)
+
+
+def test_penalty_is_zero_on_the_target_and_positive_outside():
+    pr, fs, (ps, pa, rs, ra, t), demo = make(1)
+    auditor = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, t))
+    assert float(auditor.penalty(pr.theta_star)) == 0.0
+    bad = pr.theta_star.clone()
+    assert float(auditor.penalty(torch.zeros_like(bad) + 5)) > 0  # far outside: comparisons violated
+    theta = pr.theta_star.clone().requires_grad_(True)
+    auditor.penalty(theta * 0 + 3).backward()
+
+
+def test_state_dict_round_trip_and_device_move():
+    pr, fs, (ps, pa, rs, ra, t), demo = make(2)
+    a = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, t))
+    m, M = a.refresh()
+    sd = a.state_dict()
+    b = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2)
+    b.load_state_dict(sd)
+    assert b.feasible_set.n_trajectory_comparisons == len(t)
+    assert torch.equal(b.m_hat, m)
+    b.to("cpu")
+    m2, M2 = b.refresh()  # warm from the loaded state
+    assert abs(float(m2 - m)) <= 0.04 and abs(float(M2 - M)) <= 0.04
+
+
+def test_differentiable_bounds_match_finite_differences_of_the_lp():
+    # features: the LP optimum is a unique vertex (with tabular rewards, entries where c = 0 make the
+    # minimiser non-unique and the one-sided derivatives differ, so no gradient exists there)
+    pr = random_problem(5, 2, 3, seed=4, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1, features=3)
+    fs = pr.feasible_set
+    d1 = pr.d_pi1.clone().requires_grad_(True)
+    m, M = differentiable_bounds(fs, d1, pr.d_pi2)
+    (m + 2 * M).backward()
+    g = torch.Generator().manual_seed(0)
+    for _ in range(3):
+        v = torch.randn(d1.shape, generator=g, dtype=torch.float64)
+        eps = 1e-6
+        f = lambda d: float(lp_bound(fs, d - pr.d_pi2, "min").value) + 2 * float(lp_bound(fs, d - pr.d_pi2, "max").value)  # noqa: E731
+        fd = (f(pr.d_pi1 + eps * v) - f(pr.d_pi1 - eps * v)) / (2 * eps)
+        assert abs(fd - float((d1.grad * v).sum())) < 1e-5
+
+
+def test_csv_round_logger(tmp_path):
+    pr, fs, (ps, pa, rs, ra, t), demo = make(3)
+    a = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, t))
+    log = CSVRoundLogger(tmp_path / "r.csv", estimate=lambda: 0.25)
+    log.on_round(a, 1)
+    rows = list(csv.DictReader((tmp_path / "r.csv").open()))
+    m, M = (float(v) for v in a.bounds())
+    assert rows[0]["round"] == "1" and float(rows[0]["m"]) == m
+    assert float(rows[0]["worst_case_loss"]) == pytest.approx(max(0.25 - m, M - 0.25))
+
+
+def test_pbrl_loop_example(tmp_path):
+    sys.path.insert(0, str(ROOT / "audits"))
+    try:
+        import pbrl_loop
+    finally:
+        sys.path.pop(0)
+    hist = pbrl_loop.run(rounds=3, per_round=4, threshold=0.0, out=tmp_path, plot=True)
+    assert len(hist) == 3 and (tmp_path / "interval.png").stat().st_size > 1000
+    for h in hist:
+        # the hidden reward is feasible, so the truth lies in the interval (PDSM accuracy 0.01 H)
+        assert h["m"] - 0.05 <= h["true"] <= h["M"] + 0.05
+        assert h["worst_case_loss"] >= h["uninformativeness"] - 1e-9
+    # more labels never widen the interval (beyond solver accuracy)
+    assert hist[-1]["M"] - hist[-1]["m"] <= hist[0]["M"] - hist[0]["m"] + 0.05
+    assert len((tmp_path / "rounds.csv").read_text().splitlines()) == 4
+    # the stopping rule: with a threshold above the first round's uninformativeness, one round only
+    first = hist[0]["uninformativeness"]
+    stopped = pbrl_loop.run(rounds=3, per_round=4, threshold=first + 1e-6, out=tmp_path / "again", plot=False)
+    assert len(stopped) == 1
