@@ -1,41 +1,29 @@
 """Primal-dual hybrid gradient (PDLP-style) on the value-variable LP of the feasible set.
 
-The LP is the one of :mod:`robrel_torch.solvers.lp`: variables ``theta`` (in its box) and, per
-demonstration ``d``, values ``V^d_h(s)`` for ``h = 0..H-1`` (``V_H = 0``); constraints
+The LP is the one of :mod:`robrel_torch.solvers.lp`, applied matrix-free by
+:class:`~robrel_torch.solvers.lp_operator.LPOperator` (``K x`` a backward-induction-like pass,
+``K^T y`` an occupancy-like pass); the values are boxed stage-wise
+(:func:`~robrel_torch.solvers.lp_operator.value_box`), so every variable is bounded and each dual
+iterate gives a weak-duality bound in closed form.
 
-    r_h(s,a) + sum_s' p^d_h(s'|s,a) V^d_{h+1}(s') - V^d_h(s) <= 0      (Bellman rows)
-    <mu_d, V^d_0> - <d^E_d, r> <= t_d                                    (demonstrations)
-    <row_i, r> <= t_i                                                    (comparisons)
+Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"), as a driver over named steps:
 
-with ``r = Phi theta``.  The values are boxed in ``[(H-h) r_lo, (H-h) r_hi]`` stage-wise (the
-range of every optimal value function over the reward box), which changes no bound but makes
-every variable bounded, so that each dual iterate gives a weak-duality bound in closed form.
+1. :func:`_build` — objective, right-hand side and boxes of the ``(n_senses, B)`` problems, and
+   diagonal preconditioning (:func:`_precondition`: ``ruiz_iterations`` of l2 Ruiz equilibration,
+   then Pock-Chambolle with alpha = 1, from matrix-free passes of ``|K|`` / ``K∘K``);
+2. :func:`_step_size` — ``0.95 / ||K~||_2`` by power iteration; :func:`_initial_primal_weight` —
+   ``||c~|| / ||u~ - l~||`` (``"box"``: objective over the extent of the scaled box; every variable of
+   this LP is bounded and ``omega`` estimates ``||y*|| / ||x*||``) or PDLP's ``||c~|| / ||q~||``
+   (``"rhs"``, far too large here, where the right-hand side is mostly the zeros of the Bellman rows);
+3. a scheme: :func:`_average_scheme` (restarted averaged PDHG with PDLP's adaptive step,
+   ``eta <= ||dz||_omega^2 / (2 |dy^T K dx|)``, or a constant step; restarts to the better of the
+   current and step-weighted averaged iterate on the KKT error, cuPDLP's criteria) or
+   :func:`_halpern_scheme` (reflected restarted Halpern PDHG, r2HPDHG / cuPDLPx);
+4. every ``check_every`` iterations :class:`_Candidates` keeps, per problem, the best dual bound and
+   the primal candidate of best score (weak-duality gap and *exact* violation by backward induction),
+   and freezes problems that met the stopping rule.
 
-The LP matrix is never built: ``K x`` is a backward-induction-like pass (continuations
-``P V_{h+1}`` for all stages at once) and ``K^T y`` an occupancy-like pass (mass ``y P``
-pushed to the next stage), on the dense ``(mD, H, S, A, S)`` transitions or on
-:class:`~robrel_torch.model.sparse_dynamics.SparseTransitions` (gather / scatter_add, ``O(nnz)``).
-
-Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"):
-
-- diagonal preconditioning: ``ruiz_iterations`` of l2 Ruiz equilibration, then
-  Pock-Chambolle (alpha = 1), both computed with matrix-free passes of ``|K|`` / ``K∘K``;
-- steps ``tau = eta / omega``, ``sigma = eta * omega`` split by a primal weight ``omega``;
-  ``eta`` adaptive (PDLP's rule: a step is accepted when ``eta <= ||dz||_omega^2 /
-  (2 |dy^T K dx|)``, which the iteration computes from products it has anyway), started at
-  ``0.95 / ||K~||_2`` (power iteration); or the constant ``0.95 / ||K~||_2`` (``step="constant"``);
-- the primal weight started at ``||c~|| / ||u~ - l~||`` (objective over the extent of the
-  scaled box: every variable of this LP is bounded, and ``omega`` estimates
-  ``||y*|| / ||x*||``), or PDLP's ``||c~|| / ||q~||`` (``primal_weight="rhs"``); PDLP's rule
-  is far too large here, where the right-hand side is mostly the zeros of the Bellman rows:
-  the restarts then spend thousands of iterations walking ``omega`` down;
-- adaptive restarts on the KKT error (to the better of the current and step-weighted averaged
-  iterate, criteria beta = 0.2 / 0.8 / 0.36 of cuPDLP), primal-weight update at each restart;
-- every ``check_every`` iterations: the exact constraint violation of the candidate reward
-  (backward induction), its objective, and the dual bound of the dual candidate.
-
-Everything is batched along a leading ``(n_senses, B)`` shape (both bounds of ``B`` audits),
-device-agnostic, and synchronises with the host only at checks.
+Everything is batched along ``(n_senses, B)``, device-agnostic, and synchronises with the host only at checks.
 """
 
 from __future__ import annotations
@@ -52,9 +40,9 @@ from torch import Tensor
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.mdp import backward_induction
+from .lp_operator import LPOperator, value_box
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
-from .shared import check_objective, check_senses
-from ..model.sparse_dynamics import SparseTransitions, block_csr
+from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
 
 __all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
 
@@ -124,207 +112,473 @@ class PDHGConfig:
             raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
 
 
-def _transform(mode: str):
-    return {"signed": (lambda t: t), "abs": torch.abs, "sq": torch.square}[mode]
+# ---------------------------------------------------------------------------------------- the scaled problem
+@dataclass(eq=False)
+class _ScaledLP:
+    """The ``(n, B)`` preconditioned LPs: ``min <c~, x~>`` s.t. ``K~ x~ <= q~``, ``lo~ <= x~ <= hi~``.
 
-
-class LPOperator:
-    """Matrix-free ``K`` of the value-variable LP, for a feasible set with batch ``B``.
-
-    Primal vector ``x (*L, k + mD*H*S)`` = ``[theta, V]``; dual vector
-    ``y (*L, mD*H*S*A + mD + mT + mP)`` = ``[Bellman, demonstrations, trajectory, policy]``,
-    with ``L = (n, B)``.  ``mode`` ``"abs"`` / ``"sq"`` gives (upper bounds of) the entrywise
-    absolute value / square of ``K``, used for the preconditioner.
+    ``K~ = D1 K D2`` with row scaling ``D1 (1, B, ny)`` and column scaling ``D2 (1, B, nx)``;
+    ``x~ = x / D2``, ``y~ = y / D1``.  ``cvec (n, B, nx)`` is the unscaled objective ``sign * [c_theta, 0]``.
     """
 
-    #: Trajectory-comparison entries processed per chunk (bounds the temporaries).
-    CHUNK = 1 << 16
+    fs: FeasibleSet
+    op: LPOperator
+    dyn: object
+    D1: Tensor
+    D2: Tensor
+    cvec: Tensor
+    cs: Tensor
+    qs: Tensor
+    lo_s: Tensor
+    hi_s: Tensor
+    comp_t: Tensor
 
-    def __init__(self, fs: FeasibleSet, dynamics, mode: str = "signed", dtype: torch.dtype | None = None) -> None:
-        f = _transform(mode)
-        sp = fs.space
-        dt = dtype or sp.dtype
-        dev = sp.device
-        H, S, A = sp.shape
-        self.H, self.S, self.A = H, S, A
-        self.X = H * S * A
-        self.k = sp.dim
-        self.B = fs.batch_shape[0] if fs.batch_shape else 1
-        self.mode = mode
-        self.signed = mode == "signed"
-        self.phi = None if sp.features is None else f(sp.features.reshape(self.X, self.k).to(dt))
-        self.mD = fs.n_demonstrations
-        self.mT = fs.n_trajectory_comparisons
-        self.mP = fs.n_policy_comparisons
-        self.dtype, self.device = dt, dev
-        self.csr = None
-        if self.mD:
-            if isinstance(dynamics, SparseTransitions):
-                self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
-                                           f(dynamics.prob[:, : H - 1].to(dt)).contiguous(), S)
-                if H > 1:
-                    self.csr = block_csr(self.P.index, self.P.prob)  # over (demonstration, stage) blocks
-            else:
-                self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
-            self.mu = f(fs.demo_initial.to(dt))
-            self.expert = (-fs.demo_expert.to(dt) if self.signed else f(fs.demo_expert.to(dt))).reshape(self.mD, self.X)
-            self.expert_t = self.expert.T.contiguous()
-            self.ones_a = torch.ones(A, dtype=dt, device=dev)
-            self.vcoef = -1.0 if self.signed else 1.0
-        if self.mT:
-            self.tc_pref = fs.tc_preferred.reshape(self.B, self.mT * H)
-            self.tc_rej = fs.tc_rejected.reshape(self.B, self.mT * H)
-            self.pref_sign = -1.0 if self.signed else 1.0
-            # |K|, K∘K: an entry where the preferred and rejected pairs coincide is 0 (padding rows too)
-            self.tc_w = None if self.signed else (self.tc_pref != self.tc_rej)  # bool: 1 byte an entry
-        if self.mP:
-            self.pc = f(fs.pc_coef.to(dt)).reshape(self.B, self.mP, self.X)
-        self.nV = self.mD * H * S
-        self.nB = self.mD * H * S * A
-        self.nx = self.k + self.nV
-        self.ny = self.nB + self.mD + self.mT + self.mP
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.cvec.shape[0]), int(self.cvec.shape[1])
 
-    # ------------------------------------------------------------------ pieces
-    def reward(self, theta: Tensor) -> Tensor:
-        return theta if self.phi is None else theta @ self.phi.T
+    def Kt(self, xs: Tensor) -> Tensor:
+        """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)``."""
+        return self.D1 * self.op.forward(self.D2 * xs)
 
-    def _cont(self, Vn: Tensor) -> Tensor:
-        """``(*L, mD, H-1, S)`` next values -> ``(*L, mD, H-1, S, A)`` continuations."""
-        L = Vn.shape[:-3]
-        mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
-        Lf = int(math.prod(L))
-        if self.csr is not None:  # one block-diagonal CSR product over every demonstration and stage
-            out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T  # (mD*Hm*S*A, Lf)
-            return out.T.reshape(*L, mD, Hm, S, A)
-        Vt = Vn.reshape(Lf, mD * Hm, S).permute(1, 2, 0)
-        out = torch.bmm(self.P.reshape(mD * Hm, S * A, S), Vt)  # (mD*Hm, S*A, Lf)
-        return out.permute(2, 0, 1).reshape(*L, mD, Hm, S, A)
+    def KTt(self, ys: Tensor) -> Tensor:
+        """Scaled ``K~^T y~``: ``(n, B, ny) -> (n, B, nx)``."""
+        return self.D2 * self.op.transpose(self.D1 * ys)
 
-    def _flow(self, yB: Tensor) -> Tensor:
-        """``(*L, mD, H-1, S, A)`` multipliers -> ``(*L, mD, H-1, S)`` mass at the next stage."""
-        L = yB.shape[:-4]
-        mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
-        Lf = int(math.prod(L))
-        if self.csr is not None:
-            out = self.csr[1] @ yB.reshape(Lf, mD * Hm * S * A).T  # (mD*Hm*S, Lf)
-            return out.T.reshape(*L, mD, Hm, S)
-        yt = yB.reshape(Lf, mD * Hm, S * A).permute(1, 0, 2)
-        out = torch.bmm(yt, self.P.reshape(mD * Hm, S * A, S))  # (mD*Hm, Lf, S)
-        return out.permute(1, 0, 2).reshape(*L, mD, Hm, S)
+    def proj(self, xs: Tensor) -> Tensor:
+        return torch.clamp(xs, min=self.lo_s, max=self.hi_s)
 
-    def _tc_forward(self, r: Tensor) -> Tensor:
-        n = r.shape[0]
-        H, mT = self.H, self.mT
-        step = max(1, self.CHUNK // max(1, n * self.B * H)) * H
-        outs = []
-        for lo in range(0, mT * H, step):
-            hi = min(mT * H, lo + step)
-            rej = torch.gather(r, -1, self.tc_rej[:, lo:hi].long().expand(n, self.B, hi - lo))
-            pref = torch.gather(r, -1, self.tc_pref[:, lo:hi].long().expand(n, self.B, hi - lo))
-            val = rej + self.pref_sign * pref
-            if self.tc_w is not None:
-                val = val * self.tc_w[:, lo:hi]
-            outs.append(val.reshape(n, self.B, -1, H).sum(-1))
-        return torch.cat(outs, -1)
+    def theta(self, xs: Tensor) -> Tensor:
+        """Reward parameters ``(n, B, k)`` (original space) of a scaled primal point."""
+        k = self.op.k
+        return xs[..., :k] * self.D2[..., :k]
 
-    def _tc_transpose(self, g_r: Tensor, yT: Tensor) -> None:
-        n = yT.shape[0]
-        H, mT = self.H, self.mT
-        step_c = max(1, self.CHUNK // max(1, n * self.B * H))
-        for lo in range(0, mT, step_c):
-            hi = min(mT, lo + step_c)
-            src = yT[..., lo:hi].unsqueeze(-1).expand(n, self.B, hi - lo, H).reshape(n, self.B, (hi - lo) * H)
-            if self.tc_w is not None:
-                src = src * self.tc_w[:, lo * H:hi * H]
-            g_r.scatter_add_(-1, self.tc_rej[:, lo * H:hi * H].long().expand(n, self.B, -1), src)
-            g_r.scatter_add_(-1, self.tc_pref[:, lo * H:hi * H].long().expand(n, self.B, -1), self.pref_sign * src)
+    def value(self, theta: Tensor) -> Tensor:
+        """``(n, B)`` objective of the minimisation, ``<sign * c_theta, theta>``."""
+        return (self.cvec[..., : self.op.k] * theta).sum(-1)
 
-    def comparisons(self, r: Tensor) -> Tensor:
-        """Linear comparison rows ``(n, B, mT + mP)`` at rewards ``r (n, B, X)``."""
-        parts = []
-        if self.mT:
-            parts.append(self._tc_forward(r))
-        if self.mP:
-            parts.append(torch.einsum("nbx,bpx->nbp", r, self.pc))
-        if not parts:
-            return r.new_zeros(*r.shape[:-1], 0)
-        return torch.cat(parts, -1)
+    def exact_violation(self, theta: Tensor) -> Tensor:
+        """``(n, B)`` exact maximum violation of ``theta (n, B, k)`` (backward induction for demonstrations)."""
+        op, fs = self.op, self.fs
+        n, B = self.shape
+        H, S, A = fs.space.shape
+        r = op.reward(theta)
+        viol = theta.new_zeros(theta.shape[:-1])
+        if op.mD:
+            dt = theta.dtype
+            jstar = backward_induction(self.dyn, fs.demo_initial.to(dt), r.reshape(n, B, 1, H, S, A)).value
+            g_d = jstar + r @ op.expert.T - fs.demo_t.to(dt)
+            viol = torch.maximum(viol, g_d.max(-1).values)
+        if op.mT or op.mP:
+            g_c = op.comparisons(r) - self.comp_t
+            viol = torch.maximum(viol, g_c.max(-1).values)
+        return viol.clamp_min(0)
 
-    # ------------------------------------------------------------------ K and K^T
-    def forward(self, x: Tensor) -> Tensor:
-        """``K x``: ``(n, B, nx) -> (n, B, ny)``."""
-        L = x.shape[:-1]
-        H, S, A = self.H, self.S, self.A
-        r = self.reward(x[..., : self.k])
-        out = x.new_empty(*L, self.ny)
-        off = 0
-        if self.mD:
-            V = x[..., self.k:].reshape(*L, self.mD, H, S)
-            bell = out[..., : self.nB].view(*L, self.mD, H, S, A)
-            torch.add(r.reshape(*L, 1, H, S, A), V.unsqueeze(-1), alpha=self.vcoef, out=bell)
-            if H > 1:
-                bell[..., : H - 1, :, :] += self._cont(V[..., 1:, :])
-            demo = out[..., self.nB: self.nB + self.mD]
-            torch.matmul(r, self.expert_t, out=demo)
-            demo += (self.mu * V[..., 0, :]).sum(-1)
-            off = self.nB + self.mD
-        if self.mT or self.mP:
-            out[..., off:] = self.comparisons(r)
-        return out
+    def dual_bound(self, ys: Tensor, KTy: Tensor) -> Tensor:
+        """``(n, B)`` weak-duality bound of a scaled dual point (its value equals the original one)."""
+        return -(self.qs * ys).sum(-1) + box_min(self.cs + KTy, self.lo_s, self.hi_s)
 
-    def transpose(self, y: Tensor) -> Tensor:
-        """``K^T y``: ``(n, B, ny) -> (n, B, nx)``."""
-        L = y.shape[:-1]
-        H, S, A = self.H, self.S, self.A
-        out = y.new_empty(*L, self.nx)
-        g_r = out[..., : self.k] if self.phi is None else y.new_empty(*L, self.X)
-        off = 0
-        if self.mD:
-            yB = y[..., : self.nB].reshape(*L, self.mD, H, S, A)
-            yD = y[..., self.nB: self.nB + self.mD]
-            off = self.nB + self.mD
-            torch.matmul(yD, self.expert, out=g_r)
-            g_r += yB.sum(-4).reshape(*L, self.X)
-            gV = out[..., self.k:].view(*L, self.mD, H, S)
-            torch.matmul(yB, self.ones_a, out=gV)
-            if self.vcoef != 1.0:
-                gV *= self.vcoef
-            if H > 1:
-                gV[..., 1:, :] += self._flow(yB[..., : H - 1, :, :])
-            gV[..., 0, :] += yD.unsqueeze(-1) * self.mu
-        else:
-            g_r.zero_()
-        if self.mT:
-            self._tc_transpose(g_r, y[..., off: off + self.mT])
-            off += self.mT
-        if self.mP:
-            g_r += torch.einsum("nbp,bpx->nbx", y[..., off: off + self.mP], self.pc)
-        if self.phi is not None:
-            torch.matmul(g_r, self.phi, out=out[..., : self.k])
-        return out
+    def kkt(self, xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor, omega: Tensor):
+        """KKT error, dual bound, primal residual norm and gap, each ``(n, B)``."""
+        pres = torch.linalg.vector_norm((Kxs - self.qs).clamp_min(0), dim=-1)
+        db = self.dual_bound(ys, KTy)
+        gap = ((self.cs * xs).sum(-1) - db).abs()
+        return _kkt_error(pres, gap, omega), db, pres, gap
+
+    def step(self, x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """One PDHG step: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
+
+        Returns ``(x+, K x+, y+)``; the arithmetic runs in place on fresh tensors.
+        """
+        g = self.KTt(y)
+        g += self.cs
+        g *= -tau
+        g += x
+        x_new = self.proj(g)
+        Kx_new = self.Kt(x_new)
+        d = Kx_new * 2
+        d -= Kx
+        d -= self.qs
+        d *= sigma
+        d += y
+        return x_new, Kx_new, d.clamp_min_(0)
 
 
-def _box_min(g: Tensor, lo: Tensor, hi: Tensor) -> Tensor:
-    """``sum_j min(g_j lo_j, g_j hi_j)`` over the last axis."""
-    return torch.minimum(g * lo, g * hi).sum(-1)
+def _kkt_error(pres: Tensor, gap: Tensor, omega: Tensor) -> Tensor:
+    """KKT error in the primal weight ``omega (n, B, 1)``: ``sqrt(omega ||res||^2 + gap^2)``."""
+    return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2)
 
 
-def _value_box(fs: FeasibleSet, dt) -> tuple[Tensor, Tensor]:
-    """Stage-wise range ``(H, )`` of optimal values over the reward box."""
+def _safe_inv_sqrt(v: Tensor) -> Tensor:
+    return torch.where(v > 0, v.clamp_min(1e-300).rsqrt(), torch.ones_like(v))
+
+
+def _precondition(fs: FeasibleSet, dyn, dt: torch.dtype, ruiz_iterations: int) -> tuple[Tensor, Tensor]:
+    """Row and column scalings ``D1 (1, B, ny)``, ``D2 (1, B, nx)``: Ruiz (l2) passes, then Pock-Chambolle."""
+    op_abs = LPOperator(fs, dyn, "abs", dt)
+    op_sq = LPOperator(fs, dyn, "sq", dt) if ruiz_iterations else None
+    B, dev = op_abs.B, op_abs.device
+    D1 = torch.ones(1, B, op_abs.ny, dtype=dt, device=dev)
+    D2 = torch.ones(1, B, op_abs.nx, dtype=dt, device=dev)
+    for _ in range(ruiz_iterations):
+        rows = D1 ** 2 * op_sq.forward(D2 ** 2)  # squared row norms of D1 K D2
+        D1 = D1 * _safe_inv_sqrt(rows.sqrt())
+        cols = D2 ** 2 * op_sq.transpose(D1 ** 2)
+        D2 = D2 * _safe_inv_sqrt(cols.sqrt())
+    rows = D1 * op_abs.forward(D2)
+    D1 = D1 * _safe_inv_sqrt(rows)
+    cols = D2 * op_abs.transpose(D1)
+    return D1, D2 * _safe_inv_sqrt(cols)
+
+
+def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig) -> _ScaledLP:
+    """Operators, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, boxes and their scaling."""
     sp = fs.space
+    dt = cfg.dtype or sp.dtype
+    dev = sp.device
     H, S, A = sp.shape
-    lo, hi = sp.lower.to(dt), sp.upper.to(dt)
-    if sp.features is None:
-        rlo, rhi = lo.reshape(H, S, A), hi.reshape(H, S, A)
-    else:
-        phi = sp.features.to(dt)
-        rlo = torch.minimum(phi * lo, phi * hi).sum(-1)
-        rhi = torch.maximum(phi * lo, phi * hi).sum(-1)
-    slo = rlo.reshape(H, -1).min(-1).values.flip(0).cumsum(0).flip(0)
-    shi = rhi.reshape(H, -1).max(-1).values.flip(0).cumsum(0).flip(0)
-    return slo, shi
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    n = len(senses)
+    c = check_objective(fs, c, dt).expand(B, H, S, A)
+    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics.to(dtype=dt)
+    op = LPOperator(fs, dyn, "signed", dt)
+    mD = op.mD
+    sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)
+    c_th = sp.to(dtype=dt).pullback(c)  # (B, k)
+    cvec = torch.cat([c_th, c_th.new_zeros(B, op.nV)], -1).unsqueeze(0) * sign  # (n, B, nx)
+    q_parts = [torch.zeros(B, op.nB, dtype=dt, device=dev), fs.demo_t.to(dt).expand(B, mD)]
+    q_parts += [fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)]
+    q = torch.cat(q_parts, -1).unsqueeze(0)  # (1, B, ny)
+    vlo, vhi = value_box(fs, dt)
+    xlo = torch.cat([sp.lower.to(dt), vlo.view(1, H, 1).expand(mD, H, S).reshape(-1)])  # (nx,)
+    xhi = torch.cat([sp.upper.to(dt), vhi.view(1, H, 1).expand(mD, H, S).reshape(-1)])
+    D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
+    comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
+    return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,
+                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t)
 
 
+def _step_size(lp: _ScaledLP) -> Tensor:
+    """``0.95 / ||K~||_2`` per problem ``(1, B, 1)`` (power iteration on ``K~^T K~``)."""
+    _, B = lp.shape
+    v = torch.ones(1, B, lp.op.nx, dtype=lp.cs.dtype, device=lp.cs.device)
+    norm = power_iteration(lambda u: lp.KTt(lp.Kt(u)), v, 30) if lp.op.ny else v.new_ones(1, B, 1)
+    return 0.95 / norm.clamp_min(1e-12)
+
+
+def _initial_primal_weight(lp: _ScaledLP, choice: str | float) -> Tensor:
+    """``omega (n, B, 1)``: ``"box"`` ``||c~|| / ||hi~ - lo~||``, ``"rhs"`` ``||c~|| / ||q~||``, or a number."""
+    cn = torch.linalg.vector_norm(lp.cs, dim=-1, keepdim=True)
+    if choice == "rhs":
+        qn = torch.linalg.vector_norm(lp.qs, dim=-1, keepdim=True).expand_as(cn)
+        return torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
+    if choice == "box":
+        bn = torch.linalg.vector_norm(lp.hi_s - lp.lo_s, dim=-1, keepdim=True).expand_as(cn)
+        return torch.where((cn > 1e-10) & (bn > 1e-10), cn / bn.clamp_min(1e-300), torch.ones_like(cn))
+    return torch.full_like(cn, float(choice))
+
+
+# ---------------------------------------------------------------------------------------- candidates
+class _Candidates:
+    """Per problem ``(n, B)``: the best dual bound (and its dual point) and the primal candidate of best score.
+
+    A candidate's score is ``max(|value - best dual bound| / (tol H), violation / (feasibility_tol H))``;
+    a problem whose best score is ``<= 1`` has met the stopping rule and is frozen (``done``).
+    """
+
+    def __init__(self, lp: _ScaledLP, x0: Tensor, cfg: PDHGConfig) -> None:
+        n, B = lp.shape
+        dt, dev = x0.dtype, x0.device
+        H = lp.fs.space.shape[0]
+        self.lp = lp
+        self.db = torch.full((n, B), -float("inf"), dtype=dt, device=dev)
+        self.y = torch.zeros(n, B, lp.op.ny, dtype=dt, device=dev)
+        self.theta = lp.theta(x0).clone()
+        self.score = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+        self.viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
+        self.done = torch.zeros(n, B, dtype=torch.bool, device=dev)
+        self.tol_gap, self.tol_feas = cfg.tol * H, cfg.feasibility_tol * H
+
+    def offer_dual(self, db: Tensor, ys: Tensor) -> None:
+        """Keep the scaled dual point ``ys`` where its bound ``db`` is the best so far."""
+        better = (db > self.db) & ~self.done
+        self.db = torch.where(better, db, self.db)
+        self.y = torch.where(better.unsqueeze(-1), ys, self.y)
+
+    def offer_primal(self, xs: Tensor) -> None:
+        """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best."""
+        theta = self.lp.theta(xs)
+        viol = self.lp.exact_violation(theta)
+        score = torch.maximum((self.lp.value(theta) - self.db).abs() / self.tol_gap, viol / self.tol_feas)
+        take = (score < self.score) & ~self.done
+        self.score = torch.where(take, score, self.score)
+        self.theta = torch.where(take.unsqueeze(-1), theta, self.theta)
+        self.viol = torch.where(take, viol, self.viol)
+
+    def freeze_converged(self) -> bool:
+        """Freeze the problems that met the stopping rule; ``True`` when all have."""
+        self.done = self.done | (self.score <= 1.0)
+        return bool(self.done.all())
+
+
+class _Checks:
+    """What happens at every check: freeze converged problems, report progress, apply the time limit."""
+
+    def __init__(self, lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], cfg: PDHGConfig,
+                 callback: ProgressCallback | None, t0: float) -> None:
+        self.lp, self.best, self.senses, self.cfg, self.callback, self.t0 = lp, best, senses, cfg, callback, t0
+
+    def __call__(self, it: int) -> Status | None:
+        """The stopping status after ``it`` iterations, or ``None`` to go on."""
+        all_done = self.best.freeze_converged()
+        if self.callback is not None:
+            self.callback(self._progress(it))
+        if all_done:
+            return Status.CONVERGED
+        if self.cfg.time_limit is not None and time.perf_counter() - self.t0 > self.cfg.time_limit:
+            return Status.TIME_LIMIT
+        return None
+
+    def _progress(self, it: int) -> SolverProgress:
+        n, _ = self.lp.shape
+        lead = (n,) + tuple(self.lp.fs.batch_shape)
+        sign = torch.tensor([1.0 if s == "min" else -1.0 for s in self.senses],
+                            dtype=self.best.db.dtype, device=self.best.db.device).view(n, 1)
+        return SolverProgress(method="pdhg", senses=self.senses, iteration=it, max_iterations=self.cfg.iterations,
+                              value=(sign * self.lp.value(self.best.theta)).reshape(lead),
+                              dual_bound=(sign * self.best.db).reshape(lead), violation=self.best.viol.reshape(lead),
+                              theta=self.best.theta.reshape(*lead, self.lp.op.k),
+                              seconds=time.perf_counter() - self.t0)
+
+
+# ---------------------------------------------------------------------------------------- averaged scheme
+@dataclass(eq=False)
+class _AverageState:
+    """Iterates of the restarted averaged scheme, each ``(n, B, ...)``.
+
+    ``x_sum``, ``y_sum``: (step-weighted) sums of the iterates since the last restart, ``cnt`` their
+    total weight; ``x_last``, ``y_last``: the last restart point; ``kkt_last``, ``kkt_prev``: the KKT
+    errors at the last restart and the previous check; ``since``: iterations since the restart;
+    ``omega (n, B, 1)`` the primal weight; ``eta`` the step (``(n, B, 1)`` adaptive, ``(1, B, 1)`` constant).
+    """
+
+    x: Tensor
+    Kx: Tensor
+    y: Tensor
+    x_sum: Tensor
+    y_sum: Tensor
+    cnt: Tensor
+    x_last: Tensor
+    y_last: Tensor
+    kkt_last: Tensor
+    kkt_prev: Tensor
+    since: Tensor
+    omega: Tensor
+    eta: Tensor
+
+    @classmethod
+    def start(cls, x: Tensor, Kx: Tensor, y: Tensor, omega: Tensor, eta: Tensor) -> "_AverageState":
+        n, B = x.shape[:2]
+        inf = torch.full((n, B), float("inf"), dtype=x.dtype, device=x.device)
+        return cls(x=x, Kx=Kx, y=y, x_sum=torch.zeros_like(x), y_sum=torch.zeros_like(y),
+                   cnt=torch.zeros(n, B, 1, dtype=x.dtype, device=x.device), x_last=x.clone(), y_last=y.clone(),
+                   kkt_last=inf, kkt_prev=inf.clone(), since=torch.zeros(n, B, dtype=x.dtype, device=x.device),
+                   omega=omega, eta=eta)
+
+
+def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> None:
+    """PDLP's adaptive step: a step is accepted where ``eta <= ||dz||^2_omega / (2 |dy^T K dx|)``, per problem."""
+    for j in range(steps):
+        x_new, Kx_new, y_new = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
+        dx, dy = x_new - st.x, y_new - st.y
+        num = st.omega * dx.square().sum(-1, keepdim=True) + dy.square().sum(-1, keepdim=True) / st.omega
+        den = 2 * ((Kx_new - st.Kx) * dy).sum(-1, keepdim=True).abs()
+        limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
+        kth = it + j + 1
+        acc = st.eta <= limit
+        w = st.eta * acc  # the step weighs the average (0 for a rejected step)
+        st.x = torch.where(acc, x_new, st.x)
+        st.Kx = torch.where(acc, Kx_new, st.Kx)
+        st.y = torch.where(acc, y_new, st.y)
+        st.x_sum += w * st.x
+        st.y_sum += w * st.y
+        st.cnt += w
+        st.eta = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * st.eta)
+
+
+def _constant_steps(lp: _ScaledLP, st: _AverageState, steps: int) -> None:
+    tau, sigma = st.eta / st.omega, st.eta * st.omega
+    for _ in range(steps):
+        st.x, st.Kx, st.y = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        st.x_sum += st.x
+        st.y_sum += st.y
+    st.cnt += steps
+
+
+@dataclass(eq=False)
+class _AverageCandidates:
+    """The check's two restart candidates: the averaged point and the KKT errors of both, ``(n, B)``."""
+
+    x_avg: Tensor
+    y_avg: Tensor
+    kkt_c: Tensor
+    kkt_a: Tensor
+    pres_c: Tensor
+    pres_a: Tensor
+    gap_c: Tensor
+    gap_a: Tensor
+
+
+def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _AverageCandidates:
+    """Offer the current and the averaged iterate (dual bounds, primal candidates); their KKT errors."""
+    KTy = lp.KTt(st.y)
+    has = st.cnt > 0  # no accepted step since the restart: the average is the current iterate
+    x_avg = torch.where(has, st.x_sum / st.cnt.clamp_min(1e-300), st.x)
+    y_avg = torch.where(has, st.y_sum / st.cnt.clamp_min(1e-300), st.y)
+    kkt_c, db_c, pres_c, gap_c = lp.kkt(st.x, st.Kx, st.y, KTy, st.omega)
+    kkt_a, db_a, pres_a, gap_a = lp.kkt(x_avg, lp.Kt(x_avg), y_avg, lp.KTt(y_avg), st.omega)
+    best.offer_dual(db_c, st.y)
+    best.offer_dual(db_a, y_avg)
+    best.offer_primal(st.x)
+    best.offer_primal(x_avg)
+    return _AverageCandidates(x_avg, y_avg, kkt_c, kkt_a, pres_c, pres_a, gap_c, gap_a)
+
+
+def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int) -> None:
+    """cuPDLP's restarts, masked per problem, to the better candidate; the primal weight is updated there."""
+    use_avg = cand.kkt_a < cand.kkt_c
+    kkt_cand = torch.where(use_avg, cand.kkt_a, cand.kkt_c)
+    restart = restart_due(kkt_cand, st.kkt_last, st.kkt_prev, st.since, it)
+    st.kkt_prev = kkt_cand
+    if not bool(restart.any()):
+        return
+    pres_cand = torch.where(use_avg, cand.pres_a, cand.pres_c)
+    gap_cand = torch.where(use_avg, cand.gap_a, cand.gap_c)
+    ua, rs = use_avg.unsqueeze(-1), restart.unsqueeze(-1)
+    xc = torch.where(ua, cand.x_avg, st.x)
+    yc = torch.where(ua, cand.y_avg, st.y)
+    dx = torch.linalg.vector_norm(xc - st.x_last, dim=-1, keepdim=True)
+    dy = torch.linalg.vector_norm(yc - st.y_last, dim=-1, keepdim=True)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    # the KKT error weighs the residual by omega: re-measure the restart point (and the previous
+    # candidate) in the new weight, or a growing omega blocks every later restart
+    st.kkt_prev = _kkt_error(pres_cand, gap_cand, st.omega)
+    st.x = torch.where(rs, xc, st.x)
+    st.y = torch.where(rs, yc, st.y)
+    st.x_last = torch.where(rs, xc, st.x_last)
+    st.y_last = torch.where(rs, yc, st.y_last)
+    st.kkt_last = torch.where(restart, st.kkt_prev, st.kkt_last)
+    st.since = torch.where(restart, torch.zeros_like(st.since), st.since)
+    st.Kx = lp.Kt(st.x)
+    st.x_sum = torch.where(rs, torch.zeros_like(st.x_sum), st.x_sum)
+    st.y_sum = torch.where(rs, torch.zeros_like(st.y_sum), st.y_sum)
+    st.cnt = torch.where(rs, torch.zeros_like(st.cnt), st.cnt)
+
+
+def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PDHGConfig,
+                    check: _Checks) -> tuple[Status, int]:
+    """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run."""
+    it = 0
+    while it < cfg.iterations:
+        steps = min(cfg.check_every, cfg.iterations - it)
+        if cfg.step == "adaptive":
+            _adaptive_steps(lp, st, steps, it)
+        else:
+            _constant_steps(lp, st, steps)
+        it += steps
+        st.since += steps
+        cand = _average_check(lp, st, best)
+        stop = check(it)
+        if stop is not None:
+            return stop, it
+        _average_restart(lp, st, cand, it)
+    return Status.MAX_ITERATIONS, it
+
+
+# ---------------------------------------------------------------------------------------- Halpern scheme
+@dataclass(eq=False)
+class _HalpernState:
+    """Iterates of the reflected Halpern scheme: ``z = (x, y)``, the anchor ``z0`` of the last restart,
+    ``j (n, B, 1)`` iterations since it, the fixed-point residuals at the last restart and the previous check."""
+
+    x: Tensor
+    Kx: Tensor
+    y: Tensor
+    x0: Tensor
+    Kx0: Tensor
+    y0: Tensor
+    j: Tensor
+    res_last: Tensor
+    res_prev: Tensor
+    x_last: Tensor
+    y_last: Tensor
+    omega: Tensor
+
+    @classmethod
+    def start(cls, x: Tensor, Kx: Tensor, y: Tensor, omega: Tensor) -> "_HalpernState":
+        n, B = x.shape[:2]
+        inf = torch.full((n, B), float("inf"), dtype=x.dtype, device=x.device)
+        return cls(x=x, Kx=Kx, y=y, x0=x.clone(), Kx0=Kx.clone(), y0=y.clone(),
+                   j=torch.zeros(n, B, 1, dtype=x.dtype, device=x.device), res_last=inf, res_prev=inf.clone(),
+                   x_last=x.clone(), y_last=y.clone(), omega=omega)
+
+
+def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rho: float):
+    """``z <- w ((1 + rho) T(z) - rho z) + (1 - w) z0``, ``w = (j + 1) / (j + 2)``; returns the last ``T(z)``
+    ``(xh, K xh, yh)`` and the point it was applied to ``(xp, yp)``."""
+    tau, sigma = eta / st.omega, eta * st.omega
+    for _ in range(steps):
+        xh, Kxh, yh = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        w = (st.j + 1) / (st.j + 2)
+        xp, yp = st.x, st.y
+        st.x = w * ((1 + rho) * xh - rho * st.x) + (1 - w) * st.x0
+        st.y = w * ((1 + rho) * yh - rho * st.y) + (1 - w) * st.y0
+        st.Kx = w * ((1 + rho) * Kxh - rho * st.Kx) + (1 - w) * st.Kx0
+        st.j += 1
+    return xh, Kxh, yh, xp, yp
+
+
+def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp: Tensor, yp: Tensor,
+                     it: int) -> None:
+    """Restarts on the fixed-point residual ``||z - T(z)||`` in the primal-weighted norm, to ``T(z)``."""
+    om = st.omega.squeeze(-1)
+    res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
+                     + torch.linalg.vector_norm(yh - yp, dim=-1) ** 2 / om)
+    restart = restart_due(res, st.res_last, st.res_prev, st.j.squeeze(-1), it)
+    st.res_prev = res
+    if not bool(restart.any()):
+        return
+    rs = restart.unsqueeze(-1)
+    dx = torch.linalg.vector_norm(xh - st.x_last, dim=-1, keepdim=True)
+    dy = torch.linalg.vector_norm(yh - st.y_last, dim=-1, keepdim=True)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    st.x, st.y, st.Kx = torch.where(rs, xh, st.x), torch.where(rs, yh, st.y), torch.where(rs, Kxh, st.Kx)
+    st.x0, st.y0, st.Kx0 = torch.where(rs, xh, st.x0), torch.where(rs, yh, st.y0), torch.where(rs, Kxh, st.Kx0)
+    st.x_last, st.y_last = torch.where(rs, xh, st.x_last), torch.where(rs, yh, st.y_last)
+    st.j = torch.where(rs, torch.zeros_like(st.j), st.j)
+    st.res_last = torch.where(restart, res, st.res_last)
+    st.res_prev = torch.where(restart, torch.full_like(res, float("inf")), st.res_prev)
+
+
+def _halpern_scheme(lp: _ScaledLP, best: _Candidates, st: _HalpernState, eta: Tensor, cfg: PDHGConfig,
+                    check: _Checks) -> tuple[Status, int]:
+    """Reflected restarted Halpern PDHG (Lu & Yang 2024, r2HPDHG; cuPDLPx), constant step."""
+    it = 0
+    while it < cfg.iterations:
+        steps = min(cfg.check_every, cfg.iterations - it)
+        xh, Kxh, yh, xp, yp = _halpern_steps(lp, st, steps, eta, cfg.reflection)
+        it += steps
+        _, db, _, _ = lp.kkt(xh, Kxh, yh, lp.KTt(yh), st.omega)  # the check's candidate is T(z)
+        best.offer_dual(db, yh)
+        best.offer_primal(xh)
+        stop = check(it)
+        if stop is not None:
+            return stop, it
+        _halpern_restart(st, xh, Kxh, yh, xp, yp, it)
+    return Status.MAX_ITERATIONS, it
+
+
+# ---------------------------------------------------------------------------------------- driver
 def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
                 senses: Sequence[str] = ("min", "max"),
                 callback: ProgressCallback | None = None) -> tuple[BoundResult, ...]:
@@ -332,7 +586,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
 
     Args:
         fs: a feasible set; a batch from :meth:`FeasibleSet.stack` is solved as one batch.
-        c: ``(*batch, H, S, A)`` objective in reward space.
+        c: ``(*batch, H, S, A)`` or ``(H, S, A)`` objective in reward space.
         config: :class:`PDHGConfig`.
         senses: the bounds to compute, solved together as one batch.
         callback: a :class:`~robrel_torch.solvers.result.SolverProgress` at every check, with the
@@ -344,352 +598,46 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     """
     cfg = config or PDHGConfig()
     senses = check_senses(senses)
-    if len(fs.batch_shape) > 1:
-        raise InputDataError("pdhg_bounds: batches must be one-dimensional (FeasibleSet.stack)")
     t0 = time.perf_counter()
-    sp = fs.space
-    dt = cfg.dtype or sp.dtype
-    dev = sp.device
-    H, S, A = sp.shape
-    B = fs.batch_shape[0] if fs.batch_shape else 1
-    n = len(senses)
-    c = check_objective(fs, c, dt).expand(B, H, S, A)
-
-    # --- dynamics and operators (original space)
-    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics
-    dyn = dyn.to(dtype=dt)
-    op = LPOperator(fs, dyn, "signed", dt)
-    op_abs = LPOperator(fs, dyn, "abs", dt)
-    op_sq = LPOperator(fs, dyn, "sq", dt) if cfg.ruiz_iterations else None
-    k, nx, ny, mD = op.k, op.nx, op.ny, op.mD
-    sp_dt = sp.to(dtype=dt)
-
-    # --- objective, rhs and boxes (original space); leading shape (n, B)
-    sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)
-    c_th = sp_dt.pullback(c)  # (B, k)
-    cvec = torch.cat([c_th, c_th.new_zeros(B, op.nV)], -1).unsqueeze(0) * sign  # (n, B, nx)
-    q_parts = [torch.zeros(B, op.nB, dtype=dt, device=dev), fs.demo_t.to(dt).expand(B, mD)]
-    q_parts += [fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)]
-    q = torch.cat(q_parts, -1).unsqueeze(0)  # (1, B, ny)
-    vlo, vhi = _value_box(fs, dt)
-    vlo_full = vlo.view(1, H, 1).expand(mD, H, S).reshape(-1)
-    vhi_full = vhi.view(1, H, 1).expand(mD, H, S).reshape(-1)
-    xlo = torch.cat([sp_dt.lower, vlo_full])  # (nx,)
-    xhi = torch.cat([sp_dt.upper, vhi_full])
-
-    # --- preconditioning: D1 (1, B, ny) rows, D2 (1, B, nx) columns; scaled x~ = x / D2, y~ = y / D1
-    D1 = torch.ones(1, B, ny, dtype=dt, device=dev)
-    D2 = torch.ones(1, B, nx, dtype=dt, device=dev)
-
-    def safe_inv_sqrt(v: Tensor) -> Tensor:
-        return torch.where(v > 0, v.clamp_min(1e-300).rsqrt(), torch.ones_like(v))
-
-    for _ in range(cfg.ruiz_iterations):
-        rows = D1 ** 2 * op_sq.forward(D2 ** 2)  # squared row norms of D1 K D2
-        D1 = D1 * safe_inv_sqrt(rows.sqrt())
-        cols = D2 ** 2 * op_sq.transpose(D1 ** 2)
-        D2 = D2 * safe_inv_sqrt(cols.sqrt())
-    rows = D1 * op_abs.forward(D2)
-    D1 = D1 * safe_inv_sqrt(rows)
-    cols = D2 * op_abs.transpose(D1)
-    del op_abs, op_sq  # only the preconditioner needs |K| and K∘K
-    D2 = D2 * safe_inv_sqrt(cols)
-
-    def Kt(xs: Tensor) -> Tensor:  # scaled K x~
-        return D1 * op.forward(D2 * xs)
-
-    def KTt(ys: Tensor) -> Tensor:  # scaled K^T y~
-        return D2 * op.transpose(D1 * ys)
-
-    cs = cvec * D2  # (n, B, nx)
-    qs = q * D1  # (1, B, ny)
-    lo_s, hi_s = xlo / D2, xhi / D2  # (1, B, nx)
-
-    # --- step size from ||K~||_2 (power iteration), per problem
-    v = torch.ones(1, B, nx, dtype=dt, device=dev)
-    norm_est = torch.ones(1, B, 1, dtype=dt, device=dev)
-    if ny:
-        for _ in range(30):
-            w = KTt(Kt(v))
-            nrm = torch.linalg.vector_norm(w, dim=-1, keepdim=True)
-            norm_est = nrm.sqrt()
-            v = w / nrm.clamp_min(1e-300)
-    eta = 0.95 / norm_est.clamp_min(1e-12)  # (1, B, 1)
-    cn = torch.linalg.vector_norm(cs, dim=-1, keepdim=True)
-    qn = torch.linalg.vector_norm(qs, dim=-1, keepdim=True).expand_as(cn)
-    if cfg.primal_weight == "rhs":
-        omega = torch.where((cn > 1e-10) & (qn > 1e-10), cn / qn.clamp_min(1e-300), torch.ones_like(cn))
-    elif cfg.primal_weight == "box":
-        bn = torch.linalg.vector_norm(hi_s - lo_s, dim=-1, keepdim=True).expand_as(cn)
-        omega = torch.where((cn > 1e-10) & (bn > 1e-10), cn / bn.clamp_min(1e-300), torch.ones_like(cn))
-    else:
-        omega = torch.full_like(cn, float(cfg.primal_weight))
-
-    def proj(xs: Tensor) -> Tensor:
-        return torch.clamp(xs, min=lo_s, max=hi_s)
-
-    # --- state
-    x = proj(torch.zeros(n, B, nx, dtype=dt, device=dev))
-    y = torch.zeros(n, B, ny, dtype=dt, device=dev)
-    Kx = Kt(x)
-    x_sum, y_sum = torch.zeros_like(x), torch.zeros_like(y)  # (step-weighted) sums of the iterates since the last restart
-    cnt = torch.zeros(n, B, 1, dtype=dt, device=dev)  # total weight of those sums (steps, or 1 an iterate)
-    x_last, y_last = x.clone(), y.clone()  # last restart point
-    kkt_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-    kkt_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-    since = torch.zeros(n, B, dtype=dt, device=dev)  # iterations since restart
-    best_db = torch.full((n, B), -float("inf"), dtype=dt, device=dev)
-    best_y = torch.zeros(n, B, ny, dtype=dt, device=dev)
-    best_theta = (x[..., :k] * D2[..., :k]).clone()
-    best_score = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-    best_viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-    done = torch.zeros(n, B, dtype=torch.bool, device=dev)
-    tol_gap, tol_feas = cfg.tol * H, cfg.feasibility_tol * H
-
-    demo_t = fs.demo_t.to(dt)
-    demo_init = fs.demo_initial.to(dt)
-    comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
-
-    def exact_violation(theta: Tensor) -> Tensor:  # theta (n, B, k) original space -> (n, B)
-        r = op.reward(theta)
-        viol = theta.new_zeros(theta.shape[:-1])
-        if mD:
-            jstar = backward_induction(dyn, demo_init, r.reshape(n, B, 1, H, S, A)).value  # (n, B, mD)
-            g_d = jstar + r @ op.expert.T - demo_t
-            viol = torch.maximum(viol, g_d.max(-1).values)
-        if op.mT or op.mP:
-            g_c = op.comparisons(r) - comp_t
-            viol = torch.maximum(viol, g_c.max(-1).values)
-        return viol.clamp_min(0)
-
-    def dual_bound(ys: Tensor, KTy: Tensor) -> Tensor:  # scaled dual -> (n, B) in scaled = original value
-        lam = cs + KTy
-        return -(qs * ys).sum(-1) + _box_min(lam, lo_s, hi_s)
-
-    def kkt_error(pres: Tensor, gap: Tensor) -> Tensor:  # in the current primal weight
-        return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2)
-
-    def kkt(xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """KKT error, dual bound, primal residual norm and gap, each ``(n, B)``."""
-        pres = torch.linalg.vector_norm((Kxs - qs).clamp_min(0), dim=-1)
-        db = dual_bound(ys, KTy)
-        pobj = (cs * xs).sum(-1)
-        gap = (pobj - db).abs()
-        return kkt_error(pres, gap), db, pres, gap
-
-    def pdhg_step(x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """One PDHG step ``T``: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
-
-        Returns ``(x+, K x+, y+)``; the arithmetic runs in place on fresh tensors.
-        """
-        g = KTt(y)
-        g += cs
-        g *= -tau
-        g += x
-        x_new = proj(g)
-        Kx_new = Kt(x_new)
-        d = Kx_new * 2
-        d -= Kx
-        d -= qs
-        d *= sigma
-        d += y
-        return x_new, Kx_new, d.clamp_min_(0)
-
-    def offer(xs: Tensor) -> None:
-        """Keep the scaled primal iterate ``xs`` as the candidate where its score (gap and exact violation) is best."""
-        nonlocal best_score, best_theta, best_viol
-        theta = xs[..., :k] * D2[..., :k]
-        val = (cvec[..., :k] * theta).sum(-1)
-        viol = exact_violation(theta)
-        score = torch.maximum((val - best_db).abs() / tol_gap, viol / tol_feas)
-        take = (score < best_score) & ~done
-        best_score = torch.where(take, score, best_score)
-        best_theta = torch.where(take.unsqueeze(-1), theta, best_theta)
-        best_viol = torch.where(take, viol, best_viol)
-
-    def finish_check(it: int) -> Status | None:
-        """Mark converged problems, report to the callback; the stopping status, or ``None`` to go on."""
-        nonlocal done
-        done = done | (best_score <= 1.0)
-        if callback is not None:
-            value = (cvec[..., :k] * best_theta).sum(-1)
-            lead = (n,) + tuple(fs.batch_shape)
-            callback(SolverProgress(method="pdhg", senses=senses, iteration=it, max_iterations=total,
-                                    value=(sign.view(n, 1) * value).reshape(lead),
-                                    dual_bound=(sign.view(n, 1) * best_db).reshape(lead),
-                                    violation=best_viol.reshape(lead), theta=best_theta.reshape(*lead, k),
-                                    seconds=time.perf_counter() - t0))
-        if bool(done.all()):
-            return Status.CONVERGED
-        if cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit:
-            return Status.TIME_LIMIT
-        return None
-
-    it = 0
-    total = cfg.iterations
-    status = Status.MAX_ITERATIONS
+    lp = _build(fs, c, senses, cfg)
+    eta = _step_size(lp)
+    omega = _initial_primal_weight(lp, cfg.primal_weight)
+    n, B = lp.shape
+    x = lp.proj(torch.zeros(n, B, lp.op.nx, dtype=lp.cs.dtype, device=lp.cs.device))
+    y = torch.zeros(n, B, lp.op.ny, dtype=lp.cs.dtype, device=lp.cs.device)
+    best = _Candidates(lp, x, cfg)
+    check = _Checks(lp, best, senses, cfg, callback, t0)
     if cfg.scheme == "halpern":
-        # reflected Halpern iteration on the PDHG operator T (Lu & Yang 2024, r2HPDHG; cuPDLPx):
-        # z <- w ((1 + rho) T(z) - rho z) + (1 - w) z0, w = (j + 1) / (j + 2), j iterations since the restart
-        rho = cfg.reflection
-        x0, y0, Kx0 = x.clone(), y.clone(), Kx.clone()
-        j = torch.zeros(n, B, 1, dtype=dt, device=dev)
-        res_last = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-        res_prev = torch.full((n, B), float("inf"), dtype=dt, device=dev)
-        x_last, y_last = x.clone(), y.clone()  # anchors of the last restart (primal weight)
-        while it < total:
-            steps = min(cfg.check_every, total - it)
-            tau, sigma = eta / omega, eta * omega
-            for _ in range(steps):
-                xh, Kxh, yh = pdhg_step(x, Kx, y, tau, sigma)
-                w = (j + 1) / (j + 2)
-                xp, yp = x, y
-                x = w * ((1 + rho) * xh - rho * x) + (1 - w) * x0
-                y = w * ((1 + rho) * yh - rho * y) + (1 - w) * y0
-                Kx = w * ((1 + rho) * Kxh - rho * Kx) + (1 - w) * Kx0
-                j += 1
-            it += steps
-            # ---- check: the candidate T(z) = (xh, yh)
-            KTyh = KTt(yh)
-            _, db, _, _ = kkt(xh, Kxh, yh, KTyh)
-            better = (db > best_db) & ~done
-            best_db = torch.where(better, db, best_db)
-            best_y = torch.where(better.unsqueeze(-1), yh, best_y)
-            offer(xh)
-            stop = finish_check(it)
-            if stop:
-                status = stop
-                break
-            # ---- restarts on the fixed-point residual ||z - T(z)|| in the primal-weighted norm
-            om = omega.squeeze(-1)
-            res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
-                             + torch.linalg.vector_norm(yh - yp, dim=-1) ** 2 / om)
-            restart = (res <= 0.2 * res_last) | ((res <= 0.8 * res_last) & (res > res_prev)) \
-                | (j.squeeze(-1) >= 0.36 * it)
-            res_prev = res
-            if bool(restart.any()):
-                rs = restart.unsqueeze(-1)
-                dx = torch.linalg.vector_norm(xh - x_last, dim=-1, keepdim=True)
-                dy = torch.linalg.vector_norm(yh - y_last, dim=-1, keepdim=True)
-                upd = rs & (dx > 1e-10) & (dy > 1e-10)
-                new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300))
-                                      + 0.5 * torch.log(omega))
-                omega = torch.where(upd, new_omega, omega)
-                x = torch.where(rs, xh, x)
-                y = torch.where(rs, yh, y)
-                Kx = torch.where(rs, Kxh, Kx)
-                x0, y0, Kx0 = torch.where(rs, xh, x0), torch.where(rs, yh, y0), torch.where(rs, Kxh, Kx0)
-                x_last, y_last = torch.where(rs, xh, x_last), torch.where(rs, yh, y_last)
-                j = torch.where(rs, torch.zeros_like(j), j)
-                res_last = torch.where(restart, res, res_last)
-                res_prev = torch.where(restart, torch.full_like(res, float("inf")), res_prev)
-    if cfg.scheme == "average":
-        adaptive = cfg.step == "adaptive"
-        eta_k = eta.expand(n, B, 1).clone()  # (n, B, 1) the step of each problem
-        while it < total:
-            steps = min(cfg.check_every, total - it)
-            if adaptive:
-                for j in range(steps):
-                    # PDLP's adaptive step: accept where eta <= ||dz||^2_omega / (2 |dy^T K dx|), per problem
-                    x_new, Kx_new, y_new = pdhg_step(x, Kx, y, eta_k / omega, eta_k * omega)
-                    dx, dy = x_new - x, y_new - y
-                    num = omega * dx.square().sum(-1, keepdim=True) + dy.square().sum(-1, keepdim=True) / omega
-                    den = 2 * ((Kx_new - Kx) * dy).sum(-1, keepdim=True).abs()
-                    limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
-                    kth = it + j + 1
-                    acc = eta_k <= limit
-                    w = eta_k * acc  # the step weights the average (0 for a rejected step)
-                    x = torch.where(acc, x_new, x)
-                    Kx = torch.where(acc, Kx_new, Kx)
-                    y = torch.where(acc, y_new, y)
-                    x_sum += w * x
-                    y_sum += w * y
-                    cnt += w
-                    eta_k = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * eta_k)
-            else:
-                tau, sigma = eta / omega, eta * omega
-                for _ in range(steps):
-                    x, Kx, y = pdhg_step(x, Kx, y, tau, sigma)
-                    x_sum += x
-                    y_sum += y
-                cnt += steps
-            it += steps
-            since += steps
-            # ---- check: candidates (current, average)
-            KTy = KTt(y)
-            has = cnt > 0  # no accepted step since the restart: the average is the current iterate
-            x_avg = torch.where(has, x_sum / cnt.clamp_min(1e-300), x)
-            y_avg = torch.where(has, y_sum / cnt.clamp_min(1e-300), y)
-            Kxa, KTya = Kt(x_avg), KTt(y_avg)
-            kkt_c, db_c, pres_c, gap_c = kkt(x, Kx, y, KTy)
-            kkt_a, db_a, pres_a, gap_a = kkt(x_avg, Kxa, y_avg, KTya)
-            # dual bound (certified, monotone)
-            for db, ys in ((db_c, y), (db_a, y_avg)):
-                better = (db > best_db) & ~done
-                best_db = torch.where(better, db, best_db)
-                best_y = torch.where(better.unsqueeze(-1), ys, best_y)
-            # primal candidates in original space
-            offer(x)
-            offer(x_avg)
-            stop = finish_check(it)
-            if stop:
-                status = stop
-                break
-            # ---- restarts (cuPDLP criteria), masked per problem
-            use_avg = kkt_a < kkt_c
-            kkt_cand = torch.where(use_avg, kkt_a, kkt_c)
-            restart = (kkt_cand <= 0.2 * kkt_last) | ((kkt_cand <= 0.8 * kkt_last) & (kkt_cand > kkt_prev)) \
-                | (since >= 0.36 * it)
-            kkt_prev = kkt_cand
-            pres_cand = torch.where(use_avg, pres_a, pres_c)
-            gap_cand = torch.where(use_avg, gap_a, gap_c)
-            ua = use_avg.unsqueeze(-1)
-            xc = torch.where(ua, x_avg, x)
-            yc = torch.where(ua, y_avg, y)
-            rs = restart.unsqueeze(-1)
-            if bool(restart.any()):
-                dx = torch.linalg.vector_norm(xc - x_last, dim=-1, keepdim=True)
-                dy = torch.linalg.vector_norm(yc - y_last, dim=-1, keepdim=True)
-                upd = rs & (dx > 1e-10) & (dy > 1e-10)
-                new_omega = torch.exp(0.5 * torch.log(dy.clamp_min(1e-300) / dx.clamp_min(1e-300)) + 0.5 * torch.log(omega))
-                omega = torch.where(upd, new_omega, omega)
-                # the KKT error weighs the residual by omega: re-measure the restart point (and the
-                # previous candidate) in the new weight, or a growing omega blocks every later restart
-                kkt_prev = kkt_error(pres_cand, gap_cand)
-                x = torch.where(rs, xc, x)
-                y = torch.where(rs, yc, y)
-                x_last = torch.where(rs, xc, x_last)
-                y_last = torch.where(rs, yc, y_last)
-                kkt_last = torch.where(restart, kkt_prev, kkt_last)
-                since = torch.where(restart, torch.zeros_like(since), since)
-                Kx = Kt(x)
-                x_sum = torch.where(rs, torch.zeros_like(x_sum), x_sum)
-                y_sum = torch.where(rs, torch.zeros_like(y_sum), y_sum)
-                cnt = torch.where(rs, torch.zeros_like(cnt), cnt)
-    seconds = time.perf_counter() - t0
+        status, it = _halpern_scheme(lp, best, _HalpernState.start(x, lp.Kt(x), y, omega), eta, cfg, check)
+    else:
+        step = eta.expand(n, B, 1).clone() if cfg.step == "adaptive" else eta
+        status, it = _average_scheme(lp, best, _AverageState.start(x, lp.Kt(x), y, omega, step), cfg, check)
     if status != Status.CONVERGED and cfg.warn:
         warnings.warn(f"PDHG stopped ({status}) after {it} iterations without meeting the tolerances "
-                      f"(worst score {float(best_score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
-    # ---- results
-    y_orig = best_y * D1  # (n, B, ny) original multipliers of min sign*c
-    mult = y_orig[..., op.nB:]
+                      f"(worst score {float(best.score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
+    return _results(lp, best, senses, c, status, it, time.perf_counter() - t0)
+
+
+def _results(lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], c: Tensor, status: Status, it: int,
+             seconds: float) -> tuple[BoundResult, ...]:
+    """One :class:`BoundResult` per sense from the best candidates (original units, the set's batch shape)."""
+    fs = lp.fs
+    dt = lp.cs.dtype
+    sp_dt = fs.space.to(dtype=dt)
+    c_full = check_objective(fs, c, dt)
+    mult = (best.y * lp.D1)[..., lp.op.nB:]  # (n, B, n_constraints) original multipliers of min sign*c
     out = []
     for i, s in enumerate(senses):
-        th = best_theta[i]
-        db = best_db[i]
+        th, db, mu = best.theta[i], best.db[i], mult[i]
         if fs.batch_shape == ():
-            th, db, mu_i = th[0], db[0], mult[i, 0]
-        else:
-            mu_i = mult[i]
-        value = (sp_dt.pullback(c if fs.batch_shape else c[0]) * th).sum(-1)
-        theta_fs = th.to(sp.dtype)
+            th, db, mu = th[0], db[0], mu[0]
         out.append(BoundResult(
             sense=s,
-            value=value,
+            value=(sp_dt.pullback(c_full) * th).sum(-1),
             theta=th,
             reward=sp_dt.reward(th),
-            multipliers=mu_i,
-            max_violation=fs.violation(theta_fs).to(dt),
+            multipliers=mu,
+            max_violation=fs.violation(th.to(fs.space.dtype)).to(dt),
             status=status,
             method="pdhg",
             iterations=it,

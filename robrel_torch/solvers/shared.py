@@ -65,15 +65,17 @@ def box_min(g: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
 
 
 def power_iteration(normal: Callable[[Tensor], Tensor], v: Tensor, iterations: int) -> Tensor:
-    """Largest singular value ``(*L, 1)`` of an operator ``K`` from ``normal(v) = K^T K v`` on ``v (*L, n)``.
+    """Largest singular value ``(*L, 1)`` of an operator ``K`` from ``normal(v) = K^T K v``, ``v (*L, n)`` the start.
 
-    Each problem of the leading shape ``*L`` is normalised on its own.
+    Each problem of the leading shape ``*L`` is normalised on its own (after each product, so a
+    caller that wants a unit start passes one).
     """
     sigma = torch.ones(*v.shape[:-1], 1, dtype=v.dtype, device=v.device)
     for _ in range(iterations):
-        v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
-        v = normal(v)
-        sigma = torch.linalg.vector_norm(v, dim=-1, keepdim=True).sqrt()
+        w = normal(v)
+        nrm = torch.linalg.vector_norm(w, dim=-1, keepdim=True)
+        sigma = nrm.sqrt()
+        v = w / nrm.clamp_min(1e-300)
     return sigma
 
 
