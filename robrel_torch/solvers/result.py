@@ -6,9 +6,10 @@ import enum
 from dataclasses import dataclass
 from typing import Callable
 
+import torch
 from torch import Tensor
 
-__all__ = ["BoundResult", "SolverHistory", "SolverProgress", "ProgressCallback", "Status"]
+__all__ = ["BoundResult", "SolverHistory", "HistoryRecorder", "SolverProgress", "ProgressCallback", "Status"]
 
 
 class Status(str, enum.Enum):
@@ -78,6 +79,35 @@ class SolverHistory:
     objective: Tensor
     violation: Tensor
     theta: Tensor
+
+
+class HistoryRecorder:
+    """Collects a :class:`SolverHistory` while a solver runs (mutable; :meth:`history` freezes it)."""
+
+    def __init__(self) -> None:
+        self.iteration: list[int] = []
+        self.objective: list[Tensor] = []
+        self.violation: list[Tensor] = []
+        self.theta: list[Tensor] = []
+
+    def record(self, it: int, objective: Tensor, violation: Tensor, theta: Tensor) -> None:
+        self.iteration.append(it)
+        self.objective.append(objective.detach().clone())
+        self.violation.append(violation.detach().clone())
+        self.theta.append(theta.detach().clone())
+
+    def set_violation(self, it: int, violation: Tensor) -> None:
+        """Fill in the violation of the record of iteration ``it``, if there is one (it is last)."""
+        if self.iteration and self.iteration[-1] == it:
+            self.violation[-1] = violation.detach().clone()
+
+    def history(self, index: int | None = None) -> SolverHistory:
+        """The history, or that of problem ``index`` of the leading axis of every record."""
+        it = torch.tensor(self.iteration)
+        obj, vio, th = torch.stack(self.objective), torch.stack(self.violation), torch.stack(self.theta)
+        if index is not None:
+            obj, vio, th = obj[:, index], vio[:, index], th[:, index]
+        return SolverHistory(it, obj, vio, th)
 
 
 @dataclass(frozen=True, eq=False)

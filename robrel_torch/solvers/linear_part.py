@@ -1,0 +1,226 @@
+"""The linear part of the adaptive PDSM's Lagrangian: subgradient cuts and comparison rows, scaled.
+
+Each demonstration's max-over-policies term is replaced, inside an iteration, by the cuts
+``<d^pi - d^E, r> <= t`` collected at the optimal policies the method met; together with the
+(linear) comparisons they form a scaled linear operator ``J`` with ``J theta`` and ``J^T lam``
+products for ``N = P * B`` problems at once.  Small problems materialise the comparison rows
+(dense, or block-diagonal sparse CSR); large ones evaluate them by index gathers with autograd
+(``O(m H)`` memory).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import Tensor
+
+from ..model.feasible_set import FeasibleSet
+from .shared import power_iteration
+
+__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW"]
+
+
+#: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
+DENSE_LIMIT = 4_000_000
+#: Rows with a smaller fraction of non-zeros are stored as a sparse CSR matrix.
+SPARSE_BELOW = 0.1
+
+
+class LinearPart:
+    """The scaled linear constraints of the adaptive schedule: subgradient cuts and comparisons.
+
+    ``cuts (N, C, k)`` unit-norm cut rows with right-hand sides ``cut_t (N, C)`` (one block per
+    problem ``N = P * B``), ``cut_demo (N, C)`` the demonstration each cut belongs to (``-1``
+    for padding).  Comparisons (a feasible set ``lin`` without demonstrations), scaled by
+    ``lscale (N, nL)``, are either materialised as dense theta-space rows (small problems:
+    one batched matrix product each way) or evaluated by index gathers with autograd
+    (``O(m H)`` memory for many trajectory comparisons).
+    """
+
+    def __init__(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, dtype, device, P: int) -> None:
+        self.lin = lin
+        self.lscale = lscale
+        self.nL = lin.n_constraints
+        self.cuts = torch.zeros(N, 0, k, dtype=dtype, device=device)
+        self.cut_t = torch.zeros(N, 0, dtype=dtype, device=device)
+        self.cut_demo = torch.zeros(N, 0, dtype=torch.int64, device=device)
+        self.cut_norm = torch.ones(N, 0, dtype=dtype, device=device)
+        self.dense: Tensor | None = None
+        self.dense_t: Tensor | None = None
+        self.sparse: Tensor | None = None
+        self.sparse_T: Tensor | None = None
+        self.sparse_t: Tensor | None = None
+        self.N, self.k = N, k
+        if self.nL and self.nL * k <= DENSE_LIMIT and lin.space.features is None:
+            self._tabular_rows(lin, lscale, N, k, P)
+        elif self.nL and self.nL * k <= DENSE_LIMIT:
+            rows, rhs = lin.comparison_rows()  # (*batch, nL, k)
+            rows = rows.reshape(1, -1, self.nL, k).expand(P, -1, -1, -1).reshape(N, self.nL, k)
+            rhs = rhs.reshape(1, -1, self.nL).expand(P, -1, -1).reshape(N, self.nL)
+            rows = rows / lscale.unsqueeze(-1)
+            rhs = rhs / lscale
+            density = float((rows != 0).sum()) / max(rows.numel(), 1)
+            if density >= SPARSE_BELOW:
+                self.dense, self.dense_t = rows, rhs
+            else:
+                # block-diagonal sparse rows over the N problems: O(nnz) products each way
+                n_idx, r_idx, c_idx = (rows != 0).nonzero(as_tuple=True)
+                vals = rows[n_idx, r_idx, c_idx]
+                shape = (N * self.nL, N * k)
+                with warnings.catch_warnings():  # torch flags sparse CSR as beta; the products used here are stable
+                    warnings.simplefilter("ignore", UserWarning)
+                    coo = torch.sparse_coo_tensor(torch.stack([n_idx * self.nL + r_idx, n_idx * k + c_idx]), vals,
+                                                  shape, check_invariants=True)
+                    self.sparse = coo.coalesce().to_sparse_csr()
+                    self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
+                self.sparse_t = rhs
+        self._G: Tensor | None = None
+        self._t: Tensor | None = None
+
+    def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
+        """Comparison rows of a tabular space straight from their supports (never an ``(N, nL, k)`` tensor
+        on the way): block-diagonal sparse CSR over the ``N`` problems, or dense rows when they are dense
+        and small enough."""
+        H = lin.space.shape[0]
+        B = lin.batch_shape[0] if lin.batch_shape else 1
+        mT, mP, nL = lin.n_trajectory_comparisons, lin.n_policy_comparisons, self.nL
+        dev, dt = lscale.device, lscale.dtype
+        bs, rs, cs, vs = [], [], [], []
+        if mT:
+            grid_b = torch.arange(B, device=dev).view(B, 1, 1).expand(B, mT, H).reshape(-1)
+            grid_r = torch.arange(mT, device=dev).view(1, mT, 1).expand(B, mT, H).reshape(-1)
+            ones = torch.ones(B * mT * H, dtype=dt, device=dev)
+            for idx, sgn in ((lin.tc_rejected, 1.0), (lin.tc_preferred, -1.0)):
+                bs.append(grid_b); rs.append(grid_r); cs.append(idx.reshape(-1).long()); vs.append(sgn * ones)
+        if mP:
+            coef = lin.pc_coef.reshape(B, mP, k)
+            bb, rr, cc = coef.nonzero(as_tuple=True)
+            bs.append(bb); rs.append(rr + mT); cs.append(cc); vs.append(coef[bb, rr, cc].to(dt))
+        b, r, c, v = (torch.cat(x) for x in (bs, rs, cs, vs))
+        n = (torch.arange(P, device=dev).view(P, 1) * B + b.view(1, -1)).reshape(-1)  # problem n = p * B + b
+        r, c, v = r.repeat(P), c.repeat(P), v.repeat(P) / lscale[n, r.repeat(P)]
+        rhs = torch.cat([lin.tc_t.reshape(B, mT), lin.pc_t.reshape(B, mP)], -1).to(dt)
+        rhs = rhs.reshape(1, B, nL).expand(P, -1, -1).reshape(N, nL) / lscale
+        with warnings.catch_warnings():  # torch flags sparse CSR as beta; the products used here are stable
+            warnings.simplefilter("ignore", UserWarning)
+            coo = torch.sparse_coo_tensor(torch.stack([n * nL + r, n * k + c]), v, (N * nL, N * k)).coalesce()
+            density = coo._nnz() / max(N * nL * k, 1)
+            if density >= SPARSE_BELOW and nL * k <= DENSE_LIMIT:
+                ij, vals = coo.indices(), coo.values()
+                dense = torch.zeros(N, nL, k, dtype=dt, device=dev)  # the diagonal blocks
+                dense[ij[0] // nL, ij[0] % nL, ij[1] % k] = vals
+                self.dense, self.dense_t = dense, rhs
+            else:
+                self.sparse = coo.to_sparse_csr()
+                self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
+                self.sparse_t = rhs
+
+    @property
+    def C(self) -> int:
+        return int(self.cuts.shape[1])
+
+    def _fused(self) -> tuple[Tensor, Tensor]:
+        if self._G is None or self._G.shape[1] != self.C + self.nL:
+            if self.dense is not None:
+                self._G = torch.cat([self.cuts, self.dense], 1)
+                self._t = torch.cat([self.cut_t, self.dense_t], 1)  # type: ignore[list-item]
+            else:
+                self._G, self._t = self.cuts, self.cut_t
+        return self._G, self._t  # type: ignore[return-value]
+
+    def cut_values(self, theta: Tensor) -> Tensor:
+        """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
+        return torch.bmm(self.cuts, theta.unsqueeze(-1)).squeeze(-1) - self.cut_t
+
+    def _sparse_values(self, theta: Tensor) -> Tensor:
+        out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]
+        return out
+
+    def forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
+        """Scaled values ``g (N, C + nL)`` at ``theta (N, k)`` and what :meth:`transpose` needs."""
+        if self.sparse is not None:
+            return torch.cat([self.cut_values(theta), self._sparse_values(theta) - self.sparse_t], -1), ("sparse",)
+        if self.dense is not None or not self.nL:
+            G, t = self._fused()
+            return torch.bmm(G, theta.unsqueeze(-1)).squeeze(-1) - t, ()
+        th_req = theta.detach().requires_grad_(True)
+        g_lin = self.lin.values(th_req.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale
+        return torch.cat([self.cut_values(theta), g_lin.detach()], -1), (th_req, g_lin)
+
+    def transpose(self, ctx: tuple, lam: Tensor) -> Tensor:
+        """``J^T lam (N, k)``: the gradient in theta of ``<lam, g(theta)>`` (autograd on the gather path)."""
+        if not ctx:
+            G, _ = self._fused()
+            return torch.bmm(lam.unsqueeze(1), G).squeeze(1)
+        if ctx[0] == "sparse":
+            lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
+            return torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1) + lin
+        th_req, g_lin = ctx
+        out = torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1)
+        (jt,) = torch.autograd.grad(g_lin, th_req, lam[:, self.C:])
+        return out + jt
+
+    def values(self, theta: Tensor, lead: tuple[int, ...]) -> Tensor:
+        """Scaled values ``(N, C + nL)`` at ``theta (N, k)``; differentiable in ``theta``."""
+        if self.sparse is not None or self.dense is not None or not self.nL:
+            return self.forward(theta, lead)[0]  # materialised rows: already differentiable
+        g_lin = self.lin.values(theta.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale
+        return torch.cat([self.cut_values(theta), g_lin], -1)
+
+    def jvp(self, theta: Tensor, v: Tensor, lead: tuple[int, ...]) -> Tensor:
+        if self.sparse is not None:
+            return torch.cat([torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1), self._sparse_values(v)], -1)
+        if self.dense is not None or not self.nL:
+            G, _ = self._fused()
+            return torch.bmm(G, v.unsqueeze(-1)).squeeze(-1)
+        parts = [torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1)]
+        parts.append(self.lin.jvp(theta.reshape(*lead, -1), v.reshape(*lead, -1)).reshape(v.shape[0], -1)
+                     / self.lscale)
+        return torch.cat(parts, -1)
+
+    def operator_norm(self, theta: Tensor, lead: tuple[int, ...], iters: int = 40) -> Tensor:
+        """Largest singular value ``(N, 1)`` of the scaled Jacobian (power iteration on ``J^T J``)."""
+        gen = torch.Generator(device="cpu").manual_seed(0)
+        v = (torch.rand(theta.shape, generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
+        v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
+
+        def normal(u: Tensor) -> Tensor:
+            _, ctx = self.forward(theta, lead)
+            return self.transpose(ctx, self.jvp(theta, u, lead))
+
+        return power_iteration(normal, v, iters).clamp_min(1e-12)
+
+    def keep_cuts(self, keep: Tensor) -> None:
+        """Keep only the cut slots where ``keep (C,)``."""
+        self.cuts, self.cut_t = self.cuts[:, keep], self.cut_t[:, keep]
+        self.cut_demo, self.cut_norm = self.cut_demo[:, keep], self.cut_norm[:, keep]
+        self._G = None
+
+    def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> int:
+        """Append cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
+
+        Rows already present (to 1e-12) are dropped; slots padding every problem are not added.
+        Returns the number of new slots.
+        """
+        norm = torch.linalg.vector_norm(rows, dim=-1)
+        keep = keep & (norm > 1e-12)
+        rows = rows / norm.clamp_min(1e-300).unsqueeze(-1)
+        t = t / norm.clamp_min(1e-300)
+        if self.C:
+            same = ((rows.unsqueeze(2) - self.cuts.unsqueeze(1)).abs().amax(-1) < 1e-12) & \
+                   ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
+            keep = keep & ~same.any(-1)
+        cols = keep.any(0)
+        if not bool(cols.any()):
+            return 0
+        rows, t, keep, demo, norm = rows[:, cols], t[:, cols], keep[:, cols], demo[:, cols], norm[:, cols]
+        rows = torch.where(keep.unsqueeze(-1), rows, torch.zeros_like(rows))
+        t = torch.where(keep, t, torch.zeros_like(t))
+        demo = torch.where(keep, demo, torch.full_like(demo, -1))
+        self.cuts = torch.cat([self.cuts, rows], 1)
+        self.cut_t = torch.cat([self.cut_t, t], 1)
+        self.cut_demo = torch.cat([self.cut_demo, demo], 1)
+        self.cut_norm = torch.cat([self.cut_norm, torch.where(keep, norm, torch.ones_like(norm))], 1)
+        self._G = None
+        return int(cols.sum())

@@ -1,0 +1,439 @@
+"""The adaptive PDSM schedule: the paper's Lagrangian with cuts, scaled extrapolated steps, restarts, a stopping rule.
+
+A driver (:func:`adaptive_schedule`) over named steps:
+
+- :func:`_setup` — objective and constraints scaled by their gradient norms, the linear part
+  (:class:`~robrel_torch.solvers.linear_part.LinearPart`: comparisons and subgradient cuts);
+- :func:`_cold_start` / :func:`_warm_start` — the first iterate (``theta_0 = 0`` projected onto the
+  box, ``lambda_0 = 0``; or a :class:`PDSMState` of an earlier solve);
+- :func:`_step` — one Chambolle-Pock step on the cut Lagrangian (extrapolated constraint value);
+- :func:`_check` — every ``check_every`` iterations: the exact violation (backward induction) and
+  the weak-duality bound of the current and averaged iterates, the best candidate (:class:`_Best`);
+- :func:`_prune_cuts`, :func:`_add_cuts` — drop idle cuts, add the cuts the candidates violate;
+- :func:`_restart` — restart from the candidate and re-balance the primal weight (as PDLP does).
+
+See :mod:`robrel_torch.solvers.pdsm` for the method itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from ..model.feasible_set import FeasibleSet
+from ..model.mdp import optimal_return
+from .linear_part import LinearPart
+from .result import HistoryRecorder, Status
+from .shared import box_min, update_primal_weight
+
+__all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN"]
+
+#: A cut whose multiplier is zero and whose slack exceeds this many box diameters for 3 checks is dropped.
+PRUNE_MARGIN = 1e-3
+
+
+@dataclass
+class PDSMState:
+    """Warm-start state of the adaptive schedule (mutable solver state, not a result).
+
+    Attributes (``N = P * prod(batch)`` problems, ``k`` parameters, ``C`` cuts, ``nL`` comparisons):
+        theta: ``(N, k)`` primal iterate to restart from.
+        lam: ``(N, C + nL)`` scaled multipliers (cuts first, then comparisons).
+        omega: ``(N, 1)`` primal weight.
+        cuts, cut_t, cut_demo, cut_norm: the collected subgradient cuts (see :class:`LinearPart`).
+        n_tc, n_pc: comparison counts the multipliers refer to (new comparisons are appended).
+        objective: ``(N, k)`` the objective the dual bounds refer to.
+        dual_best: ``(N,)`` best weak-duality bound so far (valid while the objective is the same
+            and constraints are only added).
+        iterations: total iterations run from this state's cold start.
+    """
+
+    theta: Tensor
+    lam: Tensor
+    omega: Tensor
+    cuts: Tensor
+    cut_t: Tensor
+    cut_demo: Tensor
+    cut_norm: Tensor
+    n_tc: int
+    n_pc: int
+    objective: Tensor
+    dual_best: Tensor
+    iterations: int = 0
+
+    def to(self, device: torch.device | str) -> "PDSMState":
+        moved = {f.name: (getattr(self, f.name).to(device) if torch.is_tensor(getattr(self, f.name))
+                          else getattr(self, f.name)) for f in fields(self)}
+        return PDSMState(**moved)
+
+
+def project_dual(lam: Tensor, radius: float) -> Tensor:
+    """Projection onto ``D+ = {lambda >= 0, ||lambda||_2 <= radius}`` (last axis)."""
+    lam = lam.clamp_min(0)
+    norm = torch.linalg.vector_norm(lam, dim=-1, keepdim=True)
+    return lam * torch.clamp(radius / norm.clamp_min(1e-300), max=1.0)
+
+
+def violation(fs: FeasibleSet, theta: Tensor) -> Tensor:
+    """``(*lead,)`` exact maximum constraint violation of ``theta (*lead, k)`` (0 without constraints)."""
+    with torch.no_grad():
+        if fs.n_constraints == 0:
+            return theta.new_zeros(theta.shape[:-1])
+        return fs.violation(theta)
+
+
+# ---------------------------------------------------------------------------------------- the scaled problem
+@dataclass(eq=False)
+class _Problem:
+    """The ``N = P * B`` scaled problems ``min <obj_s, theta>`` over the cut Lagrangian.
+
+    ``objf (N, k)`` the objective (``sign * c_theta``), ``cscale (N, 1)`` its norm (``obj_s = objf / cscale``);
+    ``lin`` the comparisons (the feasible set without demonstrations), ``part`` the linear part.
+    """
+
+    fs: FeasibleSet
+    lin: FeasibleSet
+    part: LinearPart
+    lead: tuple[int, ...]
+    objf: Tensor
+    obj_s: Tensor
+    cscale: Tensor
+    lscale: Tensor
+    diam: Tensor
+    center: Tensor
+
+    @property
+    def N(self) -> int:
+        return int(self.objf.shape[0])
+
+    @property
+    def k(self) -> int:
+        return int(self.objf.shape[1])
+
+    @property
+    def mD(self) -> int:
+        return self.fs.n_demonstrations
+
+    def demo_cuts(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Cut rows ``(N, mD, k)``, rhs ``(N, mD)``, demo ids and the exact demo values at ``theta (N, k)``."""
+        fs, space, N, mD = self.fs, self.fs.space, self.N, self.mD
+        H, S, A = space.shape
+        with torch.no_grad():
+            r = space.reward(theta.reshape(*self.lead, self.k))
+            r = r.reshape(N, 1, H, S, A) if not fs.batch_shape else r.reshape(*self.lead, 1, H, S, A)
+            _, occ = optimal_return(r, fs.demo_dynamics, fs.demo_initial)
+            rows = space.pullback(occ.reshape(N, mD, H, S, A) - fs.demo_expert.unsqueeze(0))  # (N, mD, k)
+            rhs = fs.demo_t.expand(N, mD)
+            val = torch.einsum("ndk,nk->nd", rows, theta) - rhs
+        ids = torch.arange(mD, device=theta.device).expand(N, mD)
+        return rows, rhs, ids, val
+
+    def add_cuts(self, cuts: list[tuple[Tensor, Tensor, Tensor, Tensor]], only_violated: bool) -> int:
+        """Add the cuts (``demo_cuts`` outputs); with ``only_violated`` only those with a positive value."""
+        added = 0
+        for rows, rhs, ids, val in cuts:
+            keep = val > 0 if only_violated else torch.ones_like(val, dtype=torch.bool)
+            added += self.part.add_cuts(rows, rhs, ids, keep)
+        return added
+
+    def add_cuts_at(self, points: list[Tensor], only_violated: bool) -> int:
+        if not self.mD:
+            return 0
+        return self.add_cuts([self.demo_cuts(th) for th in points], only_violated)
+
+    def assess(self, th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple | None]:
+        """Objective, exact max violation and weak-duality bound, all ``(N,)``, at ``(th, lm)``, and the
+        demonstrations' cuts at ``th`` (one backward induction serves the violation and the cuts)."""
+        space = self.fs.space
+        th_ = th.detach().requires_grad_(True)
+        g = self.part.values(th_, self.lead)
+        lag = (self.obj_s * th_).sum(-1) + (lm * g).sum(-1)
+        (grad,) = torch.autograd.grad(lag.sum(), th_)
+        th = th.detach()
+        lb = (lag.detach() + box_min(grad, space.lower - th, space.upper - th)) * self.cscale.squeeze(-1)
+        vio = torch.zeros(self.N, dtype=th.dtype, device=th.device)
+        cuts = None
+        if self.mD:
+            cuts = self.demo_cuts(th)
+            vio = cuts[3].max(-1).values.clamp_min(0)
+        if self.lin.n_constraints:
+            vio = torch.maximum(vio, violation(self.lin, th.reshape(*self.lead, self.k)).reshape(self.N))
+        return (self.objf * th).sum(-1), vio, lb, cuts
+
+
+def _setup(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor) -> _Problem:
+    """Scale the objective ``obj (P, *batch, k)`` and the comparisons ``lin`` by their gradient norms."""
+    space = fs.space
+    dt, dev = space.dtype, space.device
+    batch = fs.batch_shape
+    P, k = obj.shape[0], obj.shape[-1]
+    lead = (P, *batch)
+    N = math.prod(lead)
+    objf = obj.reshape(N, k)
+    cnorm = torch.linalg.vector_norm(objf, dim=-1, keepdim=True)
+    cscale = torch.where(cnorm > 0, cnorm, torch.ones_like(cnorm))  # (N, 1)
+    center = space.center().expand(*batch, k).contiguous()
+    if lin.n_constraints:
+        ln = lin.gradient_norms(center)  # (*batch, nL)
+        lscale = torch.where(ln > 1e-12, ln, torch.ones_like(ln)).unsqueeze(0).expand(P, *ln.shape).reshape(N, -1)
+    else:
+        lscale = torch.ones(N, 0, dtype=dt, device=dev)
+    part = LinearPart(lin, lscale, N, k, dt, dev, P)
+    diam = torch.linalg.vector_norm(space.upper - space.lower).clamp_min(1e-12)
+    return _Problem(fs=fs, lin=lin, part=part, lead=lead, objf=objf, obj_s=objf / cscale, cscale=cscale,
+                    lscale=lscale, diam=diam, center=center)
+
+
+# ---------------------------------------------------------------------------------------- iterates
+@dataclass(eq=False)
+class _Iterate:
+    """The primal-dual iterate and what the steps and restarts need.
+
+    ``theta (N, k)``, ``lam (N, C + nL)`` (cuts first), ``omega (N, 1)`` the primal weight, ``op (N, 1)``
+    the scaled Jacobian's norm, ``idle (C,)`` checks each cut has been idle, running sums and count of
+    the average since the last restart, the anchor (last restart point), the previous constraint value.
+    """
+
+    theta: Tensor
+    lam: Tensor
+    omega: Tensor
+    op: Tensor
+    idle: Tensor
+    sum_theta: Tensor
+    sum_lam: Tensor
+    count: int
+    anchor_theta: Tensor
+    anchor_lam: Tensor
+    g_prev: Tensor | None = None
+
+    @classmethod
+    def start(cls, pb: _Problem, theta: Tensor, lam: Tensor, omega: Tensor) -> "_Iterate":
+        op = pb.part.operator_norm(theta, pb.lead) if lam.shape[-1] else torch.ones_like(omega)
+        idle = torch.zeros(pb.part.C, dtype=torch.int64, device=theta.device)
+        return cls(theta=theta, lam=lam, omega=omega, op=op, idle=idle, sum_theta=theta.clone(),
+                   sum_lam=lam.clone(), count=1, anchor_theta=theta.clone(), anchor_lam=lam.clone())
+
+
+@dataclass(eq=False)
+class _Best:
+    """The best candidate so far per problem: ``theta (N, k)``, ``lam``, its ``score (N,)`` (max of exact
+    violation and gap), and the best weak-duality bound ``dual (N,)`` (original units)."""
+
+    theta: Tensor
+    lam: Tensor
+    score: Tensor
+    dual: Tensor
+
+
+def _cold_start(pb: _Problem) -> tuple[_Iterate, _Best]:
+    """``theta_0 = 0`` projected onto the box, ``lambda_0 = 0``, cuts at ``theta_0`` and the box centre."""
+    space, N, k = pb.fs.space, pb.N, pb.k
+    dt, dev = space.dtype, space.device
+    theta = space.project(torch.zeros(N, k, dtype=dt, device=dev))  # r_0 = 0 (projected onto the box)
+    center = pb.center.reshape(1, *pb.fs.batch_shape, k).expand(*pb.lead, k).reshape(N, k)
+    pb.add_cuts_at([theta, center], only_violated=False)
+    lam = torch.zeros(N, pb.part.C + pb.part.nL, dtype=dt, device=dev)
+    omega = torch.ones(N, 1, dtype=dt, device=dev) / pb.diam
+    return _Iterate.start(pb, theta, lam, omega), _initial_best(theta, lam)
+
+
+def _initial_best(theta: Tensor, lam: Tensor) -> _Best:
+    N = theta.shape[0]
+    return _Best(theta=theta.clone(), lam=lam.clone(),
+                 score=torch.full((N,), math.inf, dtype=theta.dtype, device=theta.device),
+                 dual=torch.full((N,), -math.inf, dtype=theta.dtype, device=theta.device))
+
+
+def _fits(pb: _Problem, state: PDSMState | None) -> bool:
+    fs = pb.fs
+    return (state is not None and tuple(state.theta.shape) == (pb.N, pb.k)
+            and state.n_tc <= fs.n_trajectory_comparisons and state.n_pc <= fs.n_policy_comparisons)
+
+
+def _warm_start(pb: _Problem, state: PDSMState) -> tuple[_Iterate, _Best]:
+    """Start from ``state``: its iterate, cuts and primal weight; new comparisons start at multiplier 0."""
+    space, N = pb.fs.space, pb.N
+    dt, dev = space.dtype, space.device
+    nT, nP = pb.fs.n_trajectory_comparisons, pb.fs.n_policy_comparisons
+    part = pb.part
+    theta = state.theta.to(dev, dt).clone()
+    part.cuts, part.cut_t = state.cuts.clone(), state.cut_t.clone()
+    part.cut_demo, part.cut_norm = state.cut_demo.clone(), state.cut_norm.clone()
+    C0, old = part.C, state.lam
+
+    def zeros(q: int) -> Tensor:
+        return torch.zeros(N, q, dtype=dt, device=dev)
+
+    lam = torch.cat([old[:, :C0], old[:, C0:C0 + state.n_tc], zeros(nT - state.n_tc),
+                     old[:, C0 + state.n_tc:], zeros(nP - state.n_pc)], -1)
+    added = pb.add_cuts_at([theta], only_violated=False)
+    if added:
+        lam = torch.cat([lam[:, :C0], zeros(added), lam[:, C0:]], -1)
+    best = _initial_best(theta, lam)
+    if torch.equal(state.objective.to(dev, dt), pb.objf):
+        best.dual = state.dual_best.to(dev, dt).clone()  # bounds of a relaxation of the new, smaller set
+    return _Iterate.start(pb, theta, lam, state.omega.clone()), best
+
+
+# ---------------------------------------------------------------------------------------- steps and checks
+def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
+    """One step: dual ascent on the extrapolated constraint value ``2 g_k - g_{k-1}``, then the primal step."""
+    g, ctx = pb.part.forward(st.theta, pb.lead)
+    ext = g if st.g_prev is None else 2 * g - st.g_prev
+    st.g_prev = g
+    st.lam = project_dual(st.lam + (eta * st.omega / st.op) * ext, radius)
+    jt = pb.part.transpose(ctx, st.lam)
+    st.theta = pb.fs.space.project(st.theta - (eta / (st.omega * st.op)) * (pb.obj_s + jt))
+    st.sum_theta += st.theta
+    st.sum_lam += st.lam
+    st.count += 1
+
+
+@dataclass(eq=False)
+class _Candidate:
+    """The better of the current and averaged iterate at a check, with the cuts met at both."""
+
+    theta: Tensor
+    lam: Tensor
+    violation: Tensor
+    current_violation: Tensor
+    cuts: list
+
+
+def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
+    """Assess the current and averaged iterates; keep the best candidate and the best dual bound."""
+    if not (torch.isfinite(st.theta).all() and torch.isfinite(st.lam).all()):
+        raise InputDataError(f"PDSM: non-finite iterate at iteration {it} (check the inputs for inf/NaN)")
+    avg_theta, avg_lam = st.sum_theta / st.count, st.sum_lam / st.count
+    o_a, v_a, lb_a, cuts_a = pb.assess(avg_theta, avg_lam)
+    o_c, v_c, lb_c, cuts_c = pb.assess(st.theta, st.lam)
+    best.dual = torch.maximum(best.dual, torch.maximum(lb_a, lb_c))
+    score_a = torch.maximum(v_a, o_a - best.dual)
+    score_c = torch.maximum(v_c, o_c - best.dual)
+    use_avg = (score_a <= score_c).unsqueeze(-1)
+    cand = _Candidate(theta=torch.where(use_avg, avg_theta, st.theta), lam=torch.where(use_avg, avg_lam, st.lam),
+                      violation=torch.where(use_avg.squeeze(-1), v_a, v_c), current_violation=v_c,
+                      cuts=[cuts_c, cuts_a])
+    cand_score = torch.minimum(score_a, score_c)
+    better = (cand_score < best.score).unsqueeze(-1)
+    best.theta = torch.where(better, cand.theta, best.theta)
+    best.lam = torch.where(better, cand.lam, best.lam)
+    best.score = torch.minimum(best.score, cand_score)
+    return cand
+
+
+def _select_duals(st: _Iterate, best: _Best, cand: _Candidate, fn: Callable[[Tensor], Tensor]) -> None:
+    """Apply a column map ``fn`` to every multiplier-shaped tensor (cuts were dropped or added)."""
+    st.lam, st.sum_lam, st.anchor_lam = fn(st.lam), fn(st.sum_lam), fn(st.anchor_lam)
+    best.lam, cand.lam = fn(best.lam), fn(cand.lam)
+
+
+def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
+    """Drop cuts idle for 3 checks: zero multiplier everywhere and slack by a margin."""
+    part = pb.part
+    if not part.C:
+        return
+    Cn = part.C
+    zero = ((st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)).all(0)
+    slack = ((part.cut_values(cand.theta) < -PRUNE_MARGIN * pb.diam)
+             & (part.cut_values(best.theta) < -PRUNE_MARGIN * pb.diam)).all(0)
+    st.idle = torch.where(zero & slack, st.idle[:Cn] + 1, torch.zeros_like(st.idle[:Cn]))
+    keep = st.idle < 3
+    if bool(keep.all()):
+        return
+    part.keep_cuts(keep)
+    st.idle = st.idle[keep]
+    sel = torch.cat([keep, torch.ones(part.nL, dtype=torch.bool, device=keep.device)])
+    _select_duals(st, best, cand, lambda x: x[:, sel])
+    st.op = part.operator_norm(st.theta, pb.lead)
+
+
+def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
+    """Add the cuts the candidates violate (the old dual bounds stay valid: they bound a relaxation)."""
+    added = pb.add_cuts(cand.cuts, only_violated=True) if pb.mD else 0
+    if not added:
+        return
+    st.idle = torch.cat([st.idle, torch.zeros(added, dtype=st.idle.dtype, device=st.idle.device)])
+    pad = torch.zeros(pb.N, added, dtype=st.lam.dtype, device=st.lam.device)
+    C_old = pb.part.C - added
+    _select_duals(st, best, cand, lambda x: torch.cat([x[:, :C_old], pad, x[:, C_old:]], -1))
+    st.op = pb.part.operator_norm(st.theta, pb.lead)
+
+
+def _restart(st: _Iterate, cand: _Candidate) -> None:
+    """Restart from the candidate; the primal weight moves to balance the primal and dual distances."""
+    d_th = torch.linalg.vector_norm(cand.theta - st.anchor_theta, dim=-1, keepdim=True)
+    d_lm = torch.linalg.vector_norm(cand.lam - st.anchor_lam, dim=-1, keepdim=True)
+    st.omega = update_primal_weight(st.omega, d_th, d_lm)
+    st.theta, st.lam = cand.theta.clone(), cand.lam.clone()
+    st.anchor_theta, st.anchor_lam = st.theta.clone(), st.lam.clone()
+    st.sum_theta, st.sum_lam, st.count = st.theta.clone(), st.lam.clone(), 1
+    st.g_prev = None
+
+
+# ---------------------------------------------------------------------------------------- results
+def _multipliers(pb: _Problem, best: _Best) -> Tensor:
+    """Multipliers in the original units ``(*lead, mD + nL)``: cuts summed per demonstration, comparisons unscaled."""
+    part, N, mD = pb.part, pb.N, pb.mD
+    lam_s = best.lam * pb.cscale
+    C = part.C
+    lam_demo = torch.zeros(N, mD, dtype=lam_s.dtype, device=lam_s.device)
+    if C and mD:
+        ids = part.cut_demo.clamp_min(0)  # each cut was divided by its norm (rhs too)
+        contrib = torch.where(part.cut_demo >= 0, lam_s[:, :C] / part.cut_norm, torch.zeros_like(lam_s[:, :C]))
+        lam_demo = lam_demo.scatter_add(1, ids, contrib)
+    lam_lin = lam_s[:, C:] / pb.lscale if part.nL else lam_s[:, C:]
+    return torch.cat([lam_demo, lam_lin], -1).reshape(*pb.lead, -1)
+
+
+def _state(pb: _Problem, st: _Iterate, best: _Best, previous: PDSMState | None, iterations: int) -> PDSMState:
+    part = pb.part
+    return PDSMState(theta=best.theta.clone(), lam=best.lam.clone(), omega=st.omega.clone(), cuts=part.cuts,
+                     cut_t=part.cut_t, cut_demo=part.cut_demo, cut_norm=part.cut_norm,
+                     n_tc=pb.fs.n_trajectory_comparisons, n_pc=pb.fs.n_policy_comparisons,
+                     objective=pb.objf.clone(), dual_best=best.dual.clone(),
+                     iterations=(previous.iterations if previous is not None else 0) + iterations)
+
+
+def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg, report,
+                      trace: HistoryRecorder, state: PDSMState | None):
+    """The adaptive schedule for ``obj (P, *batch, k)`` (``min <obj, theta>``); ``lin`` is ``fs`` without
+    demonstrations, ``c_theta (*batch, k)`` the application (the trace records ``<c_theta, theta>``),
+    ``report(it, theta, violation, dual)`` the progress reporter.
+
+    Returns ``(theta (P, *batch, k), multipliers, dual bound (P, *batch), status, iterations, state)``.
+    """
+    pb = _setup(fs, lin, obj)
+    warm = _fits(pb, state)
+    st, best = _warm_start(pb, state) if warm else _cold_start(pb)
+    eta = 0.9 if cfg.step_size is None else float(cfg.step_size)
+    radius = 1e6 if cfg.radius is None else float(cfg.radius)
+    tolerance = cfg.tol * fs.space.shape[0]
+    nan = torch.full(pb.lead, math.nan, dtype=obj.dtype, device=obj.device)
+    status, K, it = Status.MAX_ITERATIONS, cfg.iterations, 0
+    for it in range(K):
+        _step(pb, st, eta, radius)
+        if (it + 1) % cfg.record_every == 0 or it == 0:
+            th_now = st.theta.reshape(*pb.lead, pb.k)
+            trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now)
+        if (it + 1) % cfg.check_every != 0 and it + 1 != K:
+            continue
+        cand = _check(pb, st, best, it + 1)
+        trace.set_violation(it + 1, cand.current_violation.reshape(pb.lead))
+        report(it + 1, cand.theta.reshape(*pb.lead, pb.k), cand.violation.reshape(pb.lead), best.dual.reshape(pb.lead))
+        if bool((best.score <= tolerance).all()):
+            status = Status.CONVERGED
+            break
+        _prune_cuts(pb, st, best, cand)
+        _add_cuts(pb, st, best, cand)
+        if cfg.restarts:
+            _restart(st, cand)
+    iterations = it + 1
+    new_state = _state(pb, st, best, state if warm else None, iterations)
+    return (best.theta.reshape(*pb.lead, pb.k), _multipliers(pb, best), best.dual.reshape(pb.lead), status,
+            iterations, new_state)
