@@ -201,6 +201,35 @@ def rf_express(
     """
     from tqdm.auto import tqdm
 
+    delta, epsilon = _check_run(episodes, epsilon, delta, sampling)
+    if generator is None:
+        generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
+    H, S, A = model.horizon, model.n_states, model.n_actions
+    log = _EpisodeLog(H, S, A, torch.device(device) if device is not None else torch.device("cpu"))
+    clip_sampling = sampling == "clipped"
+    W_sample = torch.full((H, S, A), float(H), dtype=torch.float64, device=log.counts.device)
+    history: list[float] = []
+    stopped = False
+    bar = tqdm(total=episodes, disable=not progress, desc="RF-Express", unit="ep", leave=False)
+    try:
+        while episodes is None or log.episodes < int(episodes):
+            log.add(*_episode(model, _greedy(W_sample, generator), generator, H, S))
+            bar.update(1)
+            W_sample = rf_express_bound(log.counts, delta=delta, clip=clip_sampling)
+            if epsilon is not None:
+                W_clip = W_sample if clip_sampling else rf_express_bound(log.counts, delta=delta, clip=True)
+                history.append(stopping_value(W_clip, log.seen0))
+                if history[-1] <= epsilon / 2:
+                    stopped = True
+                    break
+    finally:
+        bar.close()
+    return log.result(delta=delta, epsilon=epsilon, sampling=sampling, stopped=stopped,
+                      history=torch.tensor(history, dtype=torch.float64) if epsilon is not None else None)
+
+
+def _check_run(episodes: int | None, epsilon: float | None, delta: float, sampling: str) -> tuple[float, float | None]:
+    """Validated ``(delta, epsilon)``; at least a budget or an accuracy."""
     if sampling not in SAMPLING_RULES:
         raise InputDataError(f"sampling must be one of {SAMPLING_RULES}, got {sampling!r}")
     delta = _check_delta(delta)
@@ -210,76 +239,65 @@ def rf_express(
         raise InputDataError("rf_express: give an episode budget (episodes=N), an accuracy (epsilon=...), or both")
     if episodes is not None and int(episodes) < 1:
         raise InputDataError(f"episodes must be >= 1, got {episodes}")
-    if generator is None:
-        generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
-    H, S, A = model.horizon, model.n_states, model.n_actions
-    dev = torch.device(device) if device is not None else torch.device("cpu")
-    counts = torch.zeros(H, S, A, S, dtype=torch.int64, device=dev)
-    seen0 = torch.zeros(S, dtype=torch.bool, device=dev)
-    states_l: list[list[int]] = []
-    actions_l: list[list[int]] = []
-    final_l: list[int] = []
-    history: list[float] = []
-    clip_sampling = sampling == "clipped"
-    W_sample = torch.full((H, S, A), float(H), dtype=torch.float64, device=dev)
-    stopped = False
-    hh = torch.arange(H, device=dev)
-    bar = tqdm(total=episodes, disable=not progress, desc="RF-Express", unit="ep", leave=False)
-    try:
-        k = 0
-        while episodes is None or k < int(episodes):
-            pol = _greedy(W_sample, generator)
-            ep_seed = int(torch.randint(0, 2**62, (1,), generator=generator))
-            s = model.reset(seed=ep_seed)
-            ss, aa = [], []
-            for h in range(H):
-                if not 0 <= int(s) < S:
-                    where = "reset" if h == 0 else f"step {h - 1}"
-                    raise InputDataError(f"rf_express: the model returned state {s} at {where}, outside 0..{S - 1}")
-                a = pol[h][s]
-                ss.append(int(s)); aa.append(a)
-                s = model.step(a)
-            if not 0 <= int(s) < S:
-                raise InputDataError(f"rf_express: the model returned state {s} at step {H - 1}, outside 0..{S - 1}")
-            states_l.append(ss); actions_l.append(aa); final_l.append(int(s))
-            st = torch.tensor(ss, device=dev)
-            nxt = torch.tensor(ss[1:] + [int(s)], device=dev)
-            counts.index_put_((hh, st, torch.tensor(aa, device=dev), nxt),
-                              torch.ones(H, dtype=torch.int64, device=dev), accumulate=True)
-            seen0[ss[0]] = True
-            k += 1
-            bar.update(1)
-            W_sample = rf_express_bound(counts, delta=delta, clip=clip_sampling)
-            if epsilon is not None:
-                W_clip = W_sample if clip_sampling else rf_express_bound(counts, delta=delta, clip=True)
-                value = stopping_value(W_clip, seen0)
-                history.append(value)
-                if value <= epsilon / 2:
-                    stopped = True
-                    break
-    finally:
-        bar.close()
-    W_clip = rf_express_bound(counts, delta=delta, clip=True)
-    final_value = stopping_value(W_clip, seen0)
-    visits = counts.sum(-1)
-    p = torch.where((visits > 0).unsqueeze(-1), counts.to(torch.float64) / visits.clamp_min(1).unsqueeze(-1),
-                    torch.full((H, S, A, S), 1.0 / S, dtype=torch.float64, device=dev))
-    s0 = torch.tensor([x[0] for x in states_l], device=dev)
-    mu = torch.bincount(s0, minlength=S).to(torch.float64)
-    data = TrajectoryData(torch.tensor(states_l, dtype=torch.int64), torch.tensor(actions_l, dtype=torch.int64),
-                          torch.tensor(final_l, dtype=torch.int64), "RF-Express episodes")
-    return ExplorationResult(
-        transitions=p,
-        counts=counts,
-        visits=visits,
-        initial=mu / mu.sum(),
-        data=data,
-        episodes=k,
-        stopped=stopped,
-        stopping_value=final_value,
-        bound=W_clip,
-        history=torch.tensor(history, dtype=torch.float64) if epsilon is not None else None,
-        epsilon=epsilon,
-        delta=delta,
-        sampling=sampling,
-    )
+    return delta, epsilon
+
+
+def _episode(model: ForwardModel, pol: list[list[int]], generator: torch.Generator, H: int,
+             S: int) -> tuple[list[int], list[int], int]:
+    """One episode of the greedy policy ``pol[h][s]``: visited states, actions and the final state."""
+    s = model.reset(seed=int(torch.randint(0, 2**62, (1,), generator=generator)))
+    ss, aa = [], []
+    for h in range(H):
+        if not 0 <= int(s) < S:
+            where = "reset" if h == 0 else f"step {h - 1}"
+            raise InputDataError(f"rf_express: the model returned state {s} at {where}, outside 0..{S - 1}")
+        a = pol[h][s]
+        ss.append(int(s))
+        aa.append(a)
+        s = model.step(a)
+    if not 0 <= int(s) < S:
+        raise InputDataError(f"rf_express: the model returned state {s} at step {H - 1}, outside 0..{S - 1}")
+    return ss, aa, int(s)
+
+
+class _EpisodeLog:
+    """Transition counts ``(H, S, A, S)`` and the episodes of an exploration run."""
+
+    def __init__(self, H: int, S: int, A: int, device: torch.device) -> None:
+        self.counts = torch.zeros(H, S, A, S, dtype=torch.int64, device=device)
+        self.seen0 = torch.zeros(S, dtype=torch.bool, device=device)
+        self.states: list[list[int]] = []
+        self.actions: list[list[int]] = []
+        self.final: list[int] = []
+        self._hh = torch.arange(H, device=device)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.states)
+
+    def add(self, ss: list[int], aa: list[int], final: int) -> None:
+        dev = self.counts.device
+        self.states.append(ss)
+        self.actions.append(aa)
+        self.final.append(final)
+        nxt = torch.tensor(ss[1:] + [final], device=dev)
+        self.counts.index_put_((self._hh, torch.tensor(ss, device=dev), torch.tensor(aa, device=dev), nxt),
+                               torch.ones(len(ss), dtype=torch.int64, device=dev), accumulate=True)
+        self.seen0[ss[0]] = True
+
+    def result(self, *, delta: float, epsilon: float | None, sampling: str, stopped: bool,
+               history: Tensor | None) -> ExplorationResult:
+        """Empirical transitions (uniform where unvisited), initial distribution and the clipped bound."""
+        counts = self.counts
+        H, S = counts.shape[0], counts.shape[1]
+        dev = counts.device
+        W_clip = rf_express_bound(counts, delta=delta, clip=True)
+        visits = counts.sum(-1)
+        p = torch.where((visits > 0).unsqueeze(-1), counts.to(torch.float64) / visits.clamp_min(1).unsqueeze(-1),
+                        torch.full((H, S, counts.shape[2], S), 1.0 / S, dtype=torch.float64, device=dev))
+        mu = torch.bincount(torch.tensor([x[0] for x in self.states], device=dev), minlength=S).to(torch.float64)
+        data = TrajectoryData(torch.tensor(self.states, dtype=torch.int64), torch.tensor(self.actions, dtype=torch.int64),
+                              torch.tensor(self.final, dtype=torch.int64), "RF-Express episodes")
+        return ExplorationResult(transitions=p, counts=counts, visits=visits, initial=mu / mu.sum(), data=data,
+                                 episodes=self.episodes, stopped=stopped, stopping_value=stopping_value(W_clip, self.seen0),
+                                 bound=W_clip, history=history, epsilon=epsilon, delta=delta, sampling=sampling)

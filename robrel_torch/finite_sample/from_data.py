@@ -183,51 +183,20 @@ def feasible_set_from_data(
         raise InputDataError(f"space: expected a RewardSpace, got {type(space).__name__}")
     if device is not None:
         space = space.to(device)
-    shape = tuple(space.shape)
-    H, S, A = shape
-    dt, dev = space.dtype, space.device
     gen = _seed_stream(seed)
     demos, expert_est, mdps, explorations = [], [], [], []
     for i, dd in enumerate(demonstrations):
-        name = f"demonstration {i + 1}"
-        if not isinstance(dd, DemonstrationData):
-            raise InputDataError(f"{name}: expected DemonstrationData, got {type(dd).__name__}")
-        est = empirical_occupancy(as_trajectory_data(dd.expert, f"{name} expert dataset D_D,{i + 1}"),
-                                  shape=shape, dtype=dt, device=dev)
         run_seed = int(torch.randint(0, 2**62, (1,), generator=gen))
-        result = dd.exploration
-        if dd.model is not None:
-            model = dd.model
-            sizes = (model.horizon, model.n_states, model.n_actions)
-            if sizes != shape:
-                raise InputDataError(f"{name}: the forward model has (H, S, A)={sizes}, the reward space {shape}")
-            result = rf_express(model, episodes=dd.episodes, epsilon=dd.epsilon, delta=delta, seed=run_seed,
-                                progress=progress, device=dev)
-        if result is not None:
-            if tuple(result.visits.shape) != shape:
-                raise InputDataError(
-                    f"{name}: the exploration has (H, S, A)={tuple(result.visits.shape)}, the reward space {shape}")
-            mdp = TabularMDP(result.transitions.to(dev, dt), result.initial.to(dev, dt))
-        else:
-            if dd.mdp is None or dd.mdp.shape != shape:
-                got = None if dd.mdp is None else dd.mdp.shape
-                raise InputDataError(f"{name}: its MDP has (H, S, A)={got}, the reward space {shape}")
-            mdp = dd.mdp.to(dev, dt)
-        demos.append(Demonstration(mdp, est.occupancy, dd.t))
+        demo, est, result = _estimate_demonstration(i, dd, space, delta, run_seed, progress)
+        demos.append(demo)
         expert_est.append(est)
-        mdps.append(mdp)
+        mdps.append(demo.mdp)
         explorations.append(result)
     pcs, pc_est = [], []
     for i, pc in enumerate(policy_comparisons):
-        name = f"policy comparison {i + 1}"
-        if not isinstance(pc, PolicyComparisonData):
-            raise InputDataError(f"{name}: expected PolicyComparisonData, got {type(pc).__name__}")
-        pref = empirical_occupancy(as_trajectory_data(pc.preferred, f"{name} preferred dataset"),
-                                   shape=shape, dtype=dt, device=dev)
-        rej = empirical_occupancy(as_trajectory_data(pc.rejected, f"{name} rejected dataset"),
-                                  shape=shape, dtype=dt, device=dev)
-        pcs.append(PolicyComparison(pref.occupancy, rej.occupancy, pc.t))
-        pc_est.append((pref, rej))
+        comparison, occupancies = _estimate_policy_comparison(i, pc, space)
+        pcs.append(comparison)
+        pc_est.append(occupancies)
     fs = FeasibleSet(space, demos, trajectory_comparisons, pcs, labels)
     return EstimatedFeasibleSet(
         feasible_set=fs,
@@ -236,6 +205,52 @@ def feasible_set_from_data(
         explorations=tuple(explorations),
         policy_comparison_occupancies=tuple(pc_est),
     )
+
+
+def _estimate_demonstration(i: int, dd: "DemonstrationData", space: RewardSpace, delta: float, run_seed: int,
+                            progress: bool) -> tuple[Demonstration, OccupancyEstimate, "ExplorationResult | None"]:
+    """Demonstration ``i``: the expert's empirical occupancy and the MDP (given, explored by RF-Express or
+    from an earlier exploration)."""
+    name = f"demonstration {i + 1}"
+    shape = tuple(space.shape)
+    dt, dev = space.dtype, space.device
+    if not isinstance(dd, DemonstrationData):
+        raise InputDataError(f"{name}: expected DemonstrationData, got {type(dd).__name__}")
+    est = empirical_occupancy(as_trajectory_data(dd.expert, f"{name} expert dataset D_D,{i + 1}"),
+                              shape=shape, dtype=dt, device=dev)
+    result = dd.exploration
+    if dd.model is not None:
+        model = dd.model
+        sizes = (model.horizon, model.n_states, model.n_actions)
+        if sizes != shape:
+            raise InputDataError(f"{name}: the forward model has (H, S, A)={sizes}, the reward space {shape}")
+        result = rf_express(model, episodes=dd.episodes, epsilon=dd.epsilon, delta=delta, seed=run_seed,
+                            progress=progress, device=dev)
+    if result is not None:
+        if tuple(result.visits.shape) != shape:
+            raise InputDataError(
+                f"{name}: the exploration has (H, S, A)={tuple(result.visits.shape)}, the reward space {shape}")
+        mdp = TabularMDP(result.transitions.to(dev, dt), result.initial.to(dev, dt))
+    else:
+        if dd.mdp is None or dd.mdp.shape != shape:
+            got = None if dd.mdp is None else dd.mdp.shape
+            raise InputDataError(f"{name}: its MDP has (H, S, A)={got}, the reward space {shape}")
+        mdp = dd.mdp.to(dev, dt)
+    return Demonstration(mdp, est.occupancy, dd.t), est, result
+
+
+def _estimate_policy_comparison(i: int, pc: "PolicyComparisonData", space: RewardSpace
+                                ) -> tuple[PolicyComparison, tuple[OccupancyEstimate, OccupancyEstimate]]:
+    """Policy comparison ``i``: both policies' empirical occupancies."""
+    name = f"policy comparison {i + 1}"
+    shape, dt, dev = tuple(space.shape), space.dtype, space.device
+    if not isinstance(pc, PolicyComparisonData):
+        raise InputDataError(f"{name}: expected PolicyComparisonData, got {type(pc).__name__}")
+    pref = empirical_occupancy(as_trajectory_data(pc.preferred, f"{name} preferred dataset"),
+                               shape=shape, dtype=dt, device=dev)
+    rej = empirical_occupancy(as_trajectory_data(pc.rejected, f"{name} rejected dataset"),
+                              shape=shape, dtype=dt, device=dev)
+    return PolicyComparison(pref.occupancy, rej.occupancy, pc.t), (pref, rej)
 
 
 def audit_from_data(
