@@ -21,7 +21,14 @@ environment ends sooner.  With ``absorbing_state=True`` (default) the adapter ad
 index ``n_obs`` (so ``n_states = n_obs + 1``): the step on which the environment reports
 ``terminated`` or ``truncated`` returns the observation it reported (a real state, which is
 then visited at the next stage); after it, the environment is not stepped again and every
-transition leads to the absorbing state, which loops to itself under every action.  With
+transition leads to the absorbing state, which loops to itself under every action.
+``terminal="absorb"`` instead sends a ``terminated`` step straight to the absorbing state: use it
+where termination is a property of the transition rather than of the state entered (Taxi's
+drop-off enters a state that moves also enter), since only then is the adapter's process Markov
+in the observation (:func:`toy_text_mdp` checks this).  A ``truncated`` step (a ``TimeLimit``)
+always returns the real observation: the dynamics before the cut are real, and the cut is a
+stage, so the process stays Markov in ``(h, s)``.  The adapter counts the episodes that
+ended before ``H`` (``terminated_episodes``, ``truncated_episodes``).  With
 ``absorbing_state=False`` an episode that ends before ``H`` steps raises
 :class:`~robrel_torch.errors.InputDataError`.  Observations are shifted by the space's
 ``start`` so that states are ``0 .. n_obs - 1`` (likewise actions).
@@ -41,7 +48,10 @@ from ..errors import InputDataError
 from .estimation import TrajectoryData
 from ..model.mdp import TabularMDP
 
-__all__ = ["ForwardModel", "TabularSimulator", "GymnasiumModel", "collect", "check_policy"]
+#: ``GymnasiumModel(terminal=...)``: what a terminated step returns (see the module docstring).
+TERMINAL_MODES = ("visit", "absorb")
+
+__all__ = ["ForwardModel", "TabularSimulator", "GymnasiumModel", "collect", "check_policy", "toy_text_mdp"]
 
 
 @runtime_checkable
@@ -169,13 +179,15 @@ class GymnasiumModel:
         horizon: ``H``, the number of steps of every episode.
         absorbing_state: add the absorbing state ``n_obs`` (see the module docstring); if
             ``False``, an episode ending before ``H`` steps raises.
+        terminal: ``"visit"`` (default: the terminal observation is returned and visited once
+            more) or ``"absorb"`` (a terminated step returns the absorbing state).
 
     Raises:
         InputDataError: a non-discrete space, ``horizon < 1``; later, an observation outside
             the observation space or an action outside the action space.
     """
 
-    def __init__(self, env: Any, *, horizon: int, absorbing_state: bool = True) -> None:
+    def __init__(self, env: Any, *, horizon: int, absorbing_state: bool = True, terminal: str = "visit") -> None:
         n_obs, self._obs_start = _discrete_size(getattr(env, "observation_space", None), "observation", env)
         n_act, self._act_start = _discrete_size(getattr(env, "action_space", None), "action", env)
         if int(horizon) < 1:
@@ -185,9 +197,16 @@ class GymnasiumModel:
         self._n_actions = n_act
         self._horizon = int(horizon)
         self.absorbing_state = bool(absorbing_state)
+        if terminal not in TERMINAL_MODES:
+            raise InputDataError(f"GymnasiumModel: terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
+        self.terminal = terminal
         self._h: int | None = None
         self._done = False
         self._s = 0
+        #: episodes that ended before ``H`` steps because the environment reported ``terminated`` / ``truncated``
+        #: (a ``TimeLimit`` shorter than the horizon) since this model was built
+        self.terminated_episodes = 0
+        self.truncated_episodes = 0
 
     @property
     def n_states(self) -> int:
@@ -255,6 +274,13 @@ class GymnasiumModel:
                     f"H={self._horizon}; pass absorbing_state=True to continue in an absorbing state"
                 )
             self._done = True
+            if self._h < self._horizon:
+                if terminated:
+                    self.terminated_episodes += 1
+                else:
+                    self.truncated_episodes += 1
+            if terminated and self.terminal == "absorb" and self.absorbing_state:
+                self._s = self.n_obs
         return self._s
 
 
@@ -290,3 +316,61 @@ def collect(
             s = model.step(a)
         final[j] = s
     return TrajectoryData(states, actions, final, name)
+
+
+def toy_text_mdp(env: Any, horizon: int, *, terminal: str = "visit") -> tuple[TabularMDP, Tensor]:
+    """The exact tabular model of a Gymnasium toy-text environment, as :class:`GymnasiumModel` sees it.
+
+    Reads the model ``env.unwrapped.P[s][a] = [(prob, next_state, reward, terminated), ...]`` and
+    ``initial_state_distrib`` (FrozenLake, CliffWalking, Taxi...) and applies the adapter's
+    conventions for ``terminal``: ``"visit"``, a state entered with ``terminated`` is visited once
+    more, then every action leads to the absorbing state ``n_obs``, which loops to itself;
+    ``"absorb"``, a terminating transition leads to the absorbing state directly.  A
+    ``TimeLimit`` of ``T < H`` steps sends every state to the absorbing state from stage ``T`` on.  Returns the MDP ``(H, S, A, S)``
+    with ``S = n_obs + 1`` and the expected reward ``(H, S, A)`` (0 in and after the absorbing state,
+    and after a terminal state).  The reference for RF-Express on these environments.
+
+    Raises:
+        InputDataError: the environment has no tabular model ``P``, or (``"visit"``) a state is entered
+            both with and without ``terminated`` (then "terminal" is not a property of the state and
+            only ``terminal="absorb"`` is Markov).
+    """
+    if terminal not in TERMINAL_MODES:
+        raise InputDataError(f"toy_text_mdp: terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
+    u = getattr(env, "unwrapped", env)
+    P = getattr(u, "P", None)
+    if not isinstance(P, dict):
+        raise InputDataError(f"toy_text_mdp: {type(u).__name__} has no tabular model P (a toy-text environment has one)")
+    n_obs, _ = _discrete_size(env.observation_space, "observation", env)
+    n_act, _ = _discrete_size(env.action_space, "action", env)
+    H, S = int(horizon), n_obs + 1
+    p = torch.zeros(S, n_act, S, dtype=torch.float64)
+    r = torch.zeros(S, n_act, dtype=torch.float64)
+    entered = torch.zeros(S, 2, dtype=torch.bool)  # entered without / with terminated
+    for s in range(n_obs):
+        for a in range(n_act):
+            for prob, nxt, rew, done in P[s][a]:
+                target = n_obs if (done and terminal == "absorb") else int(nxt)
+                p[s, a, target] += float(prob)
+                r[s, a] += float(prob) * float(rew)
+                entered[int(nxt), int(bool(done))] |= float(prob) > 0
+    p[n_obs, :, n_obs] = 1.0
+    if terminal == "visit":
+        both = (entered[:, 0] & entered[:, 1]).nonzero().flatten().tolist()
+        if both:
+            raise InputDataError(f"toy_text_mdp: states {both[:5]} are entered both with and without 'terminated': "
+                                 "the 'visit' convention is not Markov here; use terminal='absorb'")
+        ends = entered[:, 1]
+        p[ends] = 0.0
+        p[ends, :, n_obs] = 1.0
+        r[ends] = 0.0
+    trans = p.expand(H, S, n_act, S).clone()
+    reward = r.expand(H, S, n_act).clone()
+    limit = getattr(getattr(env, "spec", None), "max_episode_steps", None)
+    if limit is not None and int(limit) < H:
+        trans[int(limit):] = 0.0
+        trans[int(limit):, :, :, n_obs] = 1.0
+        reward[int(limit):] = 0.0
+    initial = torch.zeros(S, dtype=torch.float64)
+    initial[:n_obs] = torch.as_tensor(u.initial_state_distrib, dtype=torch.float64)
+    return TabularMDP(trans, initial), reward
