@@ -67,8 +67,9 @@ def subset(fs: FeasibleSet, indices: Sequence[int] | Sequence[bool]) -> Feasible
     """The single feasible set made of some constraints of ``fs``.
 
     ``indices``: constraint indices in stacking order (demonstrations, trajectory comparisons,
-    policy comparisons), or a boolean mask of length ``fs.n_constraints``.  The kept
-    constraints stay in stacking order; labels follow them.
+    policy comparisons, linear feedback), or a boolean mask of length ``fs.n_constraints``.
+    The kept constraints stay in stacking order; labels follow them
+    (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.select`).
     """
     _single(fs, "subset")
     n = fs.n_constraints
@@ -84,18 +85,7 @@ def subset(fs: FeasibleSet, indices: Sequence[int] | Sequence[bool]) -> Feasible
             if not 0 <= i < n:
                 raise InputDataError(f"subset: constraint index {i} out of range 0..{n - 1}")
             keep[i] = True
-    mD, mT = fs.n_demonstrations, fs.n_trajectory_comparisons
-    kd, kt, kp = keep[:mD], keep[mD:mD + mT], keep[mD + mT:]
-    dev = fs.space.device
-    kd, kt, kp = kd.to(dev), kt.to(dev), kp.to(dev)
-    t = {
-        "demo_transitions": fs.demo_transitions[kd], "demo_initial": fs.demo_initial[kd],
-        "demo_expert": fs.demo_expert[kd], "demo_t": fs.demo_t[kd],
-        "tc_preferred": fs.tc_preferred[kt], "tc_rejected": fs.tc_rejected[kt], "tc_t": fs.tc_t[kt],
-        "pc_coef": fs.pc_coef[kp], "pc_t": fs.pc_t[kp],
-    }
-    labels = tuple(lab for lab, kk in zip(fs.labels, keep.tolist()) if kk)
-    return FeasibleSet._from_tensors(fs.space, t, labels, ())
+    return fs.select(keep)
 
 
 def is_empty(fs: FeasibleSet) -> bool:

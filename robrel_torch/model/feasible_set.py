@@ -1,7 +1,9 @@
 """The feasible set: the reward box intersected with every feedback constraint, as stacked tensors.
 
-Constraints are ordered ``[demonstrations, trajectory comparisons, policy comparisons]`` and
-written ``g_i(theta) <= 0`` with ``g_i = (feedback quantity) - t_i``.  Storage:
+Constraints are ordered ``[demonstrations, trajectory comparisons, policy comparisons, linear
+feedback]`` and written ``g_i(theta) <= 0`` with ``g_i = (feedback quantity) - t_i``.  Their
+tensors live in one frozen :class:`~robrel_torch.model.constraint_tensors.ConstraintTensors`
+(``fs.tensors``; each is also read as an attribute, ``fs.tc_t``):
 
 - demonstrations (shared by every element of a batch): transitions ``(mD, H, S, A, S)``,
   initial ``(mD, S)``, expert occupancies ``(mD, H, S, A)``, thresholds ``(mD,)``;
@@ -9,15 +11,19 @@ written ``g_i(theta) <= 0`` with ``g_i = (feedback quantity) - t_i``.  Storage:
   rejected; int32 while the batch's rewards have fewer than ``2**31`` entries) and thresholds
   ``(*batch, mT)``: ``O(mT H)`` memory;
 - policy comparisons: coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)`` and
-  thresholds ``(*batch, mP)``.
+  thresholds ``(*batch, mP)``;
+- linear feedback: theta-space rows ``(*batch, mL, k)`` and thresholds ``(*batch, mL)``
+  (``O(mL k)`` memory, evaluated by one batched matrix product).
 
 A single feasible set has ``batch_shape == ()``; :meth:`FeasibleSet.stack` builds a batch
-``(B,)`` of sets that share their reward space and demonstrations (padding the comparisons
+``(B,)`` of sets that share their reward space and demonstrations (padding the other blocks
 of smaller sets with null constraints ``0 <= 0``), so that B audits are solved as one.
+A feasible set is immutable: every method returns a new one (sharing unchanged tensors).
 """
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Sequence
 
 import torch
@@ -25,17 +31,98 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from ..errors import InputDataError
-from .feedback import Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
+from .constraint_tensors import ConstraintTensors, default_labels, split_labels
+from .feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
 from .mdp import optimal_return
 from .rewards import RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 
 __all__ = ["FeasibleSet"]
 
+_FIELDS = frozenset(ConstraintTensors.field_names())
+
 
 def _index_dtype(n: int) -> torch.dtype:
     """int32 for flat reward indices below ``2**31`` (half the memory of 10^5 comparisons), else int64."""
     return torch.int32 if n < 2 ** 31 else torch.int64
+
+
+# ---------------------------------------------------------------------------------------- blocks from feedback
+def _demo_tensors(space: RewardSpace, demonstrations: Sequence[Demonstration]) -> dict[str, Tensor]:
+    H, S, A = space.shape
+    dt, dev = space.dtype, space.device
+    for i, d in enumerate(demonstrations):
+        if not isinstance(d, Demonstration):
+            raise InputDataError(f"demonstration {i + 1}: expected a Demonstration, got {type(d).__name__}")
+        if d.mdp.shape != space.shape:
+            raise InputDataError(
+                f"demonstration {i + 1}: its MDP has (H, S, A)={d.mdp.shape}, the reward space {space.shape}"
+            )
+
+    def stacked(xs: list[Tensor], *shape: int) -> Tensor:
+        return torch.stack(xs).to(dev, dt) if xs else torch.zeros(0, *shape, dtype=dt, device=dev)
+
+    return {
+        "demo_transitions": stacked([d.mdp.transitions for d in demonstrations], H, S, A, S),
+        "demo_initial": stacked([d.mdp.initial for d in demonstrations], S),
+        "demo_expert": stacked([d.expert_occupancy for d in demonstrations], H, S, A),
+        "demo_t": torch.tensor([d.t for d in demonstrations], dtype=dt, device=dev),
+    }
+
+
+def _as_trajectory_comparisons(tc: TrajectoryComparisons | Sequence[TrajectoryComparison],
+                               horizon: int) -> TrajectoryComparisons:
+    if isinstance(tc, TrajectoryComparisons):
+        return tc
+    for i, c in enumerate(tc):
+        if not isinstance(c, TrajectoryComparison):
+            raise InputDataError(f"trajectory comparison {i + 1}: expected a TrajectoryComparison")
+    return TrajectoryComparisons.from_list(list(tc), horizon)
+
+
+def _tc_tensors(space: RewardSpace, tc: TrajectoryComparisons, labels: Sequence[str]) -> dict[str, Tensor]:
+    H, S, A = space.shape
+    tc.check_indices(space.shape, labels)
+    pref, rej = tc.flat_indices(space.shape)
+    dt_idx = _index_dtype(H * S * A)
+    return {"tc_preferred": pref.to(space.device, dt_idx), "tc_rejected": rej.to(space.device, dt_idx),
+            "tc_t": tc.t.to(space.device, space.dtype)}
+
+
+def _pc_tensors(space: RewardSpace, policy_comparisons: Sequence[PolicyComparison]) -> dict[str, Tensor]:
+    dt, dev = space.dtype, space.device
+    for i, c in enumerate(policy_comparisons):
+        if not isinstance(c, PolicyComparison):
+            raise InputDataError(f"policy comparison {i + 1}: expected a PolicyComparison")
+        if tuple(c.preferred_occupancy.shape) != space.shape:
+            raise InputDataError(
+                f"policy comparison {i + 1}: occupancies have shape {tuple(c.preferred_occupancy.shape)}, "
+                f"expected {space.shape}"
+            )
+    coef = torch.stack([(c.rejected_occupancy - c.preferred_occupancy) for c in policy_comparisons]).to(dev, dt) \
+        if policy_comparisons else torch.zeros(0, *space.shape, dtype=dt, device=dev)
+    return {"pc_coef": coef, "pc_t": torch.tensor([c.t for c in policy_comparisons], dtype=dt, device=dev)}
+
+
+def _lf_tensors(space: RewardSpace, lf: LinearFeedback) -> dict[str, Tensor]:
+    if not isinstance(lf, LinearFeedback):
+        raise InputDataError(f"linear_feedback: expected a LinearFeedback, got {type(lf).__name__}")
+    if lf.coefficients.shape[1] != space.dim:
+        raise InputDataError(f"linear feedback: coefficients have k={lf.coefficients.shape[1]} columns, "
+                             f"the reward space has k={space.dim} parameters")
+    return {"lf_coef": lf.coefficients.to(space.device, space.dtype), "lf_t": lf.t.to(space.device, space.dtype)}
+
+
+def _same_space(a: RewardSpace, b: RewardSpace) -> bool:
+    return a is b or (
+        a.shape == b.shape and torch.equal(a.lower, b.lower) and torch.equal(a.upper, b.upper)
+        and (a.features is None) == (b.features is None)
+        and (a.features is None or torch.equal(a.features, b.features))
+    )
+
+
+def _joined(parts: Sequence[Sequence]) -> tuple:
+    return tuple(x for part in parts for x in part)
 
 
 class FeasibleSet:
@@ -48,7 +135,9 @@ class FeasibleSet:
             :class:`TrajectoryComparison`.
         policy_comparisons: sequence of :class:`PolicyComparison`.
         labels: one readable name per constraint, in the order above (defaults
-            ``"demonstration 1"``, ``"trajectory comparison 1"``, ``"policy comparison 1"``...).
+            ``"demonstration 1"``, ``"trajectory comparison 1"``, ``"policy comparison 1"``,
+            ``"linear feedback 1"``...).
+        linear_feedback: a :class:`LinearFeedback` of rows ``<g_i, theta> <= t_i`` (``g (mL, k)``).
 
     The tensors live on ``space.device`` with ``space.dtype``.
     """
@@ -60,83 +149,84 @@ class FeasibleSet:
         trajectory_comparisons: TrajectoryComparisons | Sequence[TrajectoryComparison] = (),
         policy_comparisons: Sequence[PolicyComparison] = (),
         labels: Sequence[str] | None = None,
+        *,
+        linear_feedback: LinearFeedback | None = None,
     ) -> None:
-        H, S, A = space.shape
-        dt, dev = space.dtype, space.device
-        self.space = space
-        for i, d in enumerate(demonstrations):
-            if not isinstance(d, Demonstration):
-                raise InputDataError(f"demonstration {i + 1}: expected a Demonstration, got {type(d).__name__}")
-            if d.mdp.shape != space.shape:
-                raise InputDataError(
-                    f"demonstration {i + 1}: its MDP has (H, S, A)={d.mdp.shape}, the reward space {space.shape}"
-                )
-        self.demo_transitions = torch.stack([d.mdp.transitions for d in demonstrations]).to(dev, dt) \
-            if demonstrations else torch.zeros(0, H, S, A, S, dtype=dt, device=dev)
-        self.demo_initial = torch.stack([d.mdp.initial for d in demonstrations]).to(dev, dt) \
-            if demonstrations else torch.zeros(0, S, dtype=dt, device=dev)
-        self.demo_expert = torch.stack([d.expert_occupancy for d in demonstrations]).to(dev, dt) \
-            if demonstrations else torch.zeros(0, H, S, A, dtype=dt, device=dev)
-        self.demo_t = torch.tensor([d.t for d in demonstrations], dtype=dt, device=dev)
-
-        if not isinstance(trajectory_comparisons, TrajectoryComparisons):
-            for i, c in enumerate(trajectory_comparisons):
-                if not isinstance(c, TrajectoryComparison):
-                    raise InputDataError(f"trajectory comparison {i + 1}: expected a TrajectoryComparison")
-            trajectory_comparisons = TrajectoryComparisons.from_list(list(trajectory_comparisons), H)
-        mD = len(demonstrations)
-        default_labels = (
-            [f"demonstration {i + 1}" for i in range(mD)]
-            + [f"trajectory comparison {i + 1}" for i in range(len(trajectory_comparisons))]
-            + [f"policy comparison {i + 1}" for i in range(len(policy_comparisons))]
+        tc = _as_trajectory_comparisons(trajectory_comparisons, space.shape[0])
+        lf = LinearFeedback.empty(space.dim) if linear_feedback is None else linear_feedback
+        counts = (len(demonstrations), len(tc), len(policy_comparisons), len(lf))
+        default = default_labels(counts)
+        if labels is not None and len(labels) != len(default):
+            raise InputDataError(f"labels: expected {len(default)} labels, got {len(labels)}")
+        names = tuple(labels) if labels is not None else default
+        tensors = ConstraintTensors(
+            **_demo_tensors(space, demonstrations), **_tc_tensors(space, tc, split_labels(names, counts)[1]),
+            **_pc_tensors(space, policy_comparisons), **_lf_tensors(space, lf),
         )
-        if labels is not None and len(labels) != len(default_labels):
-            raise InputDataError(f"labels: expected {len(default_labels)} labels, got {len(labels)}")
-        self.labels: tuple[str, ...] = tuple(labels) if labels is not None else tuple(default_labels)
-        trajectory_comparisons.check_indices(space.shape, self.labels[mD:mD + len(trajectory_comparisons)])
-        pref, rej = trajectory_comparisons.flat_indices(space.shape)
-        dt_idx = _index_dtype(H * S * A)
-        self.tc_preferred = pref.to(dev, dt_idx)
-        self.tc_rejected = rej.to(dev, dt_idx)
-        self.tc_t = trajectory_comparisons.t.to(dev, dt)
+        self._init(space, tensors, names, (), None)
 
-        for i, c in enumerate(policy_comparisons):
-            if not isinstance(c, PolicyComparison):
-                raise InputDataError(f"policy comparison {i + 1}: expected a PolicyComparison")
-            if tuple(c.preferred_occupancy.shape) != space.shape:
-                raise InputDataError(
-                    f"policy comparison {i + 1}: occupancies have shape {tuple(c.preferred_occupancy.shape)}, "
-                    f"expected {space.shape}"
-                )
-        self.pc_coef = torch.stack(
-            [(c.rejected_occupancy - c.preferred_occupancy) for c in policy_comparisons]
-        ).to(dev, dt) if policy_comparisons else torch.zeros(0, H, S, A, dtype=dt, device=dev)
-        self.pc_t = torch.tensor([c.t for c in policy_comparisons], dtype=dt, device=dev)
-        self.batch_shape: tuple[int, ...] = ()
-        self.block_sizes: tuple[tuple[int, int], ...] = ()
+    def _init(self, space: RewardSpace, tensors: ConstraintTensors, labels: tuple, block_sizes: tuple,
+              dynamics: "Tensor | SparseTransitions | None") -> None:
+        self.space = space
+        self.tensors = tensors
+        #: one label per constraint (a single set), or one such tuple per element of a batch
+        self.labels = labels
+        #: per element of a batch, its own count of each block (the rest is padding); ``()`` for a single set
+        self.block_sizes: tuple[tuple[int, ...], ...] = block_sizes
+        self._dynamics = dynamics
+
+    def _derive(self, tensors: ConstraintTensors, labels: tuple, block_sizes: tuple = (),
+                dynamics: "Tensor | SparseTransitions | None" = None, space: RewardSpace | None = None) -> "FeasibleSet":
+        out = FeasibleSet.__new__(FeasibleSet)
+        out._init(self.space if space is None else space, tensors, labels, block_sizes, dynamics)
+        return out
+
+    @classmethod
+    def from_tensors(cls, space: RewardSpace, tensors: ConstraintTensors, labels: Sequence | None = None) -> "FeasibleSet":
+        """A feasible set over given constraint tensors (checked against ``space``'s shapes).
+
+        A batch (``tensors.batch_shape == (B,)``) has no padding: every element counts every
+        constraint; ``labels`` is then one sequence per element (default labels if ``None``).
+        """
+        tensors.check(space.shape, space.dim)
+        counts, batch = tensors.counts(), tensors.batch_shape
+        if len(batch) > 1:
+            raise InputDataError(f"constraint tensors: batches must be one-dimensional, got {batch}")
+        n = sum(counts)
+        per = [labels] if not batch else (list(labels) if labels is not None else [None] * batch[0])
+        if len(per) != (batch[0] if batch else 1):
+            raise InputDataError(f"labels: expected one sequence per element of the batch ({batch[0]}), got {len(per)}")
+        per = [default_labels(counts) if lab is None else tuple(lab) for lab in per]
+        for lab in per:
+            if len(lab) != n:
+                raise InputDataError(f"labels: expected {n} labels, got {len(lab)}")
+        out = cls.__new__(cls)
+        out._init(space, tensors, tuple(per) if batch else per[0], (counts,) * batch[0] if batch else (), None)
+        return out
+
+    # ------------------------------------------------------------------ attributes
+    def __getattr__(self, name: str) -> Tensor:
+        """The constraint tensors read as attributes: ``fs.tc_t`` is ``fs.tensors.tc_t``."""
+        tensors = self.__dict__.get("tensors")
+        if name in _FIELDS and tensors is not None:
+            return getattr(tensors, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if name in _FIELDS:
+            raise AttributeError(f"FeasibleSet.{name} is read-only: build a new set with "
+                                 f"FeasibleSet.from_tensors(space, dataclasses.replace(fs.tensors, {name}=...))")
+        super().__setattr__(name, value)
+
+    def __dir__(self) -> list[str]:
+        return sorted(set(super().__dir__()) | _FIELDS)
 
     # ------------------------------------------------------------------ construction helpers
-    @classmethod
-    def _from_tensors(cls, space: RewardSpace, tensors: dict[str, Tensor], labels, batch_shape) -> "FeasibleSet":
-        obj = cls.__new__(cls)
-        obj.space = space
-        for name, value in tensors.items():
-            setattr(obj, name, value)
-        obj.labels = labels
-        obj.batch_shape = batch_shape
-        obj.block_sizes = ()
-        return obj
-
-    def _tensors(self) -> dict[str, Tensor]:
-        names = ("demo_transitions", "demo_initial", "demo_expert", "demo_t", "tc_preferred", "tc_rejected",
-                 "tc_t", "pc_coef", "pc_t")
-        return {n: getattr(self, n) for n in names}
-
     @classmethod
     def stack(cls, sets: Sequence["FeasibleSet"]) -> "FeasibleSet":
         """A batch ``(B,)`` of single feasible sets with the same space and demonstrations.
 
-        Comparisons are padded to the largest count with null constraints (value exactly 0,
+        The other blocks are padded to the largest count with null constraints (value exactly 0,
         never active).  ``labels`` becomes a tuple of per-set label tuples.
         """
         if not sets:
@@ -145,53 +235,21 @@ class FeasibleSet:
         for i, s in enumerate(sets):
             if s.batch_shape != ():
                 raise InputDataError("FeasibleSet.stack: sets must not be batched already")
-            if s.space is not first.space and not (
-                s.space.shape == first.space.shape and torch.equal(s.space.lower, first.space.lower)
-                and torch.equal(s.space.upper, first.space.upper)
-                and (s.space.features is None) == (first.space.features is None)
-                and (s.space.features is None or torch.equal(s.space.features, first.space.features))
-            ):
+            if not _same_space(s.space, first.space):
                 raise InputDataError(f"FeasibleSet.stack: set {i} has a different reward space")
-            same_demo = s.demo_t.shape == first.demo_t.shape and all(
-                torch.equal(getattr(s, n), getattr(first, n))
-                for n in ("demo_transitions", "demo_initial", "demo_expert", "demo_t")
-            )
-            if not same_demo:
+            if not first.tensors.same_shared(s.tensors):
                 raise InputDataError(f"FeasibleSet.stack: set {i} has different demonstrations")
-        mT = max(int(s.tc_t.shape[0]) for s in sets)
-        mP = max(int(s.pc_t.shape[0]) for s in sets)
-
-        def pad(x: Tensor, n: int, fill: float | int = 0) -> Tensor:
-            extra = n - x.shape[0]
-            if extra == 0:
-                return x
-            return torch.cat([x, torch.full((extra, *x.shape[1:]), fill, dtype=x.dtype, device=x.device)])
-
-        tensors = {n: getattr(first, n) for n in ("demo_transitions", "demo_initial", "demo_expert", "demo_t")}
         H, S, A = first.space.shape
-        dt_idx = _index_dtype(len(sets) * H * S * A)
-        tensors["tc_preferred"] = torch.stack([pad(s.tc_preferred, mT) for s in sets]).to(dt_idx)
-        tensors["tc_rejected"] = torch.stack([pad(s.tc_rejected, mT) for s in sets]).to(dt_idx)
-        tensors["tc_t"] = torch.stack([pad(s.tc_t, mT) for s in sets])
-        tensors["pc_coef"] = torch.stack([pad(s.pc_coef, mP) for s in sets])
-        tensors["pc_t"] = torch.stack([pad(s.pc_t, mP) for s in sets])
-        labels = tuple(s.labels for s in sets)
-        out = cls._from_tensors(first.space, tensors, labels, (len(sets),))
-        out.block_sizes = tuple((s.n_trajectory_comparisons, s.n_policy_comparisons) for s in sets)
-        return first._share_dynamics(out)
+        tensors = ConstraintTensors.stack([s.tensors for s in sets], _index_dtype(len(sets) * H * S * A))
+        return first._derive(tensors, tuple(s.labels for s in sets), tuple(s.counts for s in sets),
+                             first.demo_dynamics)
 
     def __getitem__(self, b: int) -> "FeasibleSet":
         """Element ``b`` of a batch, without its padding constraints."""
         if self.batch_shape == ():
             raise IndexError("not a batch of feasible sets")
-        mT_b, mP_b = self.block_sizes[b]
-        tensors = {n: getattr(self, n) for n in ("demo_transitions", "demo_initial", "demo_expert", "demo_t")}
-        tensors["tc_preferred"] = self.tc_preferred[b, :mT_b]
-        tensors["tc_rejected"] = self.tc_rejected[b, :mT_b]
-        tensors["tc_t"] = self.tc_t[b, :mT_b]
-        tensors["pc_coef"] = self.pc_coef[b, :mP_b]
-        tensors["pc_t"] = self.pc_t[b, :mP_b]
-        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, self.labels[b], ()))
+        sizes = self.block_sizes[b]
+        return self._derive(self.tensors.index(b, sizes), self.labels[b], (), self.demo_dynamics)
 
     def constraint_labels(self, b: int | None = None) -> tuple[str | None, ...]:
         """Label of each of the ``n`` stacked constraints (``None`` for padding) of element ``b`` of a batch."""
@@ -199,13 +257,8 @@ class FeasibleSet:
             return self.labels
         if b is None:
             raise InputDataError("constraint_labels: a batch needs the element index b")
-        mD = self.n_demonstrations
-        mT_b, mP_b = self.block_sizes[b]
-        lab = self.labels[b]
-        out: list[str | None] = list(lab[:mD])
-        out += list(lab[mD:mD + mT_b]) + [None] * (self.n_trajectory_comparisons - mT_b)
-        out += list(lab[mD + mT_b:]) + [None] * (self.n_policy_comparisons - mP_b)
-        return tuple(out)
+        own = split_labels(self.labels[b], self.block_sizes[b])
+        return _joined([list(lab) + [None] * (n - len(lab)) for lab, n in zip(own, self.counts)])
 
     def with_feedback(
         self,
@@ -213,23 +266,23 @@ class FeasibleSet:
         trajectory_comparisons: TrajectoryComparisons | Sequence[TrajectoryComparison] = (),
         policy_comparisons: Sequence[PolicyComparison] = (),
         labels: Sequence[str] | None = None,
+        *,
+        linear_feedback: LinearFeedback | None = None,
     ) -> "FeasibleSet":
         """A new single feasible set with more feedback appended (this one is unchanged)."""
         if self.batch_shape != ():
             raise InputDataError("with_feedback: not available on a batch of feasible sets")
-        return self.concat(FeasibleSet(self.space, demonstrations, trajectory_comparisons, policy_comparisons, labels))
+        return self.concat(FeasibleSet(self.space, demonstrations, trajectory_comparisons, policy_comparisons, labels,
+                                       linear_feedback=linear_feedback))
 
     def concat(self, extra: "FeasibleSet") -> "FeasibleSet":
         """A new single feasible set with ``extra``'s constraints appended to each block (same space)."""
         if self.batch_shape != () or extra.batch_shape != ():
             raise InputDataError("concat: not available on batches of feasible sets")
-        mD, mT = self.n_demonstrations, self.n_trajectory_comparisons
-        eD, eT = extra.n_demonstrations, extra.n_trajectory_comparisons
-        tensors = {n: torch.cat([x, getattr(extra, n).to(x.device)]) if getattr(extra, n).shape[0] else x
-                   for n, x in self._tensors().items()}
-        labels = (tuple(self.labels[:mD]) + tuple(extra.labels[:eD]) + tuple(self.labels[mD:mD + mT])
-                  + tuple(extra.labels[eD:eD + eT]) + tuple(self.labels[mD + mT:]) + tuple(extra.labels[eD + eT:]))
-        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, labels, ()))
+        labels = _joined(a + b for a, b in zip(split_labels(self.labels, self.counts),
+                                               split_labels(extra.labels, extra.counts)))
+        dynamics = self.demo_dynamics if extra.n_demonstrations == 0 else None
+        return self._derive(self.tensors.concat(extra.tensors), labels, (), dynamics)
 
     def with_thresholds(self, delta: Tensor) -> "FeasibleSet":
         """A new single feasible set with every threshold raised: ``t_i + delta_i``, ``delta (n,)`` (a relaxation if ``>= 0``)."""
@@ -238,28 +291,42 @@ class FeasibleSet:
         delta = torch.as_tensor(delta, dtype=self.space.dtype, device=self.space.device).reshape(-1)
         if delta.shape != (self.n_constraints,):
             raise InputDataError(f"with_thresholds: expected {self.n_constraints} values, got {delta.shape[0]}")
-        mD, mT = self.n_demonstrations, self.n_trajectory_comparisons
-        tensors = dict(self._tensors())
-        tensors["demo_t"] = self.demo_t + delta[:mD]
-        tensors["tc_t"] = self.tc_t + delta[mD:mD + mT]
-        tensors["pc_t"] = self.pc_t + delta[mD + mT:]
-        return self._share_dynamics(FeasibleSet._from_tensors(self.space, tensors, self.labels, ()))
+        return self._derive(self.tensors.with_thresholds(delta), self.labels, (), self.demo_dynamics)
+
+    def select(self, keep: Tensor) -> "FeasibleSet":
+        """The single feasible set of the constraints where ``keep (n,)`` (bool, constraint order) holds."""
+        if self.batch_shape != ():
+            raise InputDataError("select: takes a single feasible set (index a batch first: fs[b])")
+        keep = torch.as_tensor(keep, dtype=torch.bool).reshape(-1)
+        if keep.shape != (self.n_constraints,):
+            raise InputDataError(f"select: mask of length {keep.shape[0]}, expected {self.n_constraints}")
+        labels = tuple(lab for lab, k in zip(self.labels, keep.tolist()) if k)
+        dynamics = self.demo_dynamics if bool(keep[: self.n_demonstrations].all()) else None
+        return self._derive(self.tensors.select(keep.cpu()), labels, (), dynamics)
+
+    def without_demonstrations(self) -> "FeasibleSet":
+        """The same set (or batch) without its demonstrations: only its linear constraints, in order."""
+        mD = self.n_demonstrations
+        if self.batch_shape == ():
+            labels = self.labels[mD:]
+        else:
+            labels = tuple(lab[mD:] for lab in self.labels)
+        sizes = tuple((0, *bs[1:]) for bs in self.block_sizes)  # demonstrations are the first block
+        return self._derive(self.tensors.without("demo"), labels, sizes)
 
     # ------------------------------------------------------------------ dynamics
-    @property
+    @cached_property
     def demo_dynamics(self) -> "Tensor | SparseTransitions":
         """The demonstrations' transitions ``(mD, H, S, A, S)`` in the storage chosen from their density.
 
         :func:`~robrel_torch.model.sparse_dynamics.auto_dynamics`: :class:`SparseTransitions` (``O(nnz)``
         backward induction and occupancy passes) when every ``(h, s, a)`` has at most ``S / 8``
-        successors and ``S >= 64``, else the dense tensor.  Computed once and cached while
-        ``demo_transitions`` is the same tensor; every solver and constraint evaluation uses it.
+        successors and ``S >= 64``, else the dense tensor.  Computed once per set (sets derived
+        with the same demonstrations share it); every solver and constraint evaluation uses it.
         """
-        cached = self.__dict__.get("_demo_dynamics")
-        if cached is None or cached[0] is not self.demo_transitions:
-            cached = (self.demo_transitions, auto_dynamics(self.demo_transitions))
-            self.__dict__["_demo_dynamics"] = cached
-        return cached[1]
+        if self._dynamics is not None:
+            return self._dynamics
+        return auto_dynamics(self.tensors.demo_transitions)
 
     def with_dynamics(self, sparse: bool | None) -> "FeasibleSet":
         """The same feasible set with the transitions' storage forced: ``True`` sparse
@@ -268,62 +335,63 @@ class FeasibleSet:
         Values are unchanged (both storages are exact); only the cost of the backward-induction
         and occupancy passes differs.  The tensors are shared, not copied.
         """
-        out = FeasibleSet._from_tensors(self.space, self._tensors(), self.labels, self.batch_shape)
-        out.block_sizes = self.block_sizes
-        P = self.demo_transitions
+        P = self.tensors.demo_transitions
         if sparse is None:
-            return self._share_dynamics(out)
-        dyn = SparseTransitions.from_dense(P) if sparse and P.numel() else P
-        out.__dict__["_demo_dynamics"] = (P, dyn)
-        return out
-
-    def _share_dynamics(self, other: "FeasibleSet") -> "FeasibleSet":
-        """Give ``other`` this set's cached dynamics when both hold the same transition tensor."""
-        cached = self.__dict__.get("_demo_dynamics")
-        if cached is not None and other.demo_transitions is cached[0]:
-            other.__dict__["_demo_dynamics"] = cached
-        return other
+            dyn = self.demo_dynamics
+        else:
+            dyn = SparseTransitions.from_dense(P) if sparse and P.numel() else P
+        return self._derive(self.tensors, self.labels, self.block_sizes, dyn)
 
     # ------------------------------------------------------------------ sizes
     @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """``()`` for a single set, ``(B,)`` for a batch."""
+        return self.tensors.batch_shape
+
+    @cached_property
+    def counts(self) -> tuple[int, int, int, int]:
+        """Constraints per block ``(mD, mT, mP, mL)`` (of the padded batch)."""
+        return self.tensors.counts()  # type: ignore[return-value]
+
+    @property
     def n_demonstrations(self) -> int:
-        return int(self.demo_t.shape[0])
+        return self.counts[0]
 
     @property
     def n_trajectory_comparisons(self) -> int:
-        return int(self.tc_t.shape[-1])
+        return self.counts[1]
 
     @property
     def n_policy_comparisons(self) -> int:
-        return int(self.pc_t.shape[-1])
+        return self.counts[2]
+
+    @property
+    def n_linear_feedback(self) -> int:
+        return self.counts[3]
 
     @property
     def n_constraints(self) -> int:
-        return self.n_demonstrations + self.n_trajectory_comparisons + self.n_policy_comparisons
+        return sum(self.counts)
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "FeasibleSet":
-        space = self.space.to(device=device, dtype=dtype)
-        tensors = {}
-        for n, x in self._tensors().items():
-            tensors[n] = x.to(device=device) if not x.is_floating_point() else x.to(device=device, dtype=dtype)
-        out = FeasibleSet._from_tensors(space, tensors, self.labels, self.batch_shape)
-        out.block_sizes = self.block_sizes
-        return out
+        """The set on ``device`` with floating tensors in ``dtype`` (indices keep their integer type)."""
+        return self._derive(self.tensors.to(device, dtype), self.labels, self.block_sizes,
+                            space=self.space.to(device=device, dtype=dtype))
 
     # ------------------------------------------------------------------ evaluation
-    def _flat(self, theta: Tensor) -> tuple[Tensor, tuple[int, ...]]:
-        """Reward of ``theta (*E, *batch, k)`` as ``(E, B, H*S*A)`` plus the leading shape ``(*E, *batch)``."""
+    @property
+    def _B(self) -> int:
+        return self.batch_shape[0] if self.batch_shape else 1
+
+    def _lead(self, theta: Tensor) -> tuple[int, ...]:
+        """The leading shape ``(*E, *batch)`` of ``theta (*E, *batch, k)``, after checking its shape."""
         if theta.shape[-1] != self.space.dim:
             raise InputDataError(f"theta: expected last dimension {self.space.dim}, got {tuple(theta.shape)}")
         nb = len(self.batch_shape)
         if tuple(theta.shape[theta.dim() - 1 - nb:theta.dim() - 1]) != self.batch_shape:
             raise InputDataError(f"theta: expected shape (*E, {', '.join(map(str, self.batch_shape))}, k), "
                                  f"got {tuple(theta.shape)}")
-        lead = tuple(theta.shape[:-1])
-        r = self.space.reward(theta)
-        H, S, A = self.space.shape
-        B = self.batch_shape[0] if nb else 1
-        return r.reshape(-1, B, H * S * A), lead
+        return tuple(theta.shape[:-1])
 
     def values(self, theta: Tensor) -> Tensor:
         """Constraint values ``g(theta) (*E, *batch, n)``; ``<= 0`` means satisfied.
@@ -337,53 +405,61 @@ class FeasibleSet:
     def jvp(self, theta: Tensor, w: Tensor) -> Tensor:
         """Jacobian-vector product ``J(theta) w (*E, *batch, n)``, the demonstration rows at theta's optimal policy."""
         H, S, A = self.space.shape
-        B = self.batch_shape[0] if self.batch_shape else 1
         occ = None
         if self.n_demonstrations:
             with torch.no_grad():
-                r = self.space.reward(theta).reshape(-1, B, 1, H, S, A)
+                r = self.space.reward(theta).reshape(-1, self._B, 1, H, S, A)
                 _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)
         return self._evaluate(w, occ, thresholds=False)
 
-    def _global_tc_indices(self) -> tuple[Tensor, Tensor]:
+    @cached_property
+    def _tc_global(self) -> tuple[Tensor, Tensor]:
         """Trajectory-comparison indices ``(B, mT, H)`` into the flattened batch of rewards ``(B * H*S*A,)``."""
         H, S, A = self.space.shape
-        B = self.batch_shape[0] if self.batch_shape else 1
+        B = self._B
+        pref, rej = self.tc_preferred.reshape(B, -1, H), self.tc_rejected.reshape(B, -1, H)
         if B == 1:
-            return self.tc_preferred.reshape(1, -1, H), self.tc_rejected.reshape(1, -1, H)
-        cached = self.__dict__.get("_tc_global")
-        if cached is None or cached[0] is not self.tc_preferred or cached[1] is not self.tc_rejected:
-            offs = (torch.arange(B, device=self.tc_preferred.device, dtype=self.tc_preferred.dtype)
-                    * (H * S * A)).view(B, 1, 1)
-            cached = (self.tc_preferred, self.tc_rejected,
-                      self.tc_preferred.reshape(B, -1, H) + offs, self.tc_rejected.reshape(B, -1, H) + offs)
-            self.__dict__["_tc_global"] = cached
-        return cached[2], cached[3]
+            return pref, rej
+        offs = (torch.arange(B, device=pref.device, dtype=pref.dtype) * (H * S * A)).view(B, 1, 1)
+        return pref + offs, rej + offs
 
     def _evaluate(self, theta: Tensor, demo_occ: Tensor | None, thresholds: bool = True) -> Tensor:
-        rf, lead = self._flat(theta)
+        lead = self._lead(theta)
+        B, k = self._B, self.space.dim
+        mD, mT, mP, mL = self.counts
+        z = 1.0 if thresholds else 0.0
+        parts = []
+        if mD + mT + mP:
+            H, S, A = self.space.shape
+            rf = self.space.reward(theta).reshape(-1, B, H * S * A)
+            parts += self._reward_blocks(rf, demo_occ, z)
+        if mL:
+            th = theta.reshape(-1, B, k)
+            coef = self.lf_coef.reshape(B, mL, k)
+            parts.append(torch.einsum("ebk,blk->ebl", th, coef) - z * self.lf_t.reshape(B, mL))
+        if not parts:
+            return theta.new_zeros(*lead, 0)
+        return torch.cat(parts, dim=-1).reshape(*lead, -1)
+
+    def _reward_blocks(self, rf: Tensor, demo_occ: Tensor | None, z: float) -> list[Tensor]:
+        """Values ``(E, B, m)`` of the blocks defined on the reward ``rf (E, B, H*S*A)``: demonstrations, comparisons."""
         E, B, X = rf.shape
         H, S, A = self.space.shape
-        z = 1.0 if thresholds else 0.0
         parts = []
         if self.n_demonstrations:
             if demo_occ is None:
-                r = rf.reshape(E, B, 1, H, S, A)
-                jstar, _ = optimal_return(r, self.demo_dynamics, self.demo_initial)  # (E, B, mD)
+                jstar, _ = optimal_return(rf.reshape(E, B, 1, H, S, A), self.demo_dynamics, self.demo_initial)
             else:
                 jstar = (rf.reshape(E, B, 1, X) * demo_occ.reshape(-1, B, self.n_demonstrations, X)).sum(-1)
             expert = torch.einsum("ebx,dx->ebd", rf, self.demo_expert.reshape(-1, X))
             parts.append(jstar - expert - z * self.demo_t)
         if self.n_trajectory_comparisons:
-            pref, rej = self._global_tc_indices()
-            flat = rf.reshape(E, B * X)
-            parts.append(_ReturnDifferences.apply(flat, rej, pref) - z * self.tc_t.reshape(B, -1))
+            pref, rej = self._tc_global
+            parts.append(_ReturnDifferences.apply(rf.reshape(E, B * X), rej, pref) - z * self.tc_t.reshape(B, -1))
         if self.n_policy_comparisons:
             coef = self.pc_coef.reshape(B, -1, X)
             parts.append(torch.einsum("ebx,bpx->ebp", rf, coef) - z * self.pc_t.reshape(B, -1))
-        if not parts:
-            return rf.new_zeros(*lead, 0)
-        return torch.cat(parts, dim=-1).reshape(*lead, -1)
+        return parts
 
     def violation(self, theta: Tensor) -> Tensor:
         """``(*E, *batch)`` largest constraint violation ``max(0, max_i g_i(theta))`` (0 without constraints)."""
@@ -403,15 +479,13 @@ class FeasibleSet:
         Exact for the linear constraints; for demonstrations, at the greedy optimal policy of ``theta``.
         """
         H, S, A = self.space.shape
-        X = H * S * A
-        B = self.batch_shape[0] if self.batch_shape else 1
+        X, B = H * S * A, self._B
         parts = []
         with torch.no_grad():
             if self.n_demonstrations:
                 r = self.space.reward(theta).reshape(B, 1, H, S, A)
                 _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)  # (B, mD, H, S, A)
-                g = self.space.pullback(occ - self.demo_expert)
-                parts.append(torch.linalg.vector_norm(g, dim=-1))
+                parts.append(torch.linalg.vector_norm(self.space.pullback(occ - self.demo_expert), dim=-1))
             if self.n_trajectory_comparisons:
                 pref = self.tc_preferred.reshape(B, -1, H)
                 rej = self.tc_rejected.reshape(B, -1, H)
@@ -419,35 +493,36 @@ class FeasibleSet:
                     parts.append(((pref != rej).sum(-1).to(self.space.dtype) * 2).sqrt())
                 else:
                     phi = self.space.features.reshape(X, -1)
-                    g = phi[rej].sum(-2) - phi[pref].sum(-2)
-                    parts.append(torch.linalg.vector_norm(g, dim=-1))
+                    parts.append(torch.linalg.vector_norm(phi[rej].sum(-2) - phi[pref].sum(-2), dim=-1))
             if self.n_policy_comparisons:
                 g = self.space.pullback(self.pc_coef.reshape(B, -1, H, S, A))
                 parts.append(torch.linalg.vector_norm(g, dim=-1))
+            if self.n_linear_feedback:
+                parts.append(torch.linalg.vector_norm(self.lf_coef.reshape(B, -1, self.space.dim), dim=-1))
         if not parts:
             return torch.zeros(*self.batch_shape, 0, dtype=self.space.dtype, device=self.space.device)
         return torch.cat(parts, dim=-1).reshape(*self.batch_shape, -1)
 
     def comparison_rows(self) -> tuple[Tensor, Tensor]:
-        """Dense theta-space rows of the comparison constraints: ``(*batch, mT + mP, k)`` and rhs ``(*batch, mT + mP)``.
+        """Dense theta-space rows of the linear constraints: ``(*batch, nL, k)`` and rhs ``(*batch, nL)``.
 
-        ``g_i(theta) = <row_i, theta> - rhs_i`` for every trajectory and policy comparison (the
-        demonstrations are not linear).  Memory ``O((mT + mP) k)``: for small problems only.
+        ``g_i(theta) = <row_i, theta> - rhs_i`` for every trajectory comparison, policy comparison
+        and linear-feedback row (``nL = mT + mP + mL``, in that order; the demonstrations are not
+        linear).  Memory ``O(nL k)``: for small problems only.
         """
         H, S, A = self.space.shape
-        X = H * S * A
-        B = self.batch_shape[0] if self.batch_shape else 1
+        X, B, k = H * S * A, self._B, self.space.dim
         dt, dev = self.space.dtype, self.space.device
-        mT = self.n_trajectory_comparisons
+        mT, mP = self.n_trajectory_comparisons, self.n_policy_comparisons
         tc = torch.zeros(B, mT, X, dtype=dt, device=dev)
         if mT:
             ones = torch.ones(B, mT, H, dtype=dt, device=dev)
             tc.scatter_add_(-1, self.tc_rejected.reshape(B, mT, H).long(), ones)
             tc.scatter_add_(-1, self.tc_preferred.reshape(B, mT, H).long(), -ones)
-        rows = torch.cat([tc, self.pc_coef.reshape(B, -1, X)], 1)
-        rows = self.space.pullback(rows.reshape(B, -1, H, S, A))
-        rhs = torch.cat([self.tc_t.reshape(B, -1), self.pc_t.reshape(B, -1)], -1)
-        return rows.reshape(*self.batch_shape, -1, self.space.dim), rhs.reshape(*self.batch_shape, -1)
+        rows = self.space.pullback(torch.cat([tc, self.pc_coef.reshape(B, -1, X)], 1).reshape(B, -1, H, S, A))
+        rows = torch.cat([rows.reshape(B, -1, k), self.lf_coef.reshape(B, -1, k)], 1)
+        rhs = torch.cat([self.tc_t.reshape(B, -1), self.pc_t.reshape(B, -1), self.lf_t.reshape(B, -1)], -1)
+        return rows.reshape(*self.batch_shape, -1, k), rhs.reshape(*self.batch_shape, -1)
 
     def expert_optimal_occupancy(self, theta: Tensor) -> Tensor:
         """``(mD, H, S, A)`` occupancy of each demonstration MDP's greedy optimal policy for ``theta (k,)``."""
@@ -458,7 +533,7 @@ class FeasibleSet:
     def __repr__(self) -> str:
         return (f"FeasibleSet(shape={self.space.shape}, k={self.space.dim}, batch={self.batch_shape}, "
                 f"demonstrations={self.n_demonstrations}, trajectory_comparisons={self.n_trajectory_comparisons}, "
-                f"policy_comparisons={self.n_policy_comparisons})")
+                f"policy_comparisons={self.n_policy_comparisons}, linear_feedback={self.n_linear_feedback})")
 
 
 #: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values;

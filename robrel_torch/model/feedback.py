@@ -7,6 +7,9 @@ Every feedback is the constraint ``g(r) <= t`` on the reward ``r (H, S, A)``:
 - :class:`TrajectoryComparison`: ``G(rejected; r) - G(preferred; r) <= t`` with
   ``G(omega; r) = sum_h r_h(s_h, a_h)``.  Linear.  ``t`` may be negative (a margin).
 - :class:`PolicyComparison`: ``<d^rejected - d^preferred, r> <= t``.  Linear.
+- :class:`LinearFeedback`: ``<g_i, theta> <= t_i`` with coefficients ``g_i`` given directly in
+  parameter space (per feature), for judgements no named type covers; ``m`` rows as one
+  ``(m, k)`` tensor, so ``10^5`` rows cost ``O(m k)`` memory and one matrix product.
 
 A trajectory is a pair of index tensors ``states (H,)`` and ``actions (H,)``, never a dense
 ``(H, S, A)`` vector; :class:`TrajectoryComparisons` holds ``m`` comparisons as ``(m, H)``
@@ -24,6 +27,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from .mdp import PROBABILITY_TOLERANCE, TabularMDP
+from .rewards import RewardSpace
 
 __all__ = [
     "Trajectory",
@@ -31,6 +35,7 @@ __all__ = [
     "TrajectoryComparisons",
     "Demonstration",
     "PolicyComparison",
+    "LinearFeedback",
     "check_threshold",
     "check_occupancy",
 ]
@@ -241,3 +246,63 @@ class PolicyComparison:
         object.__setattr__(self, "preferred_occupancy", p)
         object.__setattr__(self, "rejected_occupancy", q)
         object.__setattr__(self, "t", check_threshold(self.t, "policy comparison"))
+
+
+@dataclass(frozen=True, eq=False)
+class LinearFeedback:
+    """``m`` linear constraints on the reward parameters: ``<coefficients_i, theta> <= t_i``.
+
+    Attributes:
+        coefficients: ``(m, k)`` finite floats, one row ``g_i`` per constraint (per feature of a
+            linear reward space; per ``(h, s, a)`` of a tabular one, flattened).
+        t: ``(m,)`` finite thresholds.
+
+    Both keep their floating dtype (integers become float64); the feasible set casts them to
+    the reward space's.  :meth:`from_reward_coefficients` builds rows given per ``(h, s, a)``.
+    """
+
+    coefficients: Tensor
+    t: Tensor
+
+    def __post_init__(self) -> None:
+        g = torch.as_tensor(self.coefficients)
+        if not g.is_floating_point():
+            if g.is_complex() or g.dtype == torch.bool:
+                raise InputDataError(f"linear feedback: coefficients must be real numbers, got dtype {g.dtype}")
+            g = g.to(torch.float64)
+        if g.dim() != 2:
+            raise InputDataError(f"linear feedback: coefficients must have shape (m, k), got {tuple(g.shape)}")
+        t = torch.as_tensor(self.t)
+        t = (t if t.is_floating_point() else t.to(torch.float64)).reshape(-1)
+        if t.shape != (g.shape[0],):
+            raise InputDataError(f"linear feedback: t must have shape ({g.shape[0]},), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(g).all()):
+            i, j = (int(v) for v in (~torch.isfinite(g)).nonzero()[0])
+            raise InputDataError(f"linear feedback {i + 1}: coefficient {j} is not finite ({g[i, j].item()})")
+        if not bool(torch.isfinite(t).all()):
+            i = int((~torch.isfinite(t)).nonzero()[0])
+            raise InputDataError(f"linear feedback {i + 1}: threshold t must be finite, got {t[i].item()}")
+        object.__setattr__(self, "coefficients", g)
+        object.__setattr__(self, "t", t)
+
+    @classmethod
+    def from_reward_coefficients(cls, space: RewardSpace, coefficients: Tensor, t: Tensor) -> "LinearFeedback":
+        """Rows ``<w_i, r(theta)> <= t_i`` given per ``(h, s, a)``: ``coefficients (m, H, S, A)`` pulled back to
+        theta-space, ``g_i = Phi^T w_i`` (a reshape for a tabular space)."""
+        w = torch.as_tensor(coefficients)
+        if w.dim() != 4 or tuple(w.shape[1:]) != tuple(space.shape) or w.is_complex() or w.dtype == torch.bool:
+            raise InputDataError(f"linear feedback: reward coefficients must be real with shape "
+                                 f"(m, {', '.join(map(str, space.shape))}), got {tuple(w.shape)} {w.dtype}")
+        w = w.to(space.device, space.dtype)
+        if not bool(torch.isfinite(w).all()):
+            i, *hsa = (int(v) for v in (~torch.isfinite(w)).nonzero()[0])
+            raise InputDataError(f"linear feedback {i + 1}: coefficient at (h, s, a)={tuple(hsa)} is not finite")
+        return cls(space.pullback(w), t)
+
+    @classmethod
+    def empty(cls, k: int) -> "LinearFeedback":
+        """No rows, ``(0, k)``."""
+        return cls(torch.zeros(0, k, dtype=torch.float64), torch.zeros(0, dtype=torch.float64))
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])

@@ -43,6 +43,8 @@ def _theta_rows(fs: FeasibleSet) -> tuple[object, np.ndarray]:
     """Constraint rows in theta-space: linear parts of every constraint ``(n, k)`` and the rhs ``(n,)``.
 
     For demonstrations the row holds only ``-Phi^T d^E``; the ``V`` part is added separately.
+    Rows in constraint order: demonstrations, trajectory and policy comparisons (built in reward
+    space, then pulled back through the features), linear feedback (already in theta-space).
     """
     import scipy.sparse as sp
 
@@ -64,8 +66,9 @@ def _theta_rows(fs: FeasibleSet) -> tuple[object, np.ndarray]:
     R = sp.vstack(blocks).tocsr() if blocks else sp.csr_matrix((0, X))
     if fs.space.features is not None:
         R = sp.csr_matrix(R @ fs.space.features.reshape(X, -1).cpu().numpy())
-    rhs = np.concatenate([fs.demo_t.cpu().numpy(), fs.tc_t.cpu().numpy(), fs.pc_t.cpu().numpy()])
-    return R, rhs
+    if fs.n_linear_feedback:
+        R = sp.vstack([R, sp.csr_matrix(fs.lf_coef.cpu().numpy())]).tocsr()
+    return R, fs.tensors.thresholds().cpu().numpy()
 
 
 def _build(fs: FeasibleSet) -> _LPData:
@@ -131,9 +134,10 @@ def _bounds(fs: FeasibleSet, n_vars: int) -> list[tuple[float | None, float | No
 
 
 def _infeasible_message(fs: FeasibleSet) -> str:
+    linear = f", {fs.n_linear_feedback} linear feedback rows" if fs.n_linear_feedback else ""
     return (f"the feasible set is empty: no reward in the box satisfies all {fs.n_constraints} constraints "
             f"({fs.n_demonstrations} demonstrations, {fs.n_trajectory_comparisons} trajectory comparisons, "
-            f"{fs.n_policy_comparisons} policy comparisons)")
+            f"{fs.n_policy_comparisons} policy comparisons{linear})")
 
 
 #: HiGHS algorithms :class:`LPConfig` accepts: ``"auto"`` or scipy's ``linprog`` method names.
@@ -324,7 +328,8 @@ def lp_nonzeros(fs: FeasibleSet) -> int:
 
     Bellman rows: the reward part (1 entry tabular, the features' non-zeros otherwise), ``-V_h(s)``
     and the successors of ``(h, s, a)``; feedback rows: ``2 H`` a trajectory comparison, the
-    occupancy's support (times the features' width) for expert and policy terms.
+    occupancy's support (times the features' width) for expert and policy terms, the non-zero
+    coefficients of a linear-feedback row.
     """
     H, S, A = fs.space.shape
     k = fs.space.dim
@@ -344,6 +349,8 @@ def lp_nonzeros(fs: FeasibleSet) -> int:
     B = fs.batch_shape[0] if fs.batch_shape else 1
     if fs.n_policy_comparisons:
         nnz += theta_row((fs.pc_coef != 0).reshape(B, fs.n_policy_comparisons, -1).sum(-1)) // B
+    if fs.n_linear_feedback:
+        nnz += int((fs.lf_coef != 0).sum()) // B
     return nnz
 
 

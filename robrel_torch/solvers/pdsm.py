@@ -391,16 +391,10 @@ class _LinearPart:
 
 
 def _without_demonstrations(fs: FeasibleSet) -> FeasibleSet:
-    H, S, A = fs.space.shape
-    dt, dev = fs.space.dtype, fs.space.device
-    tensors = dict(fs._tensors())
-    tensors["demo_transitions"] = torch.zeros(0, H, S, A, S, dtype=dt, device=dev)
-    tensors["demo_initial"] = torch.zeros(0, S, dtype=dt, device=dev)
-    tensors["demo_expert"] = torch.zeros(0, H, S, A, dtype=dt, device=dev)
-    tensors["demo_t"] = torch.zeros(0, dtype=dt, device=dev)
-    out = FeasibleSet._from_tensors(fs.space, tensors, fs.labels, fs.batch_shape)
-    out.block_sizes = fs.block_sizes
-    return out
+    if fs.n_linear_feedback and fs.space.features is None:  # _LinearPart._tabular_rows builds tc/pc rows only
+        raise InputDataError("PDSM (adaptive): linear feedback on a tabular reward space is not supported yet; "
+                             "use method='lp' or the paper schedule")
+    return fs.without_demonstrations()
 
 
 @dataclass

@@ -79,7 +79,8 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
     A config names its solver (:class:`~robrel_torch.solvers.lp.LPConfig` the LP, and so on).
     Otherwise: ``"lp"`` up to :data:`AUTO_LP_LIMIT` LP variables and :data:`AUTO_LP_NONZEROS`
     non-zeros (:func:`~robrel_torch.solvers.lp.lp_nonzeros`), ``"pdsm"`` for at most
-    :data:`AUTO_PDSM_PARAMETERS` reward parameters, else ``"pdhg"``.  The thresholds are the
+    :data:`AUTO_PDSM_PARAMETERS` reward parameters, else ``"pdhg"``; with linear feedback, which
+    PDHG does not take yet, ``"pdsm"`` on feature rewards and ``"lp"`` on tabular ones.  The thresholds are the
     crossovers measured by ``benchmarks/bench_scale.py`` on a 2-core CPU, one thread: HiGHS wins
     below a few thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
     """
@@ -91,6 +92,8 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
         return entry.name
     if lp.lp_size(fs) <= AUTO_LP_LIMIT and lp.lp_nonzeros(fs) <= AUTO_LP_NONZEROS:
         return "lp"
+    if fs.n_linear_feedback:  # PDHG does not take linear feedback yet, nor PDSM's tabular rows
+        return "pdsm" if fs.space.features is not None else "lp"
     return "pdsm" if fs.space.dim <= AUTO_PDSM_PARAMETERS else "pdhg"
 
 

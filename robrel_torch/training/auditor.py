@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from ..auditing.pipeline import AuditReport, worst_case_loss
 from ..errors import InputDataError
+from ..model.constraint_tensors import ConstraintTensors, default_labels
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons, check_occupancy
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
@@ -31,8 +32,10 @@ from ..model.rewards import RewardSpace
 
 __all__ = ["RobustAuditor", "RoundCallback"]
 
-_FS_BUFFERS = ("demo_transitions", "demo_initial", "demo_expert", "demo_t", "tc_preferred", "tc_rejected", "tc_t",
-               "pc_coef", "pc_t")
+#: The feasible set's constraint tensors, one buffer each (named as the fields of ConstraintTensors).
+_FS_BUFFERS = ConstraintTensors.field_names()
+#: The reward space's buffers.
+_SPACE_BUFFERS = ("lower", "upper", "features")
 _STATE_TENSORS = ("theta", "lam", "omega", "cuts", "cut_t", "cut_demo", "cut_norm", "objective", "dual_best")
 
 
@@ -77,8 +80,10 @@ class RobustAuditor(nn.Module):
         self.register_buffer("features", None if space.features is None else space.features.clone())
         fs = FeasibleSet(space, demonstrations, trajectory_comparisons, policy_comparisons)
         for name in _FS_BUFFERS:
-            self.register_buffer(name, getattr(fs, name).clone())
+            self.register_buffer(name, getattr(fs.tensors, name).clone())
         self.labels: list[str] = list(fs.labels)
+        self._fs: FeasibleSet | None = None  # the set over the current buffers (see feasible_set)
+        self._fs_key: tuple = ()
         for name in _STATE_TENSORS:
             self.register_buffer(f"pdsm_{name}", None)
         self.register_buffer("pdsm_counts", torch.zeros(3, dtype=torch.int64))  # n_tc, n_pc, iterations
@@ -97,22 +102,30 @@ class RobustAuditor(nn.Module):
 
     @property
     def feasible_set(self) -> FeasibleSet:
-        tensors = {name: getattr(self, name) for name in _FS_BUFFERS}
-        fs = FeasibleSet._from_tensors(self.space, tensors, tuple(self.labels), ())
-        # keep the storage chosen for the transitions (dense or sparse) across calls while the buffer is the same
-        cached = self.__dict__.get("_demo_dynamics")
-        if cached is not None and cached[0] is fs.demo_transitions:
-            fs.__dict__["_demo_dynamics"] = cached
-        else:
-            fs.demo_dynamics
-            self.__dict__["_demo_dynamics"] = fs.__dict__["_demo_dynamics"]
-        return fs
+        """The feasible set over the current buffers.
+
+        Built again only when a buffer was replaced (feedback added, ``.to()``, ``load_state_dict``),
+        so the storage chosen for the transitions (``demo_dynamics``) is computed once per feedback.
+        """
+        key = self._buffer_key()
+        if self._fs is None or any(a is not b for a, b in zip(key, self._fs_key)):
+            self._fs = FeasibleSet.from_tensors(self.space, self._tensors(), tuple(self.labels))
+            self._fs_key = key
+        return self._fs
+
+    def _buffer_key(self) -> tuple:
+        """The buffers the feasible set is built from (compared by identity: a replaced buffer means a new set)."""
+        return tuple(getattr(self, name) for name in _FS_BUFFERS + _SPACE_BUFFERS)
+
+    def _tensors(self) -> ConstraintTensors:
+        return ConstraintTensors(**{name: getattr(self, name) for name in _FS_BUFFERS})
 
     def _append(self, extra: FeasibleSet) -> None:
         merged = self.feasible_set.concat(extra)
         for name in _FS_BUFFERS:
-            setattr(self, name, getattr(merged, name))
+            setattr(self, name, getattr(merged.tensors, name))
         self.labels = list(merged.labels)
+        self._fs, self._fs_key = merged, self._buffer_key()
         self._stale = True
 
     def add_trajectory_comparisons(
@@ -216,10 +229,10 @@ class RobustAuditor(nn.Module):
                 self._buffers[name] = torch.empty_like(state_dict[key])
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
-        self._stale = True
-        self._results = None
-        mD, mT, mP = (int(getattr(self, n).shape[0]) for n in ("demo_t", "tc_t", "pc_t"))
-        if len(self.labels) != mD + mT + mP:
-            self.labels = ([f"demonstration {i + 1}" for i in range(mD)]
-                           + [f"trajectory comparison {i + 1}" for i in range(mT)]
-                           + [f"policy comparison {i + 1}" for i in range(mP)])
+        for name in _FS_BUFFERS:  # a block the checkpoint predates (no key) stays empty
+            if prefix + name in missing_keys and getattr(self, name).shape[0] == 0:
+                missing_keys.remove(prefix + name)
+        self._stale, self._results, self._fs = True, None, None
+        counts = self._tensors().counts()
+        if len(self.labels) != sum(counts):
+            self.labels = list(default_labels(counts))

@@ -44,8 +44,7 @@ def test_cycles_agree_with_lp(edges):
     pairs = [(p, r) for p, r, _ in edges]
     ts = [round(t, 3) for _, _, t in edges]
     fs = _fs(pairs, ts, n_traj=5, H=3, S=2, A=2)
-    fs = FeasibleSet._from_tensors(RewardSpace.tabular(3, 2, 2, lower=-100.0, upper=100.0), fs._tensors(),
-                                   fs.labels, ())
+    fs = FeasibleSet.from_tensors(RewardSpace.tabular(3, 2, 2, lower=-100.0, upper=100.0), fs.tensors, fs.labels)
     cyc = preference_cycles(fs)
     empty = is_empty(fs)
     for c in cyc:

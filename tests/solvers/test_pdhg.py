@@ -72,15 +72,7 @@ def test_batched_equals_single():
     for s in range(3):
         other = random_problem(S=5, A=2, H=3, seed=10 + s, demonstrations=0, trajectory_comparisons=2 + s,
                                policy_comparisons=1)
-        fs = base.feasible_set.with_feedback(
-            trajectory_comparisons=[],
-            policy_comparisons=[],
-        )
-        tc = other.feasible_set
-        fs = FeasibleSet._from_tensors(fs.space, {**fs._tensors(), "tc_preferred": tc.tc_preferred,
-                                                  "tc_rejected": tc.tc_rejected, "tc_t": tc.tc_t,
-                                                  "pc_coef": tc.pc_coef, "pc_t": tc.pc_t},
-                                       fs.labels + tc.labels, ())
+        fs = base.feasible_set.concat(other.feasible_set)  # base's demonstration, other's comparisons
         sets.append(fs)
         cs.append(other.c)
     batch = FeasibleSet.stack(sets)
