@@ -9,7 +9,9 @@ from .auditing.pipeline import AuditReport, Certificate, RewardEstimate, audit, 
 from .solvers.table import solve_bounds
 from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from .model.feasible_set import FeasibleSet
-from .model.feedback import Demonstration, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
+from .model.feedback import (
+    Demonstration, LinearFeedback, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons,
+)
 from .solvers.lp import lp_bound, slater_slack
 from .model.mdp import (
     TabularMDP,
@@ -29,7 +31,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AuditReport", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
-    "InputDataError", "LPConfig", "PDHGConfig", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
+    "InputDataError", "LinearFeedback", "LPConfig", "PDHGConfig", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
     "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
     "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",
     "pdsm_bound", "pdsm_bounds", "slater_slack", "solve_bounds", "state_features", "stationary_features",

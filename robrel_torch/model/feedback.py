@@ -276,7 +276,9 @@ class LinearFeedback:
         t = (t if t.is_floating_point() else t.to(torch.float64)).reshape(-1)
         if t.shape != (g.shape[0],):
             raise InputDataError(f"linear feedback: t must have shape ({g.shape[0]},), got {tuple(t.shape)}")
-        if not bool(torch.isfinite(g).all()):
+        # fast path: a finite sum has no inf or NaN term (one pass; isfinite(g).all() is ~15x slower on CPU
+        # for 10^5 x 384); an overflowing or non-finite sum falls through to the exact check
+        if not bool(torch.isfinite(g.sum())) and not bool(torch.isfinite(g).all()):
             i, j = (int(v) for v in (~torch.isfinite(g)).nonzero()[0])
             raise InputDataError(f"linear feedback {i + 1}: coefficient {j} is not finite ({g[i, j].item()})")
         if not bool(torch.isfinite(t).all()):

@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
+from ..model.feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparisons
 from ..model.mdp import TabularMDP, backward_induction, occupancy
 from ..model.rewards import RewardSpace
 
@@ -101,6 +101,7 @@ def random_problem(
     features: int | None = None,
     successors: int | None = None,
     slack: float = 0.1,
+    linear_feedback: int = 0,
 ) -> RandomProblem:
     """A random feasible problem with every feedback type.
 
@@ -108,7 +109,9 @@ def random_problem(
     threshold ``t`` drawn in ``[0, slack * H]``.  Trajectory comparisons: rollouts of random
     policies, labelled by their return under ``theta_star``, with
     ``t = (G_rej - G_pref)(theta_star) + u``, ``u`` uniform in ``[0, slack * H]`` (so ``t`` is
-    often negative).  Policy comparisons likewise from random stochastic policies.
+    often negative).  Policy comparisons likewise from random stochastic policies.  Linear
+    feedback: unit-norm Gaussian rows ``g`` with ``t = <g, theta_star> + u``, ``u`` uniform in
+    ``[0, slack]`` (drawn last, so the other feedback does not depend on it).
     ``features=k`` gives linear rewards with ``k`` random features in ``[0, 1]`` and
     ``theta in [0, 1]^k``; otherwise tabular rewards in ``[0, 1]``.
     """
@@ -152,7 +155,15 @@ def random_problem(
         pref, rej = (d1, d2) if J1 >= J2 else (d2, d1)
         t = -abs(J1 - J2) + float(torch.rand(1, generator=g)) * slack * H
         pcs.append(PolicyComparison(pref, rej, t))
-    fs = FeasibleSet(space, demos, tcs, pcs)
     d1 = occupancy(mdp.transitions, mdp.initial, random_policy(S, A, H, generator=g))
     d2 = occupancy(mdp.transitions, mdp.initial, random_policy(S, A, H, generator=g))
+    lf = _random_linear_feedback(theta_star, linear_feedback, slack, g) if linear_feedback else None
+    fs = FeasibleSet(space, demos, tcs, pcs, linear_feedback=lf)
     return RandomProblem(fs, d1, d2, theta_star, mdp)
+
+
+def _random_linear_feedback(theta_star: Tensor, m: int, slack: float, g: torch.Generator) -> LinearFeedback:
+    """``m`` unit-norm Gaussian rows satisfied by ``theta_star`` with a margin uniform in ``[0, slack]``."""
+    rows = torch.randn(m, theta_star.shape[0], generator=g, dtype=theta_star.dtype)
+    rows = rows / torch.linalg.vector_norm(rows, dim=-1, keepdim=True)
+    return LinearFeedback(rows, rows @ theta_star + torch.rand(m, generator=g, dtype=theta_star.dtype) * slack)

@@ -73,3 +73,23 @@ def test_batch_warns_when_an_audit_has_no_strictly_feasible_reward():
     with pytest.warns(SlaterWarning, match="audit tight: no strictly feasible reward"):
         entries = solve_audits([("tight", tight)], pr.c, method="lp")
     assert "error" not in entries[0]
+
+
+def test_conflict_between_a_comparison_and_linear_feedback_is_named():
+    """Box [0, 1]; trajectory 0 preferred to 1 by a margin of 0.5 (G(1) - G(0) <= -0.5) contradicts a linear row
+    bounding the same return difference from the other side; the deletion filter finds exactly that pair."""
+    from robrel_torch.model.feedback import LinearFeedback
+
+    fs = _fs([(0, 1), (2, 3)], [-0.5, 0.0])
+    rows, _ = fs.comparison_rows()  # theta-space row of G(1) - G(0), row 0
+    lf = LinearFeedback(torch.stack([-rows[0], torch.zeros_like(rows[0])]), torch.tensor([-0.6, 1.0]))
+    both = fs.with_feedback(linear_feedback=lf)  # -(G(1) - G(0)) <= -0.6, i.e. G(1) - G(0) >= 0.6
+    assert both.labels[2:] == ("linear feedback 1", "linear feedback 2")
+    assert is_empty(both) and not is_empty(subset(both, [0, 1, 3]))
+    assert deletion_filter(both) == (0, 2)
+    assert find_conflict(both) == ("trajectory comparison 1", "linear feedback 1")
+    err = infeasible_error(both)
+    assert "2 linear feedback rows" in str(err) and err.conflicting == ("trajectory comparison 1", "linear feedback 1")
+    kept = subset(both, [False, True, True, False])
+    assert kept.labels == ("trajectory comparison 2", "linear feedback 1") and kept.n_linear_feedback == 1
+    assert torch.equal(kept.lf_coef, lf.coefficients[:1].to(kept.lf_coef.dtype))

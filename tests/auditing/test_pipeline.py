@@ -109,3 +109,27 @@ def test_auto_method_reports_what_ran():
     assert choose_method(big_features.feasible_set) == "pdsm"
     big_tabular = random_problem(150, 2, 20, seed=0, demonstrations=2, trajectory_comparisons=5, successors=3)
     assert choose_method(big_tabular.feasible_set) == "pdhg"
+
+
+@pytest.mark.parametrize("features", [2, 3])
+def test_audit_with_linear_feedback(features):
+    """The pipeline takes the linear-feedback block end to end: "auto" (the LP here), PDSM within 0.01 H,
+    and certified PDSM bounds that contain the exact ones (to the LP's own 1e-7)."""
+    import warnings
+
+    from robrel_torch import PDSMConfig
+
+    pr = random_problem(4, 2, 3, seed=features, features=features, demonstrations=1, trajectory_comparisons=3,
+                        policy_comparisons=1, linear_feedback=3, slack=0.3)
+    fs, H = pr.feasible_set, 3
+    exact = audit(fs, pr.d_pi1, pr.d_pi2, x=[0.0])
+    assert exact.method == "lp"
+    x_star = float((pr.c * fs.space.reward(pr.theta_star)).sum())
+    assert float(exact.m) - 1e-7 <= x_star <= float(exact.M) + 1e-7
+    approx = audit(fs, pr.d_pi1, pr.d_pi2, method="pdsm")
+    assert abs(float(approx.m - exact.m)) <= 0.01 * H and abs(float(approx.M - exact.M)) <= 0.01 * H
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cert = audit(fs, pr.d_pi1, pr.d_pi2, certify=True, config=PDSMConfig(iterations=300, warn=False)).certificate
+    tol = 1e-7 * (1 + abs(float(exact.m)) + abs(float(exact.M)))
+    assert float(cert.m_lower) <= float(exact.m) + tol and float(cert.M_upper) >= float(exact.M) - tol

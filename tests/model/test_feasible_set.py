@@ -7,6 +7,8 @@ from robrel_torch import (
     Demonstration, FeasibleSet, InputDataError, PolicyComparison, RewardSpace, Trajectory, TrajectoryComparison,
     TrajectoryComparisons, backward_induction,
 )
+from robrel_torch.model.feedback import LinearFeedback
+from robrel_torch.model.sparse_dynamics import SparseTransitions
 from robrel_torch.testing import random_mdp, random_policy, random_problem
 
 
@@ -142,3 +144,98 @@ def test_chunked_return_differences_match_dense_and_gradcheck(monkeypatch):
              - r[:, h, tc.preferred_states, tc.preferred_actions].sum(-1) - tc.t)
     assert torch.allclose(fs.values(theta), dense, atol=1e-12)
     assert torch.autograd.gradcheck(lambda th: fs.values(th), (theta,), eps=1e-6, atol=1e-8)
+
+
+# ---------------------------------------------------------------------------------------- linear feedback
+def _linear_set(features, seed=0, m=5):
+    fs, demos, comps, pcs, g = build(seed, features)
+    k = fs.space.dim
+    coef = torch.randn(m, k, generator=g, dtype=torch.float64)
+    t = torch.randn(m, generator=g, dtype=torch.float64)
+    lf = LinearFeedback(coef, t)
+    return FeasibleSet(fs.space, demos, comps, pcs, linear_feedback=lf), (demos, comps, pcs), coef, t, g
+
+
+@pytest.mark.parametrize("features", [None, 3])
+def test_linear_feedback_values_match_a_loop_over_its_definition(features):
+    fs, (demos, comps, pcs), coef, t, g = _linear_set(features)
+    k, m = fs.space.dim, coef.shape[0]
+    theta = torch.rand(4, k, generator=g, dtype=torch.float64)
+    vals = fs.values(theta)
+    assert vals.shape == (4, 8 + m) and fs.n_linear_feedback == m
+    for e in range(4):
+        loop = [sum(float(coef[i, j]) * float(theta[e, j]) for j in range(k)) - float(t[i]) for i in range(m)]
+        ref = torch.cat([direct_values(fs, theta[e], demos, comps, pcs), torch.tensor(loop, dtype=torch.float64)])
+        torch.testing.assert_close(vals[e], ref, rtol=0, atol=1e-12)
+    assert fs.labels[-m:] == tuple(f"linear feedback {i + 1}" for i in range(m))
+    # linear rows: J w = g w, gradient norms ||g_i||, the theta-space rows are g itself
+    w = torch.randn(4, k, generator=g, dtype=torch.float64)
+    torch.testing.assert_close(fs.jvp(theta, w)[:, -m:], w @ coef.T, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fs.gradient_norms(theta[0])[-m:], coef.norm(dim=-1), rtol=0, atol=1e-12)
+    rows, rhs = fs.comparison_rows()
+    assert rows.shape == (4 + 2 + m, k)
+    assert torch.equal(rows[-m:], coef) and torch.equal(rhs[-m:], t)
+    torch.testing.assert_close(theta @ rows.T - rhs, vals[:, 2:], rtol=0, atol=1e-12)
+    # differentiable: the gradient of one row is its coefficient vector
+    th = theta[0].clone().requires_grad_(True)
+    fs.values(th)[-1].backward()
+    torch.testing.assert_close(th.grad, coef[-1], rtol=0, atol=0)
+
+
+def test_linear_feedback_in_reward_space_is_a_policy_comparison_row():
+    """``from_reward_coefficients`` with ``w = d^rej - d^pref`` is the policy comparison: same values, same LP bounds."""
+    from robrel_torch import lp_bound
+
+    for features in (None, 3):
+        pr = random_problem(4, 2, 3, seed=5, features=features, demonstrations=1, trajectory_comparisons=3,
+                            policy_comparisons=2)
+        fs = pr.feasible_set
+        lf = LinearFeedback.from_reward_coefficients(fs.space, fs.pc_coef, fs.pc_t)
+        no_pc = torch.tensor([i < 4 for i in range(fs.n_constraints)])
+        other = fs.select(no_pc).concat(FeasibleSet(fs.space, linear_feedback=lf))
+        assert other.n_policy_comparisons == 0 and other.n_linear_feedback == 2
+        theta = torch.rand(3, fs.space.dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+        torch.testing.assert_close(other.values(theta), fs.values(theta), rtol=0, atol=1e-12)
+        for sense in ("min", "max"):
+            assert abs(float(lp_bound(other, pr.c, sense).value - lp_bound(fs, pr.c, sense).value)) <= 1e-9
+
+
+def test_linear_feedback_errors():
+    space = RewardSpace.linear(torch.rand(2, 3, 2, 4, dtype=torch.float64))
+    with pytest.raises(InputDataError, match="coefficients have k=3 columns, the reward space has k=4"):
+        FeasibleSet(space, linear_feedback=LinearFeedback(torch.zeros(2, 3), torch.zeros(2)))
+    with pytest.raises(InputDataError, match="expected a LinearFeedback"):
+        FeasibleSet(space, linear_feedback=(torch.zeros(2, 4), torch.zeros(2)))
+    with pytest.raises(InputDataError, match="expected 3 labels, got 1"):
+        FeasibleSet(space, labels=["x"], linear_feedback=LinearFeedback(torch.zeros(3, 4), torch.zeros(3)))
+
+
+def test_large_linear_feedback_is_one_matrix_product():
+    """10^4 rows with k = 384 in float32: values are the product ``theta g^T - t``, the stack pads with zero rows."""
+    g = torch.Generator().manual_seed(4)
+    k, m = 384, 10_000
+    space = RewardSpace.linear(torch.rand(2, 2, 2, k, generator=g), lower=-1.0, upper=1.0)
+    coef, t = torch.randn(m, k, generator=g), torch.randn(m, generator=g)
+    fs = FeasibleSet(space, linear_feedback=LinearFeedback(coef, t))
+    assert fs.lf_coef.dtype == torch.float32 and fs.lf_coef.data_ptr() == coef.data_ptr()  # no copy
+    theta = torch.rand(3, k, generator=g) * 2 - 1
+    torch.testing.assert_close(fs.values(theta), theta @ coef.T - t, rtol=1e-6, atol=1e-4)
+    small = FeasibleSet(space, linear_feedback=LinearFeedback(coef[:10], t[:10]))
+    batch = FeasibleSet.stack([fs, small])
+    assert batch.lf_coef.shape == (2, m, k) and bool((batch.lf_coef[1, 10:] == 0).all())
+    vals = batch.values(torch.stack([theta, theta], 1))
+    assert bool((vals[:, 1, 10:] == 0).all())
+
+
+def test_demo_dynamics_is_cached_and_shared_by_derived_sets():
+    pr = random_problem(70, 2, 3, seed=2, successors=3, demonstrations=2, trajectory_comparisons=3)
+    fs = pr.feasible_set
+    dyn = fs.demo_dynamics
+    assert isinstance(dyn, SparseTransitions) and fs.demo_dynamics is dyn  # chosen once
+    assert fs.with_thresholds(torch.zeros(fs.n_constraints)).demo_dynamics is dyn
+    assert fs.concat(FeasibleSet(fs.space)).demo_dynamics is dyn
+    batch = FeasibleSet.stack([fs, fs])
+    assert batch.demo_dynamics is dyn and batch[1].demo_dynamics is dyn
+    dense = fs.with_dynamics(False)
+    assert dense.demo_dynamics is fs.demo_transitions and fs.demo_dynamics is dyn
+    assert isinstance(fs.to(dtype=torch.float32).demo_dynamics, SparseTransitions)

@@ -68,13 +68,69 @@ def test_lp_algorithms_agree():
         LPConfig(solver="simplex")
 
 
-@pytest.mark.parametrize("features,successors", [(None, None), (3, None), (None, 2)])
-def test_lp_nonzeros_counts_the_built_matrix(features, successors):
+@pytest.mark.parametrize("features,successors,linear", [(None, None, 0), (3, None, 0), (None, 2, 0), (3, None, 4),
+                                                        (None, None, 3)])
+def test_lp_nonzeros_counts_the_built_matrix(features, successors, linear):
     from robrel_torch.solvers.lp import _build, lp_nonzeros
 
     pr = random_problem(6, 3, 4, seed=2, features=features, successors=successors, demonstrations=2,
-                        trajectory_comparisons=5, policy_comparisons=2)
+                        trajectory_comparisons=5, policy_comparisons=2, linear_feedback=linear)
     built = _build(pr.feasible_set).A.nnz
     est = lp_nonzeros(pr.feasible_set)
     # exact up to entries that cancel or merge in the built matrix (a trajectory visiting a pair twice)
     assert built <= est <= built * 1.2 + 10
+
+
+# ---------------------------------------------------------------------------------------- linear feedback
+def vertex_bounds(fs, c):
+    """Exact min / max of a linear objective over a polytope in k = 2 or 3 dimensions by enumerating its vertices:
+    every k of the rows ``[comparison_rows; I; -I]`` (the box) that meet in one point satisfying all rows."""
+    import itertools
+
+    rows, rhs = fs.comparison_rows()
+    k = fs.space.dim
+    eye = torch.eye(k, dtype=torch.float64)
+    A = torch.cat([rows, eye, -eye])
+    b = torch.cat([rhs, fs.space.upper, -fs.space.lower])
+    obj = fs.space.pullback(c)
+    values = []
+    for idx in itertools.combinations(range(A.shape[0]), k):
+        sub = A[list(idx)]
+        if abs(float(torch.linalg.det(sub))) < 1e-10:
+            continue
+        v = torch.linalg.solve(sub, b[list(idx)])
+        if bool((A @ v <= b + 1e-9).all()):
+            values.append(float(obj @ v))
+    return min(values), max(values), len(values)
+
+
+@pytest.mark.parametrize("seed,k", [(0, 2), (1, 3), (2, 3)])
+def test_lp_with_linear_feedback_matches_vertex_enumeration(seed, k):
+    """No demonstration, so the feasible set is a polytope: its exact bounds are attained at a vertex (1e-9)."""
+    pr = random_problem(4, 2, 3, seed=seed, features=k, demonstrations=0, trajectory_comparisons=2,
+                        policy_comparisons=1, linear_feedback=4, slack=0.3)
+    fs, c = pr.feasible_set, pr.c
+    vmin, vmax, count = vertex_bounds(fs, c)
+    assert count >= k + 1
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    assert abs(float(lo.value) - vmin) <= 1e-9 and abs(float(hi.value) - vmax) <= 1e-9
+    # the linear rows are not redundant: without them the bounds widen
+    loose = FeasibleSet(fs.space, trajectory_comparisons=[], policy_comparisons=[])
+    assert float(lp_bound(loose, c, "min").value) < vmin - 1e-6 or float(lp_bound(loose, c, "max").value) > vmax + 1e-6
+
+
+@pytest.mark.parametrize("seed,k", [(0, 2), (3, 3)])
+def test_lp_with_linear_feedback_and_a_demonstration_matches_grid(seed, k):
+    pr = random_problem(4, 2, 3, seed=seed, features=k, demonstrations=1, trajectory_comparisons=3,
+                        policy_comparisons=1, linear_feedback=3, slack=0.3)
+    fs, c = pr.feasible_set, pr.c
+    assert fs.n_linear_feedback == 3
+    step = 0.01 if k == 2 else 0.025
+    gmin, gmax, count = grid_bounds(fs, c, step)
+    assert count > 0
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    assert float(lo.value) <= gmin + 1e-9 and gmax <= float(hi.value) + 1e-9
+    res = float(fs.space.pullback(c).abs().sum()) * step
+    assert gmin - float(lo.value) <= res and float(hi.value) - gmax <= res
+    assert float(lo.max_violation) < 1e-7 and float(hi.max_violation) < 1e-7
+    assert lo.multipliers.shape == (fs.n_constraints,)

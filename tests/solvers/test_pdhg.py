@@ -152,3 +152,21 @@ def test_adaptive_step_and_box_weight_take_fewer_iterations():
     old = pdhg_bounds(fs, c, PDHGConfig(step="constant", primal_weight="rhs"))
     assert 2 * new[0].iterations <= old[0].iterations
     _check(fs, c, *new, 8)
+
+
+def test_pdhg_rejects_linear_feedback_and_auto_picks_another_solver():
+    from robrel_torch import InputDataError, RewardSpace
+    from robrel_torch.model.feedback import LinearFeedback
+    from robrel_torch.solvers.table import choose_method
+
+    pr = random_problem(4, 2, 3, seed=0, features=2, linear_feedback=2)
+    with pytest.raises(InputDataError, match=r"PDHG does not take linear feedback yet \(2 rows\)"):
+        pdhg_bounds(pr.feasible_set, pr.c)
+    k = 5200  # more LP variables than "auto" gives the LP
+    row = LinearFeedback(torch.ones(1, k, dtype=torch.float64), torch.ones(1, dtype=torch.float64))
+    tabular = RewardSpace.tabular(1, k // 2, 2)
+    assert choose_method(FeasibleSet(tabular)) == "pdhg"
+    assert choose_method(FeasibleSet(tabular, linear_feedback=row)) == "lp"
+    linear = RewardSpace.linear(torch.rand(1, 2, 2, k, dtype=torch.float64))
+    assert choose_method(FeasibleSet(linear)) == "pdhg"
+    assert choose_method(FeasibleSet(linear, linear_feedback=row)) == "pdsm"

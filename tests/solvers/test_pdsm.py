@@ -132,3 +132,54 @@ def test_linear_part_tabular_rows_match_the_dense_rows(S, trajectory_comparisons
     lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
     ref_t = torch.einsum("pbi,bik->pbk", (lam / lscale).reshape(P, B, nL), rows).reshape(N, k)
     assert (part.transpose(ctx, lam) - ref_t).abs().max() <= 1e-12
+
+
+# ---------------------------------------------------------------------------------------- linear feedback
+@pytest.mark.parametrize("k,dense_limit", [(2, None), (3, None), (3, 0)])
+def test_pdsm_with_linear_feedback_matches_lp(k, dense_limit, monkeypatch):
+    """PDSM takes linear feedback through ``comparison_rows`` (dense rows) or, above ``DENSE_LIMIT``, through
+    ``values`` / ``jvp`` (``dense_limit=0`` forces that path); the same 0.01 H tolerance as above."""
+    import robrel_torch.solvers.pdsm as pdsm_mod
+
+    if dense_limit is not None:
+        monkeypatch.setattr(pdsm_mod, "DENSE_LIMIT", dense_limit)
+    pr = random_problem(5, 2, 3, seed=k, features=k, demonstrations=1, trajectory_comparisons=6,
+                        policy_comparisons=1, linear_feedback=4, slack=0.3)
+    fs, c, H = pr.feasible_set, pr.c, 3
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        rm, rM = pdsm_bounds(fs, c)
+    assert abs(float(rm.value - lo.value)) <= 0.01 * H and abs(float(rM.value - hi.value)) <= 0.01 * H
+    assert float(rm.max_violation) <= 0.01 * H and float(rM.max_violation) <= 0.01 * H
+    assert float(rm.dual_bound) <= float(lo.value) + 1e-9 and float(rM.dual_bound) >= float(hi.value) - 1e-9
+    assert rm.multipliers.shape == (fs.n_constraints,)
+    # the linear rows bind: without them the LP bounds differ
+    free = FeasibleSet(fs.space, [], [], [])
+    assert (float(lp_bound(free, c, "min").value) < float(lo.value) - 1e-6
+            or float(lp_bound(free, c, "max").value) > float(hi.value) + 1e-6)
+
+
+def test_batched_pdsm_pads_linear_feedback():
+    """Three subsets of one problem's comparisons and linear rows (so all share its space), as one padded batch."""
+    pr = random_problem(5, 2, 3, seed=0, features=2, demonstrations=0, trajectory_comparisons=6, policy_comparisons=0,
+                        linear_feedback=5, slack=0.3)
+    fs = pr.feasible_set
+    masks = [[i < 2 or 6 <= i < 9 for i in range(11)], [i < 4 or 6 <= i < 8 for i in range(11)],
+             [i < 7 for i in range(11)]]
+    sets = [fs.select(torch.tensor(m)) for m in masks]
+    batch = FeasibleSet.stack(sets)
+    assert batch.n_linear_feedback == 3 and [bs[3] for bs in batch.block_sizes] == [3, 2, 1]
+    cs = torch.stack([pr.c, -pr.c, 0.5 * pr.c])
+    bm, bM = pdsm_bounds(batch, cs)
+    for b, s in enumerate(sets):
+        lo, hi = lp_bound(s, cs[b], "min"), lp_bound(s, cs[b], "max")
+        assert abs(float(bm.value[b] - lo.value)) <= 0.01 * 3 and abs(float(bM.value[b] - hi.value)) <= 0.01 * 3
+
+
+def test_pdsm_rejects_linear_feedback_on_tabular_rewards_for_now():
+    from robrel_torch import InputDataError
+
+    pr = random_problem(4, 2, 3, seed=0, demonstrations=0, trajectory_comparisons=2, linear_feedback=2)
+    with pytest.raises(InputDataError, match="linear feedback on a tabular reward space is not supported yet"):
+        pdsm_bounds(pr.feasible_set, pr.c)

@@ -92,6 +92,37 @@ def test_state_dict_round_trip_and_device_move():
     assert abs(float(m2 - m)) <= 0.04 and abs(float(M2 - M)) <= 0.04
 
 
+def test_buffers_are_the_constraint_tensors_and_round_trip_exactly():
+    """One buffer per ConstraintTensors field; a loaded auditor rebuilds the very same feasible set, and a
+    checkpoint written before the linear-feedback block (no ``lf_*`` keys) still loads strictly."""
+    from robrel_torch.model.constraint_tensors import ConstraintTensors
+
+    pr, fs, (ps, pa, rs, ra, t), demo = make(3)
+    a = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo)
+    a.add_trajectory_comparisons(ps, pa, rs, ra, t)
+    sd = a.state_dict()
+    names = ConstraintTensors.field_names()
+    assert set(names) <= set(sd) and "lf_coef" in names
+    for name in names:  # state_dict detaches: the same storage
+        assert sd[name].data_ptr() == getattr(a.feasible_set.tensors, name).data_ptr()
+    assert a.feasible_set is a.feasible_set  # cached while the buffers are the same
+    b = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2)
+    b.load_state_dict(sd)
+    for name in names:
+        x, y = getattr(a.feasible_set, name), getattr(b.feasible_set, name)
+        assert x.dtype == y.dtype and torch.equal(x, y), name
+    assert b.labels == a.labels
+    theta = torch.rand(2, fs.space.dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    assert torch.equal(a.penalty(theta), b.penalty(theta))
+    old = {key: v for key, v in sd.items() if not key.startswith("lf_")}
+    c = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2)
+    c.load_state_dict(old)  # strict
+    assert c.feasible_set.n_constraints == a.feasible_set.n_constraints and c.feasible_set.n_linear_feedback == 0
+    first = c.feasible_set
+    c.to(torch.float32)  # new buffers: a new set over them
+    assert c.feasible_set is not first and c.feasible_set.tc_t.dtype == torch.float32
+
+
 def test_differentiable_bounds_match_finite_differences_of_the_lp():
     # features: the LP optimum is a unique vertex (with tabular rewards, entries where c = 0 make the
     # minimiser non-unique and the one-sided derivatives differ, so no gradient exists there)
