@@ -1,26 +1,22 @@
 """The tensors of a feasible set's constraints, in one frozen dataclass.
 
-Constraints come in blocks, in this order (:data:`BLOCKS`):
+Constraints come in blocks, in this order (:data:`BLOCKS`; ``*batch`` is ``()`` for a single set):
 
-=====  =======================  ==========================================================
-block  label                    tensors (``*batch`` is ``()`` for a single set)
-=====  =======================  ==========================================================
-demo   ``demonstration i``      transitions ``(mD, H, S, A, S)``, initial ``(mD, S)``, expert
-                                occupancies ``(mD, H, S, A)``, thresholds ``(mD,)``; shared
-                                by every element of a batch
-tc     ``trajectory comparison  flat reward indices ``(*batch, mT, H)`` (preferred, rejected)
-       i``                      and thresholds ``(*batch, mT)``
-pc     ``policy comparison i``  coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)`` and
-                                thresholds ``(*batch, mP)``
-lf     ``linear feedback i``    theta-space coefficients ``(*batch, mL, k)`` and thresholds
-                                ``(*batch, mL)``
-=====  =======================  ==========================================================
+- ``demo`` (labels ``demonstration i``, shared by every element of a batch): transitions
+  ``(mD, H, S, A, S)``, initial laws ``(mD, S)``, expert occupancies ``(mD, H, S, A)``,
+  thresholds ``(mD,)``;
+- ``tc`` (``trajectory comparison i``): flat reward indices ``(*batch, mT, H)`` of the preferred
+  and rejected trajectories, thresholds ``(*batch, mT)``;
+- ``pc`` (``policy comparison i``): coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)``,
+  thresholds ``(*batch, mP)``;
+- ``lf`` (``linear feedback i``): theta-space rows ``(*batch, mL, k)``, thresholds ``(*batch, mL)``.
 
 Every generic operation (stacking with null padding, indexing a batch, concatenating,
 moving, changing thresholds, selecting a subset, dropping a block) is a loop over
 ``dataclasses.fields(ConstraintTensors)``: each field's metadata names its block, its role
-(``"threshold"``, ``"index"`` or ``"data"``) and its trailing dimensions, so a new block is a
-new pair of fields and nothing else.
+(``"threshold"``, ``"index"`` or ``"data"``) and its trailing dimensions.  A new block is its
+fields and its :data:`BLOCKS` entry here, plus its evaluation in
+:class:`~robrel_torch.model.feasible_set.FeasibleSet`; none of these operations changes.
 """
 
 from __future__ import annotations

@@ -513,7 +513,7 @@ class FeasibleSet:
         H, S, A = self.space.shape
         X, B, k = H * S * A, self._B, self.space.dim
         dt, dev = self.space.dtype, self.space.device
-        mT, mP = self.n_trajectory_comparisons, self.n_policy_comparisons
+        mT = self.n_trajectory_comparisons
         tc = torch.zeros(B, mT, X, dtype=dt, device=dev)
         if mT:
             ones = torch.ones(B, mT, H, dtype=dt, device=dev)
