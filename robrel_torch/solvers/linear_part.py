@@ -84,7 +84,7 @@ class LinearPart:
         and small enough."""
         H = lin.space.shape[0]
         B = lin.batch_shape[0] if lin.batch_shape else 1
-        mT, mP, nL = lin.n_trajectory_comparisons, lin.n_policy_comparisons, self.nL
+        mT, mP, mL, nL = lin.n_trajectory_comparisons, lin.n_policy_comparisons, lin.n_linear_feedback, self.nL
         dev, dt = lscale.device, lscale.dtype
         bs, rs, cs, vs = [], [], [], []
         if mT:
@@ -97,10 +97,14 @@ class LinearPart:
             coef = lin.pc_coef.reshape(B, mP, k)
             bb, rr, cc = coef.nonzero(as_tuple=True)
             bs.append(bb); rs.append(rr + mT); cs.append(cc); vs.append(coef[bb, rr, cc].to(dt))
+        if mL:
+            coef = lin.lf_coef.reshape(B, mL, k)
+            bb, rr, cc = coef.nonzero(as_tuple=True)
+            bs.append(bb); rs.append(rr + mT + mP); cs.append(cc); vs.append(coef[bb, rr, cc].to(dt))
         b, r, c, v = (torch.cat(x) for x in (bs, rs, cs, vs))
         n = (torch.arange(P, device=dev).view(P, 1) * B + b.view(1, -1)).reshape(-1)  # problem n = p * B + b
         r, c, v = r.repeat(P), c.repeat(P), v.repeat(P) / lscale[n, r.repeat(P)]
-        rhs = torch.cat([lin.tc_t.reshape(B, mT), lin.pc_t.reshape(B, mP)], -1).to(dt)
+        rhs = torch.cat([lin.tc_t.reshape(B, mT), lin.pc_t.reshape(B, mP), lin.lf_t.reshape(B, mL)], -1).to(dt)
         rhs = rhs.reshape(1, B, nL).expand(P, -1, -1).reshape(N, nL) / lscale
         with warnings.catch_warnings():  # torch flags sparse CSR as beta; the products used here are stable
             warnings.simplefilter("ignore", UserWarning)

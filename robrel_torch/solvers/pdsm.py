@@ -172,16 +172,7 @@ def theorem_parameters(epsilon: float, xi: float, shape: tuple[int, int, int], n
 
 
 def _without_demonstrations(fs: FeasibleSet) -> FeasibleSet:
-    H, S, A = fs.space.shape
-    dt, dev = fs.space.dtype, fs.space.device
-    tensors = dict(fs._tensors())
-    tensors["demo_transitions"] = torch.zeros(0, H, S, A, S, dtype=dt, device=dev)
-    tensors["demo_initial"] = torch.zeros(0, S, dtype=dt, device=dev)
-    tensors["demo_expert"] = torch.zeros(0, H, S, A, dtype=dt, device=dev)
-    tensors["demo_t"] = torch.zeros(0, dtype=dt, device=dev)
-    out = FeasibleSet._from_tensors(fs.space, tensors, fs.labels, fs.batch_shape)
-    out.block_sizes = fs.block_sizes
-    return out
+    return fs.without_demonstrations()
 
 
 def pdsm_bounds(

@@ -106,3 +106,58 @@ def test_config_rejects_unknown_keys():
         PDSMConfig.from_dict({"iterations": 10, "stepsize": 0.1})
     with pytest.raises(ValueError, match="schedule"):
         PDSMConfig(schedule="fast")
+
+
+# ---------------------------------------------------------------------------------------- linear feedback
+@pytest.mark.parametrize("k,dense_limit", [(2, None), (3, None), (3, 0)])
+def test_pdsm_with_linear_feedback_matches_lp(k, dense_limit, monkeypatch):
+    """PDSM takes linear feedback through ``comparison_rows`` (dense rows) or, above ``DENSE_LIMIT``, through
+    ``values`` / ``jvp`` (``dense_limit=0`` forces that path); the same 0.01 H tolerance as above."""
+    import robrel_torch.solvers.linear_part as linear_part
+
+    if dense_limit is not None:
+        monkeypatch.setattr(linear_part, "DENSE_LIMIT", dense_limit)
+    pr = random_problem(5, 2, 3, seed=k, features=k, demonstrations=1, trajectory_comparisons=6,
+                        policy_comparisons=1, linear_feedback=4, slack=0.3)
+    fs, c, H = pr.feasible_set, pr.c, 3
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        rm, rM = pdsm_bounds(fs, c)
+    assert abs(float(rm.value - lo.value)) <= 0.01 * H and abs(float(rM.value - hi.value)) <= 0.01 * H
+    assert float(rm.max_violation) <= 0.01 * H and float(rM.max_violation) <= 0.01 * H
+    assert float(rm.dual_bound) <= float(lo.value) + 1e-9 and float(rM.dual_bound) >= float(hi.value) - 1e-9
+    assert rm.multipliers.shape == (fs.n_constraints,)
+    # the linear rows bind: without them the LP bounds differ
+    free = FeasibleSet(fs.space, [], [], [])
+    assert (float(lp_bound(free, c, "min").value) < float(lo.value) - 1e-6
+            or float(lp_bound(free, c, "max").value) > float(hi.value) + 1e-6)
+
+
+def test_batched_pdsm_pads_linear_feedback():
+    """Three subsets of one problem's comparisons and linear rows (so all share its space), as one padded batch."""
+    pr = random_problem(5, 2, 3, seed=0, features=2, demonstrations=0, trajectory_comparisons=6, policy_comparisons=0,
+                        linear_feedback=5, slack=0.3)
+    fs = pr.feasible_set
+    masks = [[i < 2 or 6 <= i < 9 for i in range(11)], [i < 4 or 6 <= i < 8 for i in range(11)],
+             [i < 7 for i in range(11)]]
+    sets = [fs.select(torch.tensor(m)) for m in masks]
+    batch = FeasibleSet.stack(sets)
+    assert batch.n_linear_feedback == 3 and [bs[3] for bs in batch.block_sizes] == [3, 2, 1]
+    cs = torch.stack([pr.c, -pr.c, 0.5 * pr.c])
+    bm, bM = pdsm_bounds(batch, cs)
+    for b, s in enumerate(sets):
+        lo, hi = lp_bound(s, cs[b], "min"), lp_bound(s, cs[b], "max")
+        assert abs(float(bm.value[b] - lo.value)) <= 0.01 * 3 and abs(float(bM.value[b] - hi.value)) <= 0.01 * 3
+
+
+@pytest.mark.parametrize("S", [4, 30])  # dense rows (4 states) and sparse CSR rows (30 states)
+def test_pdsm_with_linear_feedback_on_tabular_rewards_matches_lp(S):
+    """Tabular rewards build their rows from the supports (LinearPart._tabular_rows), linear feedback included."""
+    pr = random_problem(S, 2, 3, seed=0, demonstrations=1, trajectory_comparisons=4, linear_feedback=3, slack=0.3)
+    fs, c = pr.feasible_set, pr.c
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)
+        rm, rM = pdsm_bounds(fs, c)
+    assert abs(float(rm.value - lo.value)) <= 0.01 * 3 and abs(float(rM.value - hi.value)) <= 0.01 * 3
