@@ -1,8 +1,9 @@
 """robrel_torch: robust audits of rewards learned from feedback (Rob-ReL, Lazzati & Metelli).
 
 Data flows one way: MDPs and feedback -> :class:`FeasibleSet` (stacked constraint tensors)
--> bound solvers (PDSM on autograd, exact LP) -> :class:`AuditReport`.
-Importing the package has no side effects.
+-> the solver table (the exact LP, the paper's PDSM, PDHG for large problems; ``method="auto"``
+picks by size) -> :func:`audit`, the one audit pipeline -> :class:`AuditReport` (and, for
+bundles, ``robrel-report/1`` entries).  Importing the package has no side effects.
 """
 
 from .auditing.pipeline import AuditReport, Certificate, RewardEstimate, audit, worst_case_loss

@@ -49,14 +49,15 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
                          "entry": [json.dumps(e) for e in entries]})
 
 
-def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", config=None, client=None,
+def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", config=None, client=None,
                              n_workers: int = 2, blocksize: str | int = "64MB", npartitions: int | None = None
                              ) -> list[dict]:
     """Audit every audit of the bundle at ``path`` on a dask cluster; return the report entries
     (as :func:`robrel_torch.auditing.named_audits.solve_audits`) in order of first appearance.
 
-    ``client``: a ``dask.distributed.Client``; default: a ``LocalCluster`` with ``n_workers``
-    worker processes, closed afterwards.
+    ``method``: ``"auto"`` (default, as everywhere), ``"lp"``, ``"pdsm"`` or ``"pdhg"``, with its
+    ``config``.  ``client``: a ``dask.distributed.Client``; default: a ``LocalCluster`` with
+    ``n_workers`` worker processes, closed afterwards.
     """
     try:
         import dask.dataframe as dd

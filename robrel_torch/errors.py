@@ -24,11 +24,14 @@ class InfeasibleFeedbackError(RobrelError, ValueError):
 
     ``conflicting`` holds labels of a conflicting subset of the constraints when it could
     be found (e.g. ``("preferences.csv row 7", "demonstration 1")``), else an empty tuple.
+    ``elements``: for a batch of feasible sets, the indices of its empty elements (``()`` for
+    a single set, or when the solver found the emptiness).
     """
 
-    def __init__(self, message: str, conflicting: tuple[str, ...] = ()) -> None:
+    def __init__(self, message: str, conflicting: tuple[str, ...] = (), elements: tuple[int, ...] = ()) -> None:
         super().__init__(message)
         self.conflicting = tuple(conflicting)
+        self.elements = tuple(int(i) for i in elements)
 
 
 class ConvergenceWarning(UserWarning):

@@ -27,12 +27,11 @@ import torch
 
 from ..errors import InfeasibleFeedbackError, InputDataError
 from ..model.feasible_set import FeasibleSet
+from .feasibility import EMPTY_SLACK
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "CYCLE_TOLERANCE", "PreferenceCycle", "subset", "is_empty",
            "preference_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
 
-#: A Slater slack below this means the feasible set is empty.
-EMPTY_SLACK = -1e-9
 #: Deletion filter (one LP per constraint) only for sets with at most this many constraints.
 CONFLICT_LIMIT = 60
 #: A cycle is contradictory when its thresholds add to less than ``-CYCLE_TOLERANCE``.

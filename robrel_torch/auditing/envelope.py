@@ -5,6 +5,10 @@ envelope theorem, ``dm/dc = r_m`` (the minimising reward) wherever the minimiser
 likewise ``dM/dc = r_M``.  The feasible set does not depend on the application, so with
 ``c = d^pi1 - d^pi2`` the gradients are ``dm/dd^pi1 = r_m``, ``dm/dd^pi2 = -r_m``.  A policy can
 then be trained to maximise its worst-case improvement ``m``.
+
+The gradients are exact when the minimiser is: with the LP (what ``method="auto"`` runs on
+small problems).  When ``"auto"`` (or the caller) picks a first-order solver (PDSM, PDHG) the
+gradient is the reward of the approximate minimiser it returns, as accurate as that solve.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ def differentiable_bounds(
     d_pi1: Tensor,
     d_pi2: Tensor,
     *,
-    method: str = "lp",
+    method: str = "auto",
     config: SolverConfig | None = None,
 ) -> tuple[Tensor, Tensor]:
     """``(m, M)`` of ``<d_pi1 - d_pi2, r>`` over ``fs``, differentiable in both occupancies.
@@ -54,7 +58,10 @@ def differentiable_bounds(
     Args:
         fs: a single or batched feasible set.
         d_pi1, d_pi2: ``(*batch, H, S, A)`` occupancies (may require grad).
-        method: ``"lp"`` (default: exact minimisers, hence exact envelope gradients) or ``"pdsm"``.
+        method: ``"auto"`` (default, as everywhere: the solver table's choice by size, the exact LP on
+            small problems), ``"lp"`` (exact minimisers, hence exact envelope gradients), ``"pdsm"`` or
+            ``"pdhg"`` (approximate minimisers: the gradient is the returned reward).
+        config: the solver's config (it names its solver under ``"auto"``).
 
     Backward: ``dm/dd_pi1 = r_m``, ``dM/dd_pi1 = r_M`` and the negatives for ``d_pi2`` (a
     supergradient of the concave ``m`` / subgradient of the convex ``M`` where the optimum is

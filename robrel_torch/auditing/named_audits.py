@@ -1,98 +1,64 @@
-"""Batch audits: every audit of a bundle solved together (one batched PDSM over ``FeasibleSet.stack``).
+"""Named audits: every audit of a bundle, solved in stacked chunks by :func:`~robrel_torch.auditing.pipeline.audit`.
 
-Empty feasible sets are detected first with the exact Slater-slack LP, per audit, so that a bad
-audit is reported with its error while the others are still solved; the error names the
-conflicting constraints (:mod:`robrel_torch.auditing.diagnosis`: contradictory preference cycles first,
-exact and cheap, then an irreducible infeasible subset by deletion filtering).
+:func:`solve_audits` stacks the audits' feasible sets (:meth:`FeasibleSet.stack`), runs the one
+audit pipeline on each chunk (any solver; the LP solves the elements one by one inside the solver
+table) and hands each :class:`~robrel_torch.auditing.audit_report.AuditReport` to the one
+serializer, :func:`robrel_torch.io.report_format.audit_entries` (format ``robrel-report/1``).
 
-PDSM audits are solved in chunks of ``chunk_size`` audits (one batched solve per chunk), so that
-a journal (``on_entry``) records progress after every chunk.
+A failing audit never loses the others: an empty feasible set found by the pipeline's
+feasibility check (or by the LP), or any other :class:`RobrelError` of one audit, becomes an
+error entry; the error of an empty set names the conflicting constraints
+(:mod:`robrel_torch.auditing.diagnosis`: contradictory preference cycles first, exact and cheap,
+then an irreducible infeasible subset by deletion filtering).
+
+This is the one module of :mod:`robrel_torch.auditing` that imports :mod:`robrel_torch.io` (for
+the report format).
 """
 
 from __future__ import annotations
 
-import time
-import warnings
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import torch
 from torch import Tensor
 
-from ..solvers.table import solve_bounds
-from .pipeline import FEASIBILITY_TOLERANCE, SLATER_TOLERANCE
-from .diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
-from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
+from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
+from ..io.report_format import audit_entries, error_entry
 from ..model.feasible_set import FeasibleSet
-from ..solvers.lp import slater_slack
-from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import ProgressCallback
+from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
+from .diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
+from .pipeline import audit_objective
 
-__all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "subset", "is_empty", "find_conflict", "infeasible_error",
-           "solve_audits", "entry_from_solution", "error_entry"]
+__all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "MAX_BATCH", "subset", "is_empty", "find_conflict", "infeasible_error",
+           "solve_audits", "error_entry"]
 
-#: Largest number of audits stacked into one batched PDSM solve (``solve_audits(chunk_size=...)``).
+#: Largest number of audits stacked into one batched solve (``solve_audits(chunk_size=...)``).
 MAX_BATCH = 4096
 
 
-def error_entry(name: str, exc: BaseException) -> dict:
-    entry = {"audit": name, "error": {"type": type(exc).__name__, "message": str(exc)}}
-    conflicting = getattr(exc, "conflicting", ())
-    if conflicting:
-        entry["error"]["conflicting"] = list(conflicting)
-    return entry
+@dataclass(frozen=True, eq=False)
+class _Run:
+    """The settings every chunk of one :func:`solve_audits` call shares."""
 
-
-def _reward_json(fs: FeasibleSet, theta: Tensor) -> list:
-    theta = theta.detach().to("cpu", torch.float64)
-    if fs.space.is_tabular:
-        return theta.reshape(*fs.space.shape).tolist()
-    return theta.tolist()
-
-
-def entry_from_solution(name: str, fs: FeasibleSet, c: Tensor, m: float, M: float, theta_min: Tensor,
-                        theta_max: Tensor, max_violation: float, method: str, iterations: int | None,
-                        seconds: float, estimates: Sequence[float],
-                        reward_models: Sequence[tuple[str, Tensor]]) -> dict:
-    """The report entry of one solved audit (all numbers Python floats)."""
-    m, M = float(m), float(M)
-    ests = []
-    for x in estimates:
-        x = float(x)
-        ests.append({"x": x, "source": "estimate", "worst_case_loss": float(max(x - m, M - x)),
-                     "in_feasible_set": None})
-    if reward_models:
-        space = fs.space
-        c_theta = space.pullback(c.to(space.device, space.dtype)).cpu().to(torch.float64)
-        for src, theta in reward_models:
-            theta = theta.to(torch.float64)
-            x = float((c_theta * theta).sum())
-            with torch.no_grad():
-                fs_cpu = fs.to("cpu", torch.float64)
-                vals = fs_cpu.values(theta)
-                vio = float(vals.max().clamp_min(0)) if vals.numel() else 0.0
-                inside = bool(fs_cpu.space.contains(theta, FEASIBILITY_TOLERANCE)) and vio <= FEASIBILITY_TOLERANCE
-            ests.append({"x": x, "source": src, "worst_case_loss": float(max(x - m, M - x)),
-                         "in_feasible_set": inside})
-    return {
-        "audit": name,
-        "m": m,
-        "M": M,
-        "x_robust": (M + m) / 2,
-        "uninformativeness": (M - m) / 2,
-        "estimates": ests,
-        "solver": {"method": method, "iterations": None if iterations is None else int(iterations),
-                   "max_violation": float(max_violation), "seconds": float(seconds)},
-        "reward_min": _reward_json(fs, theta_min),
-        "reward_max": _reward_json(fs, theta_max),
-    }
+    c: Tensor
+    method: str
+    config: SolverConfig | None
+    device: str | torch.device | None
+    estimates: tuple[float, ...]
+    sources: tuple[str, ...]
+    rewards: tuple[Tensor, ...]
+    callback: ProgressCallback | None
+    feasibility: str
 
 
 def solve_audits(
     audits: Sequence[tuple[str, FeasibleSet]],
     c: Tensor,
     *,
-    method: str = "pdsm",
-    config: PDSMConfig | None = None,
+    method: str = "auto",
+    config: SolverConfig | None = None,
     device: str | torch.device | None = None,
     estimates: Sequence[float] = (),
     reward_models: Sequence[tuple[str, Tensor]] = (),
@@ -103,79 +69,83 @@ def solve_audits(
 ) -> list[dict]:
     """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
 
-    PDSM: one batched solve over every feasible audit (``FeasibleSet.stack``); LP: one exact
-    solve per audit.  Returns one report entry per audit, in the given order; ``on_entry`` is
-    called with each finished entry (for a journal).  ``callback``: the solver's
-    :class:`~robrel_torch.solvers.result.SolverProgress`.  ``chunk_size``: audits per batched PDSM solve (default ``MAX_BATCH``);
-    the results do not depend on it (each audit of a batch is solved independently).
+    ``method``: ``"auto"`` (default; chosen once, for the largest audit, so that every audit of
+    the call runs the same solver), ``"lp"``, ``"pdsm"`` or ``"pdhg"``; the entries' ``solver.method``
+    names the solver that ran.  First-order solvers run one batched solve per chunk of
+    ``chunk_size`` audits (default :data:`MAX_BATCH`; each audit of a batch is solved
+    independently, though an adaptive batch stops when all its audits converge); the LP runs
+    audit by audit.  ``check_feasibility``: the Slater-slack LP of every audit first
+    (``audit(feasibility="check")``), else ``"skip"``.  Returns one report entry per audit, in the
+    given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.
+
+    Raises:
+        InputDataError: an unknown ``method``, a ``config`` of another solver, a bad ``chunk_size``.
     """
     chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
     if chunk < 1:
         raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    if not audits:
+        return []
+    run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
+               estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
+               rewards=tuple(theta for _, theta in reward_models), callback=callback,
+               feasibility="check" if check_feasibility else "skip")
+    step = 1 if run.method == "lp" else chunk  # the LP has nothing to batch: journal every audit
     entries: dict[str, dict] = {}
-
-    def done(entry: dict) -> None:
-        entries[entry["audit"]] = entry
-        if on_entry is not None:
-            on_entry(entry)
-
-    def feasible(name: str, fs: FeasibleSet) -> bool:
-        """Slater-slack check: an empty set is reported with its conflicts; xi ~ 0 is warned about."""
-        if not check_feasibility:
-            return True
-        try:
-            xi = slater_slack(fs).xi
-            if xi < EMPTY_SLACK:
-                done(error_entry(name, infeasible_error(fs)))
-                return False
-        except RobrelError as exc:
-            done(error_entry(name, exc))
-            return False
-        if xi < SLATER_TOLERANCE * fs.space.shape[0]:
-            warnings.warn(f"audit {name}: no strictly feasible reward (Slater slack {xi:.3g}); the theorem's "
-                          "guarantees for PDSM do not apply", SlaterWarning, stacklevel=2)
-        return True
-
-    # LP: checked audit by audit, just before solving
-    ok = [(name, fs) for name, fs in (audits if method != "lp" else ()) if feasible(name, fs)]
-
-    if method == "lp":
-        for i, (name, fs) in enumerate(audits):
-            t0 = time.perf_counter()
-            if not feasible(name, fs):
-                continue
-            try:
-                fsd = fs if device is None else fs.to(device)
-                cd = c.to(fsd.space.device, fsd.space.dtype)
-                lo, hi = solve_bounds(fsd, cd, method="lp")
-            except InfeasibleFeedbackError:
-                done(error_entry(name, infeasible_error(fs)))
-            except RobrelError as exc:
-                done(error_entry(name, exc))
-            else:
-                secs = time.perf_counter() - t0
-                done(entry_from_solution(name, fs, c, float(lo.value), float(hi.value), lo.theta, hi.theta,
-                                         float(torch.maximum(lo.max_violation, hi.max_violation)), "lp", None,
-                                         secs, estimates, reward_models))
-    else:
-        for start in range(0, len(ok), chunk):
-            part = ok[start:start + chunk]
-            t0 = time.perf_counter()
-            try:
-                batch = FeasibleSet.stack([fs for _, fs in part])
-                if device is not None:
-                    batch = batch.to(device)
-                cb = c.to(batch.space.device, batch.space.dtype).expand(len(part), *c.shape).contiguous()
-                lo, hi = solve_bounds(batch, cb, method="pdsm", config=config, callback=callback)
-            except RobrelError as exc:
-                for name, _ in part:
-                    done(error_entry(name, exc))
-                continue
-            secs = (time.perf_counter() - t0) / len(part)
-            vio = torch.maximum(lo.max_violation, hi.max_violation).cpu()
-            lv, hv = lo.value.cpu().to(torch.float64), hi.value.cpu().to(torch.float64)
-            for b, (name, fs) in enumerate(part):
-                done(entry_from_solution(name, fs, c, float(lv[b]), float(hv[b]), lo.theta[b].cpu(),
-                                         hi.theta[b].cpu(), float(vio[b]), "pdsm", lo.iterations, secs,
-                                         estimates, reward_models))
+    for start in range(0, len(audits), step):
+        for entry in _solve_chunk(list(audits[start:start + step]), run):
+            entries[entry["audit"]] = entry
+            if on_entry is not None:
+                on_entry(entry)
     return [entries[name] for name, _ in audits]
+
+
+def _resolve_method(audits: Sequence[tuple[str, FeasibleSet]], method: str, config: SolverConfig | None) -> str:
+    """The solver of every chunk; a bad method or config is a usage error, raised before anything is solved."""
+    if method not in METHODS:
+        raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        largest = max((fs for _, fs in audits), key=lambda fs: fs.n_constraints)
+        return choose_method(largest, config)
+    entry = solver_entry(method)
+    if config is not None and not isinstance(config, entry.config_type):
+        raise InputDataError(f"config: method {method!r} takes {entry.config_type.__name__}, "
+                             f"got {type(config).__name__}")
+    return method
+
+
+def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
+    """The entries of one chunk, in order; a failure is narrowed down to the audits that cause it."""
+    names = [name for name, _ in part]
+    try:
+        report = audit_objective(FeasibleSet.stack([fs for _, fs in part]), run.c, run.estimates,
+                                 rewards=run.rewards, method=run.method, config=run.config, device=run.device,
+                                 callback=run.callback, feasibility=run.feasibility, names=names)
+    except InfeasibleFeedbackError as exc:
+        if not exc.elements:  # found by the solver: which audit is unknown
+            return _isolate(part, run, exc)
+        empty = set(exc.elements)
+        failed = [_failure(name, fs, exc) for i, (name, fs) in enumerate(part) if i in empty]
+        rest = [item for i, item in enumerate(part) if i not in empty]
+        by_name = {e["audit"]: e for e in failed + (_solve_chunk(rest, run) if rest else [])}
+        return [by_name[name] for name in names]
+    except RobrelError as exc:
+        return _isolate(part, run, exc)
+    return audit_entries(report, names, part[0][1].space, run.sources)
+
+
+def _isolate(part: list[tuple[str, FeasibleSet]], run: _Run, exc: RobrelError) -> list[dict]:
+    """A chunk failed as a whole: the error entry of a lone audit, else every audit solved alone."""
+    if len(part) == 1:
+        return [_failure(*part[0], exc)]
+    return [entry for item in part for entry in _solve_chunk([item], run)]
+
+
+def _failure(name: str, fs: FeasibleSet, exc: RobrelError) -> dict:
+    """The error entry of one audit; an empty feasible set's error names its conflicting constraints."""
+    if isinstance(exc, InfeasibleFeedbackError):
+        try:
+            exc = infeasible_error(fs)
+        except RobrelError as other:
+            exc = other
+    return error_entry(name, exc)

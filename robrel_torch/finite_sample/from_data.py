@@ -36,10 +36,11 @@ from ..errors import InputDataError
 from .estimation import OccupancyEstimate, TrajectoryData, as_trajectory_data, empirical_occupancy
 from .exploration import ExplorationResult, rf_express
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
+from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons,
+                              feedback_label)
 from .forward_model import ForwardModel
 from ..model.mdp import TabularMDP
-from ..solvers.pdsm import PDSMConfig
+from ..solvers.table import SolverConfig
 from ..model.rewards import RewardSpace
 
 __all__ = [
@@ -189,7 +190,7 @@ def feasible_set_from_data(
     gen = _seed_stream(seed)
     demos, expert_est, mdps, explorations = [], [], [], []
     for i, dd in enumerate(demonstrations):
-        name = f"demonstration {i + 1}"
+        name = feedback_label("demonstration", i)
         if not isinstance(dd, DemonstrationData):
             raise InputDataError(f"{name}: expected DemonstrationData, got {type(dd).__name__}")
         est = empirical_occupancy(as_trajectory_data(dd.expert, f"{name} expert dataset D_D,{i + 1}"),
@@ -219,7 +220,7 @@ def feasible_set_from_data(
         explorations.append(result)
     pcs, pc_est = [], []
     for i, pc in enumerate(policy_comparisons):
-        name = f"policy comparison {i + 1}"
+        name = feedback_label("policy_comparison", i)
         if not isinstance(pc, PolicyComparisonData):
             raise InputDataError(f"{name}: expected PolicyComparisonData, got {type(pc).__name__}")
         pref = empirical_occupancy(as_trajectory_data(pc.preferred, f"{name} preferred dataset"),
@@ -248,8 +249,8 @@ def audit_from_data(
     policy_comparisons: Sequence[PolicyComparisonData] = (),
     x: Tensor | float | Sequence[float] | None = None,
     rewards: Sequence[Tensor] = (),
-    method: str = "pdsm",
-    config: PDSMConfig | None = None,
+    method: str = "auto",
+    config: SolverConfig | None = None,
     delta: float = 0.1,
     seed: int = 0,
     progress: bool = True,
@@ -262,14 +263,16 @@ def audit_from_data(
         space, demonstrations, trajectory_comparisons, policy_comparisons, delta, seed:
             as in :func:`feasible_set_from_data`.
         x, rewards: estimates and rewards to audit (as in :func:`~robrel_torch.auditing.pipeline.audit`).
-        method: ``"pdsm"`` or ``"lp"`` (exact).
-        config: PDSM settings.
+        method: ``"auto"`` (default, as in :func:`~robrel_torch.auditing.pipeline.audit`: the solver
+            table's choice by size), ``"lp"`` (exact), ``"pdsm"`` or ``"pdhg"``.
+        config: the solver's config (it names its solver under ``"auto"``).
         progress: progress bars on RF-Express runs; ``False`` for none.
         device: run on this device.
 
     Raises:
         InputDataError: malformed data (see :func:`feasible_set_from_data`).
-        InfeasibleFeedbackError: (LP) the estimated feasible set is empty.
+        InfeasibleFeedbackError: the estimated feasible set is empty (the pipeline's feasibility
+            check, or the LP).
     """
     est = feasible_set_from_data(space, demonstrations=demonstrations, trajectory_comparisons=trajectory_comparisons,
                                  policy_comparisons=policy_comparisons, delta=delta, seed=seed, progress=progress,

@@ -1,16 +1,98 @@
-"""Audit reports (format ``robrel-report/1``): the JSON document, the CSV rows, readable tables."""
+"""Audit reports (format ``robrel-report/1``): the entries, the JSON document, the CSV rows, readable tables.
+
+:func:`audit_entries` is the one serializer of an :class:`~robrel_torch.auditing.audit_report.AuditReport`
+into report entries (one per audit of a batch); :func:`error_entry` is the entry of a failed audit.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "build_report", "csv_rows", "write_csv", "format_tables"]
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+from ..model.rewards import RewardSpace
+
+if TYPE_CHECKING:
+    from ..auditing.audit_report import AuditReport
+
+__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "audit_entries", "error_entry", "build_report", "csv_rows", "write_csv",
+           "csv_text", "format_tables"]
 
 REPORT_FORMAT = "robrel-report/1"
 CSV_COLUMNS = ("audit", "m", "M", "x_robust", "uninformativeness", "x", "source", "worst_case_loss",
                "in_feasible_set")
+
+
+def _column(t: Tensor, B: int) -> list:
+    """A ``(*batch,)`` tensor as ``B`` Python numbers."""
+    return t.detach().reshape(B).cpu().tolist()
+
+
+def _reward_json(space: RewardSpace, theta: Tensor) -> list:
+    """theta ``(B, k)`` as ``B`` nested lists: ``(H, S, A)`` for tabular rewards, ``(k,)`` otherwise."""
+    theta = theta.detach().to("cpu", torch.float64)
+    if space.is_tabular:
+        theta = theta.reshape(theta.shape[0], *space.shape)
+    return theta.tolist()
+
+
+def _estimate_rows(report: "AuditReport", sources: Sequence[str], B: int) -> list[list[dict]]:
+    """Per batch element, the ``estimates`` list: the plain numbers first, then the audited rewards."""
+    xs = report.estimates.detach().cpu().tolist()
+    losses = report.estimate_losses.detach().reshape(len(xs), B).cpu().tolist()
+    rows: list[list[dict]] = [[{"x": float(x), "source": "estimate", "worst_case_loss": losses[q][b],
+                                "in_feasible_set": None} for q, x in enumerate(xs)] for b in range(B)]
+    for src, rew in zip(sources, report.reward_estimates):
+        x, loss = _column(rew.x, B), _column(rew.worst_case_loss, B)
+        inside = _column(rew.in_feasible_set, B)
+        for b in range(B):
+            rows[b].append({"x": x[b], "source": src, "worst_case_loss": loss[b], "in_feasible_set": bool(inside[b])})
+    return rows
+
+
+def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpace,
+                  reward_sources: Sequence[str] = ()) -> list[dict]:
+    """The ``robrel-report/1`` entries of ``report``, one per name (all numbers Python floats).
+
+    ``report``: a single audit (one name) or a batch ``(B,)`` (``B`` names, in batch order);
+    ``space``: its reward space (rewards are written as nested ``(H, S, A)`` lists when tabular);
+    ``reward_sources``: the label of each of ``report.reward_estimates``.  ``solver.seconds`` is
+    the batch's solve time divided by ``B``.
+    """
+    batch = tuple(report.m.shape)
+    B = batch[0] if len(batch) == 1 else 1
+    if len(batch) > 1 or len(names) != B:
+        raise InputDataError(f"audit_entries: {len(names)} names for a report of batch shape {batch}")
+    if len(reward_sources) != len(report.reward_estimates):
+        raise InputDataError(f"audit_entries: {len(reward_sources)} sources for "
+                             f"{len(report.reward_estimates)} audited rewards")
+    m, M = _column(report.m, B), _column(report.M, B)
+    x_robust, unin = _column(report.x_robust, B), _column(report.uninformativeness, B)
+    violation = _column(report.max_violation, B)
+    estimates = _estimate_rows(report, reward_sources, B)
+    r_min = _reward_json(space, report.reward_min.reshape(B, -1))
+    r_max = _reward_json(space, report.reward_max.reshape(B, -1))
+    its = report.min_result.iterations
+    solver = {"method": report.method, "iterations": None if its is None else int(its)}
+    seconds = float(report.seconds) / B
+    return [{"audit": name, "m": m[b], "M": M[b], "x_robust": x_robust[b], "uninformativeness": unin[b],
+             "estimates": estimates[b],
+             "solver": {**solver, "max_violation": float(violation[b]), "seconds": seconds},
+             "reward_min": r_min[b], "reward_max": r_max[b]}
+            for b, name in enumerate(names)]
+
+
+def error_entry(name: str, exc: BaseException) -> dict:
+    """The entry of a failed audit: ``{"audit", "error": {"type", "message"[, "conflicting"]}}``."""
+    entry = {"audit": name, "error": {"type": type(exc).__name__, "message": str(exc)}}
+    conflicting = getattr(exc, "conflicting", ())
+    if conflicting:
+        entry["error"]["conflicting"] = list(conflicting)
+    return entry
 
 
 def build_report(bundle: str, entries: Sequence[dict], seconds: float) -> dict:

@@ -11,6 +11,9 @@ Every feedback is the constraint ``g(r) <= t`` on the reward ``r (H, S, A)``:
 A trajectory is a pair of index tensors ``states (H,)`` and ``actions (H,)``, never a dense
 ``(H, S, A)`` vector; :class:`TrajectoryComparisons` holds ``m`` comparisons as ``(m, H)``
 index tensors so that thousands of them cost ``O(m H)`` memory.
+
+Constraints are labelled ``demonstration 1``, ``trajectory comparison 1``, ``policy comparison 1``
+(1-based, per kind) unless given labels: :func:`feedback_label` is that one spelling.
 """
 
 from __future__ import annotations
@@ -33,7 +36,21 @@ __all__ = [
     "PolicyComparison",
     "check_threshold",
     "check_occupancy",
+    "FEEDBACK_NAMES",
+    "feedback_label",
 ]
+
+#: How each kind of feedback is named in default labels and messages.
+FEEDBACK_NAMES = {"demonstration": "demonstration", "trajectory_comparison": "trajectory comparison",
+                  "policy_comparison": "policy comparison"}
+
+
+def feedback_label(kind: str, index: int) -> str:
+    """The default label of the constraint ``index`` (0-based) of a kind: ``feedback_label("policy_comparison", 0)``
+    is ``"policy comparison 1"``."""
+    if kind not in FEEDBACK_NAMES:
+        raise InputDataError(f"feedback kind must be one of {tuple(FEEDBACK_NAMES)}, got {kind!r}")
+    return f"{FEEDBACK_NAMES[kind]} {int(index) + 1}"
 
 
 def check_threshold(t: object, name: str) -> float:

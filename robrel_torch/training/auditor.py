@@ -21,10 +21,11 @@ from typing import Protocol, Sequence
 import torch
 from torch import Tensor, nn
 
-from ..auditing.pipeline import AuditReport, worst_case_loss
+from ..auditing.audit_report import AuditReport, report_from_bounds, worst_case_loss
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons, check_occupancy
+from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryComparisons, check_occupancy,
+                              feedback_label)
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
@@ -133,17 +134,17 @@ class RobustAuditor(nn.Module):
             tc = TrajectoryComparisons(preferred_states, preferred_actions, rejected_states, rejected_actions,
                                        tt.expand(m) if tt.dim() == 0 else tt)
         n0 = self.tc_t.shape[0]
-        lab = labels or [f"trajectory comparison {n0 + i + 1}" for i in range(len(tc))]
+        lab = labels or [feedback_label("trajectory_comparison", n0 + i) for i in range(len(tc))]
         self._append(FeasibleSet(self.space, (), tc, (), labels=lab))
 
     def add_policy_comparisons(self, comparisons: Sequence[PolicyComparison], labels: Sequence[str] | None = None) -> None:
         n0 = self.pc_t.shape[0]
-        lab = labels or [f"policy comparison {n0 + i + 1}" for i in range(len(comparisons))]
+        lab = labels or [feedback_label("policy_comparison", n0 + i) for i in range(len(comparisons))]
         self._append(FeasibleSet(self.space, (), (), comparisons, labels=lab))
 
     def add_demonstrations(self, demonstrations: Sequence[Demonstration], labels: Sequence[str] | None = None) -> None:
         n0 = self.demo_t.shape[0]
-        lab = labels or [f"demonstration {n0 + i + 1}" for i in range(len(demonstrations))]
+        lab = labels or [feedback_label("demonstration", n0 + i) for i in range(len(demonstrations))]
         self._append(FeasibleSet(self.space, demonstrations, (), (), labels=lab))
 
     # ------------------------------------------------------------------ solving
@@ -194,18 +195,14 @@ class RobustAuditor(nn.Module):
         return (self.space.reward(theta) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
 
     def report(self, x: Tensor | Sequence[float] | None = None) -> AuditReport:
-        """An :class:`~robrel_torch.auditing.pipeline.AuditReport` of the latest bounds."""
+        """An :class:`~robrel_torch.auditing.audit_report.AuditReport` of the latest bounds, with the
+        worst-case losses of estimates ``x (q,)`` (no feasibility check: the auditor's PDSM state is its own)."""
         self.bounds()
         if self._results is None:  # after load_state_dict: solve again from the loaded warm state
             self.refresh()
         lo, hi = self._results  # type: ignore[misc]
-        m, M = self.m_hat.to(torch.float64), self.M_hat.to(torch.float64)
-        est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64).reshape(-1)
-        return AuditReport(m=m, M=M, x_robust=(M + m) / 2, uninformativeness=(M - m) / 2, reward_min=lo.theta,
-                           reward_max=hi.theta, min_result=lo, max_result=hi, estimates=est,
-                           estimate_losses=worst_case_loss(est.to(m.device), m, M), reward_estimates=(),
-                           method="pdsm", max_violation=torch.maximum(lo.max_violation, hi.max_violation),
-                           seconds=lo.seconds)
+        est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64)
+        return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds)
 
     # ------------------------------------------------------------------ state_dict with growing buffers
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
@@ -220,6 +217,6 @@ class RobustAuditor(nn.Module):
         self._results = None
         mD, mT, mP = (int(getattr(self, n).shape[0]) for n in ("demo_t", "tc_t", "pc_t"))
         if len(self.labels) != mD + mT + mP:
-            self.labels = ([f"demonstration {i + 1}" for i in range(mD)]
-                           + [f"trajectory comparison {i + 1}" for i in range(mT)]
-                           + [f"policy comparison {i + 1}" for i in range(mP)])
+            self.labels = [feedback_label(kind, i) for kind, n in
+                           (("demonstration", mD), ("trajectory_comparison", mT), ("policy_comparison", mP))
+                           for i in range(n)]

@@ -1,4 +1,9 @@
-"""Round callbacks for training loops: a CSV logger of the audit after each round of feedback."""
+"""Round callbacks for training loops: a CSV logger of the audit after each round of feedback.
+
+The numbers are those of :meth:`RobustAuditor.report` (an
+:class:`~robrel_torch.auditing.audit_report.AuditReport`), so the logged worst-case loss is the
+pipeline's :func:`~robrel_torch.auditing.audit_report.worst_case_loss`.
+"""
 
 from __future__ import annotations
 
@@ -28,9 +33,9 @@ class CSVRoundLogger:
             csv.writer(f).writerow(self.columns)
 
     def on_round(self, auditor: RobustAuditor, round: int) -> None:
-        m, M = (float(v) for v in auditor.bounds())
         x = float(self.estimate())
-        row = (round, auditor.feasible_set.n_constraints, repr(m), repr(M), repr(x), repr(max(x - m, M - x)),
-               repr((M - m) / 2), auditor.last_iterations)
+        rep = auditor.report(x=[x])
+        row = (round, auditor.feasible_set.n_constraints, repr(float(rep.m)), repr(float(rep.M)), repr(x),
+               repr(float(rep.estimate_losses[0])), repr(float(rep.uninformativeness)), rep.min_result.iterations)
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow(row)

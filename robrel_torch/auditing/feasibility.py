@@ -1,0 +1,156 @@
+"""The feasibility step of an audit: is the feasible set empty, and is it strictly feasible?
+
+Before solving, :func:`check_feasibility` computes the Slater slack ``xi`` of every element of
+the feasible set (one exact LP each, :func:`~robrel_torch.solvers.lp.slater_slack`): the
+largest margin with which some reward in the box satisfies every constraint.
+
+- ``xi < EMPTY_SLACK``: the set is empty.  An :class:`InfeasibleFeedbackError` whose
+  ``elements`` are the empty batch elements, or, under ``feasibility="relax"`` /
+  ``"relax-total"``, the smallest relaxation of the thresholds is audited instead;
+- ``xi < SLATER_TOLERANCE * H``: feasible, but no reward is strictly feasible: a
+  :class:`SlaterWarning`, since the theorem's guarantees for PDSM need Slater's condition.
+
+:func:`reward_membership` is the test "this reward lies in the feasible set" applied to
+audited rewards, to :data:`FEASIBILITY_TOLERANCE`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
+from ..model.feasible_set import FeasibleSet
+from ..solvers.lp import lp_size, minimum_total_violation, slater_slack
+
+__all__ = ["FEASIBILITY_MODES", "AUTO_LP_VARIABLES", "EMPTY_SLACK", "SLATER_TOLERANCE", "FEASIBILITY_TOLERANCE",
+           "Feasibility", "slater_slacks", "check_feasibility", "empty_error", "warn_if_not_strictly_feasible",
+           "reward_membership"]
+
+#: ``feasibility=`` modes of :func:`~robrel_torch.auditing.pipeline.audit`.
+FEASIBILITY_MODES = ("auto", "check", "skip", "relax", "relax-total")
+#: ``feasibility="auto"`` runs the Slater-slack LP only up to this many LP variables.
+AUTO_LP_VARIABLES = 20_000
+#: A Slater slack below this means the feasible set is empty.
+EMPTY_SLACK = -1e-9
+#: Slack below ``SLATER_TOLERANCE * H`` counts as "no strictly feasible reward".
+SLATER_TOLERANCE = 1e-6
+#: Tolerance of "lies in the feasible set" for audited rewards (box and every constraint).
+FEASIBILITY_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Feasibility:
+    """What the feasibility step found.
+
+    Attributes:
+        feasible_set: the set to solve (the relaxed one after a relaxation).
+        slack: ``(*batch,)`` float64 Slater slack ``xi`` of ``feasible_set``, ``None`` when not computed.
+        slater_point: ``(*batch, k)`` a reward attaining it (the most strictly feasible one), or ``None``.
+        relaxation: ``(n,)`` threshold increases applied to an empty set, else ``None``.
+    """
+
+    feasible_set: FeasibleSet
+    slack: Tensor | None = None
+    slater_point: Tensor | None = None
+    relaxation: Tensor | None = None
+
+
+def slater_slacks(fs: FeasibleSet) -> tuple[Tensor, Tensor]:
+    """Slater slack ``(*batch,)`` float64 and the most strictly feasible reward ``(*batch, k)`` (one LP per element)."""
+    if fs.batch_shape == ():
+        s = slater_slack(fs)
+        return torch.tensor(s.xi, dtype=torch.float64), s.theta
+    res = [slater_slack(fs[b]) for b in range(fs.batch_shape[0])]
+    return torch.tensor([r.xi for r in res], dtype=torch.float64), torch.stack([r.theta for r in res])
+
+
+def _subjects(fs: FeasibleSet, names: Sequence[str] | None, indices: Sequence[int]) -> list[str]:
+    """How messages name the elements ``indices``: ``the feasible set``, ``audit NAME`` or ``batch element i``."""
+    if fs.batch_shape == ():
+        return ["the feasible set"]
+    if names is not None:
+        return [f"audit {names[i]}" for i in indices]
+    return [f"batch element {i}" for i in indices]
+
+
+def empty_error(fs: FeasibleSet, xi: Tensor, names: Sequence[str] | None = None) -> InfeasibleFeedbackError:
+    """The error of a feasible set with empty elements (``xi (*batch,) < EMPTY_SLACK``); ``elements`` lists them."""
+    bad = [i for i, v in enumerate(xi.reshape(-1).tolist()) if v < EMPTY_SLACK]
+    where = "" if fs.batch_shape == () else f" ({', '.join(_subjects(fs, names, bad))})"
+    return InfeasibleFeedbackError(
+        f"the feasible set is empty{where}: no reward in the box satisfies every constraint "
+        f"(Slater slack {float(xi.min()):.4g} < 0); use feasibility='relax' to audit the smallest relaxation",
+        elements=() if fs.batch_shape == () else bad)
+
+
+def warn_if_not_strictly_feasible(fs: FeasibleSet, xi: Tensor, names: Sequence[str] | None = None) -> None:
+    """One :class:`SlaterWarning` per element whose slack ``xi (*batch,)`` is below ``SLATER_TOLERANCE * H``."""
+    limit = SLATER_TOLERANCE * fs.space.shape[0]
+    flat = xi.reshape(-1).tolist()
+    low = [i for i, v in enumerate(flat) if v < limit]
+    for i, subject in zip(low, _subjects(fs, names, low)):
+        warnings.warn(f"{subject}: no strictly feasible reward (Slater slack {flat[i]:.3g}); the theorem's "
+                      "guarantees for PDSM do not apply", SlaterWarning, stacklevel=4)
+
+
+def _relax(fs: FeasibleSet, mode: str, xi: Tensor) -> tuple[FeasibleSet, Tensor]:
+    """The relaxation of an empty single set: uniform ``|xi|`` (``"relax"``) or of least total violation."""
+    if fs.batch_shape != ():
+        raise InputDataError("feasibility='relax': relax the audits of a batch one at a time")
+    if mode == "relax":
+        relaxation = torch.full((fs.n_constraints,), -float(xi), dtype=fs.space.dtype, device=fs.space.device)
+    else:
+        _, relaxation = minimum_total_violation(fs)
+    warnings.warn(f"the feasible set is empty (Slater slack {float(xi):.4g}); auditing the relaxation "
+                  f"t_i + delta_i with sum(delta) = {float(relaxation.sum()):.4g} instead", SlaterWarning,
+                  stacklevel=4)
+    return fs.with_thresholds(relaxation), relaxation
+
+
+def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = False,
+                      names: Sequence[str] | None = None) -> Feasibility:
+    """The feasibility step of :func:`~robrel_torch.auditing.pipeline.audit` (see its ``feasibility=``).
+
+    ``"skip"`` (and ``"auto"`` above :data:`AUTO_LP_VARIABLES` LP variables) computes nothing
+    unless ``certify`` (a certificate needs the Slater point).  ``names``: one per batch
+    element, used in the messages.
+
+    Raises:
+        InfeasibleFeedbackError: some element is empty (``elements`` lists them) and ``mode``
+            does not relax.
+    """
+    if mode not in FEASIBILITY_MODES:
+        raise InputDataError(f"feasibility must be one of {FEASIBILITY_MODES}, got {mode!r}")
+    if not certify and (mode == "skip" or (mode == "auto" and lp_size(fs) > AUTO_LP_VARIABLES)):
+        return Feasibility(fs)
+    xi, theta = slater_slacks(fs)
+    relaxation = None
+    if bool((xi < EMPTY_SLACK).any()):
+        if mode not in ("relax", "relax-total"):
+            raise empty_error(fs, xi, names)
+        fs, relaxation = _relax(fs, mode, xi)
+        xi, theta = slater_slacks(fs)
+    warn_if_not_strictly_feasible(fs, xi, names)
+    return Feasibility(fs, xi, theta, relaxation)
+
+
+def reward_membership(fs: FeasibleSet, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Whether rewards ``theta (*batch, k)`` lie in the feasible set, to :data:`FEASIBILITY_TOLERANCE`.
+
+    Returns ``(values (*batch, n), max_violation (*batch,), inside (*batch,) bool)``: every
+    constraint value, the largest violation (0 when all hold) and "the box and every
+    constraint hold".
+    """
+    with torch.no_grad():
+        values = fs.values(theta)
+        if values.shape[-1]:
+            violation = values.max(-1).values.clamp_min(0)
+        else:
+            violation = values.new_zeros(values.shape[:-1])
+        inside = fs.space.contains(theta, FEASIBILITY_TOLERANCE) & (violation <= FEASIBILITY_TOLERANCE)
+    return values, violation, inside
