@@ -1,10 +1,14 @@
-"""The audit API and the paper's properties (hypothesis), with the exact LP as the solver."""
+"""The audit pipeline (auditing/pipeline.py): the API, the paper's properties (hypothesis) with the exact LP as
+the solver, input checks, and one default method ("auto") at every entry point."""
+
+import inspect
 
 import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import InputDataError, TrajectoryComparisons, audit, worst_case_loss
+from robrel_torch import InputDataError, TrajectoryComparisons, audit, lp_bound, worst_case_loss
+from robrel_torch.auditing.pipeline import audit_objective
 from robrel_torch.testing import random_problem
 
 problems = st.builds(
@@ -109,3 +113,59 @@ def test_auto_method_reports_what_ran():
     assert choose_method(big_features.feasible_set) == "pdsm"
     big_tabular = random_problem(150, 2, 20, seed=0, demonstrations=2, trajectory_comparisons=5, successors=3)
     assert choose_method(big_tabular.feasible_set) == "pdhg"
+
+
+@pytest.mark.parametrize("method", ["pdsm", "pdhg"])
+@pytest.mark.parametrize("H,S,A", [(1, 3, 2), (3, 1, 2), (3, 3, 1), (1, 1, 1)])
+def test_degenerate_shapes(H, S, A, method):
+    pr = random_problem(S, A, H, seed=3, demonstrations=1, trajectory_comparisons=2, policy_comparisons=1)
+    lo, hi = lp_bound(pr.feasible_set, pr.c, "min"), lp_bound(pr.feasible_set, pr.c, "max")
+    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method=method)
+    assert rep.method == method
+    assert abs(float(rep.m - lo.value)) <= 0.01 * H and abs(float(rep.M - hi.value)) <= 0.01 * H
+
+
+def test_nan_inputs_are_rejected_with_a_location():
+    pr = random_problem(4, 2, 3, seed=5)
+    bad = pr.d_pi1.clone()
+    bad[1, 2, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"non-finite value at \(h, s, a\)=\(1, 2, 0\)"):
+        audit(pr.feasible_set, bad, pr.d_pi2)
+
+
+def test_audit_objective_is_audit_for_a_given_difference_of_occupancies():
+    pr = random_problem(4, 2, 3, seed=8, features=2)
+    a = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, x=[0.0], rewards=[pr.theta_star], method="lp")
+    b = audit_objective(pr.feasible_set, pr.c, [0.0], rewards=[pr.theta_star], method="lp")
+    assert (float(a.m), float(a.M)) == (float(b.m), float(b.M))
+    assert float(a.reward_estimates[0].x) == float(b.reward_estimates[0].x)
+    assert float(a.m) == pytest.approx(float(lp_bound(pr.feasible_set, pr.c, "min").value), abs=1e-12)
+    with pytest.raises(InputDataError, match="c: expected shape"):
+        audit_objective(pr.feasible_set, pr.c[:2])
+    bad = pr.c.clone()
+    bad[0, 0, 0] = float("inf")
+    with pytest.raises(InputDataError, match="must be finite"):
+        audit_objective(pr.feasible_set, bad)
+    with pytest.raises(InputDataError, match="x: estimates must be finite"):
+        audit_objective(pr.feasible_set, pr.c, [float("nan")])
+    with pytest.raises(InputDataError, match="names"):
+        audit_objective(pr.feasible_set, pr.c, names=["a"])  # names are for the elements of a batch
+
+
+def test_every_entry_point_defaults_to_auto():
+    from robrel_torch.auditing.envelope import differentiable_bounds
+    from robrel_torch.auditing.named_audits import solve_audits
+    from robrel_torch.distributed import audit_bundle_distributed
+    from robrel_torch.finite_sample.from_data import audit_from_data
+    from robrel_torch.solvers.table import choose_method, solve_bounds
+
+    for fn in (audit, audit_objective, solve_audits, audit_from_data, differentiable_bounds, audit_bundle_distributed,
+               solve_bounds):
+        assert inspect.signature(fn).parameters["method"].default == "auto", fn.__qualname__
+    # and "auto" is what runs: the LP on a small problem, the exact LP's numbers
+    pr = random_problem(4, 2, 3, seed=9)
+    assert choose_method(pr.feasible_set) == "lp"
+    d1 = pr.d_pi1.clone().requires_grad_(True)
+    m, M = differentiable_bounds(pr.feasible_set, d1, pr.d_pi2)
+    assert float(m.detach()) == float(lp_bound(pr.feasible_set, pr.c, "min").value)
+    assert float(M.detach()) == float(lp_bound(pr.feasible_set, pr.c, "max").value)

@@ -111,3 +111,16 @@ def test_docs_example_runs(capsys):
     code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
     exec(compile(code, "docs/finite-sample.md", "exec"), {})
     assert "x_hat =" in capsys.readouterr().out
+
+
+def test_default_method_is_auto(problem):
+    from robrel_torch.solvers.table import choose_method
+
+    prob, _, _ = problem
+    data = prob.sample(300, seed=0)
+    r = audit_from_data(data.d1, data.d2, space=prob.space, demonstrations=data.demonstrations,
+                        trajectory_comparisons=data.trajectory_comparisons,
+                        policy_comparisons=data.policy_comparisons, seed=0, progress=False)
+    assert r.report.method == choose_method(r.feasible_set) == "lp"  # a small problem: auto runs the exact LP
+    exact = _run(prob, data, 0)  # the same data and seed, method="lp"
+    assert (r.m_hat, r.M_hat) == (exact.m_hat, exact.M_hat)

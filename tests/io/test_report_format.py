@@ -1,6 +1,19 @@
+"""Report format robrel-report/1 (io/report_format.py): the one serializer of an AuditReport, the JSON
+document, CSV rows and tables."""
+
 import json
 
-from robrel_torch.io.report_format import CSV_COLUMNS, build_report, csv_rows, csv_text, format_tables
+import pytest
+import torch
+
+from robrel_torch import FeasibleSet, InfeasibleFeedbackError, audit, lp_bound
+from robrel_torch.auditing.named_audits import solve_audits
+from robrel_torch.auditing.pipeline import audit_objective
+from robrel_torch.io import read_bundle
+from robrel_torch.io.report_format import (CSV_COLUMNS, audit_entries, build_report, csv_rows, csv_text, error_entry,
+                                           format_tables)
+
+from conftest import Problem
 
 
 def _entry(name, estimates):
@@ -23,3 +36,86 @@ def test_report_rows_and_tables():
     assert csv_text(rep).splitlines()[0] == ",".join(CSV_COLUMNS)
     text = format_tables(rep)
     assert "audit bad" in text and "FAILED" in text and "m.csv" in text
+
+
+# ---------------------------------------------------------------------------------------- the one serializer
+
+
+def _reference_entry(name, fs, c, estimates, reward_models):
+    """A robrel-report/1 entry written out by hand from two exact LP solves (the format as the pre-pipeline
+    batch code produced it: plain estimates first, then each reward model)."""
+    lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
+    m, M = float(lo.value), float(hi.value)
+    ests = [{"x": float(x), "source": "estimate", "worst_case_loss": max(x - m, M - x), "in_feasible_set": None}
+            for x in estimates]
+    for src, theta in reward_models:
+        x = float((c * fs.space.reward(theta)).sum())
+        inside = bool(fs.contains(theta, 1e-6))
+        ests.append({"x": x, "source": src, "worst_case_loss": max(x - m, M - x), "in_feasible_set": inside})
+    as_json = (lambda t: t.reshape(fs.space.shape).tolist()) if fs.space.is_tabular else (lambda t: t.tolist())
+    return {"audit": name, "m": m, "M": M, "x_robust": (M + m) / 2, "uninformativeness": (M - m) / 2,
+            "estimates": ests,
+            "solver": {"method": "lp", "iterations": None,
+                       "max_violation": float(torch.maximum(lo.max_violation, hi.max_violation)), "seconds": None},
+            "reward_min": as_json(lo.theta), "reward_max": as_json(hi.theta)}
+
+
+def _same(got, want, path="entry"):
+    """Same keys in the same order, same types; numbers to 1e-9 (the same HiGHS solves, up to summation order)."""
+    if isinstance(want, dict):
+        assert list(got) == list(want), path
+        for k in want:
+            if k != "seconds":
+                _same(got[k], want[k], f"{path}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), path
+        for i, (g, w) in enumerate(zip(got, want)):
+            _same(g, w, f"{path}[{i}]")
+    elif isinstance(want, float):
+        assert type(got) is float and got == pytest.approx(want, abs=1e-9), path
+    else:
+        assert type(got) is type(want) and got == want, path
+
+
+@pytest.mark.parametrize("features", [False, True])
+def test_entries_are_todays_format_with_the_exact_lp_numbers(tmp_path, features):
+    p = Problem(tmp_path / "b", features=features, audits=("a", "b", "c"), bad_audit="b")
+    b = read_bundle(p.path)
+    entries = solve_audits(list(b.audits.items()), b.c, method="lp", estimates=b.estimates,
+                           reward_models=b.reward_models)
+    assert json.loads(json.dumps(entries)) == entries
+    for entry, (name, fs) in zip(entries, b.audits.items()):
+        if name == "b":
+            assert list(entry) == ["audit", "error"] and list(entry["error"]) == ["type", "message", "conflicting"]
+            continue
+        _same(entry, _reference_entry(name, fs, b.c, b.estimates, b.reward_models))
+        assert isinstance(entry["solver"]["seconds"], float) and entry["solver"]["seconds"] >= 0
+        # and the numbers audit() reports on the same audit
+        direct = audit(fs, b.d1, b.d2, x=b.estimates, rewards=[t for _, t in b.reward_models], method="lp")
+        assert (entry["m"], entry["M"]) == (float(direct.m), float(direct.M))
+        assert entry["x_robust"] == float(direct.x_robust)
+        assert [e["worst_case_loss"] for e in entry["estimates"]] == \
+            direct.estimate_losses.tolist() + [float(r.worst_case_loss) for r in direct.reward_estimates]
+
+
+def test_a_batched_report_serializes_as_its_elements_alone(tmp_path):
+    b = read_bundle(Problem(tmp_path / "b", audits=("a", "b", "c")).path)
+    names, sets = list(b.audits), list(b.audits.values())
+    sources = [src for src, _ in b.reward_models]
+    rewards = [t for _, t in b.reward_models]
+    batch = audit_objective(FeasibleSet.stack(sets), b.c, b.estimates, rewards=rewards, method="lp")
+    entries = audit_entries(batch, names, b.space, sources)
+    for name, fs, entry in zip(names, sets, entries):
+        one = audit_objective(fs, b.c, b.estimates, rewards=rewards, method="lp")
+        _same(entry, audit_entries(one, [name], b.space, sources)[0])
+    assert entries[0]["solver"]["seconds"] == pytest.approx(batch.seconds / 3)
+    with pytest.raises(ValueError, match="2 names"):
+        audit_entries(batch, names[:2], b.space, sources)
+    with pytest.raises(ValueError, match="0 sources"):
+        audit_entries(batch, names, b.space)
+
+
+def test_error_entry_lists_conflicts_only_when_known():
+    assert error_entry("x", ValueError("bad")) == {"audit": "x", "error": {"type": "ValueError", "message": "bad"}}
+    e = error_entry("y", InfeasibleFeedbackError("empty", ("row 2", "row 3")))
+    assert e["error"]["conflicting"] == ["row 2", "row 3"]
