@@ -31,7 +31,7 @@ def main() -> None:
         print(f"{method:<6} {float(rep.m):>+9.4f} {float(rep.M):>+9.4f} {float(rep.x_robust):>+9.4f} "
               f"{float(rep.uninformativeness):>8.4f} {float(rep.estimate_losses[0]):>10.4f} "
               f"{float(rep.max_violation):>9.2e} {it if it is not None else '-':>6} {rep.seconds:>8.2f}")
-    print(f"the hidden reward is feasible: {rep.reward_estimates[0].in_feasible_set}; "
+    print(f"the hidden reward is feasible: {bool(rep.reward_estimates[0].in_feasible_set)}; "
           f"worst-case loss of the robust estimate = uninformativeness = {float(rep.uninformativeness):.4f}")
 
 

@@ -1,1 +1,8 @@
-"""auditing: the audit pipeline and what is built on it (certificates, diagnosis, discretization, envelope)"""
+"""auditing: the one audit pipeline and what is built on it.
+
+``pipeline`` (:func:`audit`, a driver over the steps) -> ``feasibility`` (empty sets, relaxations,
+Slater slack) -> the solver table -> ``certificate`` -> ``audit_report`` (:class:`AuditReport`,
+worst-case losses, audited rewards); ``named_audits`` (a bundle's audits in stacked chunks, to
+``robrel-report/1`` entries), ``diagnosis`` (which constraints conflict), ``discretization``,
+``envelope`` (differentiable bounds).
+"""
