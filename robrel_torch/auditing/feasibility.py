@@ -61,12 +61,14 @@ class Feasibility:
 
 
 def slater_slacks(fs: FeasibleSet) -> tuple[Tensor, Tensor]:
-    """Slater slack ``(*batch,)`` float64 and the most strictly feasible reward ``(*batch, k)`` (one LP per element)."""
+    """Slater slack ``(*batch,)`` float64 and the most strictly feasible reward ``(*batch, k)`` (one LP per element),
+    on the feasible set's device."""
+    dev = fs.space.device
     if fs.batch_shape == ():
         s = slater_slack(fs)
-        return torch.tensor(s.xi, dtype=torch.float64), s.theta
+        return torch.tensor(s.xi, dtype=torch.float64, device=dev), s.theta
     res = [slater_slack(fs[b]) for b in range(fs.batch_shape[0])]
-    return torch.tensor([r.xi for r in res], dtype=torch.float64), torch.stack([r.theta for r in res])
+    return torch.tensor([r.xi for r in res], dtype=torch.float64, device=dev), torch.stack([r.theta for r in res])
 
 
 def _subjects(fs: FeasibleSet, names: Sequence[str] | None, indices: Sequence[int]) -> list[str]:
