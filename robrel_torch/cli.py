@@ -316,7 +316,7 @@ def _plot(args: argparse.Namespace) -> int:
 def _audit(args: argparse.Namespace) -> int:
     import torch
 
-    from .auditing.named_audits import solve_audits
+    from .io.named_audits import solve_audits
     from .errors import InputDataError
     from .io.bundle import bundle_digest, read_bundle
     from .solvers.pdsm import PDSMConfig

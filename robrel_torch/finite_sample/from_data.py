@@ -36,10 +36,11 @@ from ..errors import InputDataError
 from .estimation import OccupancyEstimate, TrajectoryData, as_trajectory_data, empirical_occupancy
 from .exploration import ExplorationResult, rf_express
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
+from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons,
+                              feedback_label)
 from .forward_model import ForwardModel
 from ..model.mdp import TabularMDP
-from ..solvers.pdsm import PDSMConfig
+from ..solvers.table import SolverConfig
 from ..model.rewards import RewardSpace
 
 __all__ = [
@@ -211,7 +212,7 @@ def _estimate_demonstration(i: int, dd: "DemonstrationData", space: RewardSpace,
                             progress: bool) -> tuple[Demonstration, OccupancyEstimate, "ExplorationResult | None"]:
     """Demonstration ``i``: the expert's empirical occupancy and the MDP (given, explored by RF-Express or
     from an earlier exploration)."""
-    name = f"demonstration {i + 1}"
+    name = feedback_label("demonstration", i)
     shape = tuple(space.shape)
     dt, dev = space.dtype, space.device
     if not isinstance(dd, DemonstrationData):
@@ -242,7 +243,7 @@ def _estimate_demonstration(i: int, dd: "DemonstrationData", space: RewardSpace,
 def _estimate_policy_comparison(i: int, pc: "PolicyComparisonData", space: RewardSpace
                                 ) -> tuple[PolicyComparison, tuple[OccupancyEstimate, OccupancyEstimate]]:
     """Policy comparison ``i``: both policies' empirical occupancies."""
-    name = f"policy comparison {i + 1}"
+    name = feedback_label("policy_comparison", i)
     shape, dt, dev = tuple(space.shape), space.dtype, space.device
     if not isinstance(pc, PolicyComparisonData):
         raise InputDataError(f"{name}: expected PolicyComparisonData, got {type(pc).__name__}")
@@ -263,8 +264,8 @@ def audit_from_data(
     policy_comparisons: Sequence[PolicyComparisonData] = (),
     x: Tensor | float | Sequence[float] | None = None,
     rewards: Sequence[Tensor] = (),
-    method: str = "pdsm",
-    config: PDSMConfig | None = None,
+    method: str = "auto",
+    config: SolverConfig | None = None,
     delta: float = 0.1,
     seed: int = 0,
     progress: bool = True,
@@ -277,14 +278,16 @@ def audit_from_data(
         space, demonstrations, trajectory_comparisons, policy_comparisons, delta, seed:
             as in :func:`feasible_set_from_data`.
         x, rewards: estimates and rewards to audit (as in :func:`~robrel_torch.auditing.pipeline.audit`).
-        method: ``"pdsm"`` or ``"lp"`` (exact).
-        config: PDSM settings.
+        method: ``"auto"`` (default, as in :func:`~robrel_torch.auditing.pipeline.audit`: the solver
+            table's choice by size), ``"lp"`` (exact), ``"pdsm"`` or ``"pdhg"``.
+        config: the solver's config (it names its solver under ``"auto"``).
         progress: progress bars on RF-Express runs; ``False`` for none.
         device: run on this device.
 
     Raises:
         InputDataError: malformed data (see :func:`feasible_set_from_data`).
-        InfeasibleFeedbackError: (LP) the estimated feasible set is empty.
+        InfeasibleFeedbackError: the estimated feasible set is empty (the pipeline's feasibility
+            check, or the LP).
     """
     est = feasible_set_from_data(space, demonstrations=demonstrations, trajectory_comparisons=trajectory_comparisons,
                                  policy_comparisons=policy_comparisons, delta=delta, seed=seed, progress=progress,

@@ -62,7 +62,7 @@ def test_batch_warns_when_an_audit_has_no_strictly_feasible_reward():
     import torch
 
     from robrel_torch import SlaterWarning, TrajectoryComparisons
-    from robrel_torch.auditing.named_audits import solve_audits
+    from robrel_torch.io.named_audits import solve_audits
     from robrel_torch.testing import random_problem
 
     pr = random_problem(4, 2, 2, seed=2, demonstrations=0, trajectory_comparisons=0, policy_comparisons=0)

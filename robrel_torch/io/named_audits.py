@@ -1,0 +1,151 @@
+"""Named audits: every audit of a bundle, solved in stacked chunks by :func:`~robrel_torch.auditing.pipeline.audit`.
+
+:func:`solve_audits` stacks the audits' feasible sets (:meth:`FeasibleSet.stack`), runs the one
+audit pipeline on each chunk (any solver; the LP solves the elements one by one inside the solver
+table) and hands each :class:`~robrel_torch.auditing.audit_report.AuditReport` to the one
+serializer, :func:`robrel_torch.io.report_format.audit_entries` (format ``robrel-report/1``).
+
+A failing audit never loses the others: an empty feasible set found by the pipeline's
+feasibility check (or by the LP), or any other :class:`RobrelError` of one audit, becomes an
+error entry; the error of an empty set names the conflicting constraints
+(:mod:`robrel_torch.auditing.diagnosis`: contradictory preference cycles first, exact and cheap,
+then an irreducible infeasible subset by deletion filtering).
+
+This is the one module of :mod:`robrel_torch.auditing` that imports :mod:`robrel_torch.io` (for
+the report format).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import torch
+from torch import Tensor
+
+from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
+from .report_format import audit_entries, error_entry
+from ..model.feasible_set import FeasibleSet
+from ..solvers.result import ProgressCallback
+from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
+from ..auditing.diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
+from ..auditing.pipeline import audit_objective
+
+__all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "MAX_BATCH", "subset", "is_empty", "find_conflict", "infeasible_error",
+           "solve_audits", "error_entry"]
+
+#: Largest number of audits stacked into one batched solve (``solve_audits(chunk_size=...)``).
+MAX_BATCH = 4096
+
+
+@dataclass(frozen=True, eq=False)
+class _Run:
+    """The settings every chunk of one :func:`solve_audits` call shares."""
+
+    c: Tensor
+    method: str
+    config: SolverConfig | None
+    device: str | torch.device | None
+    estimates: tuple[float, ...]
+    sources: tuple[str, ...]
+    rewards: tuple[Tensor, ...]
+    callback: ProgressCallback | None
+    feasibility: str
+
+
+def solve_audits(
+    audits: Sequence[tuple[str, FeasibleSet]],
+    c: Tensor,
+    *,
+    method: str = "auto",
+    config: SolverConfig | None = None,
+    device: str | torch.device | None = None,
+    estimates: Sequence[float] = (),
+    reward_models: Sequence[tuple[str, Tensor]] = (),
+    callback: ProgressCallback | None = None,
+    on_entry: Callable[[dict], None] | None = None,
+    check_feasibility: bool = True,
+    chunk_size: int | None = None,
+) -> list[dict]:
+    """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
+
+    ``method``: ``"auto"`` (default; chosen once, for the largest audit, so that every audit of
+    the call runs the same solver), ``"lp"``, ``"pdsm"`` or ``"pdhg"``; the entries' ``solver.method``
+    names the solver that ran.  First-order solvers run one batched solve per chunk of
+    ``chunk_size`` audits (default :data:`MAX_BATCH`; each audit of a batch is solved
+    independently, though an adaptive batch stops when all its audits converge); the LP runs
+    audit by audit.  ``check_feasibility``: the Slater-slack LP of every audit first
+    (``audit(feasibility="check")``), else ``"skip"``.  Returns one report entry per audit, in the
+    given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.
+
+    Raises:
+        InputDataError: an unknown ``method``, a ``config`` of another solver, a bad ``chunk_size``.
+    """
+    chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
+    if chunk < 1:
+        raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    if not audits:
+        return []
+    run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
+               estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
+               rewards=tuple(theta for _, theta in reward_models), callback=callback,
+               feasibility="check" if check_feasibility else "skip")
+    step = 1 if run.method == "lp" else chunk  # the LP has nothing to batch: journal every audit
+    entries: dict[str, dict] = {}
+    for start in range(0, len(audits), step):
+        for entry in _solve_chunk(list(audits[start:start + step]), run):
+            entries[entry["audit"]] = entry
+            if on_entry is not None:
+                on_entry(entry)
+    return [entries[name] for name, _ in audits]
+
+
+def _resolve_method(audits: Sequence[tuple[str, FeasibleSet]], method: str, config: SolverConfig | None) -> str:
+    """The solver of every chunk; a bad method or config is a usage error, raised before anything is solved."""
+    if method not in METHODS:
+        raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
+    if method == "auto":
+        largest = max((fs for _, fs in audits), key=lambda fs: fs.n_constraints)
+        return choose_method(largest, config)
+    entry = solver_entry(method)
+    if config is not None and not isinstance(config, entry.config_type):
+        raise InputDataError(f"config: method {method!r} takes {entry.config_type.__name__}, "
+                             f"got {type(config).__name__}")
+    return method
+
+
+def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
+    """The entries of one chunk, in order; a failure is narrowed down to the audits that cause it."""
+    names = [name for name, _ in part]
+    try:
+        report = audit_objective(FeasibleSet.stack([fs for _, fs in part]), run.c, run.estimates,
+                                 rewards=run.rewards, method=run.method, config=run.config, device=run.device,
+                                 callback=run.callback, feasibility=run.feasibility, names=names)
+    except InfeasibleFeedbackError as exc:
+        if not exc.elements:  # found by the solver: which audit is unknown
+            return _isolate(part, run, exc)
+        empty = set(exc.elements)
+        failed = [_failure(name, fs, exc) for i, (name, fs) in enumerate(part) if i in empty]
+        rest = [item for i, item in enumerate(part) if i not in empty]
+        by_name = {e["audit"]: e for e in failed + (_solve_chunk(rest, run) if rest else [])}
+        return [by_name[name] for name in names]
+    except RobrelError as exc:
+        return _isolate(part, run, exc)
+    return audit_entries(report, names, part[0][1].space, run.sources)
+
+
+def _isolate(part: list[tuple[str, FeasibleSet]], run: _Run, exc: RobrelError) -> list[dict]:
+    """A chunk failed as a whole: the error entry of a lone audit, else every audit solved alone."""
+    if len(part) == 1:
+        return [_failure(*part[0], exc)]
+    return [entry for item in part for entry in _solve_chunk([item], run)]
+
+
+def _failure(name: str, fs: FeasibleSet, exc: RobrelError) -> dict:
+    """The error entry of one audit; an empty feasible set's error names its conflicting constraints."""
+    if isinstance(exc, InfeasibleFeedbackError):
+        try:
+            exc = infeasible_error(fs)
+        except RobrelError as other:
+            exc = other
+    return error_entry(name, exc)
