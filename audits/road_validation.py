@@ -18,7 +18,7 @@ import torch
 
 from robrel_torch import PDSMConfig, lp_bound, pdsm_bounds
 from robrel_torch.auditing.discretization import grid_bounds
-from robrel_torch.io.bundle import read_bundle
+from robrel_torch.io import read_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = dict(m=-0.62, M=1.02)
@@ -75,7 +75,7 @@ def main() -> None:
         from robrel_torch.solvers.pdsm import PDSMConfig as Cfg
         from robrel_torch.plots import bundle_figures
 
-        for p in bundle_figures(b, a.figures, grid_step=0.02):
+        for p in bundle_figures(b, a.figures, method="pdsm", grid_step=0.02):
             print(p)
         paper_dir = a.figures / "paper_settings"
         bundle_figures(b, paper_dir, config=Cfg.paper(iterations=1200, step_size=0.01), grid_step=0.02)

@@ -25,8 +25,8 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
     import pandas as pd
 
     from .auditing.named_audits import solve_audits
-    from .io.bundle import build_audits
     from .io.csv_table import Table
+    from .io.preferences import build_audits
 
     torch.set_num_threads(1)
     b = shared
@@ -36,7 +36,7 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
     if not rows:
         return pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
                              "entry": pd.Series([], dtype=object)})
-    from .io.bundle import parse_preferences
+    from .io.preferences import parse_preferences
     cols = tuple(c for c in pdf.columns if c != "_row")
     t = Table("preferences.csv", cols, rows)
     per, _ = parse_preferences(t, b["trajectory_index"], True)
@@ -64,7 +64,10 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", con
     except ImportError as exc:  # pragma: no cover
         raise ImportError("robrel_torch.distributed needs the dask extra: pip install 'robrel_torch[dask]'") from exc
     from .auditing.named_audits import solve_audits
-    from .io.bundle import PREFERENCES, Table, parse_preferences, read_bundle
+    from .io.bundle import PREFERENCES
+    from .io.bundle_read import read_bundle
+    from .io.csv_table import Table
+    from .io.preferences import parse_preferences
 
     bundle = read_bundle(path, preferences=False)
     root = Path(path)
@@ -123,7 +126,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "lp", con
             client.close()
             cluster.close()
     if len(result) == 0:  # only common rows: the one audit "default"
-        from .io.bundle import build_audits
+        from .io.preferences import build_audits
         audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
                               bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common)
         return solve_audits(list(audits.items()), bundle.c, method=method, config=config,

@@ -140,17 +140,19 @@ def read_item_maps(path: str | Path) -> dict[str, Tensor]:
     return out
 
 
-def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, config=None,
+def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method: str = "auto", config=None,
                    grid_step: float = 0.02) -> list[Path]:
     """Write the figures of one audit of a read bundle into ``out``; returns the PNG paths.
 
-    ``feasible_set.png`` (3-parameter feature rewards only: grid points, the first reward
-    model as ``r*``, PDSM's ``r_hat_m``, ``r_hat_M`` and the robust reward), ``maps.png``
-    (when the bundle has ``maps.csv``; start lanes read with the road encoding
-    ``state = 4 * lane + item``) and ``pdsm_trajectories.png``.
+    The bounds come from :func:`~robrel_torch.solvers.table.solve_bounds` with ``method`` and
+    ``config`` (a config names its method under ``"auto"``).  ``pdsm_trajectories.png`` (the
+    iterates; PDSM only, the other solvers record none), ``feasible_set.png`` (3-parameter feature
+    rewards only: grid points, the first reward model as ``r*``, the solver's ``r_hat_m``,
+    ``r_hat_M`` and the robust reward) and ``maps.png`` (when the bundle has ``maps.csv``; start
+    lanes read with the road encoding ``state = 4 * lane + item``).
     """
     from .auditing.discretization import grid_bounds
-    from .solvers.pdsm import pdsm_bounds
+    from .solvers.table import solve_bounds
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -161,8 +163,10 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, config=
     if isinstance(fs, Exception):
         raise InputDataError(f"audit {name}: {fs}")
     c = bundle.d1 - bundle.d2
-    lo, hi = pdsm_bounds(fs, c, config)
-    written = [plot_pdsm_trajectories(lo, hi, out / "pdsm_trajectories.png")]
+    lo, hi = solve_bounds(fs, c, method=method, config=config)
+    written = []
+    if lo.history is not None and hi.history is not None:
+        written.append(plot_pdsm_trajectories(lo, hi, out / "pdsm_trajectories.png"))
     if fs.space.dim == 3 and fs.space.features is not None:
         grid = grid_bounds(fs, c, step=grid_step, keep_points=True)
         markers = {}

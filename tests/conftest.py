@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from robrel_torch import Demonstration, FeasibleSet, PolicyComparison, RewardSpace, TrajectoryComparisons
-from robrel_torch.io import trajectory_id, write_bundle
+from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
 from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
 
 
@@ -62,13 +62,13 @@ class Problem:
         self.prefs = prefs
         self.audit_names = list(audits)
         self.estimates = [0.1, -0.2]
-        self.path = write_bundle(
-            path, environments={"main": self.env, "demo": self.demo_env}, policies={"pi1": self.pi1, "pi2": self.pi2},
+        self.path = write_bundle(path, BundleSpec(
+            environments={"main": self.env, "demo": self.demo_env}, policies={"pi1": self.pi1, "pi2": self.pi2},
             datasets={"logs": (self.st, self.ac)}, preferences=prefs,
             demonstrations=[{"expert": "logs", "environment": "demo", "t": 1.5}],
             policy_comparisons=[{"preferred": "pi1", "rejected": "pi2", "environment": "main", "t": 0.4}],
             application={"policy1": "pi1", "policy2": "logs", "environment": "main", "estimates": self.estimates},
-            features=self.phi, lower=lower, upper=upper, reward_models=models)
+            features=self.phi, lower=lower, upper=upper, reward_models=models))
 
     def feasible_set(self, audit):
         """The audit's feasible set built directly from the Python objects."""

@@ -24,6 +24,6 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
 def test_core_does_not_import_dask():
     import subprocess
     import sys
-    code = ("import sys, robrel_torch, robrel_torch.cli, robrel_torch.io, robrel_torch.auditing.named_audits; "
+    code = ("import sys, robrel_torch, robrel_torch.app.cli, robrel_torch.io, robrel_torch.auditing.named_audits; "
             "assert not any(m == 'dask' or m.startswith('dask.') for m in sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -20,8 +20,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from robrel_torch.cli import main
-from robrel_torch.io import trajectory_id, write_bundle
+from robrel_torch.app.cli import main
+from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
 from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,11 +46,11 @@ def many_audits(path: Path, n_audits: int = N_AUDITS, seed: int = 0) -> Path:
         if j == 7:  # an empty audit: a contradictory cycle, reported as an error entry
             prefs.append({"preferred": trajectory_id("logs", 1), "rejected": trajectory_id("logs", 0), "t": -1.5,
                           "audit": name})
-    return write_bundle(path, environments={"main": env}, policies={"pi1": pi1, "pi2": pi2},
-                        datasets={"logs": (st, ac)}, preferences=prefs,
-                        demonstrations=[{"expert": "logs", "environment": "main", "t": 2.0}],
-                        application={"policy1": "pi1", "policy2": "logs", "environment": "main",
-                                     "estimates": [0.0]})
+    return write_bundle(path, BundleSpec(environments={"main": env}, policies={"pi1": pi1, "pi2": pi2},
+                                         datasets={"logs": (st, ac)}, preferences=prefs,
+                                         demonstrations=[{"expert": "logs", "environment": "main", "t": 2.0}],
+                                         application={"policy1": "pi1", "policy2": "logs", "environment": "main",
+                                                      "estimates": [0.0]}))
 
 
 def _cmd(bundle: Path, out: Path, *extra: str) -> list[str]:
@@ -223,7 +223,7 @@ def test_disk_full_on_report(tmp_path, capsys, monkeypatch):
     """ENOSPC while writing the report: exit 2, one line, no partial file; the journal keeps every
     solved audit, so --resume (disk freed) solves nothing again."""
     import robrel_torch.auditing.named_audits as batch
-    import robrel_torch.cli as cli
+    import robrel_torch.io.journal as journal_module
 
     bundle = many_audits(tmp_path / "bundle", n_audits=3)
     out = tmp_path / "o" / "r.json"
@@ -250,7 +250,7 @@ def test_disk_full_on_report(tmp_path, capsys, monkeypatch):
             return getattr(self.f, k)
 
     with monkeypatch.context() as m:
-        m.setattr(cli.os, "fdopen", lambda *a, **k: Full(real_fdopen(*a, **k)))
+        m.setattr(journal_module.os, "fdopen", lambda *a, **k: Full(real_fdopen(*a, **k)))
         rc = main(["audit", str(bundle), "--method", "lp", "--json", str(out), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2
@@ -264,7 +264,7 @@ def test_disk_full_on_report(tmp_path, capsys, monkeypatch):
 
 
 def test_disk_full_on_journal(tmp_path, capsys, monkeypatch):
-    import robrel_torch.cli as cli
+    import robrel_torch.io.journal as journal_module
 
     bundle = many_audits(tmp_path / "bundle", n_audits=3)
     out = tmp_path / "o" / "r.json"
@@ -284,7 +284,7 @@ def test_disk_full_on_journal(tmp_path, capsys, monkeypatch):
         f = real_open(path, mode, *a, **k)
         return Full(f) if str(path).endswith(".partial.jsonl") and "a" in mode else f
 
-    monkeypatch.setattr(cli, "open", bad_open, raising=False)
+    monkeypatch.setattr(journal_module, "open", bad_open, raising=False)
     rc = main(["audit", str(bundle), "--method", "lp", "--json", str(out), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and err[-1].startswith("robrel: error: cannot write the journal") and "No space" in err[-1]

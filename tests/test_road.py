@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from robrel_torch import PDSMConfig, audit, lp_bound, pdsm_bounds
-from robrel_torch.cli import main
+from robrel_torch.app.cli import main
 from robrel_torch.auditing.discretization import grid_bounds
-from robrel_torch.io.bundle import read_bundle
+from robrel_torch.io import read_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
 ROAD = ROOT / "datasets" / "road"

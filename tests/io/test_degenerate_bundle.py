@@ -8,8 +8,8 @@ import json
 import pytest
 import torch
 
-from robrel_torch.cli import main
-from robrel_torch.io import read_bundle, trajectory_id, write_bundle
+from robrel_torch.app.cli import main
+from robrel_torch.io import BundleSpec, read_bundle, trajectory_id, write_bundle
 from robrel_torch.model.mdp import TabularMDP
 
 
@@ -36,9 +36,9 @@ def _bundle(tmp_path, H, S, A, *, prefs=(), same=False, pi2=None, lower=-1.0, up
         st[:] = st[0]
         ac[:] = ac[0]
     pols = {"pi": pi, "pj": pi if pi2 is None else pi2}
-    return write_bundle(tmp_path / "b", environments={"e": env}, policies=pols, datasets={"d": (st, ac)},
-                        preferences=list(prefs), application={"policy1": "pi", "policy2": "d", "environment": "e"},
-                        lower=lower, upper=upper, shape=(H, S, A))
+    return write_bundle(tmp_path / "b", BundleSpec(
+        environments={"e": env}, policies=pols, datasets={"d": (st, ac)}, preferences=list(prefs),
+        application={"policy1": "pi", "policy2": "d", "environment": "e"}, lower=lower, upper=upper, shape=(H, S, A)))
 
 
 @pytest.mark.parametrize("shape", [(1, 1, 1), (1, 3, 2), (3, 1, 2), (2, 2, 1)])

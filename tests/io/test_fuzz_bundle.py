@@ -25,9 +25,9 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from robrel_torch.cli import main
+from robrel_torch.app.cli import main
 from robrel_torch.errors import InputDataError
-from robrel_torch.io import read_bundle, trajectory_id, write_bundle
+from robrel_torch.io import BundleSpec, read_bundle, trajectory_id, write_bundle
 from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
 
 from conftest import Problem
@@ -51,10 +51,10 @@ def _bases() -> tuple[Path, ...]:
     env = random_mdp(3, 2, 2, generator=g)
     pi = random_policy(3, 2, 2, generator=g)
     s, a = sample_trajectories(env, pi, 4, generator=g)
-    small = write_bundle(root / "small", environments={"e": env}, policies={"pi": pi}, datasets={"d": (s, a)},
-                         preferences=[{"preferred": trajectory_id("d", 0), "rejected": trajectory_id("d", 1)}],
-                         application={"policy1": "pi", "policy2": "d", "environment": "e"},
-                         solver={"method": "lp", "iterations": 10})
+    small = write_bundle(root / "small", BundleSpec(
+        environments={"e": env}, policies={"pi": pi}, datasets={"d": (s, a)},
+        preferences=[{"preferred": trajectory_id("d", 0), "rejected": trajectory_id("d", 1)}],
+        application={"policy1": "pi", "policy2": "d", "environment": "e"}, solver={"method": "lp", "iterations": 10}))
     stat = small / "env_e.csv"
     lines = stat.read_text().splitlines()
     stat.write_text("state,action,next_state,prob\n" + "".join(

@@ -5,7 +5,7 @@ import torch
 
 from robrel_torch import audit
 from robrel_torch.auditing.named_audits import solve_audits
-from robrel_torch.cli import main
+from robrel_torch.app.cli import main
 from robrel_torch.io import read_bundle
 from robrel_torch.solvers.pdsm import PDSMConfig
 

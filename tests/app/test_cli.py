@@ -1,53 +1,20 @@
-import json
-import os
+"""The command's parser, error handling and exit codes: bad input is one line naming the file, row,
+column or key (exit 2), usage errors are one line, ``--debug`` shows the traceback."""
+
+import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import pytest
 
-from robrel_torch.cli import main
+from robrel_torch.app import cli
+from robrel_torch.app.cli import main
 
+from app_helpers import _csv_edit, _set_cell, _sub, _symlink_out, run
 from conftest import Problem
 
-
-def run(capsys, *argv):
-    rc = main(list(map(str, argv)))
-    cap = capsys.readouterr()
-    return rc, cap.out, cap.err
-
-
-def _sub(path, name, old, new, count=1):
-    f = path / name
-    text = f.read_text()
-    assert old in text, (name, old)
-    f.write_text(text.replace(old, new, count))
-
-
-def _csv_edit(path, name, fn):
-    f = path / name
-    lines = f.read_text().splitlines()
-    f.write_text("\n".join(fn(lines)) + "\n")
-
-
-def _set_cell(row, col, value):
-    def fn(lines):
-        header = lines[0].split(",")
-        cells = lines[row - 1].split(",")
-        cells[header.index(col)] = value
-        lines[row - 1] = ",".join(cells)
-        return lines
-    return fn
-
-
-def _symlink_out(p):
-    outside = p.parent / "outside.csv"
-    outside.write_text((p / "env_main.csv").read_text())
-    (p / "env_main.csv").unlink()
-    os.symlink(outside, p / "env_main.csv")
-
-
-# (name, mutation, substrings expected in the last stderr line)
 BAD = [
     ("missing key", lambda p: _sub(p, "bundle.toml", "horizon = 3\n", ""), ["bundle.toml", "horizon", "missing"]),
     ("missing application", lambda p: _sub(p, "bundle.toml", "[application]", "[solver]\n[x_application]"),
@@ -176,144 +143,8 @@ def test_usage_errors(problem, capsys, argv, needle):
     assert not (problem.path / "report.json").exists()
 
 
-def test_cuda_absent(problem, capsys):
-    import torch
-    if torch.cuda.is_available():
-        pytest.skip("CUDA is available here")
-    rc, _, err = run(capsys, "audit", problem.path, "--device", "cuda")
-    assert rc == 2 and "CUDA is not available" in err.strip().splitlines()[-1]
-
-
-def test_lp_ignores_pdsm_options(problem, capsys):
-    rc, out, err = run(capsys, "audit", problem.path, "--method", "lp", "--radius", "5", "--quiet")
-    assert rc == 0 and "--radius ignored with --method lp" in err
-    assert "audit a" in out and "audit b" in out
-
-
-def test_one_empty_audit_exit_1(tmp_path, capsys):
-    p = Problem(tmp_path / "b", bad_audit="b")
-    for method in ("lp", "pdsm"):
-        rc, out, err = run(capsys, "audit", p.path, "--method", method, "--iterations", "200", "--json", "-", "--quiet")
-        assert rc == 1
-        rep = json.loads(out)
-        good, bad = rep["audits"]
-        assert good["audit"] == "a" and good["m"] <= good["M"]
-        assert bad["audit"] == "b" and set(bad) == {"audit", "error"}
-        assert bad["error"]["type"] == "InfeasibleFeedbackError"
-        assert "preferences.csv row 7" in bad["error"]["message"]  # the impossible comparison (t = -100)
-    rc, out, err = run(capsys, "validate", p.path, "--feasibility")
-    assert rc == 1 and "EMPTY" in out and "preferences.csv row 7" in out
-
-
-def test_json_and_csv_schema(feature_problem, tmp_path, capsys):
-    out_json, out_csv = tmp_path / "out" / "r.json", tmp_path / "out" / "r.csv"
-    rc, out, err = run(capsys, "audit", feature_problem.path, "--method", "pdsm", "--iterations", "100",
-                       "--json", out_json, "--csv", out_csv, "--quiet")
-    assert rc == 0
-    assert "audit a" in out  # tables on stdout
-    rep = json.loads(out_json.read_text())
-    assert set(rep) == {"format", "bundle", "seconds", "audits"}
-    assert rep["format"] == "robrel-report/1" and rep["bundle"] == str(feature_problem.path)
-    assert isinstance(rep["seconds"], float)
-    for a in rep["audits"]:
-        assert set(a) == {"audit", "m", "M", "x_robust", "uninformativeness", "estimates", "solver",
-                          "reward_min", "reward_max"}
-        assert set(a["solver"]) == {"method", "iterations", "max_violation", "seconds"}
-        assert a["solver"]["method"] == "pdsm" and isinstance(a["solver"]["iterations"], int)
-        for k in ("m", "M", "x_robust", "uninformativeness"):
-            assert isinstance(a[k], float)
-        assert a["x_robust"] == pytest.approx((a["m"] + a["M"]) / 2)
-        for e in a["estimates"]:
-            assert set(e) == {"x", "source", "worst_case_loss", "in_feasible_set"}
-            assert e["worst_case_loss"] == pytest.approx(max(e["x"] - a["m"], a["M"] - e["x"]))
-        assert [e["in_feasible_set"] for e in a["estimates"]][:2] == [None, None]
-    import csv
-    rows = list(csv.DictReader(out_csv.open()))
-    assert list(rows[0]) == ["audit", "m", "M", "x_robust", "uninformativeness", "x", "source",
-                             "worst_case_loss", "in_feasible_set"]
-    assert len(rows) == 2 * 3
-    assert rows[2]["source"] == "models/theta.csv" and rows[2]["in_feasible_set"] in ("true", "false")
-    assert float(rows[0]["m"]) == rep["audits"][0]["m"]
-    leftovers = [q.name for q in out_json.parent.iterdir()]
-    assert sorted(leftovers) == ["r.csv", "r.json"]
-
-
-def test_json_stdout_only(problem, capsys):
-    rc, out, err = run(capsys, "audit", problem.path, "--method", "lp", "--json", "-")
-    assert rc == 0
-    json.loads(out)  # stdout is only the JSON report
-    assert "audit a" in err
-
-
-def _snapshot(root: Path):
-    return {q.relative_to(root): (q.stat().st_mtime_ns, q.read_bytes() if q.is_file() else None) for q in root.rglob("*")}
-
-
-def _interrupt_after(monkeypatch, n):
-    import robrel_torch.auditing.named_audits as batch
-    real = batch.solve_audits
-
-    def fake(*a, on_entry=None, **k):
-        count = [0]
-
-        def wrapped(e):
-            on_entry(e)
-            count[0] += 1
-            if count[0] >= n:
-                raise KeyboardInterrupt
-        return real(*a, on_entry=wrapped, **k)
-    monkeypatch.setattr(batch, "solve_audits", fake)
-
-
-def test_resume(tmp_path, capsys, monkeypatch):
-    p = Problem(tmp_path / "b", audits=("a", "b", "c"))
-    snap = _snapshot(p.path)
-    full = tmp_path / "full.json"
-    assert run(capsys, "audit", p.path, "--method", "lp", "--json", full, "--quiet")[0] == 0
-    out = tmp_path / "res" / "r.json"
-    journal = out.parent / "r.json.partial.jsonl"
-    with monkeypatch.context() as m:
-        _interrupt_after(m, 2)
-        rc, _, err = run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet")
-    assert rc == 130 and not out.exists()
-    lines = journal.read_text().splitlines()
-    assert len(lines) == 3  # header + 2 audits
-    # a torn last line (the second audit half written) is redone; a stale temp file is cleaned up
-    journal.write_text("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])
-    (out.parent / ".r.json.abc.tmp").write_text("stale")
-    calls = []
-    import robrel_torch.auditing.named_audits as batch
-    real = batch.solve_audits
-    monkeypatch.setattr(batch, "solve_audits", lambda audits, *a, **k: calls.append([n for n, _ in audits]) or real(audits, *a, **k))
-    rc, _, err = run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet", "--resume")
-    assert rc == 0, err
-    assert calls == [["b", "c"]]
-    a, b = json.loads(full.read_text()), json.loads(out.read_text())
-    for x, y in zip(a["audits"], b["audits"]):
-        assert x["audit"] == y["audit"]
-        assert abs(x["m"] - y["m"]) <= 1e-9 and abs(x["M"] - y["M"]) <= 1e-9
-    assert sorted(q.name for q in out.parent.iterdir()) == ["r.json"]
-    # nothing to resume is fine
-    assert run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet", "--resume")[0] == 0
-    assert _snapshot(p.path) == snap  # nothing written inside the bundle
-
-
-def test_resume_refuses_changes(tmp_path, capsys, monkeypatch):
-    p = Problem(tmp_path / "b", audits=("a", "b", "c"))
-    out = tmp_path / "r.json"
-    with monkeypatch.context() as m:
-        _interrupt_after(m, 1)
-        assert run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet")[0] == 130
-    rc, _, err = run(capsys, "audit", p.path, "--method", "pdsm", "--json", out, "--quiet", "--resume")
-    assert rc == 2 and "settings changed" in err.strip().splitlines()[-1]
-    _sub(p.path, "bundle.toml", "estimates = [0.1, -0.2]", "estimates = [0.1]")
-    rc, _, err = run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet", "--resume")
-    assert rc == 2 and "bundle changed" in err.strip().splitlines()[-1]
-    assert (tmp_path / "r.json.partial.jsonl").exists() and not out.exists()
-
-
 def test_default_bundle(capsys):
-    from robrel_torch.cli import default_bundle
+    from robrel_torch.app.cli import default_bundle
     root = default_bundle()
     if (root / "bundle.toml").is_file():
         pytest.skip("the road example is present; exercised elsewhere")
@@ -326,3 +157,79 @@ def test_python_m(problem):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "audits: 2" in r.stdout
+
+
+
+def test_no_command_and_help(capsys):
+    rc, out, err = run(capsys)
+    assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, plot, validate)"
+    rc, out, err = run(capsys, "audit", "--help")
+    assert rc == 0 and "--method {auto,lp,pdsm,pdhg}" in out
+
+
+def test_a_subcommand_registers_with_two_lines(capsys, monkeypatch):
+    """A module with add_parser(subparsers) and run(args) joins COMMANDS and runs, errors included."""
+    hello = types.ModuleType("robrel_torch.app.hello_command")
+
+    def add_parser(subparsers):
+        p = subparsers.add_parser("hello")
+        p.add_argument("--fail", action="store_true")
+        p.set_defaults(run=hello.run)
+
+    def run_hello(args):
+        if args.fail:
+            from robrel_torch.errors import InputDataError
+            raise InputDataError("hello.csv row 2, column 'x': expected a number")
+        print("hello")
+        return 0
+
+    hello.add_parser, hello.run = add_parser, run_hello
+    monkeypatch.setattr(cli, "COMMANDS", cli.COMMANDS + (hello,))
+    assert run(capsys, "hello") == (0, "hello\n", "")
+    rc, out, err = run(capsys, "hello", "--fail")
+    assert rc == 2 and err == "robrel: error: hello.csv row 2, column 'x': expected a number\n"
+    rc, _, err = run(capsys)
+    assert rc == 2 and "(audit, plot, validate, hello)" in err
+
+
+def test_internal_error_is_one_line(problem, capsys, monkeypatch):
+    from robrel_torch.app import validate_command
+
+    def boom(args):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(validate_command, "run", boom)
+    rc, out, err = run(capsys, "validate", problem.path)
+    assert rc == 2 and err.strip().splitlines() == [
+        "robrel: error: internal error ZeroDivisionError: division by zero (run with --debug for a traceback)"]
+    with pytest.raises(ZeroDivisionError):
+        main(["validate", str(problem.path), "--debug"])
+
+
+def test_method_names_match_the_solver_table():
+    """The parser's --method choices (kept out of torch's import path) are the solver table's."""
+    import dataclasses
+    import inspect
+
+    from robrel_torch.app.solver_options import METHOD_OPTIONS, METHODS
+    from robrel_torch.io.solver_table import SOLVER_METHODS, SOLVER_OPTIONS
+    from robrel_torch.solvers.pdsm import PDSMConfig
+    from robrel_torch.solvers.table import METHODS as TABLE_METHODS, SOLVERS
+
+    assert METHODS == TABLE_METHODS == SOLVER_METHODS
+    assert set(METHOD_OPTIONS) == set(SOLVERS)
+    assert {o for names in METHOD_OPTIONS.values() for o in names} == set(SOLVER_OPTIONS)
+    for method, names in METHOD_OPTIONS.items():
+        config_type = SOLVERS[method].config_type
+        takes = (set(inspect.signature(PDSMConfig.from_options).parameters) if config_type is PDSMConfig
+                 else {f.name for f in dataclasses.fields(config_type)})
+        assert set(names) <= takes, method
+
+
+def test_console_script_points_at_main():
+    import importlib
+
+    text = (Path(__file__).resolve().parents[2] / "pyproject.toml").read_text()
+    target = re.search(r'^robrel = "([\w.]+):(\w+)"$', text, re.M)
+    assert target is not None
+    assert getattr(importlib.import_module(target.group(1)), target.group(2)) is main

@@ -1,0 +1,160 @@
+"""``robrel audit [BUNDLE]``: every audit of a bundle, solved in batches, journaled, reported.
+
+The audits are cut into chunks by position (``--chunk-size`` for the first-order methods, one
+audit per chunk for the LP); a chunk is solved as one batch and journaled when it is done, so a
+resumed run solves exactly the batches of an uninterrupted one.  Outputs: the JSON report
+(``--json``), the CSV rows (``--csv``) and readable tables (stdout, or stderr when stdout carries
+``--json -`` / ``--csv -``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .common import UsageError, add_debug, bundle_root, inside, positive_float, positive_int
+from .solver_options import DEFAULT_CHUNK, METHODS, SolverPlan, command_plan
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> None:
+    """Register ``audit`` and its options."""
+    a = subparsers.add_parser("audit", help="audit a bundle (default: the bundled road example)")
+    a.add_argument("bundle", nargs="?", help="bundle directory (default: the bundled road example)")
+    a.add_argument("--json", metavar="FILE|-", help="write the JSON report to FILE, or '-' for stdout")
+    a.add_argument("--csv", metavar="FILE|-", help="write one CSV row per (audit, estimate) to FILE or '-'")
+    a.add_argument("--method", choices=METHODS, help="solver (overrides [solver] method; default auto)")
+    a.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations (the maximum, or K with "
+                                                            "--step-size)")
+    a.add_argument("--step-size", type=positive_float, help="pdsm: fixed step alpha, runs the paper's schedule")
+    a.add_argument("--radius", type=positive_float, help="pdsm: dual radius")
+    a.add_argument("--time-limit", type=positive_float, help="lp, pdhg: time limit in seconds")
+    a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
+                   "audits/road_paper_settings.toml); command-line options override it in turn")
+    a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    a.add_argument("--chunk-size", type=positive_int, help="pdsm, pdhg: audits per batched solve, journaled "
+                   f"together (default {DEFAULT_CHUNK})")
+    a.add_argument("--resume", action="store_true", help="skip audits already in FILE.partial.jsonl (needs --json FILE)")
+    add_debug(a)
+    a.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Audit the bundle; 0: every audit solved, 1: some failed (reported), errors raise (exit 2)."""
+    from ..io.bundle_read import read_bundle
+    from ..io.report_format import build_report
+
+    t_start = time.perf_counter()
+    _check_usage(args)
+    root, shown = bundle_root(args.bundle)
+    bundle = read_bundle(root)
+    _check_outputs(args, root)
+    plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
+                                                "step_size": args.step_size, "radius": args.radius,
+                                                "time_limit": args.time_limit}, args.chunk_size)
+    names = list(bundle.audits)
+    chunks = [names[i:i + plan.chunk_size] for i in range(0, len(names), plan.chunk_size)]
+    journal = _journal(args, root, plan)
+    done = _resume(journal, chunks, args.resume)
+    by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
+    entries = [by_name[n] for n in names]
+    report = build_report(shown, entries, time.perf_counter() - t_start)
+    _write_outputs(args, report, journal)
+    return 1 if any("error" in e for e in entries) else 0
+
+
+def _check_usage(args: argparse.Namespace) -> None:
+    if args.json == "-" and args.csv == "-":
+        raise UsageError("--json - and --csv - cannot both write to stdout")
+    if args.resume and (args.json is None or args.json == "-"):
+        raise UsageError("--resume needs --json FILE (the journal is FILE.partial.jsonl)")
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: CUDA is not available on this machine (torch.cuda.is_available() "
+                             "is False)")
+
+
+def _check_outputs(args: argparse.Namespace, root: Path) -> None:
+    """Outputs may not lie inside the bundle, and their folders must take a file (before any solving)."""
+    from ..io.journal import check_writable
+
+    outputs = [(opt, val) for opt, val in (("--json", args.json), ("--csv", args.csv)) if val not in (None, "-")]
+    for opt, val in outputs:
+        if inside(Path(val), root):
+            raise UsageError(f"{opt} {val}: refusing to write inside the bundle directory {root}")
+    for opt, val in outputs:
+        check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
+
+
+def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan):
+    """The journal of ``--json FILE`` (``None`` without one)."""
+    from ..io.bundle_paths import bundle_digest
+    from ..io.journal import Journal
+
+    if args.json in (None, "-"):
+        return None
+    journal = Journal(Path(args.json), bundle_digest(root), plan.settings())
+    if inside(journal.path, root):
+        raise UsageError(f"journal {journal.path}: refusing to write inside the bundle directory {root}")
+    return journal
+
+
+def _resume(journal, chunks: list[list[str]], resume: bool) -> dict[str, dict]:
+    """The journaled entries kept (whole chunks only: a chunk is always solved as one batch); starts the journal."""
+    if journal is None:
+        return {}
+    got = journal.load() if resume else {}
+    done = {n: got[n] for ch in chunks if all(n in got for n in ch) for n in ch}
+    journal.start([done[n] for ch in chunks for n in ch if n in done])
+    return done
+
+
+def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journal, args) -> dict[str, dict]:
+    """Solve the chunks not done; each finished entry goes to the journal.  Returns entries by audit name."""
+    from ..auditing import named_audits
+    from .progress import ProgressBar
+
+    todo = [[(n, bundle.audits[n]) for n in ch] for ch in chunks if not all(n in done for n in ch)]
+    if plan.method == "lp" and todo:  # one call; the LP solves (and journals) audit by audit
+        todo = [[item for ch in todo for item in ch]]
+    n_todo = sum(len(ch) for ch in todo)
+    bar = ProgressBar(not args.quiet and sys.stderr.isatty() and bool(n_todo), f"auditing {n_todo} audit(s)")
+    solved: dict[str, dict] = {}
+    try:
+        for part in todo:
+            for entry in named_audits.solve_audits(
+                    part, bundle.c, method=plan.method, config=plan.config, device=args.device,
+                    estimates=bundle.estimates, reward_models=bundle.reward_models, callback=bar,
+                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size):
+                solved[entry["audit"]] = entry
+    finally:
+        bar.close()
+        if journal is not None:
+            journal.close()
+    return solved
+
+
+def _write_outputs(args: argparse.Namespace, report: dict, journal) -> None:
+    """The JSON report, the CSV and the tables; then the journal is removed."""
+    from ..io.journal import atomic_write, clean_temps
+    from ..io.report_format import csv_text, format_tables
+
+    if args.json == "-":
+        sys.stdout.write(json.dumps(report, indent=2) + "\n")
+    elif journal is not None:
+        journal.write_report(json.dumps(report, indent=2) + "\n")
+    if args.csv == "-":
+        sys.stdout.write(csv_text(report))
+    elif args.csv is not None:
+        clean_temps(Path(args.csv))
+        atomic_write(Path(args.csv), csv_text(report), "the CSV report")
+    print(format_tables(report), file=sys.stderr if "-" in (args.json, args.csv) else sys.stdout)
+    if journal is not None:
+        journal.finish()

@@ -1,0 +1,50 @@
+"""``robrel plot [BUNDLE]``: the figures of one audit as PNG files."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .common import UsageError, add_debug, bundle_root, inside, positive_float, positive_int
+from .solver_options import METHODS, command_plan
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> None:
+    """Register ``plot`` and its options."""
+    pl = subparsers.add_parser("plot", help="write the figures of an audit as PNG (default: the bundled road example)")
+    pl.add_argument("bundle", nargs="?", help="bundle directory (default: the bundled road example)")
+    pl.add_argument("--out", default="figures", help="output folder (default: ./figures)")
+    pl.add_argument("--audit", help="which audit (default: the first)")
+    pl.add_argument("--method", choices=METHODS, help="solver of the bounds (overrides [solver] method; default "
+                                                      "auto); the iterate figure needs pdsm")
+    pl.add_argument("--settings", metavar="TOML", help="a [solver] table (e.g. audits/road_paper_settings.toml)")
+    pl.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations")
+    pl.add_argument("--step-size", type=positive_float, help="pdsm: fixed step alpha, the paper's schedule")
+    pl.add_argument("--grid-step", type=positive_float, default=0.02, help="grid step of the feasible-set figure")
+    add_debug(pl)
+    pl.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the figures; print one path per line."""
+    from ..io.bundle_read import read_bundle
+    from ..plots import bundle_figures
+
+    root, _ = bundle_root(args.bundle)
+    out = Path(args.out)
+    if inside(out, root):
+        raise UsageError(f"--out {out}: refusing to write inside the bundle directory {root}")
+    bundle = read_bundle(root)
+    plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
+                                                "step_size": args.step_size})
+    paths = bundle_figures(bundle, out, audit=args.audit, method=plan.method, config=plan.config,
+                           grid_step=args.grid_step)
+    if not any(Path(p).name == "pdsm_trajectories.png" for p in paths):
+        print(f"robrel: note: no pdsm_trajectories.png: method {plan.method} records no iterates (--method pdsm "
+              "does)", file=sys.stderr)
+    for path in paths:
+        print(path)
+    return 0

@@ -1,0 +1,58 @@
+"""``robrel validate BUNDLE [--feasibility]``: check a bundle without solving, print a summary."""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import add_debug
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> None:
+    """Register ``validate`` and its options."""
+    v = subparsers.add_parser("validate", help="check a bundle without solving")
+    v.add_argument("bundle", help="bundle directory")
+    v.add_argument("--feasibility", action="store_true", help="also decide whether each audit's feasible set is empty")
+    add_debug(v)
+    v.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """0: valid (and, with ``--feasibility``, every feasible set non-empty); 1: some feasible set is empty."""
+    from ..io.bundle_read import read_bundle
+
+    b = read_bundle(args.bundle)
+    sp = b.space
+    print(f"bundle {args.bundle}: valid (robrel-bundle/1)")
+    print(f"  horizon H={b.H}, states S={b.S}, actions A={b.A}")
+    kind = "tabular" if sp.is_tabular else f"linear, {sp.dim} features"
+    print(f"  reward: {kind}, box [{float(sp.lower.min()):g}, {float(sp.upper.max()):g}]")
+    print(f"  environments: {', '.join(b.environments) or 'none'}")
+    print("  datasets: " + (", ".join(f"{n} ({int(st.shape[0])} trajectories)" for n, (st, _) in b.datasets.items())
+                             or "none"))
+    print(f"  policies: {', '.join(b.policies) or 'none'}")
+    print(f"  application: {b.manifest['application']['policy1']} vs {b.manifest['application']['policy2']}, "
+          f"{len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
+    print(f"  audits: {len(b.audits)}")
+    status = 0
+    for name, fs in b.audits.items():
+        line, empty = _audit_line(name, fs, args.feasibility)
+        status = 1 if empty else status
+        print(line)
+    return status
+
+
+def _audit_line(name: str, fs, feasibility: bool) -> tuple[str, bool]:
+    """The audit's summary line and whether its feasible set is empty (checked only with ``feasibility``)."""
+    line = (f"    {name}: {fs.n_demonstrations} demonstration(s), {fs.n_trajectory_comparisons} trajectory "
+            f"comparison(s), {fs.n_policy_comparisons} policy comparison(s)")
+    if not feasibility:
+        return line, False
+    from ..auditing.diagnosis import infeasible_error
+    from ..solvers.lp import slater_slack
+
+    xi = slater_slack(fs).xi
+    if xi < -1e-9:
+        return line + f" -- EMPTY feasible set: {infeasible_error(fs)}", True
+    return line + f" -- feasible (Slater slack {xi:.3g})", False

@@ -1,0 +1,210 @@
+"""The ``--resume`` journal of a report and atomic report writes.
+
+A report ``FILE`` has the journal ``FILE.partial.jsonl`` (format ``robrel-journal/1``): its first
+line is the header ``{"journal": "robrel-journal/1", "bundle_sha256": ..., "settings": {...}}``,
+every other line ``{"entry": {...}}``, one finished report entry.  A journal is resumed only when
+its header's bundle digest and settings equal the new run's; a torn last line (no final newline,
+or not JSON) is dropped, so that entry is solved again.
+
+Every file is written to a temporary ``.NAME.XXXX.tmp`` in the same folder, fsynced and renamed
+over ``NAME``: a reader never sees a half-written report, and a failed write (disk full,
+permission) leaves no file behind and raises :class:`OutputError` naming the file and the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+from ..errors import InputDataError
+
+__all__ = ["JOURNAL_FORMAT", "Journal", "JournalError", "OutputError", "atomic_write", "check_writable",
+           "clean_temps"]
+
+JOURNAL_FORMAT = "robrel-journal/1"
+
+
+class OutputError(OSError):
+    """An output file could not be written (the command exits 2, no partial file left)."""
+
+
+class JournalError(InputDataError):
+    """A journal that cannot be resumed: corrupted, or started for another bundle or other settings."""
+
+
+def output_error(what: str, path: Path, exc: OSError) -> OutputError:
+    """``cannot write WHAT PATH: REASON``."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return OutputError(f"cannot write {what} {path}: {reason}")
+
+
+def _temp_in(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+
+
+def _remove_quietly(path: str | None) -> None:
+    if path is not None:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def atomic_write(path: Path, text: str, what: str = "the output file") -> None:
+    """Write ``text`` to a temporary file in ``path``'s folder, fsync it, rename it over ``path``.
+
+    On any failure (disk full, permission, interruption) the temporary file is removed, ``path``
+    is untouched, and an :class:`OutputError` names ``what``, the file and the reason.
+    """
+    tmp = None
+    try:
+        fd, tmp = _temp_in(path)
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as exc:
+        raise output_error(what, path, exc) from exc
+    finally:
+        _remove_quietly(tmp)
+
+
+def check_writable(path: Path, what: str) -> None:
+    """Fail (:class:`OutputError`) before any work when ``path``'s folder cannot take a new file."""
+    tmp = None
+    try:
+        fd, tmp = _temp_in(path)
+        os.close(fd)
+    except OSError as exc:
+        raise output_error(what, path, exc) from exc
+    finally:
+        _remove_quietly(tmp)
+
+
+def clean_temps(path: Path) -> None:
+    """Remove the temporary files a killed :func:`atomic_write` of ``path`` left behind."""
+    for q in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            q.unlink()
+        except OSError:
+            pass
+
+
+class Journal:
+    """The journal of the report ``report``: resume, record, write the report, clean up.
+
+    Usage::
+
+        journal = Journal(Path("r.json"), bundle_sha256, settings)
+        done = journal.load() if resume else {}      # audit name -> entry of a matching journal
+        journal.start(kept_entries)                  # header + kept entries, then append mode
+        journal.record(entry)                        # one line per finished entry (flushed)
+        journal.close()
+        journal.write_report(text)                   # atomic
+        journal.finish()                             # the journal is removed
+    """
+
+    def __init__(self, report: Path, bundle_sha256: str, settings: dict) -> None:
+        self.report = Path(report)
+        self.path = self.report.with_name(self.report.name + ".partial.jsonl")
+        self.header = {"journal": JOURNAL_FORMAT, "bundle_sha256": bundle_sha256, "settings": settings}
+        self._file = None
+
+    def load(self) -> dict[str, dict]:
+        """The entries of the journal on disk by audit name (``{}`` when there is none).
+
+        Raises :class:`JournalError` when it is corrupted or was started for another bundle or settings.
+        """
+        if not self.path.exists():
+            return {}
+        try:
+            text = self.path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise JournalError(f"{self.path}: not UTF-8 text (corrupted journal; delete it or run without "
+                               "--resume)") from None
+        records = _parse_lines(text, self.path)
+        if not records:
+            return {}
+        self._check_header(records[0])
+        return {rec["entry"]["audit"]: rec["entry"] for rec in records[1:]
+                if isinstance(rec, dict) and isinstance(rec.get("entry"), dict) and "audit" in rec["entry"]}
+
+    def _check_header(self, head) -> None:
+        if not isinstance(head, dict) or head.get("journal") != JOURNAL_FORMAT:
+            raise JournalError(f"{self.path} line 1: not a robrel journal (expected \"journal\": "
+                               f"\"{JOURNAL_FORMAT}\")")
+        if head.get("bundle_sha256") != self.header["bundle_sha256"]:
+            raise JournalError(f"refusing to resume: the bundle changed since the journal {self.path} was started "
+                               "(delete the journal or run without --resume)")
+        if head.get("settings") != self.header["settings"]:
+            raise JournalError(
+                f"refusing to resume: the settings changed since the journal {self.path} was started "
+                f"(journal {json.dumps(head.get('settings'), sort_keys=True)}, now "
+                f"{json.dumps(self.header['settings'], sort_keys=True)}; delete the journal or run without --resume)")
+
+    def start(self, entries: Sequence[dict] = ()) -> None:
+        """(Re)write the journal as the header and ``entries`` (atomically), then open it for :meth:`record`."""
+        clean_temps(self.report)
+        clean_temps(self.path)
+        lines = [json.dumps(self.header)] + [json.dumps({"entry": e}) for e in entries]
+        atomic_write(self.path, "\n".join(lines) + "\n", "the journal")
+        try:
+            self._file = open(self.path, "a", encoding="utf-8")
+        except OSError as exc:
+            raise output_error("the journal", self.path, exc) from exc
+
+    def record(self, entry: dict) -> None:
+        """Append one finished entry (a line, flushed)."""
+        try:
+            self._file.write(json.dumps({"entry": entry}) + "\n")
+            self._file.flush()
+        except OSError as exc:
+            raise output_error("the journal", self.path, exc) from exc
+
+    def close(self) -> None:
+        """Close the journal file (kept on disk for ``--resume``); safe to call twice."""
+        if self._file is not None:
+            try:
+                self._file.close()
+            except OSError:
+                pass
+            self._file = None
+
+    def write_report(self, text: str) -> None:
+        """Write the report atomically (:func:`atomic_write`)."""
+        atomic_write(self.report, text, "the report")
+
+    def finish(self) -> None:
+        """Remove the journal: the report is written."""
+        self.close()
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+
+
+def _parse_lines(text: str, path: Path) -> list:
+    """The JSON records of a journal's text; a torn last line is dropped (the header never is)."""
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    body = lines[:-1] if complete else lines  # the last piece is torn when there is no final newline
+    parsed = []
+    for i, line in enumerate(body):
+        if not line.strip():
+            continue
+        try:
+            parsed.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(body) - 1:
+                break  # a torn last line is redone
+            raise JournalError(f"{path} line {i + 1}: not a journal line (corrupted journal; delete it or run "
+                               "without --resume)") from None
+    if not complete and parsed and len(parsed) == len([b for b in body if b.strip()]):
+        parsed = parsed[:-1] if len(parsed) > 1 else parsed  # unterminated last line: redo it
+    return parsed

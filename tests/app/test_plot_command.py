@@ -1,0 +1,34 @@
+"""``robrel plot``: the figures of one audit with the chosen solver (the road bundle's own run is in
+tests/test_road.py)."""
+
+import pytest
+
+from app_helpers import run
+
+pytest.importorskip("matplotlib")
+
+
+def test_plot_with_each_method(feature_problem, tmp_path, capsys):
+    out = tmp_path / "fig"
+    rc, stdout, err = run(capsys, "plot", feature_problem.path, "--out", out, "--grid-step", "0.25", "--method", "lp")
+    assert rc == 0, err
+    assert stdout.splitlines() == [str(out / "feasible_set.png")]
+    assert "no pdsm_trajectories.png: method lp records no iterates" in err
+    rc, stdout, err = run(capsys, "plot", feature_problem.path, "--out", out, "--grid-step", "0.25",
+                          "--method", "pdsm", "--iterations", "300", "--audit", "b")
+    assert rc == 0, err
+    assert stdout.splitlines() == [str(out / "pdsm_trajectories.png"), str(out / "feasible_set.png")]
+    assert (out / "pdsm_trajectories.png").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--method", "lp", "--iterations", "10"], '--iterations: method "lp" takes no iterations'),
+    (["--out", "{b}/fig"], "refusing to write inside the bundle directory"),
+    (["--audit", "nope"], "--audit nope: no such audit (audits: a, b)"),
+])
+def test_plot_errors(feature_problem, capsys, argv, needle):
+    argv = [a.format(b=feature_problem.path) for a in argv]
+    rc, _, err = run(capsys, "plot", feature_problem.path, *(["--out", str(feature_problem.path.parent / "f")]
+                                                           if "--out" not in argv else []), *argv)
+    assert rc == 2 and needle in err.strip().splitlines()[-1], err
+    assert not (feature_problem.path / "fig").exists()
