@@ -6,6 +6,7 @@ Every error is an :class:`~robrel_torch.errors.InputDataError` reading
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -57,8 +58,6 @@ def as_int(v: Any, key: str, lo: int = 0, hi: int | None = None) -> int:
 
 def as_number(v: Any, key: str) -> float:
     """A finite number (int or float, not a bool) as a float."""
-    import math
-
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise manifest_error(key, f"expected a number, got {v!r}")
     if not math.isfinite(v):

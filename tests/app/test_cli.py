@@ -233,3 +233,15 @@ def test_console_script_points_at_main():
     target = re.search(r'^robrel = "([\w.]+):(\w+)"$', text, re.M)
     assert target is not None
     assert getattr(importlib.import_module(target.group(1)), target.group(2)) is main
+
+
+@pytest.mark.parametrize("imported,forbidden", [
+    ("robrel_torch", ("robrel_torch.app", "robrel_torch.io", "robrel_torch.plots")),
+    ("robrel_torch.model.feasible_set, robrel_torch.solvers.table", ("robrel_torch.app", "robrel_torch.io")),
+    ("robrel_torch.io, robrel_torch.io.journal, robrel_torch.io.report_format", ("robrel_torch.app",)),
+])
+def test_layers_import_one_way(imported, forbidden):
+    """The command sits on top: the package, the core and io never import app (nor the core io)."""
+    code = (f"import sys, {imported}; bad = [m for m in sys.modules if m.startswith({forbidden!r})]; "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
