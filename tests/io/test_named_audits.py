@@ -1,4 +1,4 @@
-"""solve_audits (auditing/named_audits.py): stacked chunks through the one pipeline, error isolation, the
+"""solve_audits (io/named_audits.py): stacked chunks through the one pipeline, error isolation, the
 solver that ran, journaling, and the default method ("auto")."""
 
 import pytest

@@ -5,7 +5,7 @@ import torch
 
 from robrel_torch import audit
 from robrel_torch.io.named_audits import solve_audits
-from robrel_torch.cli import main
+from robrel_torch.app.cli import main
 from robrel_torch.io import read_bundle
 from robrel_torch.solvers.pdsm import PDSMConfig
 
@@ -43,7 +43,7 @@ def test_read_bundle_objects(problem):
     assert src == "models/r.csv"
     assert torch.allclose(theta, problem.models["models/r.csv"].reshape(-1), atol=1e-15)
     fs = b.audits["a"]
-    assert fs.labels[0] == "demonstration 1" and fs.labels[-1] == "policy_comparison 1"
+    assert fs.labels[0] == "demonstration 1" and fs.labels[-1] == "policy comparison 1"
     assert fs.labels[1] == "preferences.csv row 2"  # the common row (empty audit) belongs to every audit
     assert b.audits["b"].labels[1] == "preferences.csv row 2"
     assert torch.allclose(b.environments["main"].transitions, problem.env.transitions, atol=1e-12)
