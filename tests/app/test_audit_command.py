@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from app_helpers import _sub, needs_solve_audits, run
+from app_helpers import _sub, run
 from conftest import Problem
 
 
@@ -175,7 +175,6 @@ PDHG_TOL = 5e-3 * 3
 PDSM_TOL = 2e-3 * 3
 
 
-@needs_solve_audits("pdhg")
 @pytest.mark.parametrize("features", [False, True])
 def test_method_pdhg_matches_the_lp(tmp_path, capsys, features):
     p = Problem(tmp_path / "b", features=features)
@@ -201,7 +200,7 @@ def test_solver_table_without_method_runs_auto(problem, capsys):
     _assert_bounds(_report(capsys, problem.path), _exact(problem.path), "lp", 1e-9)
 
 
-@pytest.mark.parametrize("chosen", ["pdsm", pytest.param("pdhg", marks=needs_solve_audits("pdhg"))])
+@pytest.mark.parametrize("chosen", ["pdsm", "pdhg"])
 def test_auto_runs_what_choose_method_picks(problem, capsys, monkeypatch, chosen):
     """With the LP threshold at 0, auto picks PDSM (24 reward parameters <= 64), or PDHG when the
     PDSM threshold is 0 too; the report names it and its bounds match the LP's."""
