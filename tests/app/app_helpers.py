@@ -1,6 +1,5 @@
 """Helpers of the command tests: run ``main`` and capture its output, edit a bundle's files."""
 
-import functools
 import os
 
 from robrel_torch.app.cli import main
