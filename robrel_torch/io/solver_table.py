@@ -35,9 +35,9 @@ def parse_solver(table: Any) -> dict:
     solver = dict(check_keys(table, "solver", SOLVER_KEYS))
     if "method" in solver and solver["method"] not in SOLVER_METHODS:
         allowed = ", ".join(f'"{m}"' for m in SOLVER_METHODS)
-        raise manifest_error(f"solver.method", f"expected one of {allowed}, got {solver['method']!r}")
+        raise manifest_error("solver.method", f"expected one of {allowed}, got {solver['method']!r}")
     if "iterations" in solver:
-        as_int(solver["iterations"], f"solver.iterations", 1)
+        as_int(solver["iterations"], "solver.iterations", 1)
     for key in ("step_size", "radius", "time_limit"):
         if key in solver:
             if as_number(solver[key], f"solver.{key}") <= 0:
