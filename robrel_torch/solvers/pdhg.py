@@ -331,10 +331,11 @@ class _Checks:
     def __call__(self, it: int) -> Status | None:
         """The stopping status after ``it`` iterations, or ``None`` to go on."""
         all_done = self.best.freeze_converged()
-        if self.callback is not None:
-            self.callback(self._progress(it))
+        stop = bool(self.callback(self._progress(it))) if self.callback is not None else False
         if all_done:
             return Status.CONVERGED
+        if stop:
+            return Status.STOPPED
         if self.cfg.time_limit is not None and time.perf_counter() - self.t0 > self.cfg.time_limit:
             return Status.TIME_LIMIT
         return None

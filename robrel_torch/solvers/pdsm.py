@@ -254,18 +254,20 @@ class _Reporter:
         self.callback, self.senses, self.obj, self.total, self.t0 = callback, senses, obj, total, t0
         self.sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=obj.dtype, device=obj.device)
 
-    def __call__(self, it: int, theta: Tensor, violation: Tensor, dual: Tensor | None) -> None:
-        """``theta (P, *batch, k)``, ``violation (P, *batch)``, ``dual (P, *batch)`` of the minimisation or ``None``."""
+    def __call__(self, it: int, theta: Tensor, violation: Tensor, dual: Tensor | None) -> bool:
+        """``theta (P, *batch, k)``, ``violation (P, *batch)``, ``dual (P, *batch)`` of the minimisation or ``None``;
+        ``True`` when the callback asks to stop."""
         if self.callback is None:
-            return
+            return False
         sgn = self.sign.view(-1, *([1] * (theta.dim() - 2)))
         value = sgn * (self.obj * theta).sum(-1)
         if dual is None:
             dual = torch.full_like(value, -math.inf)
-        self.callback(SolverProgress(method="pdsm", senses=self.senses, iteration=it, max_iterations=self.total,
-                                     value=value.detach(), dual_bound=(sgn * dual).detach(),
-                                     violation=violation.detach(), theta=theta.detach(),
-                                     seconds=time.perf_counter() - self.t0))
+        progress = SolverProgress(method="pdsm", senses=self.senses, iteration=it, max_iterations=self.total,
+                                  value=value.detach(), dual_bound=(sgn * dual).detach(),
+                                  violation=violation.detach(), theta=theta.detach(),
+                                  seconds=time.perf_counter() - self.t0)
+        return bool(self.callback(progress))
 
 
 def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, report: "_Reporter",
@@ -279,7 +281,7 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     lam = torch.zeros(*obj.shape[:-1], n, dtype=obj.dtype, device=obj.device)
     sum_theta = torch.zeros_like(theta)
     sum_lam = torch.zeros_like(lam)
-    K = cfg.iterations
+    K, status = cfg.iterations, Status.MAX_ITERATIONS
     for it in range(K + 1):  # k = 0 .. K as in the paper; the average includes r_0 .. r_K
         sum_theta += theta
         sum_lam += lam
@@ -297,10 +299,13 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
         if (it + 1) % cfg.record_every == 0 or it == 0:
             avg = sum_theta / (it + 1)
             trace.record(it + 1, (c_theta.unsqueeze(0) * avg).sum(-1), violation(fs, avg), theta)
-        if (it + 1) % cfg.check_every == 0:
-            if report.callback is not None:
-                avg = sum_theta / (it + 2)
-                report(it + 1, avg, violation(fs, avg), None)
+        if (it + 1) % cfg.check_every == 0 and report.callback is not None:
+            avg = (sum_theta + theta) / (it + 2)
+            if report(it + 1, avg, violation(fs, avg), None):  # stop: the average of r_0 .. r_{it+1}
+                sum_theta += theta
+                sum_lam += lam
+                K, status = it + 1, Status.STOPPED
+                break
     avg_theta = sum_theta / (K + 1)
     avg_lam = sum_lam / (K + 1)
     # weak-duality bound of the true Lagrangian at avg_lam, linearised at the averaged iterate
@@ -311,7 +316,7 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     dual = lag.detach() + box_min(grad, space.lower - avg_theta, space.upper - avg_theta)
     if not trace.iteration:
         trace.record(0, (c_theta.unsqueeze(0) * avg_theta).sum(-1), violation(fs, avg_theta), theta)
-    return avg_theta, avg_lam, dual, Status.MAX_ITERATIONS, K
+    return avg_theta, avg_lam, dual, status, K
 
 
 def pdsm_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", config: PDSMConfig | None = None) -> BoundResult:

@@ -425,9 +425,13 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
             continue
         cand = _check(pb, st, best, it + 1)
         trace.set_violation(it + 1, cand.current_violation.reshape(pb.lead))
-        report(it + 1, cand.theta.reshape(*pb.lead, pb.k), cand.violation.reshape(pb.lead), best.dual.reshape(pb.lead))
+        stop = report(it + 1, cand.theta.reshape(*pb.lead, pb.k), cand.violation.reshape(pb.lead),
+                      best.dual.reshape(pb.lead))
         if bool((best.score <= tolerance).all()):
             status = Status.CONVERGED
+            break
+        if stop:
+            status = Status.STOPPED
             break
         _prune_cuts(pb, st, best, cand)
         _add_cuts(pb, st, best, cand)

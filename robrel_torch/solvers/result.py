@@ -23,6 +23,8 @@ class Status(str, enum.Enum):
     MAX_ITERATIONS = "max_iterations"
     #: the time limit ran out first
     TIME_LIMIT = "time_limit"
+    #: the callback asked to stop (returned ``True``), e.g. a caller's own stopping rule
+    STOPPED = "stopped"
 
     def __str__(self) -> str:  # f"{status}" prints the value, as a plain string would
         return self.value
@@ -58,8 +60,9 @@ class SolverProgress:
     seconds: float
 
 
-#: The one callback type every solver accepts.
-ProgressCallback = Callable[[SolverProgress], None]
+#: The one callback type every solver accepts.  Returning ``True`` asks the solver to stop at this check
+#: (``Status.STOPPED``; the LP, which solves every problem exactly, ignores it); ``None`` / ``False`` let it go on.
+ProgressCallback = Callable[[SolverProgress], "bool | None"]
 
 
 @dataclass(frozen=True, eq=False)
