@@ -27,6 +27,7 @@ from .solvers.lp import LPConfig
 from .solvers.pdhg import PDHGConfig
 from .solvers.result import BoundResult, SolverHistory
 from .model.rewards import RewardSpace, state_features, stationary_features
+from .training.auditor import RobustAuditor
 
 __version__ = "0.1.0"
 
@@ -36,5 +37,14 @@ __all__ = [
     "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
     "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",
     "pdsm_bound", "pdsm_bounds", "slater_slack", "solve_bounds", "state_features", "stationary_features",
-    "theorem_parameters", "worst_case_loss",
+    "theorem_parameters", "worst_case_loss", "RobustAuditor", "read_bundle",
 ]
+
+
+def __getattr__(name: str):
+    """``read_bundle`` is imported on first use: the bundle readers need pandas, the core does not."""
+    if name == "read_bundle":
+        from .io import read_bundle
+
+        return read_bundle
+    raise AttributeError(f"module 'robrel_torch' has no attribute {name!r}")
