@@ -89,9 +89,9 @@ def subset(fs: FeasibleSet, indices: Sequence[int] | Sequence[bool]) -> Feasible
 
 def is_empty(fs: FeasibleSet) -> bool:
     """Whether the feasible set is empty (exact: the Slater-slack LP is below ``EMPTY_SLACK``)."""
-    from ..solvers.lp import slater_slack
+    from ..solvers.table import slack_of
 
-    return slater_slack(fs).xi < EMPTY_SLACK
+    return slack_of(fs).xi < EMPTY_SLACK
 
 
 # ---------------------------------------------------------------------------------------- cycles

@@ -99,6 +99,7 @@ def grid_bounds(fs: FeasibleSet, c: Tensor, *, step: float = 0.01, tol: float = 
         for start in range(0, pts.shape[0], chunk):
             p = pts[start:start + chunk]
             ok = fs.values(p).max(-1).values <= tol if fs.n_constraints else torch.ones(p.shape[0], dtype=torch.bool)
+            ok = ok & space.contains(p, 0.0)  # a ball: the grid covers its bounding box
             if not bool(ok.any()):
                 continue
             q = p[ok]

@@ -1,7 +1,8 @@
 """The feasibility step of an audit: is the feasible set empty, and is it strictly feasible?
 
 Before solving, :func:`check_feasibility` computes the Slater slack ``xi`` of every element of
-the feasible set (one exact LP each, :func:`~robrel_torch.solvers.lp.slater_slack`): the
+the feasible set (one exact LP each, :func:`~robrel_torch.solvers.lp.slater_slack`; constraint generation
+for large sets of linear rows and for an L2 ball, :func:`~robrel_torch.solvers.table.slack_of`): the
 largest margin with which some reward in the box satisfies every constraint.
 
 - ``xi < EMPTY_SLACK``: the set is empty.  An :class:`InfeasibleFeedbackError` whose
@@ -25,7 +26,8 @@ from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
 from ..model.feasible_set import FeasibleSet
-from ..solvers.lp import lp_size, minimum_total_violation, slater_slack
+from ..solvers.lp import lp_size, minimum_total_violation
+from ..solvers.table import slack_of
 
 __all__ = ["FEASIBILITY_MODES", "AUTO_LP_VARIABLES", "EMPTY_SLACK", "SLATER_TOLERANCE", "FEASIBILITY_TOLERANCE",
            "Feasibility", "slater_slacks", "check_feasibility", "empty_error", "warn_if_not_strictly_feasible",
@@ -65,9 +67,9 @@ def slater_slacks(fs: FeasibleSet) -> tuple[Tensor, Tensor]:
     on the feasible set's device."""
     dev = fs.space.device
     if fs.batch_shape == ():
-        s = slater_slack(fs)
+        s = slack_of(fs)
         return torch.tensor(s.xi, dtype=torch.float64, device=dev), s.theta
-    res = [slater_slack(fs[b]) for b in range(fs.batch_shape[0])]
+    res = [slack_of(fs[b]) for b in range(fs.batch_shape[0])]
     return torch.tensor([r.xi for r in res], dtype=torch.float64, device=dev), torch.stack([r.theta for r in res])
 
 
@@ -107,6 +109,7 @@ def _relax(fs: FeasibleSet, mode: str, xi: Tensor) -> tuple[FeasibleSet, Tensor]
     if mode == "relax":
         relaxation = torch.full((fs.n_constraints,), -float(xi), dtype=fs.space.dtype, device=fs.space.device)
     else:
+        fs.space.require_box("feasibility='relax-total' (an LP)")
         _, relaxation = minimum_total_violation(fs)
     warnings.warn(f"the feasible set is empty (Slater slack {float(xi):.4g}); auditing the relaxation "
                   f"t_i + delta_i with sum(delta) = {float(relaxation.sum()):.4g} instead", SlaterWarning,

@@ -115,7 +115,7 @@ def _lf_tensors(space: RewardSpace, lf: LinearFeedback) -> dict[str, Tensor]:
 
 def _same_space(a: RewardSpace, b: RewardSpace) -> bool:
     return a is b or (
-        a.shape == b.shape and torch.equal(a.lower, b.lower) and torch.equal(a.upper, b.upper)
+        a.shape == b.shape and a.radius == b.radius and torch.equal(a.lower, b.lower) and torch.equal(a.upper, b.upper)
         and (a.features is None) == (b.features is None)
         and (a.features is None or torch.equal(a.features, b.features))
     )

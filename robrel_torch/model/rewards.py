@@ -1,17 +1,32 @@
-"""Reward spaces: a box of tabular rewards, or rewards linear in features with a box on theta.
+"""Reward spaces: a box (or an L2 ball) of tabular rewards, or of rewards linear in features.
 
 A reward space maps parameters ``theta (*B, k)`` to rewards ``r (*B, H, S, A)``:
 
 - tabular: ``k = H*S*A`` and ``r = theta.reshape(H, S, A)`` (no feature matrix is built);
 - linear: ``r = Phi theta`` with features ``Phi (H, S, A, k)``.
 
-The feasible box is ``lower <= theta <= upper`` (elementwise), so the Euclidean projection
-onto the space is a clamp in theta-space.  Linear functionals of the reward
-``<c, r>`` with ``c (*B, H, S, A)`` become ``<Phi^T c, theta>`` (:meth:`RewardSpace.pullback`).
+The set of parameters (``kind``) is
+
+- ``"box"``: ``lower <= theta <= upper`` (elementwise), the paper's reward class; the
+  Euclidean projection is a clamp;
+- ``"ball"``: ``||theta||_2 <= radius`` (:meth:`RewardSpace.l2_ball`), for feature directions
+  that have no natural box (sentence embeddings); the projection rescales.  ``lower`` and
+  ``upper`` then hold the ball's bounding box ``[-radius, radius]^k``, for reference only:
+  a solver that can only handle a box refuses a ball (``kind`` says which it is).
+
+Both expose one interface for the solvers: :meth:`~RewardSpace.project`,
+:meth:`~RewardSpace.contains`, :meth:`~RewardSpace.center`, :meth:`~RewardSpace.min_linear`
+(the support function ``min <g, theta>`` over the set: ``sum_j min(g_j lower_j, g_j upper_j)``
+on a box, ``-radius ||g||_2`` on a ball) and :meth:`~RewardSpace.diameter`.  Linear
+functionals of the reward ``<c, r>`` with ``c (*B, H, S, A)`` become ``<Phi^T c, theta>``
+(:meth:`RewardSpace.pullback`).  :meth:`RewardSpace.parameters` is the space whose rewards are
+the parameters themselves (``(H, S, A) = (1, 1, k)``, identity features): the contextual bandit
+of a preference log, where every feedback is a :class:`~robrel_torch.model.feedback.LinearFeedback` row.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -19,7 +34,10 @@ from torch import Tensor
 
 from ..errors import InputDataError
 
-__all__ = ["RewardSpace", "state_features", "stationary_features"]
+__all__ = ["RewardSpace", "REWARD_KINDS", "state_features", "stationary_features"]
+
+#: The sets of parameters a :class:`RewardSpace` can be.
+REWARD_KINDS = ("box", "ball")
 
 
 def _bounds(value: object, k: int, name: str, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -37,20 +55,28 @@ def _bounds(value: object, k: int, name: str, dtype: torch.dtype, device: torch.
 
 @dataclass(frozen=True, eq=False)
 class RewardSpace:
-    """A box of rewards over ``(H, S, A)``; build it with :meth:`tabular` or :meth:`linear`.
+    """A box (or ball) of rewards over ``(H, S, A)``; build it with :meth:`tabular`, :meth:`linear`,
+    :meth:`l2_ball` or :meth:`parameters`.
 
     Attributes:
         shape: ``(H, S, A)``.
-        lower, upper: ``(k,)`` bounds on theta.
+        lower, upper: ``(k,)`` bounds on theta (a ball: its bounding box ``[-radius, radius]``).
         features: ``(H, S, A, k)`` for linear rewards, ``None`` for tabular ones.
+        radius: ``None`` for a box; the radius of the ball ``||theta||_2 <= radius`` otherwise.
     """
 
     shape: tuple[int, int, int]
     lower: Tensor
     upper: Tensor
     features: Tensor | None = None
+    radius: float | None = None
 
     def __post_init__(self) -> None:
+        if self.radius is not None:
+            r = self.radius
+            if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+                raise InputDataError(f"reward space: radius must be a positive finite number, got {r!r}")
+            object.__setattr__(self, "radius", float(r))
         if len(self.shape) != 3 or min(self.shape) < 1:
             raise InputDataError(f"reward space: shape must be (H, S, A) with positive sizes, got {self.shape}")
         k = self.dim
@@ -114,7 +140,50 @@ class RewardSpace:
             phi,
         )
 
+    @classmethod
+    def l2_ball(cls, features: Tensor, radius: float = 1.0) -> "RewardSpace":
+        """Rewards ``r = Phi theta`` with ``Phi (H, S, A, k)`` and ``||theta||_2 <= radius``."""
+        box = cls.linear(features, lower=-float(radius), upper=float(radius)) if _positive(radius) else None
+        if box is None:
+            raise InputDataError(f"reward space: radius must be a positive finite number, got {radius!r}")
+        return cls(box.shape, box.lower, box.upper, box.features, float(radius))
+
+    @classmethod
+    def parameters(
+        cls,
+        k: int,
+        *,
+        lower: float | Tensor = -1.0,
+        upper: float | Tensor = 1.0,
+        radius: float | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ) -> "RewardSpace":
+        """The space whose rewards are the ``k`` parameters themselves: ``(H, S, A) = (1, 1, k)`` with identity
+        features, so an application ``c (1, 1, k)`` is its vector in parameter space.
+
+        The box ``[lower, upper]^k`` (defaults ``[-1, 1]``), or with ``radius`` the ball ``||theta|| <= radius``.
+        """
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise InputDataError(f"reward space: k must be a positive integer, got {k!r}")
+        eye = torch.eye(k, dtype=dtype, device=torch.device(device) if device is not None else None)
+        phi = eye.reshape(1, 1, k, k)
+        if radius is not None:
+            return cls.l2_ball(phi, radius)
+        return cls.linear(phi, lower=lower, upper=upper)
+
     # ------------------------------------------------------------------ properties
+    @property
+    def kind(self) -> str:
+        """``"box"`` or ``"ball"`` (:data:`REWARD_KINDS`)."""
+        return "box" if self.radius is None else "ball"
+
+    def require_box(self, who: str) -> None:
+        """Raise :class:`InputDataError` unless the space is a box: ``who`` (a solver) cannot handle a ball."""
+        if self.radius is not None:
+            raise InputDataError(f"{who}: takes a box of rewards, not the L2 ball ||theta|| <= {self.radius:g} "
+                                 "(use method='cutting-plane', exact, or 'pdsm')")
+
     @property
     def dim(self) -> int:
         """``k``, the number of parameters."""
@@ -138,7 +207,7 @@ class RewardSpace:
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "RewardSpace":
         f = None if self.features is None else self.features.to(device=device, dtype=dtype)
         return RewardSpace(self.shape, self.lower.to(device=device, dtype=dtype),
-                           self.upper.to(device=device, dtype=dtype), f)
+                           self.upper.to(device=device, dtype=dtype), f, self.radius)
 
     # ------------------------------------------------------------------ maps
     def reward(self, theta: Tensor) -> Tensor:
@@ -154,16 +223,41 @@ class RewardSpace:
         return torch.einsum("...hsa,hsak->...k", c, self.features)
 
     def project(self, theta: Tensor) -> Tensor:
-        """Euclidean projection onto the box: a clamp ``(*B, k) -> (*B, k)``."""
+        """Euclidean projection ``(*B, k) -> (*B, k)``: a clamp onto the box, a rescaling onto the ball."""
+        if self.radius is not None:
+            norm = torch.linalg.vector_norm(theta, dim=-1, keepdim=True)
+            return theta * (self.radius / norm.clamp_min(self.radius))
         return torch.maximum(torch.minimum(theta, self.upper), self.lower)
 
     def contains(self, theta: Tensor, tol: float = 1e-6) -> Tensor:
-        """``(*B,)`` bool: ``theta`` lies in the box up to ``tol``."""
+        """``(*B,)`` bool: ``theta`` lies in the box (ball) up to ``tol``."""
+        if self.radius is not None:
+            return torch.linalg.vector_norm(theta, dim=-1) <= self.radius + tol
         return ((theta >= self.lower - tol) & (theta <= self.upper + tol)).all(-1)
 
     def center(self) -> Tensor:
-        """``(k,)`` midpoint of the box."""
+        """``(k,)`` midpoint of the box (the ball's centre, 0)."""
         return (self.lower + self.upper) / 2
+
+    def min_linear(self, g: Tensor) -> Tensor:
+        """The support function ``min_theta <g, theta>`` over the set, ``g (*B, k) -> (*B,)`` in closed form:
+        ``sum_j min(g_j lower_j, g_j upper_j)`` on a box, ``-radius ||g||_2`` on a ball."""
+        if self.radius is not None:
+            return -self.radius * torch.linalg.vector_norm(g, dim=-1)
+        return torch.minimum(g * self.lower, g * self.upper).sum(-1)
+
+    def minimizer(self, g: Tensor) -> Tensor:
+        """A point ``(*B, k)`` of the set attaining :meth:`min_linear` (``g = 0``: the centre)."""
+        if self.radius is not None:
+            norm = torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+            return -self.radius * g / norm.clamp_min(1e-300)
+        return torch.where(g > 0, self.lower, torch.where(g < 0, self.upper, self.center()))
+
+    def diameter(self) -> Tensor:
+        """The set's Euclidean diameter, a 0-dim tensor: ``||upper - lower||`` (box), ``2 radius`` (ball)."""
+        if self.radius is not None:
+            return torch.tensor(2 * self.radius, dtype=self.dtype, device=self.device)
+        return torch.linalg.vector_norm(self.upper - self.lower)
 
     def parameters_of(self, reward: Tensor) -> Tensor:
         """theta ``(k,)`` of a given reward: for tabular spaces a reshape of ``(H, S, A)``.
@@ -187,6 +281,10 @@ class RewardSpace:
         if resid > 1e-8 * max(1.0, float(reward.abs().max())):
             raise InputDataError(f"reward: not representable in the feature space (residual {float(resid):.3g})")
         return theta
+
+
+def _positive(x: object) -> bool:
+    return not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
 def state_features(phi: Tensor, horizon: int, actions: int) -> Tensor:

@@ -76,6 +76,7 @@ def _build(fs: FeasibleSet) -> _LPData:
 
     if fs.batch_shape != ():
         raise InputDataError("the LP backend takes a single feasible set (solve batches element by element)")
+    fs.space.require_box("the LP backend")
     H, S, A = fs.space.shape
     k = fs.space.dim
     mD = fs.n_demonstrations

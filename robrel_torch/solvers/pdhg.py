@@ -597,6 +597,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     weak-duality bound (a lower bound on ``m`` for ``min``, an upper bound on ``M`` for ``max``)
     valid whatever the convergence; ``max_violation`` is exact (:meth:`FeasibleSet.violation`).
     """
+    fs.space.require_box("pdhg_bounds")
     if fs.n_linear_feedback:
         raise InputDataError(f"pdhg_bounds: PDHG does not take linear feedback yet ({fs.n_linear_feedback} rows); "
                              "use method='lp' or 'pdsm'")

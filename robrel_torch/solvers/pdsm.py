@@ -5,7 +5,8 @@ For the bound ``m = min <c, r>`` over the feasible set the Lagrangian is
     L(theta, lambda) = <c, r(theta)> + sum_i lambda_i g_i(theta),      lambda >= 0,
 
 and PDSM alternates a projected subgradient step in ``theta`` (onto the reward box) and one
-in ``lambda`` (onto ``D+ = {lambda >= 0, ||lambda||_2 <= s}``), starting from
+in ``lambda`` (onto ``D+ = {lambda >= 0, ||lambda||_2 <= s}``); the reward set may also be an L2 ball
+(its projection and support function come from the reward space), starting from
 ``theta_0 = 0`` (projected onto the box) and ``lambda_0 = 0``.  ``M`` is ``-min <-c, r>``,
 which is PDSM-MAX (appendix F.1) with ``lambda <= 0`` mirrored.  Both bounds, and any batch of feasible
 sets, run as one batch ``(P, *batch)`` with ``P = 2``.
@@ -63,7 +64,7 @@ from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from .pdsm_adaptive import PDSMState, adaptive_schedule, project_dual, violation
 from .result import BoundResult, HistoryRecorder, ProgressCallback, SolverProgress, Status
-from .shared import box_min, check_objective, check_senses, sense_signs
+from .shared import check_objective, check_senses, sense_signs
 
 __all__ = ["PDSMConfig", "PDSMState", "pdsm_bounds", "pdsm_bound", "pdsm_solve", "theorem_parameters",
            "TheoremParameters"]
@@ -313,7 +314,7 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     g = fs.values(th) if n else th.new_zeros(*th.shape[:-1], 0)
     lag = (obj * th).sum(-1) + (avg_lam * g).sum(-1)
     (grad,) = torch.autograd.grad(lag.sum(), th)
-    dual = lag.detach() + box_min(grad, space.lower - avg_theta, space.upper - avg_theta)
+    dual = lag.detach() + space.min_linear(grad) - (grad * avg_theta).sum(-1)
     if not trace.iteration:
         trace.record(0, (c_theta.unsqueeze(0) * avg_theta).sum(-1), violation(fs, avg_theta), theta)
     return avg_theta, avg_lam, dual, status, K

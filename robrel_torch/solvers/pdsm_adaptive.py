@@ -29,7 +29,7 @@ from ..model.feasible_set import FeasibleSet
 from ..model.mdp import optimal_return
 from .linear_part import LinearPart
 from .result import HistoryRecorder, Status
-from .shared import box_min, update_primal_weight
+from .shared import update_primal_weight
 
 __all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN"]
 
@@ -155,7 +155,7 @@ class _Problem:
         lag = (self.obj_s * th_).sum(-1) + (lm * g).sum(-1)
         (grad,) = torch.autograd.grad(lag.sum(), th_)
         th = th.detach()
-        lb = (lag.detach() + box_min(grad, space.lower - th, space.upper - th)) * self.cscale.squeeze(-1)
+        lb = (lag.detach() + space.min_linear(grad) - (grad * th).sum(-1)) * self.cscale.squeeze(-1)
         vio = torch.zeros(self.N, dtype=th.dtype, device=th.device)
         cuts = None
         if self.mD:
@@ -184,7 +184,7 @@ def _setup(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor) -> _Problem:
     else:
         lscale = torch.ones(N, 0, dtype=dt, device=dev)
     part = LinearPart(lin, lscale, N, k, dt, dev, P)
-    diam = torch.linalg.vector_norm(space.upper - space.lower).clamp_min(1e-12)
+    diam = space.diameter().clamp_min(1e-12)
     return _Problem(fs=fs, lin=lin, part=part, lead=lead, objf=objf, obj_s=objf / cscale, cscale=cscale,
                     lscale=lscale, diam=diam, center=center)
 

@@ -20,13 +20,13 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
-from . import lp, pdhg, pdsm
+from . import cutting_plane, lp, pdhg, pdsm
 from .result import BoundResult, ProgressCallback
 
 __all__ = ["SOLVERS", "METHODS", "SolverEntry", "SolverConfig", "solve_bounds", "choose_method", "solver_entry",
-           "AUTO_LP_LIMIT", "AUTO_LP_NONZEROS", "AUTO_PDSM_PARAMETERS"]
+           "AUTO_LP_LIMIT", "AUTO_LP_NONZEROS", "AUTO_PDSM_PARAMETERS", "slack_of"]
 
-SolverConfig = lp.LPConfig | pdsm.PDSMConfig | pdhg.PDHGConfig
+SolverConfig = lp.LPConfig | pdsm.PDSMConfig | pdhg.PDHGConfig | cutting_plane.CuttingPlaneConfig
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ SOLVERS: Mapping[str, SolverEntry] = {
     "lp": SolverEntry("lp", lp.LPConfig, lp.lp_bounds, "exact LP (scipy HiGHS), one problem at a time"),
     "pdsm": SolverEntry("pdsm", pdsm.PDSMConfig, pdsm.pdsm_bounds, "the paper's primal-dual subgradient method"),
     "pdhg": SolverEntry("pdhg", pdhg.PDHGConfig, pdhg.pdhg_bounds, "PDLP-style PDHG on the value-variable LP"),
+    "cutting-plane": SolverEntry("cutting-plane", cutting_plane.CuttingPlaneConfig, cutting_plane.cutting_plane_bounds,
+                                 "exact constraint generation over linear rows (no demonstrations), box or L2 ball"),
 }
 #: Every ``method=`` value: ``"auto"`` and the table's names.
 METHODS = ("auto",) + tuple(SOLVERS)
@@ -80,7 +82,9 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
     Otherwise: ``"lp"`` up to :data:`AUTO_LP_LIMIT` LP variables and :data:`AUTO_LP_NONZEROS`
     non-zeros (:func:`~robrel_torch.solvers.lp.lp_nonzeros`), ``"pdsm"`` for at most
     :data:`AUTO_PDSM_PARAMETERS` reward parameters, else ``"pdhg"``; with linear feedback, which
-    PDHG does not take yet, ``"pdsm"`` on feature rewards and ``"lp"`` on tabular ones.  The thresholds are the
+    PDHG does not take yet, ``"pdsm"`` on feature rewards and ``"lp"`` on tabular ones.  A set without
+    demonstrations, past the LP's limits or over an L2 ball (which only it and PDSM take), gets the exact
+    ``"cutting-plane"`` (benchmarks/bench_rlhf.py: 10^5 rows over 384 features).  The thresholds are the
     crossovers measured by ``benchmarks/bench_scale.py`` on a 2-core CPU, one thread: HiGHS wins
     below a few thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
     """
@@ -90,8 +94,12 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
             raise InputDataError(f"config: expected one of {[e.config_type.__name__ for e in SOLVERS.values()]}, "
                                  f"got {type(config).__name__}")
         return entry.name
+    if fs.space.kind == "ball":
+        return "pdsm" if fs.n_demonstrations else "cutting-plane"
     if lp.lp_size(fs) <= AUTO_LP_LIMIT and lp.lp_nonzeros(fs) <= AUTO_LP_NONZEROS:
         return "lp"
+    if fs.n_demonstrations == 0:
+        return "cutting-plane"
     if fs.n_linear_feedback:  # PDHG does not take linear feedback yet, nor PDSM's tabular rows
         return "pdsm" if fs.space.features is not None else "lp"
     return "pdsm" if fs.space.dim <= AUTO_PDSM_PARAMETERS else "pdhg"
@@ -111,3 +119,13 @@ def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "auto", config: So
         raise InputDataError(f"config: method {name!r} takes {entry.config_type.__name__}, "
                              f"got {type(config).__name__}")
     return entry.solve(fs, c, config, senses=tuple(senses), callback=callback)
+
+
+def slack_of(fs: FeasibleSet) -> lp.SlackResult:
+    """The Slater slack of a single feasible set (:func:`~robrel_torch.solvers.lp.slater_slack`): the exact LP,
+    or constraint generation (:func:`~robrel_torch.solvers.cutting_plane.slater_slack`, the same ``xi``) for a set
+    without demonstrations over an L2 ball or past the LP's non-zero limit."""
+    if fs.n_demonstrations == 0 and (fs.space.kind == "ball" or lp.lp_nonzeros(fs) > AUTO_LP_NONZEROS):
+        s = cutting_plane.slater_slack(fs)
+        return lp.SlackResult(xi=s.xi, theta=s.theta)
+    return lp.slater_slack(fs)

@@ -69,6 +69,7 @@ class RobustAuditor(nn.Module):
         config: PDSMConfig | None = None,
     ) -> None:
         super().__init__()
+        space.require_box("RobustAuditor")
         self.config = config or PDSMConfig()
         if self.config.schedule != "adaptive":
             raise InputDataError("RobustAuditor warm-starts the adaptive PDSM schedule; use schedule='adaptive'")
