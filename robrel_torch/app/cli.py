@@ -16,13 +16,13 @@ import sys
 import warnings
 from typing import Sequence
 
-from . import audit_command, plot_command, validate_command
+from . import audit_command, audit_prefs_command, plot_command, validate_command
 from .common import UsageError, default_bundle
 
 __all__ = ["main", "build_parser", "default_bundle", "COMMANDS"]
 
 #: The subcommands, in the order of ``robrel --help``.
-COMMANDS = (audit_command, plot_command, validate_command)
+COMMANDS = (audit_command, audit_prefs_command, plot_command, validate_command)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -30,7 +30,7 @@ from ..model.feasible_set import FeasibleSet
 from .feasibility import EMPTY_SLACK
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "CYCLE_TOLERANCE", "PreferenceCycle", "subset", "is_empty",
-           "preference_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
+           "preference_cycles", "contradictory_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
 
 #: Deletion filter (one LP per constraint) only for sets with at most this many constraints.
 CONFLICT_LIMIT = 60
@@ -168,22 +168,32 @@ def preference_cycles(fs: FeasibleSet, *, tol: float = CYCLE_TOLERANCE,
     mT = fs.n_trajectory_comparisons
     if mT == 0:
         return []
-    mD = fs.n_demonstrations
     u, v, n = _trajectory_nodes(fs)
     w = fs.tc_t.detach().cpu().to(torch.float64).numpy().copy()
-    alive = np.ones(mT, dtype=bool)
+    return contradictory_cycles(u, v, w, n, fs.labels, offset=fs.n_demonstrations, tol=tol, max_cycles=max_cycles)
+
+
+def contradictory_cycles(u: np.ndarray, v: np.ndarray, w: np.ndarray, n_nodes: int, labels: Sequence[str], *,
+                         offset: int = 0, tol: float = CYCLE_TOLERANCE,
+                         max_cycles: int | None = None) -> list[PreferenceCycle]:
+    """Contradictory cycles of a preference graph: comparison ``e`` is the edge ``u[e] -> v[e]`` (rejected to
+    preferred node, ``(m,)`` ints below ``n_nodes``) with threshold ``w[e]``; constraint ``offset + e`` is labelled
+    ``labels[offset + e]``.  The rule of :func:`preference_cycles` (whose nodes are trajectories); any feedback
+    whose values telescope along a cycle (responses to one prompt, keyed by their text) has the same graph."""
+    m = u.shape[0]
+    alive = np.ones(m, dtype=bool)
     out: list[PreferenceCycle] = []
     while max_cycles is None or len(out) < max_cycles:
         idx = np.nonzero(alive)[0]
-        cyc = _negative_cycle(u[idx], v[idx], w[idx], n, tol)
+        cyc = _negative_cycle(u[idx], v[idx], w[idx], n_nodes, tol)
         if cyc is None:
             break
         edges = [int(idx[e]) for e in cyc]
         # rotate so that the cycle starts at its first constraint in file order
         r = edges.index(min(edges))
         edges = edges[r:] + edges[:r]
-        cons = tuple(mD + e for e in edges)
-        out.append(PreferenceCycle(cons, tuple(fs.labels[i] for i in cons), float(w[edges].sum())))
+        cons = tuple(offset + e for e in edges)
+        out.append(PreferenceCycle(cons, tuple(labels[i] for i in cons), float(w[edges].sum())))
         alive[min(edges, key=lambda e: w[e])] = False
     return out
 
