@@ -254,4 +254,4 @@ def read_records(path: str | Path, required: Sequence[str], optional: Sequence[s
 
 def has_value(rows: Sequence[Mapping], column: str) -> bool:
     """Whether some row has a non-empty cell in ``column``."""
-    return any(r.get(column) not in (None, "") for r in rows)
+    return any(not (r.get(column) is None or (isinstance(r.get(column), str) and r.get(column) == "")) for r in rows)
