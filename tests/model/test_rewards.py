@@ -50,3 +50,34 @@ def test_bad_bounds():
         RewardSpace.linear(torch.ones(1, 1, 1, 2, dtype=torch.float64), lower=[0, 2], upper=[1, 1])
     with pytest.raises(InputDataError, match="not finite"):
         RewardSpace.tabular(1, 1, 1, upper=float("inf"))
+
+
+def test_l2_ball_projection_support_and_membership_against_sampling():
+    """The ball's projection, support function and minimiser against their definitions, by sampling the sphere."""
+    import pytest as _pytest
+
+    from robrel_torch.errors import InputDataError as _Err
+
+    space = RewardSpace.parameters(3, radius=2.0)
+    assert space.kind == "ball" and float(space.diameter()) == 4.0
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(20000, 3, generator=g, dtype=torch.float64)
+    sphere = 2.0 * pts / pts.norm(dim=-1, keepdim=True)
+    for v in torch.randn(5, 3, generator=g, dtype=torch.float64):
+        sampled = float((sphere @ v).min())
+        assert float(space.min_linear(v)) <= sampled + 1e-12
+        assert float(space.min_linear(v)) == _pytest.approx(sampled, rel=1e-2)
+        assert float(space.minimizer(v) @ v) == _pytest.approx(float(space.min_linear(v)), abs=1e-12)
+        far = 5 * v
+        proj = space.project(far)
+        assert float(proj.norm()) == _pytest.approx(2.0) and float((sphere - far).norm(dim=-1).min()) >= \
+            float((proj - far).norm()) - 1e-12
+    inside = torch.tensor([0.5, -0.5, 1.0], dtype=torch.float64)
+    assert torch.equal(space.project(inside), inside) and bool(space.contains(inside))
+    assert not bool(space.contains(torch.tensor([2.0, 0.1, 0.0], dtype=torch.float64)))
+    with _pytest.raises(_Err, match="radius must be a positive"):
+        RewardSpace.parameters(3, radius=-1.0)
+    with _pytest.raises(_Err, match="L2 ball"):
+        space.require_box("the LP backend")
+    box = RewardSpace.parameters(2, lower=-1.0, upper=3.0)
+    assert float(box.min_linear(torch.tensor([1.0, -2.0], dtype=torch.float64))) == -1.0 - 6.0
