@@ -20,12 +20,13 @@ __all__ = ["METHODS", "METHOD_OPTIONS", "DEFAULT_CHUNK", "SolverPlan", "Option",
 
 #: ``--method`` values (the same as :data:`robrel_torch.solvers.table.METHODS`; kept here so that
 #: building the parser does not import torch).
-METHODS = ("auto", "lp", "pdsm", "pdhg")
+METHODS = ("auto", "lp", "pdsm", "pdhg", "cutting-plane")
 #: The ``[solver]`` options each method takes.
 METHOD_OPTIONS: Mapping[str, tuple[str, ...]] = {
     "lp": ("time_limit",),
     "pdsm": ("iterations", "step_size", "radius"),
     "pdhg": ("iterations", "time_limit"),
+    "cutting-plane": ("time_limit",),
 }
 #: Audits per batched first-order solve (``--chunk-size``); a chunk is journaled and resumed as a whole.
 DEFAULT_CHUNK = 64
@@ -118,6 +119,10 @@ def make_config(method: str, options: Mapping[str, Option], chosen: bool = False
     values = {name: opt.value for name, opt in options.items()}
     if method == "pdsm":
         return PDSMConfig.from_options(**values)
+    if method == "cutting-plane":
+        from ..solvers.cutting_plane import CuttingPlaneConfig
+
+        return CuttingPlaneConfig(**values)
     return (PDHGConfig if method == "pdhg" else LPConfig)(**values)
 
 

@@ -24,7 +24,7 @@ else:  # pragma: no cover
 __all__ = ["SOLVER_METHODS", "SOLVER_OPTIONS", "SOLVER_KEYS", "parse_solver", "read_solver_settings"]
 
 #: The values of ``method`` (``robrel_torch.solvers.table.METHODS``).
-SOLVER_METHODS = ("auto", "lp", "pdsm", "pdhg")
+SOLVER_METHODS = ("auto", "lp", "pdsm", "pdhg", "cutting-plane")
 #: The options a ``[solver]`` table may give.
 SOLVER_OPTIONS = ("iterations", "step_size", "radius", "time_limit")
 SOLVER_KEYS = ("method",) + SOLVER_OPTIONS

@@ -162,7 +162,7 @@ def test_python_m(problem):
 
 def test_no_command_and_help(capsys):
     rc, out, err = run(capsys)
-    assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, plot, validate)"
+    assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, audit-prefs, plot, validate)"
     rc, out, err = run(capsys, "audit", "--help")
     assert rc == 0 and "--method {auto,lp,pdsm,pdhg}" in out
 
@@ -189,7 +189,7 @@ def test_a_subcommand_registers_with_two_lines(capsys, monkeypatch):
     rc, out, err = run(capsys, "hello", "--fail")
     assert rc == 2 and err == "robrel: error: hello.csv row 2, column 'x': expected a number\n"
     rc, _, err = run(capsys)
-    assert rc == 2 and "(audit, plot, validate, hello)" in err
+    assert rc == 2 and "(audit, audit-prefs, plot, validate, hello)" in err
 
 
 def test_internal_error_is_one_line(problem, capsys, monkeypatch):

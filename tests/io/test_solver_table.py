@@ -18,7 +18,7 @@ def test_options_are_typed():
 
 
 @pytest.mark.parametrize("table,needle", [
-    ({"method": "simplex"}, 'bundle.toml: solver.method: expected one of "auto", "lp", "pdsm", "pdhg", got \'simplex\''),
+    ({"method": "simplex"}, 'bundle.toml: solver.method: expected one of "auto", "lp", "pdsm", "pdhg", "cutting-plane", got \'simplex\''),
     ({"iterations": 0}, "bundle.toml: solver.iterations: expected an integer >= 1, got 0"),
     ({"iterations": 1.5}, "bundle.toml: solver.iterations: expected an integer"),
     ({"time_limit": -1.0}, "bundle.toml: solver.time_limit: expected a positive number, got -1.0"),
