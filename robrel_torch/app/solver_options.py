@@ -115,7 +115,7 @@ def make_config(method: str, options: Mapping[str, Option], chosen: bool = False
             how = f'method "{method}" (chosen by "auto" for this bundle)' if chosen else f'method "{method}"'
             others = [m for m, names in METHOD_OPTIONS.items() if name in names]
             raise InputDataError(f"{opt.source}: {how} takes no {name} (its options: {', '.join(takes)}); "
-                                 f"{' and '.join(others)} take{'s' if len(others) == 1 else ''} it")
+                                 f"{_and_list(others)} take{'s' if len(others) == 1 else ''} it")
     values = {name: opt.value for name, opt in options.items()}
     if method == "pdsm":
         return PDSMConfig.from_options(**values)
@@ -139,3 +139,8 @@ def command_plan(bundle, settings: str | None, command_line: Mapping[str, Any],
         layers.append(option_layer(read_solver_settings(Path(settings)), lambda k: f"{settings}: solver.{k}"))
     layers.append(option_layer(command_line, lambda k: "--" + k.replace("_", "-")))
     return plan_solver(layers, list(bundle.audits.values()), chunk_size)
+
+
+def _and_list(names: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]

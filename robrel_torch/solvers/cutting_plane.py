@@ -130,7 +130,9 @@ class _Progress:
         self.callback, self.senses, self.batch, self.cfg = callback, senses, batch, cfg
         self.value = torch.full((len(senses), *batch), math.nan, dtype=like.dtype, device=like.device)
         self.violation = torch.full_like(self.value, math.nan)
-        self.dual = torch.full_like(self.value, -math.inf)
+        # no bound yet: -inf below a minimum, +inf above a maximum
+        inf = torch.tensor([-math.inf if s == "min" else math.inf for s in senses], dtype=like.dtype, device=like.device)
+        self.dual = inf.view(-1, *([1] * len(batch))).expand_as(self.value).clone()
         self.theta = torch.zeros(*self.value.shape, k, dtype=like.dtype, device=like.device)
         self.done, self.t0 = 0, time.perf_counter()
 

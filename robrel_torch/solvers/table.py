@@ -55,6 +55,9 @@ AUTO_LP_LIMIT = 5_000
 #: (50, 4, 10) dense, 3,000 variables and 1.9e5 non-zeros, HiGHS takes 3.1 s and PDHG 5 s; at (100, 5, 20),
 #: 1.4e4 variables and 1.9e6 non-zeros, HiGHS 77 s and PDHG 30-40 s).
 AUTO_LP_NONZEROS = 500_000
+#: ``method="auto"``: the cutting-plane method (dense master problems in the reward parameters) for sets without
+#: demonstrations past the LP's limits and with at most this many parameters (RLHF logs: 384 features).
+AUTO_CUTTING_PLANE_PARAMETERS = 1024
 #: ``method="auto"``: PDSM for reward spaces with at most this many parameters (it converges in a few hundred
 #: iterations on feature rewards), PDHG for larger (tabular) ones.
 AUTO_PDSM_PARAMETERS = 64
@@ -83,8 +86,9 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
     non-zeros (:func:`~robrel_torch.solvers.lp.lp_nonzeros`), ``"pdsm"`` for at most
     :data:`AUTO_PDSM_PARAMETERS` reward parameters, else ``"pdhg"``; with linear feedback, which
     PDHG does not take yet, ``"pdsm"`` on feature rewards and ``"lp"`` on tabular ones.  A set without
-    demonstrations, past the LP's limits or over an L2 ball (which only it and PDSM take), gets the exact
-    ``"cutting-plane"`` (benchmarks/bench_rlhf.py: 10^5 rows over 384 features).  The thresholds are the
+    demonstrations past the LP's limits with at most :data:`AUTO_CUTTING_PLANE_PARAMETERS` parameters, or
+    over an L2 ball (which only it and PDSM take), gets the exact ``"cutting-plane"`` (benchmarks/bench_rlhf.py:
+    10^5 rows over 384 features).  The thresholds are the
     crossovers measured by ``benchmarks/bench_scale.py`` on a 2-core CPU, one thread: HiGHS wins
     below a few thousand variables, the adaptive PDSM on feature rewards, PDHG on large tabular ones.
     """
@@ -98,7 +102,7 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
         return "pdsm" if fs.n_demonstrations else "cutting-plane"
     if lp.lp_size(fs) <= AUTO_LP_LIMIT and lp.lp_nonzeros(fs) <= AUTO_LP_NONZEROS:
         return "lp"
-    if fs.n_demonstrations == 0:
+    if fs.n_demonstrations == 0 and fs.space.dim <= AUTO_CUTTING_PLANE_PARAMETERS:
         return "cutting-plane"
     if fs.n_linear_feedback:  # PDHG does not take linear feedback yet, nor PDSM's tabular rows
         return "pdsm" if fs.space.features is not None else "lp"

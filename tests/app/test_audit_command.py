@@ -220,7 +220,7 @@ def test_auto_runs_what_choose_method_picks(problem, capsys, monkeypatch, chosen
                                               "pdsm takes it"),
     (["--method", "pdhg", "--step-size", "0.1"], "", '--step-size: method "pdhg" takes no step_size'),
     (["--method", "pdsm", "--time-limit", "5"], "", '--time-limit: method "pdsm" takes no time_limit '
-                                                    "(its options: iterations, step_size, radius); lp and pdhg take it"),
+                                                    "(its options: iterations, step_size, radius); lp, pdhg and cutting-plane take it"),
     ([], '[solver]\nmethod = "pdhg"\nradius = 2.0\n', 'bundle.toml: solver.radius: method "pdhg" takes no radius'),
     (["--method", "lp"], '[solver]\nmethod = "pdsm"\niterations = 100\n',
      'bundle.toml: solver.iterations: method "lp" takes no iterations'),

@@ -164,7 +164,7 @@ def test_no_command_and_help(capsys):
     rc, out, err = run(capsys)
     assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, audit-prefs, plot, validate)"
     rc, out, err = run(capsys, "audit", "--help")
-    assert rc == 0 and "--method {auto,lp,pdsm,pdhg}" in out
+    assert rc == 0 and "--method {auto,lp,pdsm,pdhg,cutting-plane}" in out
 
 
 def test_a_subcommand_registers_with_two_lines(capsys, monkeypatch):

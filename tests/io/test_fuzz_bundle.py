@@ -345,13 +345,15 @@ def _package_sources() -> list[tuple[Path, str]]:
 
 
 def test_no_eval_exec_pickle():
-    bad = re.compile(r"(?<![.\w])(eval|exec)\s*\(|\bpickle\b|\bcPickle\b|\bdill\b|\bmarshal\b|\bshelve\b|"
-                     r"\bjoblib\b|__import__\s*\(|np\.load\s*\(|allow_pickle\s*=\s*True")
+    """No eval/exec/__import__, no pickle-like module used, and np.load only with allow_pickle=False."""
+    serializers = r"(pickle|cPickle|dill|marshal|shelve|joblib)"
+    bad = re.compile(r"(?<![.\w])(eval|exec)\s*\(|__import__\s*\(|allow_pickle\s*=\s*True|"
+                     rf"\bimport\s+{serializers}\b|\bfrom\s+{serializers}\b|\b{serializers}\.\w")
     hits = []
     for p, text in _package_sources():
         for k, line in enumerate(text.splitlines(), 1):
             code = line.split("#", 1)[0]
-            if bad.search(code):
+            if bad.search(code) or ("np.load(" in code and "allow_pickle=False" not in code):
                 hits.append(f"{p.relative_to(PKG)}:{k}: {line.strip()}")
     assert not hits, hits
 

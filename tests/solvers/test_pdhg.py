@@ -165,8 +165,11 @@ def test_pdhg_rejects_linear_feedback_and_auto_picks_another_solver():
     k = 5200  # more LP variables than "auto" gives the LP
     row = LinearFeedback(torch.ones(1, k, dtype=torch.float64), torch.ones(1, dtype=torch.float64))
     tabular = RewardSpace.tabular(1, k // 2, 2)
-    assert choose_method(FeasibleSet(tabular)) == "pdhg"
+    assert choose_method(FeasibleSet(tabular)) == "pdhg"  # too many parameters for the cutting-plane master
     assert choose_method(FeasibleSet(tabular, linear_feedback=row)) == "lp"
     linear = RewardSpace.linear(torch.rand(1, 2, 2, k, dtype=torch.float64))
     assert choose_method(FeasibleSet(linear)) == "pdhg"
     assert choose_method(FeasibleSet(linear, linear_feedback=row)) == "pdsm"
+    few = RewardSpace.linear(torch.rand(1, 2, 2, 384, dtype=torch.float64))  # an RLHF-sized parameter space
+    many_rows = LinearFeedback(torch.ones(2000, 384, dtype=torch.float64), torch.ones(2000, dtype=torch.float64))
+    assert choose_method(FeasibleSet(few, linear_feedback=many_rows)) == "cutting-plane"

@@ -12,13 +12,13 @@ from robrel_torch.solvers.table import METHODS, SOLVERS, choose_method, solve_bo
 from robrel_torch.testing import random_problem
 
 
-def _problem():
-    return random_problem(6, 2, 3, seed=4, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1)
+def _problem(demonstrations=1):
+    return random_problem(6, 2, 3, seed=4, demonstrations=demonstrations, trajectory_comparisons=4, policy_comparisons=1)
 
 
 @pytest.mark.parametrize("method", list(SOLVERS))
 def test_every_solver_has_the_one_signature_and_progress_record(method):
-    pr = _problem()
+    pr = _problem(0 if method == "cutting-plane" else 1)  # the cutting-plane method takes linear constraints only
     seen: list[SolverProgress] = []
     lo, hi = solve_bounds(pr.feasible_set, pr.c, method=method, callback=seen.append)
     ref_lo, ref_hi = solve_bounds(pr.feasible_set, pr.c, method="lp")
@@ -64,10 +64,12 @@ def test_unknown_method_and_mismatched_config_are_clear_errors():
         solve_bounds(pr.feasible_set, pr.c, senses=("lowest",))
     bad = pr.c.clone()
     bad[0, 0, 0] = float("inf")
-    for method in SOLVERS:
+    for method in ("lp", "pdsm", "pdhg"):
         with pytest.raises(InputDataError, match="non-finite"):
             solve_bounds(pr.feasible_set, bad, method=method)
-    assert METHODS == ("auto", "lp", "pdsm", "pdhg")
+    with pytest.raises(InputDataError, match="linear constraints only"):
+        solve_bounds(pr.feasible_set, pr.c, method="cutting-plane")
+    assert METHODS == ("auto", "lp", "pdsm", "pdhg", "cutting-plane")
     assert choose_method(pr.feasible_set, LPConfig()) == "lp" and choose_method(pr.feasible_set, PDHGConfig()) == "pdhg"
 
 
