@@ -39,8 +39,9 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
     from .io.preferences import parse_preferences
     cols = tuple(c for c in pdf.columns if c != "_row")
     t = Table("preferences.csv", cols, rows)
-    per, _ = parse_preferences(t, b["trajectory_index"], True)
-    audits = build_audits(b["space"], b["datasets"], b["demos"], b["demo_labels"], b["pcs"], b["pc_labels"], per, common)
+    per, _ = parse_preferences(t, b["trajectory_index"], True, temperature=b["temperature"])
+    audits = build_audits(b["space"], b["datasets"], b["demos"], b["demo_labels"], b["pcs"], b["pc_labels"], per, common,
+                          linear_feedback=b["linear_feedback"])
     entries = solve_audits(list(audits.items()), b["c"], method=method, config=config,
                            estimates=b["estimates"], reward_models=b["reward_models"])
     first = {name: min(it[4] for it in per[name]) for name in per}
@@ -68,14 +69,16 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.bundle import PREFERENCES
     from .io.bundle_read import read_bundle
     from .io.csv_table import Table
-    from .io.preferences import parse_preferences
+    from .io.preferences import PREFERENCE_COLUMNS, parse_preferences
 
     bundle = read_bundle(path, preferences=False)
     root = Path(path)
     shared = {"space": bundle.space, "datasets": bundle.datasets, "demos": bundle.demonstrations,
               "demo_labels": bundle.demonstration_labels, "pcs": bundle.policy_comparisons,
               "pc_labels": bundle.policy_comparison_labels, "trajectory_index": bundle.trajectory_index,
-              "c": bundle.c, "estimates": bundle.estimates, "reward_models": bundle.reward_models}
+              "c": bundle.c, "estimates": bundle.estimates, "reward_models": bundle.reward_models,
+              "temperature": bundle.temperature,
+              "linear_feedback": (bundle.linear_feedback, bundle.linear_feedback_labels)}
     pref = root / PREFERENCES
     if not pref.is_file():
         return solve_audits(list(bundle.audits.items()), bundle.c, method=method, config=config,
@@ -86,7 +89,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     for col in ("preferred", "rejected"):
         if col not in df.columns:
             raise InputDataError(f"{PREFERENCES} row 1: missing column '{col}'")
-    extra = [c for c in df.columns if c not in ("preferred", "rejected", "t", "audit")]
+    extra = [c for c in df.columns if c not in ("preferred", "rejected", *PREFERENCE_COLUMNS)]
     if extra:
         raise InputDataError(f"{PREFERENCES} row 1, column '{extra[0]}': unknown column")
     if "audit" not in df.columns:
@@ -108,7 +111,8 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     cols = tuple(c for c in common_pdf.columns if c != "_row")
     crows = [(int(r), {k: str(v).strip() for k, v in zip(cols, vals)})
              for r, vals in zip(common_pdf["_row"], common_pdf[list(cols)].itertuples(index=False, name=None))]
-    _, common = parse_preferences(Table(PREFERENCES, cols, crows), bundle.trajectory_index, True)
+    _, common = parse_preferences(Table(PREFERENCES, cols, crows), bundle.trajectory_index, True,
+                                  temperature=bundle.temperature)
     named = df[df["audit"] != ""]
     own_client = client is None
     cluster = None
@@ -129,7 +133,8 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     if len(result) == 0:  # only common rows: the one audit "default"
         from .io.preferences import build_audits
         audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
-                              bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common)
+                              bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common,
+                              linear_feedback=shared["linear_feedback"])
         return solve_audits(list(audits.items()), bundle.c, method=method, config=config,
                             estimates=bundle.estimates, reward_models=bundle.reward_models)
     result = result.sort_values("first_row")

@@ -15,7 +15,7 @@ from typing import Any
 from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import Demonstration, PolicyComparison
+from ..model.feedback import Demonstration, LinearFeedback, PolicyComparison
 from ..model.mdp import TabularMDP
 from ..model.rewards import RewardSpace
 
@@ -52,6 +52,10 @@ class Bundle:
         estimates: the manifest's numbers ``x``.
         reward_models: ``(path as written, theta (k,))`` in manifest order.
         solver: the manifest's ``[solver]`` table (validated).
+        demonstrations, policy_comparisons, linear_feedback: the feedback every audit shares, with
+            their labels (a BTL ``[[policy_comparison]]`` is two rows, ``policy comparison N (BTL lower)``
+            and ``(BTL upper)``; ``linear_feedback`` is ``None`` without ``[[linear_feedback]]``).
+        temperature: the BTL temperature ``beta`` (``[feedback] temperature``, default 1).
         manifest: the raw manifest.
     """
 
@@ -77,6 +81,9 @@ class Bundle:
     trajectory_index: dict[str, tuple[str, int]] = field(default_factory=dict, repr=False)
     has_trajectories: bool = False
     manifest: dict[str, Any] = field(default_factory=dict, repr=False)
+    linear_feedback: LinearFeedback | None = None
+    linear_feedback_labels: tuple[str, ...] = ()
+    temperature: float = 1.0
 
     @property
     def c(self) -> Tensor:

@@ -4,7 +4,8 @@ Every malformed input raises :class:`~robrel_torch.errors.InputDataError` whose 
 the file, row (1-based, header = row 1) or manifest key, the column and what was expected.
 The reader never writes anything.  Order of reading (so the first error is deterministic): the
 header, ``[reward]``, ``[environment.*]``, ``trajectories.csv`` and ``policies.csv``,
-``[application]``, ``[[demonstration]]``, ``[[policy_comparison]]``, ``[solver]``, ``preferences.csv``.
+``[application]``, ``[feedback]``, ``[[demonstration]]``, ``[[policy_comparison]]``,
+``[[linear_feedback]]``, ``[solver]``, ``preferences.csv``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.btl import BTLPolicyComparison, band_labels, warn_equalities
 from ..model.feedback import Demonstration, PolicyComparison, feedback_label
 from ..model.rewards import RewardSpace
 from .bundle import MAX_REWARD_ENTRIES, MAX_TRANSITION_ENTRIES, POLICIES, TRAJECTORIES, Bundle
@@ -22,6 +24,7 @@ from .bundle_paths import fixed_file
 from .manifest import as_int, as_number, as_text, check_keys, load_manifest, manifest_error
 from .preferences import read_audits
 from .read_environments import read_environments
+from .read_linear_feedback import read_linear_feedback
 from .read_rewards import read_reward_model, read_reward_space
 from .read_rollouts import Occupancies, read_policies, read_trajectories
 from .solver_table import parse_solver
@@ -46,17 +49,20 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     files = tuple(f for f, p in ((TRAJECTORIES, tpath), (POLICIES, ppath)) if p is not None)
     occ = Occupancies((H, S, A), datasets, policies, environments, files)
     d1, d2, estimates, reward_models = _read_application(man, root, occ, space)
+    temperature = _read_feedback_table(man)
     demos, demo_labels = _read_demonstrations(man, occ)
-    pcs, pc_labels = _read_policy_comparisons(man, occ)
+    pcs, pc_labels = _read_policy_comparisons(man, occ, temperature)
+    lf, lf_labels = read_linear_feedback(man, root, space)
     solver = parse_solver(man.get("solver", {}))
     audits = read_audits(root, space, datasets, traj_index, tpath is not None, (demos, demo_labels),
-                         (pcs, pc_labels), preferences)
+                         (pcs, pc_labels), preferences, temperature=temperature, linear_feedback=(lf, lf_labels))
     return Bundle(path=root, H=H, S=S, A=A, space=space, environments=environments, datasets=datasets,
                   trajectory_ids=traj_ids, policies=policies, audits=audits, d1=d1, d2=d2, estimates=estimates,
                   reward_models=reward_models, solver=solver, demonstrations=tuple(demos),
                   demonstration_labels=tuple(demo_labels), policy_comparisons=tuple(pcs),
                   policy_comparison_labels=tuple(pc_labels), trajectory_index=traj_index,
-                  has_trajectories=tpath is not None, manifest=man)
+                  has_trajectories=tpath is not None, manifest=man, linear_feedback=lf,
+                  linear_feedback_labels=tuple(lf_labels), temperature=temperature)
 
 
 def _read_shape(man: dict) -> tuple[int, int, int]:
@@ -117,15 +123,56 @@ def _read_demonstrations(man: dict, occ: Occupancies) -> tuple[list[Demonstratio
     return demos, labels
 
 
-def _read_policy_comparisons(man: dict, occ: Occupancies) -> tuple[list[PolicyComparison], list[str]]:
-    """``[[policy_comparison]]`` (``preferred``, ``rejected``, ``environment``, ``t``) -> comparisons, labels."""
-    pcs, labels = [], []
+def _read_feedback_table(man: dict) -> float:
+    """``[feedback]``: ``temperature`` (the BTL rows' ``beta > 0``, default 1)."""
+    fb = check_keys(man.get("feedback", {}), "feedback", ("temperature",))
+    beta = as_number(fb.get("temperature", 1.0), "feedback.temperature")
+    if beta <= 0:
+        raise manifest_error("feedback.temperature", f"expected a temperature > 0, got {beta:g}")
+    return beta
+
+
+def _read_policy_comparisons(man: dict, occ: Occupancies, temperature: float = 1.0
+                             ) -> tuple[list[PolicyComparison], list[str]]:
+    """``[[policy_comparison]]`` (``preferred``, ``rejected``, ``environment``, ``t``, or ``probability`` and
+    ``tolerance`` for a BTL band: two rows) -> comparisons, labels."""
+    pcs, labels, equalities = [], [], 0
     for i, pc in enumerate(_array_of_tables(man, "policy_comparison")):
         key = f"policy_comparison[{i}]"
-        check_keys(pc, key, ("preferred", "rejected", "environment", "t"), ("preferred", "rejected"))
+        check_keys(pc, key, ("preferred", "rejected", "environment", "t", "probability", "tolerance"),
+                   ("preferred", "rejected"))
         e = occ.environment(pc, key, False)
         dp = occ.of(pc["preferred"], f"{key}.preferred", e, f"{key}.environment")
         dr = occ.of(pc["rejected"], f"{key}.rejected", e, f"{key}.environment")
-        pcs.append(PolicyComparison(dp, dr, as_number(pc.get("t", 0.0), f"{key}.t")))
-        labels.append(feedback_label("policy_comparison", i))
+        label = feedback_label("policy_comparison", i)
+        if "probability" not in pc:
+            if "tolerance" in pc:
+                raise manifest_error(f"{key}.tolerance", "a tolerance belongs to a BTL comparison: give its "
+                                                         "probability, or remove the tolerance")
+            pcs.append(PolicyComparison(dp, dr, as_number(pc.get("t", 0.0), f"{key}.t")))
+            labels.append(label)
+            continue
+        band = _btl_policy_comparison(pc, key, dp, dr, temperature)
+        equalities += band.tolerance == 0.0
+        pcs.extend(band.rows(warn=False))
+        labels.extend(band_labels(label))
+    warn_equalities(equalities, "bundle.toml: policy_comparison", stacklevel=4)
     return pcs, labels
+
+
+def _btl_policy_comparison(pc: dict, key: str, dp: Tensor, dr: Tensor, temperature: float) -> BTLPolicyComparison:
+    """A ``[[policy_comparison]]`` with a ``probability``: the band, its values checked with errors naming the key."""
+    q = as_number(pc["probability"], f"{key}.probability")
+    if q in (0.0, 1.0):
+        fix = "" if q == 1.0 else " with preferred and rejected swapped"
+        raise manifest_error(f"{key}.probability", f"probability {q:g} is a certain preference: write a hard "
+                                                   f"comparison instead (no probability{fix})")
+    if not 0.0 < q < 1.0:
+        raise manifest_error(f"{key}.probability", f"expected a probability strictly between 0 and 1, got {q:g}")
+    if "t" in pc:
+        raise manifest_error(f"{key}.t", "a BTL comparison (probability given) takes no t: the band's width is "
+                                         "its tolerance")
+    tau = as_number(pc.get("tolerance", 0.0), f"{key}.tolerance")
+    if tau < 0:
+        raise manifest_error(f"{key}.tolerance", f"expected a tolerance >= 0, got {tau:g}")
+    return BTLPolicyComparison(dp, dr, q, temperature, tau)

@@ -37,8 +37,12 @@ class BundleSpec:
         policies: name -> stochastic policy ``(H, S, A)`` (``policies.csv``).
         datasets: name -> ``(states (n, H), actions (n, H))`` (``trajectories.csv``).
         preferences: rows of ``preferences.csv``: ``preferred``, ``rejected`` (trajectory ids),
-            optional ``t`` (``None``: an empty cell) and ``audit``.
+            optional ``t`` (``None``: an empty cell), ``audit``, ``probability`` and ``tolerance`` (BTL rows).
         demonstrations, policy_comparisons: the ``[[demonstration]]`` / ``[[policy_comparison]]`` tables.
+        linear_feedback: the ``[[linear_feedback]]`` rows, each ``{"coefficients": g, "t": t}`` with ``g`` a
+            tensor ``(H, S, A)`` (written per step, state, action) or ``(k,)`` (per feature), and an
+            optional ``"path"`` (default ``linear_feedback_N.csv``).
+        feedback: the ``[feedback]`` table (``temperature``); ``None`` or empty: no table.
         features: ``(H, S, A, k)`` features (``features.csv``) or ``None`` for tabular rewards.
         lower, upper: the box (scalars, or one entry per feature); ``None``: the format's defaults.
         reward_models: manifest path -> theta ``(k,)`` (``feature, weight`` for feature rewards)
@@ -60,6 +64,8 @@ class BundleSpec:
     reward_models: Mapping[str, Tensor] = field(default_factory=dict)
     solver: Mapping[str, Any] | None = None
     shape: tuple[int, int, int] | None = None
+    linear_feedback: Sequence[Mapping[str, Any]] = ()
+    feedback: Mapping[str, Any] | None = None
 
     def resolved_shape(self) -> tuple[int, int, int]:
         """``(H, S, A)``: :attr:`shape`, else the first environment's."""
@@ -87,6 +93,9 @@ def write_bundle(path: str | os.PathLike, spec: BundleSpec) -> Path:
     lines += _application_section(root, spec, (H, S, A))
     lines += [x for dm in spec.demonstrations for x in toml_table("[[demonstration]]", dm.items())]
     lines += [x for pc in spec.policy_comparisons for x in toml_table("[[policy_comparison]]", pc.items())]
+    lines += _linear_feedback_section(root, spec.linear_feedback)
+    if spec.feedback:
+        lines += toml_table("[feedback]", spec.feedback.items())
     if spec.solver:
         lines += toml_table("[solver]", spec.solver.items())
     (root / MANIFEST).write_text("\n".join(lines), encoding="utf-8")
@@ -175,14 +184,32 @@ def _write_trajectories(path: Path, datasets: Mapping[str, tuple[Tensor, Tensor]
     _write_csv(path, ["dataset", "trajectory", "step", "state", "action"], rows)
 
 
+def _linear_feedback_section(root: Path, rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One coefficients CSV and one ``[[linear_feedback]]`` table per row."""
+    lines: list[str] = []
+    for i, lf in enumerate(rows):
+        rel = lf.get("path", f"linear_feedback_{i + 1}.csv")
+        g = torch.as_tensor(lf["coefficients"], dtype=torch.float64)
+        if g.dim() == 1:
+            _write_csv(root / rel, ["feature", "coefficient"], ([j, float(x)] for j, x in enumerate(g) if x != 0))
+        else:
+            _write_csv(root / rel, ["step", "state", "action", "coefficient"],
+                       ([h, s, a, float(g[h, s, a])] for h, s, a in g.nonzero().tolist()))
+        table = {"coefficients": rel, **({"t": float(lf["t"])} if lf.get("t") is not None else {})}
+        lines += toml_table("[[linear_feedback]]", table.items())
+    return lines
+
+
 def _write_preferences(path: Path, preferences: Sequence[Mapping[str, Any]]) -> None:
     with_audit = any(p.get("audit") for p in preferences)
-    header = ["preferred", "rejected", "t"] + (["audit"] if with_audit else [])
+    btl = [c for c in ("probability", "tolerance") if any(p.get(c) is not None for p in preferences)]
+    header = ["preferred", "rejected", "t"] + (["audit"] if with_audit else []) + btl
     rows = []
     for p in preferences:
         t = p.get("t")
         row = [p["preferred"], p["rejected"], "" if t is None else float(t)]
         if with_audit:
             row.append(p.get("audit") or "")
+        row += ["" if p.get(c) is None else float(p[c]) for c in btl]
         rows.append(row)
     _write_csv(path, header, rows)

@@ -24,7 +24,7 @@ __all__ = ["TOP_KEYS", "manifest_error", "check_keys", "as_int", "as_number", "a
 
 #: The manifest's top-level keys and tables.
 TOP_KEYS = ("format", "horizon", "states", "actions", "reward", "environment", "application", "demonstration",
-            "policy_comparison", "solver")
+            "policy_comparison", "linear_feedback", "feedback", "solver")
 REQUIRED_KEYS = ("format", "horizon", "states", "actions", "application")
 
 

@@ -4,7 +4,8 @@ Constraints come in blocks, in this order (:data:`BLOCKS`; ``*batch`` is ``()`` 
 
 - ``demo`` (labels ``demonstration i``, shared by every element of a batch): transitions
   ``(mD, H, S, A, S)``, initial laws ``(mD, S)``, expert occupancies ``(mD, H, S, A)``,
-  thresholds ``(mD,)``;
+  thresholds ``(mD,)``, signs ``(mD,)`` (``+1`` a ``t``-suboptimal expert, ``-1`` a bad
+  demonstration: the row is ``J*(sign r) - <d^E, sign r> <= t``);
 - ``tc`` (``trajectory comparison i``): flat reward indices ``(*batch, mT, H)`` of the preferred
   and rejected trajectories, thresholds ``(*batch, mT)``;
 - ``pc`` (``policy comparison i``): coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)``,
@@ -72,6 +73,7 @@ class ConstraintTensors:
     demo_initial: Tensor = _tensor("demo", "S")
     demo_expert: Tensor = _tensor("demo", "H S A")
     demo_t: Tensor = _tensor("demo", "", "threshold")
+    demo_sign: Tensor = _tensor("demo", "")
     tc_preferred: Tensor = _tensor("tc", "H", "index")
     tc_rejected: Tensor = _tensor("tc", "H", "index")
     tc_t: Tensor = _tensor("tc", "", "threshold")

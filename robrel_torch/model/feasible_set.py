@@ -6,11 +6,12 @@ tensors live in one frozen :class:`~robrel_torch.model.constraint_tensors.Constr
 (``fs.tensors``; each is also read as an attribute, ``fs.tc_t``):
 
 - demonstrations (shared by every element of a batch): transitions ``(mD, H, S, A, S)``,
-  initial ``(mD, S)``, expert occupancies ``(mD, H, S, A)``, thresholds ``(mD,)``;
+  initial ``(mD, S)``, expert occupancies ``(mD, H, S, A)``, thresholds ``(mD,)`` and signs
+  ``(mD,)`` (``+1`` experts, ``-1`` bad demonstrations: ``J*(sign r) - <d^E, sign r> <= t``);
 - trajectory comparisons: flat indices into the reward ``(*batch, mT, H)`` (preferred and
   rejected; int32 while the batch's rewards have fewer than ``2**31`` entries) and thresholds
   ``(*batch, mT)``: ``O(mT H)`` memory;
-- policy comparisons: coefficients ``d^rej - d^pref`` ``(*batch, mP, H, S, A)`` and
+- policy comparisons: coefficients ``alpha d^rej - d^pref`` ``(*batch, mP, H, S, A)`` and
   thresholds ``(*batch, mP)``;
 - linear feedback: theta-space rows ``(*batch, mL, k)`` and thresholds ``(*batch, mL)``
   (``O(mL k)`` memory, evaluated by one batched matrix product).
@@ -67,6 +68,7 @@ def _demo_tensors(space: RewardSpace, demonstrations: Sequence[Demonstration]) -
         "demo_initial": stacked([d.mdp.initial for d in demonstrations], S),
         "demo_expert": stacked([d.expert_occupancy for d in demonstrations], H, S, A),
         "demo_t": torch.tensor([d.t for d in demonstrations], dtype=dt, device=dev),
+        "demo_sign": torch.tensor([float(d.sign) for d in demonstrations], dtype=dt, device=dev),
     }
 
 
@@ -99,7 +101,7 @@ def _pc_tensors(space: RewardSpace, policy_comparisons: Sequence[PolicyCompariso
                 f"policy comparison {i + 1}: occupancies have shape {tuple(c.preferred_occupancy.shape)}, "
                 f"expected {space.shape}"
             )
-    coef = torch.stack([(c.rejected_occupancy - c.preferred_occupancy) for c in policy_comparisons]).to(dev, dt) \
+    coef = torch.stack([c.row() for c in policy_comparisons]).to(dev, dt) \
         if policy_comparisons else torch.zeros(0, *space.shape, dtype=dt, device=dev)
     return {"pc_coef": coef, "pc_t": torch.tensor([c.t for c in policy_comparisons], dtype=dt, device=dev)}
 
@@ -408,9 +410,14 @@ class FeasibleSet:
         occ = None
         if self.n_demonstrations:
             with torch.no_grad():
-                r = self.space.reward(theta).reshape(-1, self._B, 1, H, S, A)
+                r = self.space.reward(theta).reshape(-1, self._B, 1, H, S, A) * self._demo_sign_hsa
                 _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)
         return self._evaluate(w, occ, thresholds=False)
+
+    @property
+    def _demo_sign_hsa(self) -> Tensor:
+        """The demonstrations' signs ``(mD, 1, 1, 1)``, to broadcast over rewards ``(*L, 1, H, S, A)``."""
+        return self.demo_sign.reshape(-1, 1, 1, 1)
 
     @cached_property
     def _tc_global(self) -> tuple[Tensor, Tensor]:
@@ -446,12 +453,15 @@ class FeasibleSet:
         E, B, X = rf.shape
         H, S, A = self.space.shape
         parts = []
-        if self.n_demonstrations:
+        if self.n_demonstrations:  # J*(sign r) - <d^E, sign r> - t
+            mD = self.n_demonstrations
+            sign = self.demo_sign.reshape(mD, 1)
             if demo_occ is None:
-                jstar, _ = optimal_return(rf.reshape(E, B, 1, H, S, A), self.demo_dynamics, self.demo_initial)
-            else:
-                jstar = (rf.reshape(E, B, 1, X) * demo_occ.reshape(-1, B, self.n_demonstrations, X)).sum(-1)
-            expert = torch.einsum("ebx,dx->ebd", rf, self.demo_expert.reshape(-1, X))
+                rs = (rf.reshape(E, B, 1, X) * sign).reshape(E, B, mD, H, S, A)
+                jstar, _ = optimal_return(rs, self.demo_dynamics, self.demo_initial)
+            else:  # the occupancy optimal for sign * r: J*'s derivative along rf is <occ, sign rf>
+                jstar = (rf.reshape(E, B, 1, X) * (demo_occ.reshape(-1, B, mD, X) * sign)).sum(-1)
+            expert = torch.einsum("ebx,dx->ebd", rf, self.demo_expert.reshape(-1, X) * sign)
             parts.append(jstar - expert - z * self.demo_t)
         if self.n_trajectory_comparisons:
             pref, rej = self._tc_global
@@ -482,15 +492,15 @@ class FeasibleSet:
         X, B = H * S * A, self._B
         parts = []
         with torch.no_grad():
-            if self.n_demonstrations:
-                r = self.space.reward(theta).reshape(B, 1, H, S, A)
+            if self.n_demonstrations:  # the row sign * (occ - d^E) has the norm of occ - d^E
+                r = self.space.reward(theta).reshape(B, 1, H, S, A) * self._demo_sign_hsa
                 _, occ = optimal_return(r, self.demo_dynamics, self.demo_initial)  # (B, mD, H, S, A)
                 parts.append(torch.linalg.vector_norm(self.space.pullback(occ - self.demo_expert), dim=-1))
             if self.n_trajectory_comparisons:
                 pref = self.tc_preferred.reshape(B, -1, H)
                 rej = self.tc_rejected.reshape(B, -1, H)
                 if self.space.features is None:
-                    parts.append(((pref != rej).sum(-1).to(self.space.dtype) * 2).sqrt())
+                    parts.append(_index_row_norms(rej, pref).to(self.space.dtype))
                 else:
                     phi = self.space.features.reshape(X, -1)
                     parts.append(torch.linalg.vector_norm(phi[rej].sum(-2) - phi[pref].sum(-2), dim=-1))
@@ -525,15 +535,34 @@ class FeasibleSet:
         return rows.reshape(*self.batch_shape, -1, k), rhs.reshape(*self.batch_shape, -1)
 
     def expert_optimal_occupancy(self, theta: Tensor) -> Tensor:
-        """``(mD, H, S, A)`` occupancy of each demonstration MDP's greedy optimal policy for ``theta (k,)``."""
+        """``(mD, H, S, A)`` occupancy of each demonstration MDP's greedy optimal policy for ``sign * r(theta (k,))``
+        (for a bad demonstration, a worst policy for ``r``)."""
         r = self.space.reward(theta)
-        _, occ = optimal_return(r.unsqueeze(0), self.demo_dynamics, self.demo_initial)
+        _, occ = optimal_return(r.unsqueeze(0) * self._demo_sign_hsa, self.demo_dynamics, self.demo_initial)
         return occ
 
     def __repr__(self) -> str:
         return (f"FeasibleSet(shape={self.space.shape}, k={self.space.dim}, batch={self.batch_shape}, "
                 f"demonstrations={self.n_demonstrations}, trajectory_comparisons={self.n_trajectory_comparisons}, "
                 f"policy_comparisons={self.n_policy_comparisons}, linear_feedback={self.n_linear_feedback})")
+
+
+def _index_row_norms(plus: Tensor, minus: Tensor) -> Tensor:
+    """Euclidean norms ``(*L,)`` of the rows ``sum_j e_{plus_j} - sum_j e_{minus_j}`` given by indices ``(*L, H)``.
+
+    Exact whatever the indices: equal indices are merged (sorted, then summed per run), so
+    a column where both sides hold the same index (a segment's padding) and a step that two
+    segments share both cancel.
+    """
+    idx = torch.cat([plus, minus], -1).long()
+    val = torch.cat([torch.ones_like(plus, dtype=torch.float64), -torch.ones_like(minus, dtype=torch.float64)], -1)
+    idx, order = idx.sort(-1)
+    val = val.gather(-1, order)
+    new = torch.ones_like(idx, dtype=torch.bool)
+    new[..., 1:] = idx[..., 1:] != idx[..., :-1]
+    run = new.cumsum(-1) - 1
+    sums = torch.zeros_like(val).scatter_add_(-1, run, val)
+    return sums.square().sum(-1).sqrt()
 
 
 #: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values;

@@ -6,7 +6,9 @@ value variables ``V_h(s)`` for ``h = 0..H-1`` (``V_H = 0``) it becomes the linea
     V_h(s) >= r_h(s, a) + sum_s' p_h(s'|s, a) V_{h+1}(s')   for all (h, s, a)
     <mu_D, V_0> - <d^E, r> <= t,
 
-exact because the smallest ``V`` satisfying the first family is the optimal value ``V*``.
+exact because the smallest ``V`` satisfying the first family is the optimal value ``V*``.  A bad
+demonstration (sign ``-1``, ``<d^E, r> - min_pi J^pi(r) <= t``) is the same system on ``-r``:
+its Bellman rows use ``sign * r`` and its row ``-sign <d^E, r>``.
 Variables: ``theta (k)`` in its box, then ``V`` per demonstration (free).  scipy is imported
 lazily: only this backend needs it.
 """
@@ -53,7 +55,7 @@ def _theta_rows(fs: FeasibleSet) -> tuple[object, np.ndarray]:
     mD, mT = fs.n_demonstrations, fs.n_trajectory_comparisons
     blocks = []
     if mD:
-        blocks.append(sp.csr_matrix(-fs.demo_expert.reshape(mD, X).cpu().numpy()))
+        blocks.append(sp.csr_matrix(-(fs.demo_expert.reshape(mD, X) * fs.demo_sign.reshape(mD, 1)).cpu().numpy()))
     if mT:
         pref = fs.tc_preferred.cpu().numpy()
         rej = fs.tc_rejected.cpu().numpy()
@@ -89,15 +91,18 @@ def _build(fs: FeasibleSet) -> _LPData:
         P = fs.demo_transitions.cpu().numpy()  # (mD, H, S, A, S)
         row_id = np.arange(mD * H * S * A).reshape(mD, H, S, A)
         vcol = k + np.arange(nV).reshape(mD, H, S)
-        # reward part
+        # reward part: sign * r (a bad demonstration's values are those of -r)
+        sign = fs.demo_sign.cpu().numpy()
         if fs.space.features is None:
             th = np.broadcast_to(np.arange(H * S * A).reshape(1, H, S, A), (mD, H, S, A))
-            bell_rows.append(row_id.ravel()); bell_cols.append(th.ravel()); bell_data.append(np.ones(row_id.size))
+            bell_rows.append(row_id.ravel()); bell_cols.append(th.ravel())
+            bell_data.append(np.repeat(sign, H * S * A))
         else:
             phi = fs.space.features.cpu().numpy()  # (H, S, A, k)
             hh, ss, aa, jj = np.nonzero(phi)
             for i in range(mD):
-                bell_rows.append(row_id[i, hh, ss, aa]); bell_cols.append(jj); bell_data.append(phi[hh, ss, aa, jj])
+                bell_rows.append(row_id[i, hh, ss, aa]); bell_cols.append(jj)
+                bell_data.append(sign[i] * phi[hh, ss, aa, jj])
         # -V_h(s)
         bell_rows.append(row_id.ravel())
         bell_cols.append(np.broadcast_to(vcol[:, :, :, None], (mD, H, S, A)).ravel())

@@ -63,6 +63,7 @@ class LPOperator:
         self.mP = fs.n_policy_comparisons
         self.dtype, self.device = dt, dev
         self.csr = None
+        self.rsign = None
         if self.mD:
             if isinstance(dynamics, SparseTransitions):
                 self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
@@ -72,7 +73,12 @@ class LPOperator:
             else:
                 self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
             self.mu = f(fs.demo_initial.to(dt))
+            # bad demonstrations (sign -1): Bellman rows on -r, demonstration row +<d^E, r>; |K| is unchanged
+            self.rsign = None if not self.signed or bool((fs.demo_sign > 0).all()) else \
+                fs.demo_sign.to(dt).view(self.mD, 1, 1, 1)
             self.expert = (-fs.demo_expert.to(dt) if self.signed else f(fs.demo_expert.to(dt))).reshape(self.mD, self.X)
+            if self.rsign is not None:
+                self.expert = self.expert * self.rsign.view(self.mD, 1)
             self.expert_t = self.expert.T.contiguous()
             self.ones_a = torch.ones(A, dtype=dt, device=dev)
             self.vcoef = -1.0 if self.signed else 1.0
@@ -166,7 +172,8 @@ class LPOperator:
         if self.mD:
             V = x[..., self.k:].reshape(*L, self.mD, H, S)
             bell = out[..., : self.nB].view(*L, self.mD, H, S, A)
-            torch.add(r.reshape(*L, 1, H, S, A), V.unsqueeze(-1), alpha=self.vcoef, out=bell)
+            rb = r.reshape(*L, 1, H, S, A) if self.rsign is None else r.reshape(*L, 1, H, S, A) * self.rsign
+            torch.add(rb, V.unsqueeze(-1), alpha=self.vcoef, out=bell)
             if H > 1:
                 bell[..., : H - 1, :, :] += self._cont(V[..., 1:, :])
             demo = out[..., self.nB: self.nB + self.mD]
@@ -189,7 +196,7 @@ class LPOperator:
             yD = y[..., self.nB: self.nB + self.mD]
             off = self.nB + self.mD
             torch.matmul(yD, self.expert, out=g_r)
-            g_r += yB.sum(-4).reshape(*L, self.X)
+            g_r += (yB.sum(-4) if self.rsign is None else (yB * self.rsign).sum(-4)).reshape(*L, self.X)
             gV = out[..., self.k:].view(*L, self.mD, H, S)
             torch.matmul(yB, self.ones_a, out=gV)
             if self.vcoef != 1.0:

@@ -166,7 +166,8 @@ class _ScaledLP:
         viol = theta.new_zeros(theta.shape[:-1])
         if op.mD:
             dt = theta.dtype
-            jstar = backward_induction(self.dyn, fs.demo_initial.to(dt), r.reshape(n, B, 1, H, S, A)).value
+            rd = r.reshape(n, B, 1, H, S, A) if op.rsign is None else r.reshape(n, B, 1, H, S, A) * op.rsign
+            jstar = backward_induction(self.dyn, fs.demo_initial.to(dt), rd).value
             g_d = jstar + r @ op.expert.T - fs.demo_t.to(dt)
             viol = torch.maximum(viol, g_d.max(-1).values)
         if op.mT or op.mP:
@@ -250,8 +251,12 @@ def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig)
     q_parts += [fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)]
     q = torch.cat(q_parts, -1).unsqueeze(0)  # (1, B, ny)
     vlo, vhi = value_box(fs, dt)
-    xlo = torch.cat([sp.lower.to(dt), vlo.view(1, H, 1).expand(mD, H, S).reshape(-1)])  # (nx,)
-    xhi = torch.cat([sp.upper.to(dt), vhi.view(1, H, 1).expand(mD, H, S).reshape(-1)])
+    vlo, vhi = vlo.view(1, H, 1).expand(mD, H, S), vhi.view(1, H, 1).expand(mD, H, S)
+    if op.rsign is not None:  # a bad demonstration's values are those of -r: the box negated
+        bad = (op.rsign.view(mD, 1, 1) < 0).expand(mD, H, S)
+        vlo, vhi = torch.where(bad, -vhi, vlo), torch.where(bad, -vlo, vhi)
+    xlo = torch.cat([sp.lower.to(dt), vlo.reshape(-1)])  # (nx,)
+    xhi = torch.cat([sp.upper.to(dt), vhi.reshape(-1)])
     D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
     comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
     return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,

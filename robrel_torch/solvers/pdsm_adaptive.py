@@ -126,8 +126,9 @@ class _Problem:
         with torch.no_grad():
             r = space.reward(theta.reshape(*self.lead, self.k))
             r = r.reshape(N, 1, H, S, A) if not fs.batch_shape else r.reshape(*self.lead, 1, H, S, A)
-            _, occ = optimal_return(r, fs.demo_dynamics, fs.demo_initial)
-            rows = space.pullback(occ.reshape(N, mD, H, S, A) - fs.demo_expert.unsqueeze(0))  # (N, mD, k)
+            sign = fs.demo_sign.view(mD, 1, 1, 1)  # bad demonstrations: the cut of J*(-r) - <d^E, -r>
+            _, occ = optimal_return(r * sign, fs.demo_dynamics, fs.demo_initial)
+            rows = space.pullback((occ.reshape(N, mD, H, S, A) - fs.demo_expert.unsqueeze(0)) * sign)  # (N, mD, k)
             rhs = fs.demo_t.expand(N, mD)
             val = torch.einsum("ndk,nk->nd", rows, theta) - rhs
         ids = torch.arange(mD, device=theta.device).expand(N, mD)

@@ -226,6 +226,9 @@ class RobustAuditor(nn.Module):
                 self._buffers[name] = torch.empty_like(state_dict[key])
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
                                       error_msgs)
+        if prefix + "demo_sign" in missing_keys:  # a checkpoint before bad demonstrations: every one an expert
+            self.demo_sign = torch.ones_like(self.demo_t)
+            missing_keys.remove(prefix + "demo_sign")
         for name in _FS_BUFFERS:  # a block the checkpoint predates (no key) stays empty
             if prefix + name in missing_keys and getattr(self, name).shape[0] == 0:
                 missing_keys.remove(prefix + name)
