@@ -13,7 +13,17 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
     from robrel_torch.distributed import audit_bundle_distributed
 
     p = Problem(tmp_path / "b", audits=("a", "b", "c"))
+    # the framework's feedback too: BTL rows (one common, one of audit b), the temperature, a linear-feedback table
+    prefs = p.path / "preferences.csv"
+    lines = prefs.read_text().splitlines()
+    lines = [lines[0] + ",probability,tolerance"] + [x + ",," for x in lines[1:]]
+    lines += ["logs-6,logs-7,,,0.7,0.5", "logs-1,logs-5,,b,0.4,0.25"]
+    prefs.write_text("\n".join(lines) + "\n")
+    (p.path / "lf.csv").write_text("step,state,action,coefficient\n0,1,0,1.0\n2,3,1,-0.5\n")
+    (p.path / "bundle.toml").write_text((p.path / "bundle.toml").read_text()
+                                        + '\n[feedback]\ntemperature = 0.5\n\n[[linear_feedback]]\ncoefficients = "lf.csv"\nt = 0.5\n')
     b = read_bundle(p.path)
+    assert b.audits["b"].n_trajectory_comparisons == b.audits["a"].n_trajectory_comparisons + 2
     local = solve_audits(list(b.audits.items()), b.c, method="lp")
     dist = audit_bundle_distributed(p.path, method="lp", n_workers=2, npartitions=2)
     assert [e["audit"] for e in dist] == [e["audit"] for e in local] == ["a", "b", "c"]

@@ -47,6 +47,8 @@ def _audit_line(name: str, fs, feasibility: bool) -> tuple[str, bool]:
     """The audit's summary line and whether its feasible set is empty (checked only with ``feasibility``)."""
     line = (f"    {name}: {fs.n_demonstrations} demonstration(s), {fs.n_trajectory_comparisons} trajectory "
             f"comparison(s), {fs.n_policy_comparisons} policy comparison(s)")
+    if fs.n_linear_feedback:
+        line += f", {fs.n_linear_feedback} linear feedback row(s)"
     if not feasibility:
         return line, False
     from ..auditing.diagnosis import infeasible_error

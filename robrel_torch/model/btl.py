@@ -225,11 +225,13 @@ def btl_trajectory_rows(pairs: TrajectoryComparisons, probability: Tensor | Sequ
     if bool((pairs.t != 0).any()):
         raise InputDataError("BTL rows: the pairs' thresholds t must be 0 (a band's thresholds come from the "
                              "probability, the temperature and the tolerance)")
-    lo, hi = btl_thresholds(probability, temperature, tolerance)
-    if lo.shape[0] != len(pairs):
-        raise InputDataError(f"BTL rows: {lo.shape[0]} probabilities for {len(pairs)} pairs")
+    c = btl_offset(probability, temperature)
+    if c.shape[0] != len(pairs):
+        raise InputDataError(f"BTL rows: {c.shape[0]} probabilities for {len(pairs)} pairs")
+    tau = _check_tolerance(tolerance, c.shape[0], "BTL comparison")
+    lo, hi = tau - c, tau + c
     if warn:
-        warn_equalities(int(((hi - lo) == 0).sum()), "BTL trajectory comparisons")
+        warn_equalities(int((tau == 0).sum()), "BTL trajectory comparisons")
 
     def inter(a: Tensor, b: Tensor) -> Tensor:  # rows a_0, b_0, a_1, b_1, ...
         return torch.stack([a, b], 1).reshape(-1, *a.shape[1:])

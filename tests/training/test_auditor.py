@@ -121,6 +121,11 @@ def test_buffers_are_the_constraint_tensors_and_round_trip_exactly():
     first = c.feasible_set
     c.to(torch.float32)  # new buffers: a new set over them
     assert c.feasible_set is not first and c.feasible_set.tc_t.dtype == torch.float32
+    # a checkpoint from before bad demonstrations (no demo_sign) loads strictly: every demonstration an expert
+    older = {key: v for key, v in old.items() if key != "demo_sign"}
+    e = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2)
+    e.load_state_dict(older)
+    assert e.feasible_set.demo_sign.tolist() == [1.0] and torch.equal(e.penalty(theta), a.penalty(theta))
 
 
 def test_differentiable_bounds_match_finite_differences_of_the_lp():
