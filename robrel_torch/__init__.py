@@ -9,6 +9,7 @@ bundles, ``robrel-report/1`` entries).  Importing the package has no side effect
 from .auditing.pipeline import AuditReport, Certificate, RewardEstimate, audit, worst_case_loss
 from .solvers.table import solve_bounds
 from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
+from .model.btl import BTLPolicyComparison, BTLTrajectoryComparison
 from .model.feasible_set import FeasibleSet
 from .model.feedback import (
     Demonstration, LinearFeedback, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons,
@@ -31,7 +32,7 @@ from .model.rewards import RewardSpace, state_features, stationary_features
 __version__ = "0.1.0"
 
 __all__ = [
-    "AuditReport", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
+    "AuditReport", "BTLPolicyComparison", "BTLTrajectoryComparison", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
     "InputDataError", "LinearFeedback", "LPConfig", "PDHGConfig", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
     "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
     "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",

@@ -183,8 +183,8 @@ def trajectory_occupancy(trajectory: Trajectory, shape: tuple[int, int, int],
 class TrajectoryComparison:
     """``preferred`` is at least as good as ``rejected`` up to ``t``: ``G(rejected) - G(preferred) <= t``.
 
-    Both are whole trajectories, or both segments (:class:`Trajectory` with a ``start``) of the
-    same length; the segments may start at different steps.
+    Whole trajectories, or segments (:class:`Trajectory` with a ``start``) of the same length;
+    segments may start at different steps (a whole trajectory is the segment from step 0).
     """
 
     preferred: Trajectory
@@ -193,9 +193,6 @@ class TrajectoryComparison:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t", check_threshold(self.t, "trajectory comparison"))
-        if (self.preferred.start is None) != (self.rejected.start is None):
-            raise InputDataError("trajectory comparison: one trajectory is a segment (has a start step) and the "
-                                 "other is whole; give both a start (a whole trajectory is the segment start=0)")
         if self.preferred.horizon != self.rejected.horizon:
             raise InputDataError(
                 f"trajectory comparison: preferred and rejected trajectories have different lengths "
@@ -281,18 +278,15 @@ class TrajectoryComparisons:
 
     @classmethod
     def from_list(cls, comparisons: Sequence[TrajectoryComparison], horizon: int | None = None) -> "TrajectoryComparisons":
-        """Stack comparisons: whole trajectories as ``(m, H)``; when they are segments, as ``(m, W)`` with ``W``
-        the longest segment (shorter ones padded, their ``length`` recorded)."""
+        """Stack comparisons: whole trajectories as ``(m, H)``; when some are segments, as ``(m, W)`` with ``W``
+        the longest (shorter ones padded, their ``length`` recorded; a whole trajectory, which must then have
+        ``horizon`` steps, is the segment from step 0)."""
         if not comparisons:
             H = horizon or 1
             empty = torch.zeros(0, H, dtype=torch.int64)
             return cls(empty, empty, empty, empty, torch.zeros(0, dtype=torch.float64))
-        segments = {c.preferred.start is not None for c in comparisons}
-        if len(segments) != 1:
-            raise InputDataError("trajectory comparisons: mix of whole trajectories and segments; give every "
-                                 "trajectory a start step (a whole one is the segment start=0)")
         t = torch.tensor([c.t for c in comparisons], dtype=torch.float64)
-        if not segments.pop():
+        if all(c.preferred.start is None and c.rejected.start is None for c in comparisons):
             lengths = {c.preferred.horizon for c in comparisons}
             if len(lengths) != 1:
                 raise InputDataError(f"trajectory comparisons: trajectories of different lengths {sorted(lengths)}")
@@ -304,6 +298,13 @@ class TrajectoryComparisons:
                 t,
             )
         W = max(c.preferred.horizon for c in comparisons)
+        whole = horizon or W
+        for i, c in enumerate(comparisons):
+            for name, traj in (("preferred", c.preferred), ("rejected", c.rejected)):
+                if traj.start is None and traj.horizon != whole:
+                    raise InputDataError(f"trajectory comparison {i + 1}: the {name} trajectory has {traj.horizon} "
+                                         f"steps and no start step; a segment needs one (Trajectory(..., start=h)), "
+                                         f"a whole trajectory has H={whole} steps")
 
         def padded(x: Tensor) -> Tensor:
             return torch.nn.functional.pad(x, (0, W - x.shape[0]))

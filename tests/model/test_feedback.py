@@ -114,8 +114,16 @@ def test_segment_errors_name_the_comparison():
     with pytest.raises(InputDataError, match=r"trajectory comparison 1: preferred segment at steps 3..4 does not fit "
                                              r"the horizon H=4"):
         FeasibleSet(space, (), [TrajectoryComparison(seg, Trajectory(seg.states, seg.actions, start=0))])
-    with pytest.raises(InputDataError, match="one trajectory is a segment"):
-        TrajectoryComparison(seg, Trajectory(torch.tensor([0, 1]), torch.tensor([1, 1])))
+    with pytest.raises(InputDataError, match="trajectory comparison 1: the rejected trajectory has 2 steps and no "
+                                             "start step"):
+        FeasibleSet(space, (), [TrajectoryComparison(seg, Trajectory(torch.tensor([0, 1]), torch.tensor([1, 1])))])
+    # a whole trajectory among segments is the segment from step 0
+    whole = Trajectory(torch.tensor([0, 1, 1, 0]), torch.tensor([1, 1, 0, 0]))
+    seg2 = Trajectory(seg.states, seg.actions, start=2)
+    mixed = FeasibleSet(space, (), [TrajectoryComparison(whole, whole, 0.0),
+                                    TrajectoryComparison(seg2, Trajectory(seg.states, seg.actions, start=0))])
+    r = torch.arange(16, dtype=torch.float64)  # flat index h * 4 + s * 2 + a
+    assert mixed.values(r).tolist() == [0.0, (1.0 + 7.0) - (9.0 + 15.0)]
     with pytest.raises(InputDataError, match="different lengths .* LinearFeedback.from_reward_coefficients"):
         TrajectoryComparison(seg, Trajectory(torch.tensor([0]), torch.tensor([1]), start=0))
     short = Trajectory(torch.tensor([0, 1]), torch.tensor([1, 1]))

@@ -277,3 +277,23 @@ def test_bad_demonstrations_in_batches_and_on_sparse_transitions():
         for b in range(2):
             assert abs(float(lo.value[b] - exact[b][0].value)) <= 0.01 * H
             assert abs(float(hi.value[b] - exact[b][1].value)) <= 0.01 * H
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_the_new_rows_on_cuda_match_cpu():
+    case = Case(seed=1)
+    demos = [case.demonstration(+1, 0.3), case.demonstration(-1, 0.05)]
+    st, ac = sample_trajectories(case.env, random_policy(S, A, H, generator=case.g), 2, generator=case.g)
+    seg = [TrajectoryComparison(Trajectory(st[0, 1:], ac[0, 1:], start=1), Trajectory(st[1, :2], ac[1, :2], start=0),
+                                0.5)]
+    band = BTLTrajectoryComparison(Trajectory(st[0], ac[0]), Trajectory(st[1], ac[1]), 0.6, 1.0, 0.3).rows()
+    fs = FeasibleSet(case.space, demos, seg + list(band),
+                     [PolicyComparison(case.policy_occupancy(), case.policy_occupancy(), 0.2, alpha=0.7)])
+    gpu = fs.to("cuda")
+    thetas = torch.rand(3, case.space.dim, generator=case.g, dtype=torch.float64)
+    torch.testing.assert_close(gpu.values(thetas.cuda()).cpu(), fs.values(thetas), rtol=0, atol=1e-12)
+    lo, hi = lp_bounds(fs, case.c)
+    for lo_g, hi_g in (pdsm_bounds(gpu, case.c.cuda(), PDSMConfig(warn=False)),
+                       pdhg_bounds(gpu, case.c.cuda(), PDHGConfig(warn=False))):
+        assert abs(float(lo_g.value) - float(lo.value)) <= 0.01 * H
+        assert abs(float(hi_g.value) - float(hi.value)) <= 0.01 * H
