@@ -88,7 +88,8 @@ def parse_preferences(t: Table, traj_index: Mapping[str, tuple[str, int]], traj_
             audits_rows.setdefault(aud, []).extend(items)
     if equalities:
         shown = ", ".join(map(str, equalities[:5])) + (", ..." if len(equalities) > 5 else "")
-        warn_equalities(len(equalities), f"{PREFERENCES} rows {shown}", stacklevel=4)
+        warn_equalities(len(equalities), f"{PREFERENCES} row{'s' if len(equalities) > 1 else ''} {shown}",
+                        stacklevel=4)
     return audits_rows, common
 
 

@@ -500,7 +500,7 @@ class FeasibleSet:
                 pref = self.tc_preferred.reshape(B, -1, H)
                 rej = self.tc_rejected.reshape(B, -1, H)
                 if self.space.features is None:
-                    parts.append(_index_row_norms(rej, pref).to(self.space.dtype))
+                    parts.append(_index_row_norms(rej, pref, S * A).to(self.space.dtype))
                 else:
                     phi = self.space.features.reshape(X, -1)
                     parts.append(torch.linalg.vector_norm(phi[rej].sum(-2) - phi[pref].sum(-2), dim=-1))
@@ -547,22 +547,36 @@ class FeasibleSet:
                 f"policy_comparisons={self.n_policy_comparisons}, linear_feedback={self.n_linear_feedback})")
 
 
-def _index_row_norms(plus: Tensor, minus: Tensor) -> Tensor:
-    """Euclidean norms ``(*L,)`` of the rows ``sum_j e_{plus_j} - sum_j e_{minus_j}`` given by indices ``(*L, H)``.
+def _index_row_norms(plus: Tensor, minus: Tensor, block: int) -> Tensor:
+    """Euclidean norms ``(*L,)`` of the rows ``sum_j e_{plus_j} - sum_j e_{minus_j}`` given by indices ``(*L, H)``
+    into a flattened ``(H, S, A)`` reward (``block = S * A`` entries per step).
 
-    Exact whatever the indices: equal indices are merged (sorted, then summed per run), so
-    a column where both sides hold the same index (a segment's padding) and a step that two
-    segments share both cancel.
+    Whole trajectories (column ``j`` holds step ``j`` on both sides) take the closed form
+    ``sqrt(2 #{j: plus_j != minus_j})``, with ``O(L H)`` booleans.  Otherwise (segments at other
+    steps, whose entries may coincide across columns) equal indices are merged exactly: sorted,
+    summed per run, in chunks of :data:`RETURN_CHUNK` rows.
     """
-    idx = torch.cat([plus, minus], -1).long()
-    val = torch.cat([torch.ones_like(plus, dtype=torch.float64), -torch.ones_like(minus, dtype=torch.float64)], -1)
-    idx, order = idx.sort(-1)
-    val = val.gather(-1, order)
-    new = torch.ones_like(idx, dtype=torch.bool)
-    new[..., 1:] = idx[..., 1:] != idx[..., :-1]
-    run = new.cumsum(-1) - 1
-    sums = torch.zeros_like(val).scatter_add_(-1, run, val)
-    return sums.square().sum(-1).sqrt()
+    H = plus.shape[-1]
+    steps = torch.arange(H, device=plus.device, dtype=plus.dtype)
+    differ = plus != minus
+    aligned = ~differ | ((torch.div(plus, block, rounding_mode="floor") == steps)
+                         & (torch.div(minus, block, rounding_mode="floor") == steps))
+    if bool(aligned.all()):
+        return (differ.sum(-1).to(torch.float64) * 2).sqrt()
+    lead = plus.shape[:-1]
+    p, q = plus.reshape(-1, H).long(), minus.reshape(-1, H).long()
+    out = torch.empty(p.shape[0], dtype=torch.float64, device=plus.device)
+    for a in range(0, p.shape[0], RETURN_CHUNK):
+        idx = torch.cat([p[a:a + RETURN_CHUNK], q[a:a + RETURN_CHUNK]], -1)
+        val = torch.ones_like(idx, dtype=torch.float64)
+        val[:, H:] = -1.0
+        idx, order = idx.sort(-1)
+        val = val.gather(-1, order)
+        new = torch.ones_like(idx, dtype=torch.bool)
+        new[:, 1:] = idx[:, 1:] != idx[:, :-1]
+        sums = torch.zeros_like(val).scatter_add_(-1, new.cumsum(-1) - 1, val)
+        out[a:a + RETURN_CHUNK] = sums.square().sum(-1).sqrt()
+    return out.reshape(lead)
 
 
 #: Comparisons per chunk in :class:`_ReturnDifferences` (bounds its temporaries to ``E * CHUNK * H`` values;

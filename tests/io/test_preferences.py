@@ -61,7 +61,7 @@ def _pc(p):
 
 def test_btl_rows_are_the_bands_of_the_python_api(tmp_path, capsys):
     p = _btl_bundle(tmp_path)
-    with pytest.warns(SlaterWarning, match=r"preferences.csv rows 4: 1 BTL comparison"):
+    with pytest.warns(SlaterWarning, match=r"preferences.csv row 4: 1 BTL comparison"):
         b = read_bundle(p.path)
     assert b.temperature == 0.5 and list(b.audits) == ["a", "b"]
     want = {"a": [(0, 1, 0.5, None, None), (2, 3, None, 0.8, 0.1), (4, 5, None, 0.5, 0.0)],

@@ -239,3 +239,20 @@ def test_demo_dynamics_is_cached_and_shared_by_derived_sets():
     dense = fs.with_dynamics(False)
     assert dense.demo_dynamics is fs.demo_transitions and fs.demo_dynamics is dyn
     assert isinstance(fs.to(dtype=torch.float32).demo_dynamics, SparseTransitions)
+
+
+def test_gradient_norms_of_segments_that_share_a_step_are_exact():
+    """Two segments sharing step 1 with the same (state, action): that entry cancels, the row has two entries."""
+    from robrel_torch import Trajectory, TrajectoryComparison
+
+    space = RewardSpace.tabular(3, 2, 2)
+    a = Trajectory(torch.tensor([0, 1]), torch.tensor([0, 1]), start=0)   # steps 0, 1: (0, 0), (1, 1)
+    b = Trajectory(torch.tensor([1, 0]), torch.tensor([1, 1]), start=1)   # steps 1, 2: (1, 1), (0, 1)
+    whole = Trajectory(torch.tensor([0, 1, 1]), torch.tensor([0, 1, 0]))
+    fs = FeasibleSet(space, (), [TrajectoryComparison(a, b), TrajectoryComparison(whole, whole.__class__(
+        torch.tensor([0, 0, 1]), torch.tensor([0, 1, 0])))])
+    rows, _ = fs.comparison_rows()
+    assert (rows[0] != 0).sum() == 2  # +r_2(0, 1) - r_0(0, 0): the shared step cancels
+    norms = fs.gradient_norms(torch.zeros(space.dim, dtype=torch.float64))
+    torch.testing.assert_close(norms, rows.norm(dim=-1), rtol=0, atol=1e-15)
+    assert float(norms[0]) == pytest.approx(2 ** 0.5)
