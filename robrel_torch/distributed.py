@@ -71,6 +71,9 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.preferences import parse_preferences
 
     bundle = read_bundle(path, preferences=False)
+    if bundle.application == "reward":
+        raise InputDataError('audit_bundle_distributed: [application] kind = "reward" is not distributed; '
+                             "run robrel audit BUNDLE")
     root = Path(path)
     shared = {"space": bundle.space, "datasets": bundle.datasets, "demos": bundle.demonstrations,
               "demo_labels": bundle.demonstration_labels, "pcs": bundle.policy_comparisons,

@@ -5,6 +5,9 @@
 - :func:`plot_item_maps`: the item map of each environment (``maps.csv`` of the road bundle).
 - :func:`plot_pdsm_trajectories`: the iterates ``r_hat_{m,k}``, ``r_hat_{M,k}`` and the
   objective over iterations (appendix G.3).
+- :func:`plot_assertions`: model selection (appendix E.1), the interval ``[m, M]`` of each assertion.
+- :func:`plot_query_curves`: active query selection (appendix E.2), the uninformativeness after each
+  query for several strategies.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from torch import Tensor
 from .errors import InputDataError
 from .solvers.result import BoundResult
 
-__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories"]
+__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories", "plot_assertions", "plot_query_curves"]
 
 ITEM_LETTERS = ("B", "S", "T", "N")
 LANE_LETTERS = ("L", "C", "R")
@@ -119,6 +122,58 @@ def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *
     return out
 
 
+def plot_assertions(selection, path: str | Path, *, title: str = "model selection",
+                    xlabel: str = "J^pi1 - J^pi2") -> Path:
+    """One row per assertion of a :class:`~robrel_torch.auditing.model_selection.ModelSelection`: the interval
+    ``[m, M]``, the robust estimate, the uninformativeness as text; an empty feasible set is marked ``empty``."""
+    plt = _pyplot()
+    rows = list(selection.rows)
+    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.4))
+    for y, r in enumerate(reversed(rows)):
+        if r.feasible and r.error is None:
+            ax.plot([r.m, r.M], [y, y], color="tab:blue", lw=5, solid_capstyle="butt")
+            ax.plot([r.x_robust], [y], "o", color="k", ms=5)
+            ax.annotate(f"I = {r.uninformativeness:.3g}", (r.M, y), xytext=(6, -3), textcoords="offset points",
+                        fontsize=8)
+        else:
+            ax.annotate("empty" if not r.feasible else "failed", (0.5, y), xycoords=("axes fraction", "data"),
+                        color="tab:red", ha="center", va="center", fontsize=9)
+    ax.set_yticks(range(len(rows)), [r.name for r in reversed(rows)])
+    ax.set_xlabel(xlabel)
+    ax.set_title(title, fontsize=10)
+    ax.margins(x=0.15)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_query_curves(curves: Mapping[str, Sequence[float]], path: str | Path, *,
+                      title: str = "uninformativeness after each query",
+                      bands: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None) -> Path:
+    """The uninformativeness ``I`` after ``0, 1, 2, ...`` answered queries, one line per strategy (``bands``:
+    optional ``(low, high)`` per strategy, drawn shaded, e.g. the spread over random seeds)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, ys in curves.items():
+        line, = ax.plot(range(len(ys)), list(ys), marker="o", ms=3, label=name)
+        if bands and name in bands:
+            lo, hi = bands[name]
+            ax.fill_between(range(len(lo)), list(lo), list(hi), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("queries answered")
+    ax.set_ylabel("uninformativeness (M - m) / 2")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def read_item_maps(path: str | Path) -> dict[str, Tensor]:
     """``maps.csv`` (columns ``environment, step, lane, item``; the road bundle's extra file) -> ``{env: (H, 3)}``."""
     import pandas as pd
@@ -163,6 +218,8 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
     if isinstance(fs, Exception):
         raise InputDataError(f"audit {name}: {fs}")
     c = bundle.d1 - bundle.d2
+    if bundle.application == "reward":
+        return _reward_figures(bundle, fs, out, method, config, grid_step)
     lo, hi = solve_bounds(fs, c, method=method, config=config)
     written = []
     if lo.history is not None and hi.history is not None:
@@ -182,3 +239,20 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
         starts = {n: int(bundle.environments[n].initial.argmax()) // 4 for n in maps if n in bundle.environments}
         written.append(plot_item_maps(maps, out / "maps.png", starts=starts))
     return written
+
+
+def _reward_figures(bundle, fs, out: Path, method: str, config, grid_step: float) -> list[Path]:
+    """``[application] kind = "reward"``: ``feasible_set.png`` (3-parameter feature rewards) with the Chebyshev
+    centre and the first reward model."""
+    from .auditing.discretization import grid_bounds
+    from .auditing.reward_deployment import deploy_reward
+
+    if not (fs.space.dim == 3 and fs.space.features is not None):
+        return []
+    dep = deploy_reward(fs, method=method, config=config)
+    grid = grid_bounds(fs, bundle.c, step=grid_step, keep_points=True)
+    markers = {"r*": bundle.reward_models[0][1]} if bundle.reward_models else {}
+    markers["robust"] = dep.center
+    where = "inside" if bool(dep.center_in_feasible_set) else "outside"
+    title = (f"feasible set (grid step {grid_step}); L_inf centre ({where}), radius {float(dep.radius):.3f}")
+    return [plot_feasible_set(grid.feasible, markers, out / "feasible_set.png", title=title)]

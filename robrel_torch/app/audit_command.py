@@ -127,12 +127,16 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
     n_todo = sum(len(ch) for ch in todo)
     bar = ProgressBar(not args.quiet and sys.stderr.isatty() and bool(n_todo), f"auditing {n_todo} audit(s)")
     solved: dict[str, dict] = {}
+    common = {"method": plan.method, "config": plan.config, "device": args.device,
+              "reward_models": bundle.reward_models, "callback": bar,
+              "on_entry": None if journal is None else journal.record, "chunk_size": plan.chunk_size}
     try:
         for part in todo:
-            for entry in named_audits.solve_audits(
-                    part, bundle.c, method=plan.method, config=plan.config, device=args.device,
-                    estimates=bundle.estimates, reward_models=bundle.reward_models, callback=bar,
-                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size):
+            if bundle.application == "reward":  # [application] kind = "reward": the Chebyshev centre
+                entries = named_audits.solve_reward_audits(part, loss=bundle.loss, **common)
+            else:
+                entries = named_audits.solve_audits(part, bundle.c, estimates=bundle.estimates, **common)
+            for entry in entries:
                 solved[entry["audit"]] = entry
     finally:
         bar.close()

@@ -6,7 +6,8 @@ then (solved audits stay in the journal, so ``--resume`` redoes nothing); 130 in
 are one line on stderr (``--debug``: the traceback).
 
 A subcommand is a module with ``add_parser(subparsers) -> None`` (which sets the ``run`` default)
-and ``run(args) -> int``; adding one is an import and an entry in :data:`COMMANDS`.
+and ``run(args) -> int`` (and, when its name is not the module's, ``NAME``); adding one is an import and an
+entry in :data:`COMMANDS`.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ import sys
 import warnings
 from typing import Sequence
 
-from . import audit_command, plot_command, validate_command
+from . import audit_command, model_selection_command, plot_command, validate_command
 from .common import UsageError, default_bundle
 
 __all__ = ["main", "build_parser", "default_bundle", "COMMANDS"]
 
 #: The subcommands, in the order of ``robrel --help``.
-COMMANDS = (audit_command, plot_command, validate_command)
+COMMANDS = (audit_command, model_selection_command, plot_command, validate_command)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,7 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     if args.command is None:
         parser.print_usage(sys.stderr)
-        names = [c.__name__.rsplit(".", 1)[-1].removesuffix("_command").replace("_", "-") for c in COMMANDS]
+        names = [getattr(c, "NAME", c.__name__.rsplit(".", 1)[-1].removesuffix("_command").replace("_", "-"))
+                 for c in COMMANDS]
         return _fail(f"robrel: a command is required ({', '.join(names)})")
     old = warnings.showwarning
     warnings.showwarning = _show_warning

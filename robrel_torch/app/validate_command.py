@@ -32,8 +32,7 @@ def run(args: argparse.Namespace) -> int:
     print("  datasets: " + (", ".join(f"{n} ({int(st.shape[0])} trajectories)" for n, (st, _) in b.datasets.items())
                              or "none"))
     print(f"  policies: {', '.join(b.policies) or 'none'}")
-    print(f"  application: {b.manifest['application']['policy1']} vs {b.manifest['application']['policy2']}, "
-          f"{len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
+    print(f"  application: {_application(b)}, {len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
     print(f"  audits: {len(b.audits)}")
     status = 0
     for name, fs in b.audits.items():
@@ -41,6 +40,16 @@ def run(args: argparse.Namespace) -> int:
         status = 1 if empty else status
         print(line)
     return status
+
+
+def _application(b) -> str:
+    """``policy1 vs policy2``, ``trajectory w1 vs w2`` or ``deploy a reward (loss linf)``."""
+    app = b.manifest["application"]
+    if b.application == "reward":
+        return f"deploy a reward (loss {b.loss})"
+    if b.application == "trajectory":
+        return f"trajectory {app['trajectory1']} vs {app['trajectory2']}"
+    return f"{app['policy1']} vs {app['policy2']}"
 
 
 def _audit_line(name: str, fs, feasibility: bool) -> tuple[str, bool]:

@@ -49,7 +49,8 @@ class RewardEstimate:
         max_violation: ``(*batch,)`` largest constraint violation (0 when all hold).
         values: ``(*batch, n)`` every constraint value ``g_i`` (``<= 0`` satisfied), labelled by
             the feasible set's ``labels`` (padding constraints of a stacked batch are 0).
-        worst_case_loss: ``(*batch,)`` float64, ``max(x - m, M - x)``.
+        worst_case_loss: ``(*batch,)`` float64, ``max(x - m, M - x)`` (under ``certify=True`` the certified
+            ``max(x - m_lower, M_upper - x)``).
     """
 
     theta: Tensor
@@ -103,9 +104,12 @@ class AuditReport:
     relaxation: Tensor | None = None
 
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
-        """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``."""
+        """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``; with a ``certificate``
+        the certified (outer) loss ``max(x - m_lower, M_upper - x)``, as in ``estimate_losses``."""
         x = torch.as_tensor(x, dtype=self.m.dtype, device=self.m.device)
-        return worst_case_loss(x.reshape(tuple(x.shape) + (1,) * self.m.dim()), self.m, self.M)
+        lower, upper = (self.m, self.M) if self.certificate is None else (self.certificate.m_lower,
+                                                                          self.certificate.M_upper)
+        return worst_case_loss(x.reshape(tuple(x.shape) + (1,) * self.m.dim()), lower, upper)
 
 
 def reward_estimate(fs: FeasibleSet, c: Tensor, theta: Tensor, m: Tensor, M: Tensor) -> RewardEstimate:

@@ -130,7 +130,7 @@ def audit_objective(
     fs = feasible_set if device is None else feasible_set.to(device)
     c = _objective(fs, c)
     est = _estimates(x)
-    thetas = [_reward_parameters(fs, rew, i) for i, rew in enumerate(rewards)]
+    thetas = [reward_parameters(fs, rew, i) for i, rew in enumerate(rewards)]
     _check_names(fs, names)
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
@@ -141,7 +141,9 @@ def audit_objective(
     lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
     seconds = time.perf_counter() - t0
     certificate = certify_bounds(fs, c, lo, hi, feas) if certify else None
-    audited = tuple(reward_estimate(fs, c, theta, lo.value, hi.value) for theta in thetas)
+    # the audited rewards' worst-case losses: the certified (outer) ones when certifying, as for the numbers x
+    lower, upper = (lo.value, hi.value) if certificate is None else (certificate.m_lower, certificate.M_upper)
+    audited = tuple(reward_estimate(fs, c, theta, lower, upper) for theta in thetas)
     return report_from_bounds(lo, hi, estimates=est, seconds=seconds, rewards=audited, certificate=certificate,
                               feasibility=feas)
 
@@ -168,7 +170,7 @@ def _estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
     return est
 
 
-def _reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
+def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
     """theta ``(*batch, k)`` of audited reward ``i``: ``(k,)`` / ``(H, S, A)`` shared by the batch, or one per element."""
     space, batch = fs.space, fs.batch_shape
     r = torch.as_tensor(reward, dtype=space.dtype, device=space.device)

@@ -48,11 +48,14 @@ class Bundle:
         policies: name -> stochastic policy ``(H, S, A)``.
         audits: audit name -> single :class:`FeasibleSet` (labels name each constraint), in
             order of first appearance.
-        d1, d2: application occupancies ``(H, S, A)`` of ``policy1`` and ``policy2``.
+        d1, d2: application occupancies ``(H, S, A)``: of ``policy1`` and ``policy2``, of the trajectories
+            ``trajectory1`` and ``trajectory2`` (indicator occupancies), or zeros (``kind = "reward"``).
         estimates: the manifest's numbers ``x``.
         reward_models: ``(path as written, theta (k,))`` in manifest order.
         solver: the manifest's ``[solver]`` table (validated).
         manifest: the raw manifest.
+        application: ``[application] kind``: ``"policy"`` (default), ``"trajectory"`` or ``"reward"``.
+        loss: ``[application] loss`` of ``kind = "reward"`` (``"linf"``), else ``None``.
     """
 
     path: Path
@@ -77,6 +80,8 @@ class Bundle:
     trajectory_index: dict[str, tuple[str, int]] = field(default_factory=dict, repr=False)
     has_trajectories: bool = False
     manifest: dict[str, Any] = field(default_factory=dict, repr=False)
+    application: str = "policy"
+    loss: str | None = None
 
     @property
     def c(self) -> Tensor:

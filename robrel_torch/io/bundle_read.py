@@ -12,17 +12,15 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from torch import Tensor
-
 from ..errors import InputDataError
 from ..model.feedback import Demonstration, PolicyComparison, feedback_label
-from ..model.rewards import RewardSpace
 from .bundle import MAX_REWARD_ENTRIES, MAX_TRANSITION_ENTRIES, POLICIES, TRAJECTORIES, Bundle
 from .bundle_paths import fixed_file
-from .manifest import as_int, as_number, as_text, check_keys, load_manifest, manifest_error
+from .manifest import as_int, as_number, check_keys, load_manifest, manifest_error
 from .preferences import read_audits
 from .read_environments import read_environments
-from .read_rewards import read_reward_model, read_reward_space
+from .read_application import read_application
+from .read_rewards import read_reward_space
 from .read_rollouts import Occupancies, read_policies, read_trajectories
 from .solver_table import parse_solver
 
@@ -45,18 +43,18 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     policies = {} if ppath is None else read_policies(ppath, H, S, A)
     files = tuple(f for f, p in ((TRAJECTORIES, tpath), (POLICIES, ppath)) if p is not None)
     occ = Occupancies((H, S, A), datasets, policies, environments, files)
-    d1, d2, estimates, reward_models = _read_application(man, root, occ, space)
+    app = read_application(man, root, occ, space, datasets, traj_index, tpath is not None)
     demos, demo_labels = _read_demonstrations(man, occ)
     pcs, pc_labels = _read_policy_comparisons(man, occ)
     solver = parse_solver(man.get("solver", {}))
     audits = read_audits(root, space, datasets, traj_index, tpath is not None, (demos, demo_labels),
                          (pcs, pc_labels), preferences)
     return Bundle(path=root, H=H, S=S, A=A, space=space, environments=environments, datasets=datasets,
-                  trajectory_ids=traj_ids, policies=policies, audits=audits, d1=d1, d2=d2, estimates=estimates,
-                  reward_models=reward_models, solver=solver, demonstrations=tuple(demos),
+                  trajectory_ids=traj_ids, policies=policies, audits=audits, d1=app.d1, d2=app.d2,
+                  estimates=app.estimates, reward_models=app.reward_models, solver=solver, demonstrations=tuple(demos),
                   demonstration_labels=tuple(demo_labels), policy_comparisons=tuple(pcs),
                   policy_comparison_labels=tuple(pc_labels), trajectory_index=traj_index,
-                  has_trajectories=tpath is not None, manifest=man)
+                  has_trajectories=tpath is not None, manifest=man, application=app.kind, loss=app.loss)
 
 
 def _read_shape(man: dict) -> tuple[int, int, int]:
@@ -71,26 +69,6 @@ def _read_shape(man: dict) -> tuple[int, int, int]:
         raise manifest_error("states", f"H*S*A*S = {H * S * A * S} dense transition entries per environment exceed "
                                        f"this reader's limit {MAX_TRANSITION_ENTRIES}")
     return H, S, A
-
-
-def _read_application(man: dict, root: Path, occ: Occupancies, space: RewardSpace):
-    """``[application]`` -> ``(d1 (H, S, A), d2 (H, S, A), estimates, reward_models)``."""
-    app = check_keys(man["application"], "application",
-                     ("policy1", "policy2", "environment", "estimates", "reward_models"), ("policy1", "policy2"))
-    env = occ.environment(app, "application", False)
-    d1 = occ.of(app["policy1"], "application.policy1", env, "application.environment")
-    d2 = occ.of(app["policy2"], "application.policy2", env, "application.environment")
-    est = app.get("estimates", [])
-    if not isinstance(est, list):
-        raise manifest_error("application.estimates", "expected a list of numbers")
-    estimates = tuple(as_number(x, f"application.estimates[{i}]") for i, x in enumerate(est))
-    rms = app.get("reward_models", [])
-    if not isinstance(rms, list):
-        raise manifest_error("application.reward_models", "expected a list of paths")
-    reward_models: tuple[tuple[str, Tensor], ...] = tuple(
-        (as_text(p, f"application.reward_models[{i}]"),
-         read_reward_model(root, p, f"application.reward_models[{i}]", space)) for i, p in enumerate(rms))
-    return d1, d2, estimates, reward_models
 
 
 def _array_of_tables(man: dict, name: str) -> list:

@@ -24,15 +24,16 @@ import torch
 from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
-from .report_format import audit_entries, error_entry
+from .report_format import audit_entries, error_entry, reward_entries
 from ..model.feasible_set import FeasibleSet
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
 from ..auditing.diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
 from ..auditing.pipeline import audit_objective
+from ..auditing.reward_deployment import deploy_reward
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "MAX_BATCH", "subset", "is_empty", "find_conflict", "infeasible_error",
-           "solve_audits", "error_entry"]
+           "solve_audits", "solve_reward_audits", "error_entry"]
 
 #: Largest number of audits stacked into one batched solve (``solve_audits(chunk_size=...)``).
 MAX_BATCH = 4096
@@ -51,6 +52,8 @@ class _Run:
     rewards: tuple[Tensor, ...]
     callback: ProgressCallback | None
     feasibility: str
+    #: ``None``: the m/M audit of ``c``; ``"linf"``: deploy a reward (:func:`solve_reward_audits`)
+    loss: str | None = None
 
 
 def solve_audits(
@@ -81,15 +84,53 @@ def solve_audits(
     Raises:
         InputDataError: an unknown ``method``, a ``config`` of another solver, a bad ``chunk_size``.
     """
-    chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
-    if chunk < 1:
-        raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    chunk = _chunk(chunk_size)
     if not audits:
         return []
     run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
                estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
                feasibility="check" if check_feasibility else "skip")
+    return _solve_all(audits, run, on_entry, chunk)
+
+
+def solve_reward_audits(
+    audits: Sequence[tuple[str, FeasibleSet]],
+    *,
+    loss: str = "linf",
+    method: str = "auto",
+    config: SolverConfig | None = None,
+    device: str | torch.device | None = None,
+    reward_models: Sequence[tuple[str, Tensor]] = (),
+    callback: ProgressCallback | None = None,
+    on_entry: Callable[[dict], None] | None = None,
+    check_feasibility: bool = True,
+    chunk_size: int | None = None,
+) -> list[dict]:
+    """:func:`solve_audits` for ``[application] kind = "reward"``: each audit's reward deployment
+    (:func:`~robrel_torch.auditing.reward_deployment.deploy_reward`: the Chebyshev centre under ``loss``, ``2 k``
+    bound problems per audit, a chunk solved as one batch) and each reward model's worst-case loss, as
+    :func:`~robrel_torch.io.report_format.reward_entries`.  Chunks, journaling and error isolation as there."""
+    chunk = _chunk(chunk_size)
+    if not audits:
+        return []
+    run = _Run(c=torch.zeros(0), method=_resolve_method(audits, method, config), config=config, device=device,
+               estimates=(), sources=tuple(src for src, _ in reward_models),
+               rewards=tuple(theta for _, theta in reward_models), callback=callback,
+               feasibility="check" if check_feasibility else "skip", loss=loss)
+    return _solve_all(audits, run, on_entry, chunk)
+
+
+def _chunk(chunk_size: int | None) -> int:
+    chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
+    if chunk < 1:
+        raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    return chunk
+
+
+def _solve_all(audits: Sequence[tuple[str, FeasibleSet]], run: _Run, on_entry: Callable[[dict], None] | None,
+               chunk: int) -> list[dict]:
+    """Every audit's entry, in the given order, chunk by chunk (``on_entry`` after each chunk's entries)."""
     step = 1 if run.method == "lp" else chunk  # the LP has nothing to batch: journal every audit
     entries: dict[str, dict] = {}
     for start in range(0, len(audits), step):
@@ -118,7 +159,13 @@ def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
     """The entries of one chunk, in order; a failure is narrowed down to the audits that cause it."""
     names = [name for name, _ in part]
     try:
-        report = audit_objective(FeasibleSet.stack([fs for _, fs in part]), run.c, run.estimates,
+        stacked = FeasibleSet.stack([fs for _, fs in part])
+        if run.loss is not None:
+            deployment = deploy_reward(stacked, loss=run.loss, rewards=run.rewards, method=run.method,
+                                       config=run.config, device=run.device, callback=run.callback,
+                                       feasibility=run.feasibility, names=names)
+            return reward_entries(deployment, names, run.sources)
+        report = audit_objective(stacked, run.c, run.estimates,
                                  rewards=run.rewards, method=run.method, config=run.config, device=run.device,
                                  callback=run.callback, feasibility=run.feasibility, names=names)
     except InfeasibleFeedbackError as exc:

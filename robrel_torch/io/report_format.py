@@ -18,9 +18,10 @@ from ..model.rewards import RewardSpace
 
 if TYPE_CHECKING:
     from ..auditing.audit_report import AuditReport
+    from ..auditing.reward_deployment import RewardDeployment
 
-__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "audit_entries", "error_entry", "build_report", "csv_rows", "write_csv",
-           "csv_text", "format_tables"]
+__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "audit_entries", "reward_entries", "error_entry", "build_report", "csv_rows",
+           "write_csv", "csv_text", "format_tables"]
 
 REPORT_FORMAT = "robrel-report/1"
 CSV_COLUMNS = ("audit", "m", "M", "x_robust", "uninformativeness", "x", "source", "worst_case_loss",
@@ -86,6 +87,44 @@ def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpac
             for b, name in enumerate(names)]
 
 
+def reward_entries(deployment: "RewardDeployment", names: Sequence[str],
+                   reward_sources: Sequence[str] = ()) -> list[dict]:
+    """The ``robrel-report/1`` entries of a reward deployment (``[application] kind = "reward"``), one per name.
+
+    Each entry: ``audit``, ``center`` (theta, ``k`` numbers), ``radius``, ``diameter``, ``lower`` and ``upper``
+    (``k`` numbers each: the min and max of each theta_i over the feasible set), ``center_in_feasible_set``,
+    ``estimates`` (one per reward model: ``source``, ``worst_case_loss``, ``in_feasible_set``) and ``solver``
+    (``seconds``: the batch's solve time divided by the number of audits).
+    """
+    batch = tuple(deployment.radius.shape)
+    B = batch[0] if len(batch) == 1 else 1
+    if len(batch) > 1 or len(names) != B:
+        raise InputDataError(f"reward_entries: {len(names)} names for a deployment of batch shape {batch}")
+    if len(reward_sources) != len(deployment.reward_estimates):
+        raise InputDataError(f"reward_entries: {len(reward_sources)} sources for "
+                             f"{len(deployment.reward_estimates)} audited rewards")
+    k = deployment.center.shape[-1]
+
+    def rows(t: Tensor) -> list:
+        return t.detach().to("cpu", torch.float64).reshape(B, k).tolist()
+
+    center, lower, upper = rows(deployment.center), rows(deployment.lower), rows(deployment.upper)
+    radius, diameter = _column(deployment.radius, B), _column(deployment.diameter, B)
+    inside = _column(deployment.center_in_feasible_set, B)
+    models = [(src, _column(r.worst_case_loss, B), _column(r.in_feasible_set, B))
+              for src, r in zip(reward_sources, deployment.reward_estimates)]
+    violation = _column(deployment.max_violation, B)
+    its = deployment.lower_result.iterations
+    solver = {"method": deployment.method, "iterations": None if its is None else int(its)}
+    seconds = float(deployment.seconds) / B
+    return [{"audit": name, "center": center[b], "radius": radius[b], "diameter": diameter[b], "lower": lower[b],
+             "upper": upper[b], "center_in_feasible_set": bool(inside[b]),
+             "estimates": [{"source": src, "worst_case_loss": loss[b], "in_feasible_set": bool(ins[b])}
+                           for src, loss, ins in models],
+             "solver": {**solver, "max_violation": float(violation[b]), "seconds": seconds}}
+            for b, name in enumerate(names)]
+
+
 def error_entry(name: str, exc: BaseException) -> dict:
     """The entry of a failed audit: ``{"audit", "error": {"type", "message"[, "conflicting"]}}``."""
     entry = {"audit": name, "error": {"type": type(exc).__name__, "message": str(exc)}}
@@ -106,19 +145,25 @@ def _num(x) -> str:
 
 def csv_rows(report: dict) -> list[dict]:
     """One row per (audit, estimate); an audit without estimates (or a failed one) gets one row
-    with the estimate cells (and, when failed, the bound cells) empty."""
+    with the estimate cells (and, when failed, the bound cells) empty.  A reward deployment's row
+    (an entry with ``center``) has ``m``, ``M``, ``x_robust`` and ``x`` empty and its radius as
+    ``uninformativeness`` (the Chebyshev radius is the uninformativeness of deploying a reward)."""
     rows = []
     for a in report["audits"]:
         base = {"audit": a["audit"]}
         if "error" in a:
             rows.append({**base, **{c: "" for c in CSV_COLUMNS[1:]}})
             continue
-        base.update({k: _num(a[k]) for k in ("m", "M", "x_robust", "uninformativeness")})
+        if "center" in a:
+            base.update({"m": "", "M": "", "x_robust": "", "uninformativeness": _num(a["radius"])})
+        else:
+            base.update({k: _num(a[k]) for k in ("m", "M", "x_robust", "uninformativeness")})
         if not a["estimates"]:
             rows.append({**base, "x": "", "source": "", "worst_case_loss": "", "in_feasible_set": ""})
         for e in a["estimates"]:
             inside = e["in_feasible_set"]
-            rows.append({**base, "x": _num(e["x"]), "source": e["source"], "worst_case_loss": _num(e["worst_case_loss"]),
+            rows.append({**base, "x": _num(e.get("x")), "source": e["source"],
+                         "worst_case_loss": _num(e["worst_case_loss"]),
                          "in_feasible_set": "" if inside is None else ("true" if inside else "false")})
     return rows
 
@@ -145,8 +190,11 @@ def format_tables(report: dict) -> str:
             out.append(f"  FAILED ({a['error']['type']}): {a['error']['message']}")
             out.append("")
             continue
-        out.append(f"  m = {a['m']:.6g}   M = {a['M']:.6g}   x_robust = {a['x_robust']:.6g}   "
-                   f"uninformativeness = {a['uninformativeness']:.6g}")
+        if "center" in a:
+            out.extend(_reward_lines(a))
+        else:
+            out.append(f"  m = {a['m']:.6g}   M = {a['M']:.6g}   x_robust = {a['x_robust']:.6g}   "
+                       f"uninformativeness = {a['uninformativeness']:.6g}")
         s = a["solver"]
         it = "" if s["iterations"] is None else f", {s['iterations']} iterations"
         out.append(f"  solver: {s['method']}{it}, max violation {s['max_violation']:.3g}, {s['seconds']:.3g} s")
@@ -155,6 +203,19 @@ def format_tables(report: dict) -> str:
             out.append(f"  {'source':<{w}}  {'x':>12}  {'worst-case loss':>15}  in feasible set")
             for e in a["estimates"]:
                 inside = "-" if e["in_feasible_set"] is None else ("yes" if e["in_feasible_set"] else "no")
-                out.append(f"  {e['source']:<{w}}  {e['x']:>12.6g}  {e['worst_case_loss']:>15.6g}  {inside}")
+                x = "-" if e.get("x") is None else f"{e['x']:.6g}"
+                out.append(f"  {e['source']:<{w}}  {x:>12}  {e['worst_case_loss']:>15.6g}  {inside}")
         out.append("")
     return "\n".join(out)
+
+
+def _reward_lines(a: dict) -> list[str]:
+    """The lines of a reward deployment: radius, diameter, whether the centre is feasible, the centre (shortened)."""
+    def short(xs: list) -> str:
+        head = ", ".join(f"{x:.4g}" for x in xs[:8])
+        return f"[{head}{', ...' if len(xs) > 8 else ''}] ({len(xs)} parameters)"
+
+    inside = "inside" if a["center_in_feasible_set"] else "OUTSIDE"
+    return [f"  reward deployment (L_inf): radius = {a['radius']:.6g}   diameter = {a['diameter']:.6g}   "
+            f"centre {inside} the feasible set",
+            f"  centre = {short(a['center'])}"]

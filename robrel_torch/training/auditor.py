@@ -11,6 +11,7 @@ bounds) so that :meth:`RobustAuditor.refresh` warm-starts from the previous solv
         m, M = auditor.refresh()
         loss = auditor(x_model)            # max(x - m, M - x), differentiable in x
         penalty = auditor.penalty(theta)   # relu(g(theta)).sum(): hard feedback as a penalty
+        ask = auditor.suggest_queries(pool, k=4)   # the candidate queries of largest worst-case information gain
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from typing import Protocol, Sequence
 import torch
 from torch import Tensor, nn
 
+from ..auditing.active_queries import QueryPool, QueryRanking, rank_queries
 from ..auditing.audit_report import AuditReport, report_from_bounds, worst_case_loss
 from ..errors import InputDataError
 from ..model.constraint_tensors import ConstraintTensors, default_labels
@@ -216,6 +218,22 @@ class RobustAuditor(nn.Module):
         lo, hi = self._results  # type: ignore[misc]
         est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64)
         return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds)
+
+    # ------------------------------------------------------------------ active queries
+    def rank_queries(self, pool: QueryPool) -> QueryRanking:
+        """Rank candidate queries (trajectory pairs, or policy comparisons) by worst-case information gain for
+        ``J^pi1 - J^pi2`` (:func:`~robrel_torch.auditing.active_queries.rank_queries`), from the latest bounds;
+        the batched solves are warm-started from this auditor's PDSM state."""
+        self.bounds()
+        if self._results is None:  # after load_state_dict: solve again from the loaded warm state
+            self.refresh()
+        return rank_queries(self.feasible_set, self.d_pi1 - self.d_pi2, pool, method="pdsm", config=self.config,
+                            current=self._results, state=self._state())
+
+    def suggest_queries(self, pool: QueryPool, k: int = 1) -> Tensor:
+        """The indices ``(min(k, n),)`` of the ``k`` candidates of ``pool`` with the largest worst-case
+        information gain (:meth:`rank_queries`)."""
+        return self.rank_queries(pool).top(k)
 
     # ------------------------------------------------------------------ state_dict with growing buffers
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,

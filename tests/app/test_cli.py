@@ -162,7 +162,7 @@ def test_python_m(problem):
 
 def test_no_command_and_help(capsys):
     rc, out, err = run(capsys)
-    assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, plot, validate)"
+    assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: robrel: a command is required (audit, compare-assertions, plot, validate)"
     rc, out, err = run(capsys, "audit", "--help")
     assert rc == 0 and "--method {auto,lp,pdsm,pdhg}" in out
 
