@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..auditing.model_selection import compare_assertions, default_assertions
     from ..io.bundle_read import read_bundle
-    from ..io.journal import atomic_write
+    from ..io.journal import atomic_write, check_writable
 
     if args.json == "-" and args.csv == "-":
         raise UsageError("--json - and --csv - cannot both write to stdout")
@@ -76,6 +76,9 @@ def run(args: argparse.Namespace) -> int:
         if val not in (None, "-") and inside(Path(val), root):
             raise UsageError(f"{opt} {val}: refusing to write inside the bundle directory {root}")
     bundle = read_bundle(root)
+    for what, val in (("the JSON table", args.json), ("the CSV table", args.csv), ("the figure", args.figure)):
+        if val not in (None, "-"):
+            check_writable(Path(val), what)  # before any solving (creates the folder)
     if bundle.application == "reward":
         raise UsageError(f"{NAME} tabulates m and M: it needs [application] kind \"policy\" or \"trajectory\", "
                          "not \"reward\"")

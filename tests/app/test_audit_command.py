@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from app_helpers import _sub, run
 from conftest import Problem
@@ -272,3 +273,58 @@ def test_journal_settings_name_the_method_that_runs(problem, capsys, monkeypatch
     monkeypatch.setattr(batch, "solve_audits", lambda a, *x, **k: calls.append([n for n, _ in a]) or real(a, *x, **k))
     assert run(capsys, "audit", problem.path, "--quiet", "--json", out, "--resume")[0] == 0
     assert calls == [["b"]]
+
+
+def _tetrahedron_bundle(path):
+    """The paper's appendix C example as a bundle: theta in [-1, 1]^3 with theta_0 + theta_1 + theta_2 >= 1, from a
+    trajectory comparison of a state with features (1, 1, 1) over one with (0, 0, 0); H = 1, A = 1."""
+    from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
+
+    phi = torch.tensor([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [0, 0, 0]], dtype=torch.float64)
+    st = torch.tensor([[3], [4]])
+    return write_bundle(path, BundleSpec(
+        environments={}, application={"kind": "reward", "loss": "linf"}, datasets={"probe": (st, torch.zeros_like(st))},
+        preferences=[{"preferred": trajectory_id("probe", 0), "rejected": trajectory_id("probe", 1), "t": -1.0}],
+        features=phi.reshape(1, 5, 1, 3), lower=-1.0, upper=1.0, shape=(1, 5, 1),
+        reward_models={"models/center.csv": torch.zeros(3), "models/vertex.csv": torch.ones(3)}))
+
+
+@pytest.mark.parametrize("method", ["lp", "pdsm"])
+def test_reward_kind_reports_the_chebyshev_centre_of_the_papers_example(tmp_path, capsys, method):
+    path = _tetrahedron_bundle(tmp_path / "tetra")
+    rc, out, _ = run(capsys, "audit", path, "--json", "-", "--quiet", "--method", method)
+    assert rc == 0
+    (e,) = json.loads(out)["audits"]
+    tol = 1e-9 if method == "lp" else 3e-3
+    assert e["center"] == pytest.approx([0.0, 0.0, 0.0], abs=tol)
+    assert e["lower"] == pytest.approx([-1.0] * 3, abs=tol) and e["upper"] == pytest.approx([1.0] * 3, abs=tol)
+    assert e["radius"] == pytest.approx(1.0, abs=tol) and e["diameter"] == pytest.approx(2.0, abs=2 * tol)
+    assert e["center_in_feasible_set"] is False  # the centre lies outside the feasible set
+    assert [x["source"] for x in e["estimates"]] == ["models/center.csv", "models/vertex.csv"]
+    assert [x["worst_case_loss"] for x in e["estimates"]] == pytest.approx([1.0, 2.0], abs=2 * tol)
+    assert [x["in_feasible_set"] for x in e["estimates"]] == [False, True]
+    rc, out, err = run(capsys, "audit", path, "--csv", "-", "--quiet", "--method", method)
+    assert rc == 0 and out.splitlines()[0] == "audit,m,M,x_robust,uninformativeness,x,source,worst_case_loss,in_feasible_set"
+    assert out.splitlines()[1].startswith("default,,,,")
+    assert "centre OUTSIDE the feasible set" in err
+
+
+def test_trajectory_kind_audits_the_return_difference(problem, capsys):
+    from robrel_torch import Trajectory
+    from robrel_torch.auditing.trajectory_preference import audit_trajectories
+
+    toml = problem.path / "bundle.toml"
+    text = toml.read_text()
+    start = text.index("[application]")
+    end = text.index("\n[", start + 1)
+    toml.write_text(text[:start] + '[application]\nkind = "trajectory"\ntrajectory1 = "logs-2"\n'
+                    'trajectory2 = "logs-5"\nestimates = [0.25]\n' + text[end:])
+    rc, out, _ = run(capsys, "audit", problem.path, "--json", "-", "--quiet", "--method", "lp")
+    assert rc == 0
+    for e in json.loads(out)["audits"]:
+        rep = audit_trajectories(problem.feasible_set(e["audit"]), Trajectory(problem.st[2], problem.ac[2]),
+                                 Trajectory(problem.st[5], problem.ac[5]), x=[0.25], method="lp")
+        assert e["m"] == pytest.approx(float(rep.m), abs=1e-9) and e["M"] == pytest.approx(float(rep.M), abs=1e-9)
+        assert e["estimates"][0]["worst_case_loss"] == pytest.approx(float(rep.estimate_losses[0]), abs=1e-9)
+    rc, out, _ = run(capsys, "validate", problem.path)
+    assert rc == 0 and "application: trajectory logs-2 vs logs-5, 1 estimate(s)" in out

@@ -189,7 +189,7 @@ def test_a_subcommand_registers_with_two_lines(capsys, monkeypatch):
     rc, out, err = run(capsys, "hello", "--fail")
     assert rc == 2 and err == "robrel: error: hello.csv row 2, column 'x': expected a number\n"
     rc, _, err = run(capsys)
-    assert rc == 2 and "(audit, plot, validate, hello)" in err
+    assert rc == 2 and "(audit, compare-assertions, plot, validate, hello)" in err
 
 
 def test_internal_error_is_one_line(problem, capsys, monkeypatch):

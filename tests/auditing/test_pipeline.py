@@ -191,3 +191,26 @@ def test_every_entry_point_defaults_to_auto():
     m, M = differentiable_bounds(pr.feasible_set, d1, pr.d_pi2)
     assert float(m.detach()) == float(lp_bound(pr.feasible_set, pr.c, "min").value)
     assert float(M.detach()) == float(lp_bound(pr.feasible_set, pr.c, "max").value)
+
+
+@pytest.mark.parametrize("method", ["lp", "pdsm"])
+def test_certify_gives_certified_losses_of_the_audited_rewards_too(method):
+    """Under certify=True every worst-case loss (numbers x, audited rewards, report.worst_case_loss) is the certified
+    max(x - m_lower, M_upper - x), an upper bound on the exact loss; without it, the solver's bounds."""
+    from robrel_torch import PDSMConfig
+
+    pr = random_problem(4, 2, 3, seed=3)
+    config = PDSMConfig(iterations=400, warn=False) if method == "pdsm" else None
+    rewards = [pr.theta_star, torch.zeros(pr.feasible_set.space.dim)]
+    rep = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, x=[0.1], rewards=rewards, method=method, config=config,
+                certify=True)
+    exact = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, x=[0.1], rewards=rewards, method="lp")
+    lo, hi = rep.certificate.m_lower, rep.certificate.M_upper
+    for got, want in zip(rep.reward_estimates, exact.reward_estimates):
+        assert torch.allclose(got.worst_case_loss, worst_case_loss(got.x, lo, hi), atol=1e-15, rtol=0)
+        assert float(got.worst_case_loss) >= float(want.worst_case_loss) - 1e-12
+    assert torch.allclose(rep.worst_case_loss(torch.tensor([0.1], dtype=torch.float64)), rep.estimate_losses, atol=1e-15, rtol=0)
+    assert float(rep.estimate_losses[0]) >= float(exact.estimate_losses[0]) - 1e-12
+    plain = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, rewards=rewards, method="lp")
+    for est in plain.reward_estimates:
+        assert float(est.worst_case_loss) == pytest.approx(float(worst_case_loss(est.x, plain.m, plain.M)), abs=1e-15)

@@ -126,3 +126,33 @@ def test_chunks_are_batched_solves_of_the_pipeline(tmp_path):
     assert [e["m"] for e in entries] == first.m.tolist() + last.m.tolist()
     assert [e["M"] for e in entries] == first.M.tolist() + last.M.tolist()
     assert torch.is_tensor(first.slater_slack) and first.slater_slack.shape == (2,)
+
+
+@pytest.mark.parametrize("method", ["lp", "pdsm"])
+def test_reward_audits_are_deployments_with_isolated_failures(tmp_path, method):
+    from robrel_torch.auditing.reward_deployment import deploy_reward
+    from robrel_torch.io.named_audits import solve_reward_audits
+
+    b = _bundle(tmp_path, features=True, audits=("a", "b", "c"), bad_audit="b")
+    config = PDSMConfig(warn=False) if method == "pdsm" else None
+    seen = []
+    entries = solve_reward_audits(list(b.audits.items()), method=method, config=config,
+                                  reward_models=b.reward_models, on_entry=seen.append)
+    assert [e["audit"] for e in entries] == ["a", "b", "c"] and len(seen) == 3
+    assert entries[1]["error"]["type"] == "InfeasibleFeedbackError"
+    assert entries[1]["error"]["conflicting"] == ["preferences.csv row 7"]
+    for e in (entries[0], entries[2]):
+        fs = b.audits[e["audit"]]
+        assert set(e) == {"audit", "center", "radius", "diameter", "lower", "upper", "center_in_feasible_set",
+                          "estimates", "solver"}
+        exact = deploy_reward(fs, rewards=[theta for _, theta in b.reward_models], method="lp")
+        tol = 1e-9 if method == "lp" else 6e-3  # PDSM: tol * H per bound
+        assert e["lower"] == pytest.approx(exact.lower.tolist(), abs=tol)
+        assert e["upper"] == pytest.approx(exact.upper.tolist(), abs=tol)
+        assert e["center"] == pytest.approx(exact.center.tolist(), abs=tol)
+        assert e["radius"] == pytest.approx(float(exact.radius), abs=tol)
+        assert e["diameter"] == pytest.approx(float(exact.diameter), abs=2 * tol)
+        (est,) = e["estimates"]
+        assert est["source"] == "models/theta.csv" and set(est) == {"source", "worst_case_loss", "in_feasible_set"}
+        assert est["worst_case_loss"] == pytest.approx(float(exact.reward_estimates[0].worst_case_loss), abs=tol)
+        assert e["solver"]["method"] == method

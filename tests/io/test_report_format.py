@@ -119,3 +119,34 @@ def test_error_entry_lists_conflicts_only_when_known():
     assert error_entry("x", ValueError("bad")) == {"audit": "x", "error": {"type": "ValueError", "message": "bad"}}
     e = error_entry("y", InfeasibleFeedbackError("empty", ("row 2", "row 3")))
     assert e["error"]["conflicting"] == ["row 2", "row 3"]
+
+
+def test_reward_entries_rows_and_tables():
+    from robrel_torch import LinearFeedback, RewardSpace
+    from robrel_torch.auditing.reward_deployment import deploy_reward
+    from robrel_torch.io.report_format import reward_entries
+
+    space = RewardSpace.tabular(1, 1, 3, lower=-1.0, upper=1.0)
+    fs = FeasibleSet(space, linear_feedback=LinearFeedback(torch.tensor([[-1.0, -1.0, -1.0]]), torch.tensor([-1.0])))
+    dep = deploy_reward(FeasibleSet.stack([fs, fs]), rewards=[torch.zeros(3), torch.ones(3)], method="lp")
+    entries = reward_entries(dep, ["t1", "t2"], ["center.csv", "vertex.csv"])
+    e = entries[1]
+    assert e["audit"] == "t2" and e["center"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
+    assert e["lower"] == pytest.approx([-1.0] * 3, abs=1e-9) and e["upper"] == pytest.approx([1.0] * 3, abs=1e-9)
+    assert e["radius"] == pytest.approx(1.0, abs=1e-9) and e["diameter"] == pytest.approx(2.0, abs=1e-9)
+    assert e["center_in_feasible_set"] is False
+    assert [(x["source"], round(x["worst_case_loss"], 9), x["in_feasible_set"]) for x in e["estimates"]] == [
+        ("center.csv", 1.0, False), ("vertex.csv", 2.0, True)]
+    assert e["solver"]["method"] == "lp" and e["solver"]["iterations"] is None
+    rep = build_report("b", entries, 0.5)
+    assert json.loads(json.dumps(rep)) == rep
+    rows = csv_rows(rep)
+    assert len(rows) == 4 and rows[0]["m"] == rows[0]["M"] == rows[0]["x_robust"] == rows[0]["x"] == ""
+    assert float(rows[0]["uninformativeness"]) == pytest.approx(1.0, abs=1e-9)  # the Chebyshev radius
+    assert rows[1]["source"] == "vertex.csv" and rows[1]["in_feasible_set"] == "true"
+    assert csv_text(rep).splitlines()[0] == ",".join(CSV_COLUMNS)
+    text = format_tables(rep)
+    assert "reward deployment (L_inf): radius = 1" in text and "centre OUTSIDE the feasible set" in text
+    assert "vertex.csv" in text
+    with pytest.raises(ValueError, match="1 names for a deployment of batch shape"):
+        reward_entries(dep, ["t1"], ["center.csv", "vertex.csv"])

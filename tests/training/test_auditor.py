@@ -170,3 +170,29 @@ def test_pbrl_loop_example(tmp_path):
     first = hist[0]["uninformativeness"]
     stopped = pbrl_loop.run(rounds=3, per_round=4, threshold=first + 1e-6, out=tmp_path / "again", plot=False)
     assert len(stopped) == 1
+
+
+def test_suggest_queries_ranks_like_the_exact_lp_and_warm_starts_from_the_auditor():
+    from robrel_torch.auditing.active_queries import rank_queries
+    from robrel_torch.testing import random_policy, sample_trajectories
+
+    pr = random_problem(4, 2, 3, seed=2, demonstrations=1, trajectory_comparisons=3, policy_comparisons=0, features=3)
+    fs = pr.feasible_set
+    ps, pa, rs, ra, t = _split(fs)
+    demo = [__import__("robrel_torch").Demonstration(
+        __import__("robrel_torch").TabularMDP(fs.demo_transitions[0], fs.demo_initial[0]), fs.demo_expert[0],
+        float(fs.demo_t[0]))]
+    aud = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo,
+                        trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, t))
+    g = torch.Generator().manual_seed(3)
+    st, ac = sample_trajectories(pr.mdp, random_policy(4, 2, 3, generator=g), 16, generator=g)
+    pool = TrajectoryComparisons(st[:8], ac[:8], st[8:], ac[8:], torch.zeros(8, dtype=torch.float64))
+    aud.refresh()
+    ranking = aud.rank_queries(pool)
+    exact = rank_queries(aud.feasible_set, pr.c, pool, method="lp")
+    assert ranking.method == "pdsm" and torch.allclose(ranking.gains, exact.gains, atol=1.5e-2)
+    top = aud.suggest_queries(pool, k=3)
+    assert top.shape == (3,) and torch.equal(top, ranking.order[:3])
+    # the suggested queries are among the best by the exact gains (PDSM's bounds are 6e-3-accurate)
+    assert float(exact.gains[top].min()) >= float(exact.gains.sort(descending=True).values[2]) - 3e-2
+    assert aud.m_hat == pytest.approx(float(exact.m), abs=1e-2)  # suggest_queries leaves the auditor's bounds alone
