@@ -40,8 +40,10 @@ def _pyplot():
 
 def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str | Path, *,
                       axis_names: Sequence[str] = ("B", "S", "T"), title: str = "feasible set",
-                      max_points: int = 20000) -> Path:
-    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)``; returns the PNG path."""
+                      max_points: int = 20000,
+                      limits: tuple[Sequence[float], Sequence[float]] = ((0, 0, 0), (1, 1, 1))) -> Path:
+    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)`` in the box ``limits``
+    (lower, upper); returns the PNG path."""
     if feasible.dim() != 2 or feasible.shape[1] != 3:
         raise InputDataError(f"plot_feasible_set: needs points of shape (F, 3), got {tuple(feasible.shape)}")
     plt = _pyplot()
@@ -57,7 +59,8 @@ def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str
         th = torch.as_tensor(th).reshape(-1).cpu()
         ax.scatter([th[0]], [th[1]], [th[2]], s=60, color=colors.get(name, None), label=name, depthshade=False)
     ax.set_xlabel(axis_names[0]); ax.set_ylabel(axis_names[1]); ax.set_zlabel(axis_names[2])
-    ax.set_xlim(0, 1); ax.set_ylim(0, 1); ax.set_zlim(0, 1)
+    (x0, y0, z0), (x1, y1, z1) = limits
+    ax.set_xlim(x0, x1); ax.set_ylim(y0, y1); ax.set_zlim(z0, z1)
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
     out = Path(path)
@@ -152,7 +155,8 @@ def plot_assertions(selection, path: str | Path, *, title: str = "model selectio
 
 def plot_query_curves(curves: Mapping[str, Sequence[float]], path: str | Path, *,
                       title: str = "uninformativeness after each query",
-                      bands: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None) -> Path:
+                      bands: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+                      ylabel: str = "uninformativeness (M - m) / 2") -> Path:
     """The uninformativeness ``I`` after ``0, 1, 2, ...`` answered queries, one line per strategy (``bands``:
     optional ``(low, high)`` per strategy, drawn shaded, e.g. the spread over random seeds)."""
     plt = _pyplot()
@@ -163,7 +167,7 @@ def plot_query_curves(curves: Mapping[str, Sequence[float]], path: str | Path, *
             lo, hi = bands[name]
             ax.fill_between(range(len(lo)), list(lo), list(hi), color=line.get_color(), alpha=0.15)
     ax.set_xlabel("queries answered")
-    ax.set_ylabel("uninformativeness (M - m) / 2")
+    ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
@@ -255,4 +259,6 @@ def _reward_figures(bundle, fs, out: Path, method: str, config, grid_step: float
     markers["robust"] = dep.center
     where = "inside" if bool(dep.center_in_feasible_set) else "outside"
     title = (f"feasible set (grid step {grid_step}); L_inf centre ({where}), radius {float(dep.radius):.3f}")
-    return [plot_feasible_set(grid.feasible, markers, out / "feasible_set.png", title=title)]
+    limits = (fs.space.lower.tolist(), fs.space.upper.tolist())
+    return [plot_feasible_set(grid.feasible, markers, out / "feasible_set.png", title=title, limits=limits,
+                              axis_names=("theta_0", "theta_1", "theta_2"))]

@@ -18,9 +18,13 @@ the compared difference ``q = d^w1 - d^w2`` over ``F`` (answer ``w1 > w2`` with 
    stacked batch (``F`` with the one comparison appended, per answer);
 4. the gains and the ranking.
 
-Steps 2 and 3 are each one batched solve.  With the adaptive PDSM they are warm-started from the
-current solve (its iterate, multipliers and subgradient cuts; in step 3 also its dual bounds,
-valid for the smaller sets since the objective is the same); the LP and PDHG start cold.
+Steps 2 and 3 are each one batched solve.  With the adaptive PDSM and ``warm_start=True``, step 3
+starts from the current solve's state (its iterate, multipliers, subgradient cuts and dual bounds,
+the latter still valid for the smaller sets since the objective is the same); step 2, whose
+objectives differ, always starts cold (a warm start there costs iterations); the LP and PDHG start
+cold.  The default is cold: measured in ``benchmarks/bench_applications.py``, the warm start saves
+iterations but carries every cut of the current solve into each of the ``4 n`` problems, so each
+iteration costs more, and the batch took longer (x0.9 on 8 features, x0.4 on 180 tabular parameters).
 """
 
 from __future__ import annotations
@@ -64,7 +68,9 @@ class QueryRanking:
 
     Attributes:
         gains: ``(n,)`` worst-case information gains (NaN when no answer is possible).
-        order: ``(n,)`` int64 candidate indices by decreasing gain (ties by index, NaN last).
+        best_gains: ``(n,)`` best-case gains ``I_F - min(...)`` over the possible answers (the tie-break).
+        order: ``(n,)`` int64 candidate indices by decreasing worst-case gain; gains equal within the tolerance
+            by decreasing best-case gain, then by index; NaN last.
         uninformativeness: ``()`` ``I_F`` of the current feedback.
         m, M: ``()`` the current bounds.
         answer_uninformativeness: ``(n, 2)`` ``I`` after answer ``first > second`` (column 0) and
@@ -76,6 +82,7 @@ class QueryRanking:
     """
 
     gains: Tensor
+    best_gains: Tensor
     order: Tensor
     uninformativeness: Tensor
     m: Tensor
@@ -230,6 +237,7 @@ def rank_queries(
     current: tuple[BoundResult, BoundResult] | None = None,
     state: PDSMState | None = None,
     tolerance: float = ANSWER_TOLERANCE,
+    warm_start: bool = False,
 ) -> QueryRanking:
     """Rank the candidate queries of ``pool`` by their worst-case information gain for ``<c, r>`` over ``F``.
 
@@ -238,9 +246,11 @@ def rank_queries(
         c: ``(H, S, A)`` the application (``d^pi1 - d^pi2``, or ``d^w1 - d^w2``).
         pool: ``n`` candidates (:data:`QueryPool`); either answer gets the candidate's threshold ``t``
             (``0``: a hard preference).
-        method, config: the solver (``"auto"``: chosen for ``F``); the adaptive PDSM is warm-started.
+        method, config: the solver (``"auto"``: chosen for ``F``).
         current: the solved bounds ``(lo, hi)`` of ``F`` if already known (with ``state``, PDSM's warm state).
         tolerance: of the decisions "answer possible" and "answer implied" (:data:`ANSWER_TOLERANCE`).
+        warm_start: the adaptive PDSM: start the answers' batch from the current solve's ``state`` (default
+            cold: measured faster, see the module docstring).
 
     Raises:
         InfeasibleFeedbackError: ``F`` is empty.
@@ -262,7 +272,7 @@ def rank_queries(
     m, M = lo.value.to(torch.float64), hi.value.to(torch.float64)
     I_F = (M - m) / 2
     n = cand.n
-    (q_lo, q_hi), _ = _solve(_stacked(fs, n), cand.q, run, config, _tiled_state(state, n))
+    (q_lo, q_hi), _ = _solve(_stacked(fs, n), cand.q, run, config, None)  # other objectives: cold
     low, high = q_lo.value.to(torch.float64), q_hi.value.to(torch.float64)
     possible, implied = _answer_status(low, high, cand.t.to(torch.float64), tolerance)
     I_ans = torch.where(possible, I_F.expand(n, 2), torch.full((n, 2), math.nan, dtype=torch.float64,
@@ -271,16 +281,33 @@ def rank_queries(
     if todo.shape[0]:
         rows, swap = todo[:, 0], todo[:, 1].bool()
         batch = _stacked(fs, int(todo.shape[0]), cand, rows.to(cand.t.device), swap.to(cand.t.device))
-        (a_lo, a_hi), _ = _solve(batch, c, run, config, _tiled_state(state, int(todo.shape[0])))
+        warm = _tiled_state(state, int(todo.shape[0])) if warm_start else None
+        (a_lo, a_hi), _ = _solve(batch, c, run, config, warm)
         solved = ((a_hi.value - a_lo.value) / 2).to(torch.float64).to(I_ans.device)
         I_ans = I_ans.index_put((todo[:, 0].to(I_ans.device), todo[:, 1].to(I_ans.device)), solved)
     worst = torch.where(possible, I_ans, torch.full_like(I_ans, -math.inf)).amax(-1)
-    gains = torch.where(possible.any(-1), I_F - worst, torch.full_like(worst, math.nan))
-    key = torch.where(torch.isnan(gains), torch.full_like(gains, -math.inf), gains)
-    order = torch.sort(key, descending=True, stable=True).indices
-    return QueryRanking(gains=gains, order=order, uninformativeness=I_F, m=m, M=M, answer_uninformativeness=I_ans,
+    best = torch.where(possible, I_ans, torch.full_like(I_ans, math.inf)).amin(-1)
+    some = possible.any(-1)
+    gains = torch.where(some, I_F - worst, torch.full_like(worst, math.nan))
+    best_gains = torch.where(some, I_F - best, torch.full_like(best, math.nan))
+    order = _order(gains, best_gains, tolerance * max(1.0, float(I_F)))
+    return QueryRanking(gains=gains, best_gains=best_gains, order=order, uninformativeness=I_F, m=m, M=M,
+                        answer_uninformativeness=I_ans,
                         answer_possible=possible, answer_implied=implied, query_range=torch.stack([low, high], -1),
                         method=run, seconds=time.perf_counter() - t0, solved=int(todo.shape[0]))
+
+
+def _order(gains: Tensor, best_gains: Tensor, tie: float) -> Tensor:
+    """Indices by decreasing worst-case gain (equal within ``tie``: by decreasing best-case gain, then index), NaN last.
+
+    When every worst-case gain is 0 (each query has an answer that teaches nothing), the best case still tells the
+    queries that can teach something from those that cannot."""
+    def key(x: Tensor) -> Tensor:
+        return torch.where(torch.isnan(x), torch.full_like(x, -math.inf), x)
+
+    order = torch.sort(key(best_gains), descending=True, stable=True).indices
+    primary = torch.round(key(gains) / tie)  # gains within about one tolerance step tie
+    return order[torch.sort(primary[order], descending=True, stable=True).indices]
 
 
 def suggest_queries(feasible_set: FeasibleSet, c: Tensor, pool: QueryPool, k: int = 1, **options) -> Tensor:
@@ -299,7 +326,8 @@ def true_answers(space: RewardSpace, pool: QueryPool, theta: Tensor) -> Tensor:
 
 
 def with_answer(feasible_set: FeasibleSet, pool: QueryPool, j: int, first_preferred: bool) -> FeasibleSet:
-    """``F`` with candidate ``j``'s answer appended (``first_preferred``: ``w1 > w2``), labelled ``candidate j: ...``."""
+    """``F`` with candidate ``j``'s answer appended (``first_preferred``: ``w1 > w2``), labelled
+    ``candidate j: ...``."""
     cand = _pool(feasible_set.space, pool)
     if not 0 <= int(j) < cand.n:
         raise InputDataError(f"with_answer: candidate {j} out of range 0..{cand.n - 1}")

@@ -62,7 +62,8 @@ def _set_thresholds(data: FeasibleSet, *, demonstrations: float | None = None,
     if demonstrations is not None:
         t = replace(t, demo_t=torch.full_like(t.demo_t, float(demonstrations)))
     if comparisons is not None:
-        t = replace(t, tc_t=torch.full_like(t.tc_t, float(comparisons)), pc_t=torch.full_like(t.pc_t, float(comparisons)))
+        value = float(comparisons)
+        t = replace(t, tc_t=torch.full_like(t.tc_t, value), pc_t=torch.full_like(t.pc_t, value))
     return FeasibleSet.from_tensors(data.space, t, data.labels)
 
 

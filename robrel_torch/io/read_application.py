@@ -32,7 +32,8 @@ KINDS = ("policy", "trajectory", "reward")
 LOSSES = ("linf",)
 _KEYS = {
     "policy": (("kind", "policy1", "policy2", "environment", "estimates", "reward_models"), ("policy1", "policy2")),
-    "trajectory": (("kind", "trajectory1", "trajectory2", "estimates", "reward_models"), ("trajectory1", "trajectory2")),
+    "trajectory": (("kind", "trajectory1", "trajectory2", "estimates", "reward_models"),
+                   ("trajectory1", "trajectory2")),
     "reward": (("kind", "loss", "reward_models"), ("loss",)),
 }
 

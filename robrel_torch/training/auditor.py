@@ -220,20 +220,21 @@ class RobustAuditor(nn.Module):
         return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds)
 
     # ------------------------------------------------------------------ active queries
-    def rank_queries(self, pool: QueryPool) -> QueryRanking:
+    def rank_queries(self, pool: QueryPool, *, warm_start: bool = False) -> QueryRanking:
         """Rank candidate queries (trajectory pairs, or policy comparisons) by worst-case information gain for
-        ``J^pi1 - J^pi2`` (:func:`~robrel_torch.auditing.active_queries.rank_queries`), from the latest bounds;
-        the batched solves are warm-started from this auditor's PDSM state."""
+        ``J^pi1 - J^pi2`` (:func:`~robrel_torch.auditing.active_queries.rank_queries`, PDSM), from the latest
+        bounds (no solve of the current feedback); ``warm_start``: the answers' batch starts from this auditor's
+        PDSM state."""
         self.bounds()
         if self._results is None:  # after load_state_dict: solve again from the loaded warm state
             self.refresh()
         return rank_queries(self.feasible_set, self.d_pi1 - self.d_pi2, pool, method="pdsm", config=self.config,
-                            current=self._results, state=self._state())
+                            current=self._results, state=self._state(), warm_start=warm_start)
 
-    def suggest_queries(self, pool: QueryPool, k: int = 1) -> Tensor:
+    def suggest_queries(self, pool: QueryPool, k: int = 1, *, warm_start: bool = False) -> Tensor:
         """The indices ``(min(k, n),)`` of the ``k`` candidates of ``pool`` with the largest worst-case
         information gain (:meth:`rank_queries`)."""
-        return self.rank_queries(pool).top(k)
+        return self.rank_queries(pool, warm_start=warm_start).top(k)
 
     # ------------------------------------------------------------------ state_dict with growing buffers
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,

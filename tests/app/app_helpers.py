@@ -2,6 +2,8 @@
 
 import os
 
+import torch
+
 from robrel_torch.app.cli import main
 
 
@@ -39,3 +41,17 @@ def _symlink_out(p):
     outside.write_text((p / "env_main.csv").read_text())
     (p / "env_main.csv").unlink()
     os.symlink(outside, p / "env_main.csv")
+
+
+def _tetrahedron_bundle(path):
+    """The paper's appendix C example as a bundle: theta in [-1, 1]^3 with theta_0 + theta_1 + theta_2 >= 1, from a
+    trajectory comparison of a state with features (1, 1, 1) over one with (0, 0, 0); H = 1, A = 1."""
+    from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
+
+    phi = torch.tensor([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [0, 0, 0]], dtype=torch.float64)
+    st = torch.tensor([[3], [4]])
+    return write_bundle(path, BundleSpec(
+        environments={}, application={"kind": "reward", "loss": "linf"}, datasets={"probe": (st, torch.zeros_like(st))},
+        preferences=[{"preferred": trajectory_id("probe", 0), "rejected": trajectory_id("probe", 1), "t": -1.0}],
+        features=phi.reshape(1, 5, 1, 3), lower=-1.0, upper=1.0, shape=(1, 5, 1),
+        reward_models={"models/center.csv": torch.zeros(3), "models/vertex.csv": torch.ones(3)}))

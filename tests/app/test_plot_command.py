@@ -3,7 +3,7 @@ tests/test_road.py)."""
 
 import pytest
 
-from app_helpers import run
+from app_helpers import _tetrahedron_bundle, run
 
 pytest.importorskip("matplotlib")
 
@@ -32,3 +32,10 @@ def test_plot_errors(feature_problem, capsys, argv, needle):
                                                            if "--out" not in argv else []), *argv)
     assert rc == 2 and needle in err.strip().splitlines()[-1], err
     assert not (feature_problem.path / "fig").exists()
+
+
+def test_reward_kind_draws_the_centre(tmp_path, capsys):
+    path = _tetrahedron_bundle(tmp_path / "tetra")
+    rc, out, _ = run(capsys, "plot", path, "--out", tmp_path / "figs", "--method", "lp", "--grid-step", "0.1")
+    assert rc == 0 and out.strip().splitlines() == [str(tmp_path / "figs" / "feasible_set.png")]
+    assert (tmp_path / "figs" / "feasible_set.png").read_bytes()[:4] == b"\x89PNG"

@@ -51,7 +51,11 @@ def test_trajectory_gains_match_brute_force(features):
     assert float(rank.uninformativeness) == pytest.approx(I_F, abs=1e-9)
     assert torch.allclose(rank.gains, brute, atol=1e-8)
     assert bool((rank.gains >= -1e-9).all())  # IG >= 0: more feedback never widens
-    assert torch.equal(rank.order, torch.sort(rank.gains, descending=True, stable=True).indices)
+    g, best = rank.gains[rank.order], rank.best_gains[rank.order]
+    assert bool((g[:-1] >= g[1:] - 1e-9).all())  # by decreasing worst-case gain ...
+    ties = (g[:-1] - g[1:]).abs() <= 1e-10
+    assert bool((best[:-1][ties] >= best[1:][ties]).all())  # ... ties by decreasing best-case gain
+    assert bool((rank.best_gains >= rank.gains - 1e-12).all())
     assert rank.answer_possible.any(-1).all()  # hard answers: at least one of the two is always possible
     assert rank.solved <= 16
 
@@ -91,6 +95,20 @@ def test_answers_already_given_are_implied_and_margins_can_rule_out_both():
     assert not bool(r2.answer_possible.any()) and bool(torch.isnan(r2.gains).all()) and r2.solved == 0
 
 
+def test_when_every_worst_case_gain_is_zero_the_best_case_breaks_the_tie():
+    """Here each candidate has an answer that teaches nothing (worst-case gain 0 for all): the ranking still puts
+    first a query whose other answer would shrink the uninformativeness, not an arbitrary one."""
+    pr = random_problem(5, 3, 4, seed=2, demonstrations=1, trajectory_comparisons=2, policy_comparisons=0, features=4)
+    g = torch.Generator().manual_seed(1002)
+    st, ac = sample_trajectories(pr.mdp, random_policy(5, 3, 4, generator=g), 60, generator=g)
+    pool = TrajectoryComparisons(st[:30], ac[:30], st[30:], ac[30:], torch.zeros(30, dtype=torch.float64))
+    rank = rank_queries(pr.feasible_set, pr.c, pool, method="lp")
+    assert float(rank.gains.abs().max()) <= 1e-9
+    top = int(rank.order[0])
+    assert float(rank.best_gains[top]) == pytest.approx(float(rank.best_gains.max()), abs=1e-12)
+    assert float(rank.best_gains[top]) > 0.5 * float(rank.uninformativeness)
+
+
 def test_the_worst_case_gain_is_guaranteed_whatever_the_answer():
     """For each candidate, answered truthfully (theta* lies in F): I_{F + answer} <= I_F - IG."""
     pr, pool = _setup(seed=8)
@@ -109,7 +127,7 @@ def test_pdsm_warm_started_gains_agree_with_the_lp():
     lp = rank_queries(fs, pr.c, pool, method="lp")
     cfg = PDSMConfig(warn=False)
     (lo, hi), state = pdsm_solve(fs, pr.c, cfg)
-    warm = rank_queries(fs, pr.c, pool, method="pdsm", config=cfg, current=(lo, hi), state=state)
+    warm = rank_queries(fs, pr.c, pool, method="pdsm", config=cfg, current=(lo, hi), state=state, warm_start=True)
     cold = rank_queries(fs, pr.c, pool, method="pdsm", config=cfg)
     for r in (warm, cold):  # each bound to tol * H = 6e-3: a gain to about twice that
         assert torch.allclose(r.gains, lp.gains, atol=1.5e-2)
@@ -130,20 +148,20 @@ def test_asking_the_top_ranked_queries_shrinks_the_uninformativeness_faster_than
     pool = TrajectoryComparisons(st[:12], ac[:12], st[12:], ac[12:], torch.zeros(12, dtype=torch.float64))
     truth = true_answers(fs.space, pool, pr.theta_star)
 
-    def I(f):
+    def unin(f):
         return float(audit_objective(f, c, method="lp", feasibility="skip").uninformativeness)
 
-    active, F = [I(fs)], fs
+    active, F = [unin(fs)], fs
     for _ in range(4):
         j = int(rank_queries(F, c, pool, method="lp").top(1)[0])
         F = with_answer(F, pool, j, bool(truth[j]))
-        active.append(I(F))
+        active.append(unin(F))
     randoms = []
     for seed in range(3):
-        perm, F, curve = torch.randperm(12, generator=torch.Generator().manual_seed(seed)), fs, [I(fs)]
+        perm, F, curve = torch.randperm(12, generator=torch.Generator().manual_seed(seed)), fs, [unin(fs)]
         for j in perm[:4].tolist():
             F = with_answer(F, pool, j, bool(truth[j]))
-            curve.append(I(F))
+            curve.append(unin(F))
         randoms.append(curve)
     mean = torch.tensor(randoms).mean(0)
     assert all(b <= a + 1e-9 for a, b in zip(active, active[1:]))  # more answers never widen

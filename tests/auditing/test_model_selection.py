@@ -101,4 +101,5 @@ def test_bad_assertions_are_clear_errors():
     other = Assertion("another space", lambda data: FeasibleSet(RewardSpace.tabular(1, 1, 2)))
     sel = compare_assertions(fs, pr.c, [hard_comparisons(), other], method="lp")
     assert sel.rows[0].error is None and not math.isnan(sel.rows[0].m)
-    assert "c: expected shape" in sel.rows[1].error and "got (3, 4, 2)" in sel.rows[1].error and math.isnan(sel.rows[1].m)
+    assert "c: expected shape" in sel.rows[1].error and "got (3, 4, 2)" in sel.rows[1].error
+    assert math.isnan(sel.rows[1].m)

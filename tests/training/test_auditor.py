@@ -193,6 +193,8 @@ def test_suggest_queries_ranks_like_the_exact_lp_and_warm_starts_from_the_audito
     assert ranking.method == "pdsm" and torch.allclose(ranking.gains, exact.gains, atol=1.5e-2)
     top = aud.suggest_queries(pool, k=3)
     assert top.shape == (3,) and torch.equal(top, ranking.order[:3])
+    warm = aud.rank_queries(pool, warm_start=True)  # the answers' batch from the auditor's own PDSM state
+    assert torch.allclose(warm.gains, exact.gains, atol=1.5e-2)
     # the suggested queries are among the best by the exact gains (PDSM's bounds are 6e-3-accurate)
     assert float(exact.gains[top].min()) >= float(exact.gains.sort(descending=True).values[2]) - 3e-2
     assert aud.m_hat == pytest.approx(float(exact.m), abs=1e-2)  # suggest_queries leaves the auditor's bounds alone
