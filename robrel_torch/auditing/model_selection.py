@@ -203,7 +203,7 @@ def compare_assertions(
     data = data if device is None else data.to(device)
     t0 = time.perf_counter()
     sets = [a.build(data) for a in assertions]
-    slacks = [float(slater_slacks(fs)[0]) for fs in sets]
+    slacks = [float(slater_slacks(fs)[0]) + 0.0 for fs in sets]  # + 0.0: no "-0" in the table
     feasible = [xi >= EMPTY_SLACK for xi in slacks]
     live = [i for i, ok in enumerate(feasible) if ok]
     run = method if method != "auto" else choose_method(max((sets[i] for i in live), key=lambda fs: fs.n_constraints,
