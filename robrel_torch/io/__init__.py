@@ -1,8 +1,8 @@
 """Bundles in, reports out.
 
 Reading: :func:`read_bundle` (``bundle_read``: one function per manifest table, over ``manifest``,
-``bundle_paths``, ``read_environments``, ``read_rollouts``, ``read_rewards``, ``preferences``,
-``solver_table`` and ``csv_table``) -> :class:`Bundle` (``bundle``).  Writing: :func:`write_bundle`
+``bundle_paths``, ``read_environments``, ``read_rollouts``, ``read_rewards``, ``read_application``,
+``preferences``, ``solver_table`` and ``csv_table``) -> :class:`Bundle` (``bundle``).  Writing: :func:`write_bundle`
 of a :class:`BundleSpec` (``bundle_write``).  Reports: ``report_format`` (``robrel-report/1``);
 the ``--resume`` journal and atomic writes: ``journal``.
 """
