@@ -5,6 +5,9 @@
 - :func:`plot_item_maps`: the item map of each environment (``maps.csv`` of the road bundle).
 - :func:`plot_pdsm_trajectories`: the iterates ``r_hat_{m,k}``, ``r_hat_{M,k}`` and the
   objective over iterations (appendix G.3).
+- :func:`plot_assertions`: model selection (appendix E.1), the interval ``[m, M]`` of each assertion.
+- :func:`plot_query_curves`: active query selection (appendix E.2), the uninformativeness after each
+  query for several strategies.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from torch import Tensor
 from .errors import InputDataError
 from .solvers.result import BoundResult
 
-__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories"]
+__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories", "plot_assertions", "plot_query_curves"]
 
 ITEM_LETTERS = ("B", "S", "T", "N")
 LANE_LETTERS = ("L", "C", "R")
@@ -37,8 +40,10 @@ def _pyplot():
 
 def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str | Path, *,
                       axis_names: Sequence[str] = ("B", "S", "T"), title: str = "feasible set",
-                      max_points: int = 20000) -> Path:
-    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)``; returns the PNG path."""
+                      max_points: int = 20000,
+                      limits: tuple[Sequence[float], Sequence[float]] = ((0, 0, 0), (1, 1, 1))) -> Path:
+    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)`` in the box ``limits``
+    (lower, upper); returns the PNG path."""
     if feasible.dim() != 2 or feasible.shape[1] != 3:
         raise InputDataError(f"plot_feasible_set: needs points of shape (F, 3), got {tuple(feasible.shape)}")
     plt = _pyplot()
@@ -54,7 +59,8 @@ def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str
         th = torch.as_tensor(th).reshape(-1).cpu()
         ax.scatter([th[0]], [th[1]], [th[2]], s=60, color=colors.get(name, None), label=name, depthshade=False)
     ax.set_xlabel(axis_names[0]); ax.set_ylabel(axis_names[1]); ax.set_zlabel(axis_names[2])
-    ax.set_xlim(0, 1); ax.set_ylim(0, 1); ax.set_zlim(0, 1)
+    (x0, y0, z0), (x1, y1, z1) = limits
+    ax.set_xlim(x0, x1); ax.set_ylim(y0, y1); ax.set_zlim(z0, z1)
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
     out = Path(path)
@@ -119,6 +125,59 @@ def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *
     return out
 
 
+def plot_assertions(selection, path: str | Path, *, title: str = "model selection",
+                    xlabel: str = "J^pi1 - J^pi2") -> Path:
+    """One row per assertion of a :class:`~robrel_torch.auditing.model_selection.ModelSelection`: the interval
+    ``[m, M]``, the robust estimate, the uninformativeness as text; an empty feasible set is marked ``empty``."""
+    plt = _pyplot()
+    rows = list(selection.rows)
+    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.4))
+    for y, r in enumerate(reversed(rows)):
+        if r.feasible and r.error is None:
+            ax.plot([r.m, r.M], [y, y], color="tab:blue", lw=5, solid_capstyle="butt")
+            ax.plot([r.x_robust], [y], "o", color="k", ms=5)
+            ax.annotate(f"I = {r.uninformativeness:.3g}", (r.M, y), xytext=(6, -3), textcoords="offset points",
+                        fontsize=8)
+        else:
+            ax.annotate("empty" if not r.feasible else "failed", (0.5, y), xycoords=("axes fraction", "data"),
+                        color="tab:red", ha="center", va="center", fontsize=9)
+    ax.set_yticks(range(len(rows)), [r.name for r in reversed(rows)])
+    ax.set_xlabel(xlabel)
+    ax.set_title(title, fontsize=10)
+    ax.margins(x=0.15)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_query_curves(curves: Mapping[str, Sequence[float]], path: str | Path, *,
+                      title: str = "uninformativeness after each query",
+                      bands: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None = None,
+                      ylabel: str = "uninformativeness (M - m) / 2") -> Path:
+    """The uninformativeness ``I`` after ``0, 1, 2, ...`` answered queries, one line per strategy (``bands``:
+    optional ``(low, high)`` per strategy, drawn shaded, e.g. the spread over random seeds)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, ys in curves.items():
+        line, = ax.plot(range(len(ys)), list(ys), marker="o", ms=3, label=name)
+        if bands and name in bands:
+            lo, hi = bands[name]
+            ax.fill_between(range(len(lo)), list(lo), list(hi), color=line.get_color(), alpha=0.15)
+    ax.set_xlabel("queries answered")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
 def read_item_maps(path: str | Path) -> dict[str, Tensor]:
     """``maps.csv`` (columns ``environment, step, lane, item``; the road bundle's extra file) -> ``{env: (H, 3)}``."""
     import pandas as pd
@@ -163,6 +222,8 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
     if isinstance(fs, Exception):
         raise InputDataError(f"audit {name}: {fs}")
     c = bundle.d1 - bundle.d2
+    if bundle.application == "reward":
+        return _reward_figures(bundle, fs, out, method, config, grid_step)
     lo, hi = solve_bounds(fs, c, method=method, config=config)
     written = []
     if lo.history is not None and hi.history is not None:
@@ -182,3 +243,22 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
         starts = {n: int(bundle.environments[n].initial.argmax()) // 4 for n in maps if n in bundle.environments}
         written.append(plot_item_maps(maps, out / "maps.png", starts=starts))
     return written
+
+
+def _reward_figures(bundle, fs, out: Path, method: str, config, grid_step: float) -> list[Path]:
+    """``[application] kind = "reward"``: ``feasible_set.png`` (3-parameter feature rewards) with the Chebyshev
+    centre and the first reward model."""
+    from .auditing.discretization import grid_bounds
+    from .auditing.reward_deployment import deploy_reward
+
+    if not (fs.space.dim == 3 and fs.space.features is not None):
+        return []
+    dep = deploy_reward(fs, method=method, config=config)
+    grid = grid_bounds(fs, bundle.c, step=grid_step, keep_points=True)
+    markers = {"r*": bundle.reward_models[0][1]} if bundle.reward_models else {}
+    markers["robust"] = dep.center
+    where = "inside" if bool(dep.center_in_feasible_set) else "outside"
+    title = (f"feasible set (grid step {grid_step}); L_inf centre ({where}), radius {float(dep.radius):.3f}")
+    limits = (fs.space.lower.tolist(), fs.space.upper.tolist())
+    return [plot_feasible_set(grid.feasible, markers, out / "feasible_set.png", title=title, limits=limits,
+                              axis_names=("theta_0", "theta_1", "theta_2"))]

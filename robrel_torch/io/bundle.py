@@ -48,7 +48,8 @@ class Bundle:
         policies: name -> stochastic policy ``(H, S, A)``.
         audits: audit name -> single :class:`FeasibleSet` (labels name each constraint), in
             order of first appearance.
-        d1, d2: application occupancies ``(H, S, A)`` of ``policy1`` and ``policy2``.
+        d1, d2: application occupancies ``(H, S, A)``: of ``policy1`` and ``policy2``, of the trajectories
+            ``trajectory1`` and ``trajectory2`` (indicator occupancies), or zeros (``kind = "reward"``).
         estimates: the manifest's numbers ``x``.
         reward_models: ``(path as written, theta (k,))`` in manifest order.
         solver: the manifest's ``[solver]`` table (validated).
@@ -57,6 +58,8 @@ class Bundle:
             and ``(BTL upper)``; ``linear_feedback`` is ``None`` without ``[[linear_feedback]]``).
         temperature: the BTL temperature ``beta`` (``[feedback] temperature``, default 1).
         manifest: the raw manifest.
+        application: ``[application] kind``: ``"policy"`` (default), ``"trajectory"`` or ``"reward"``.
+        loss: ``[application] loss`` of ``kind = "reward"`` (``"linf"``), else ``None``.
     """
 
     path: Path
@@ -84,6 +87,8 @@ class Bundle:
     linear_feedback: LinearFeedback | None = None
     linear_feedback_labels: tuple[str, ...] = ()
     temperature: float = 1.0
+    application: str = "policy"
+    loss: str | None = None
 
     @property
     def c(self) -> Tensor:

@@ -1,7 +1,6 @@
 """The solver table: one signature, one progress record, the callback's stop request, look-ups and errors."""
 
 import pytest
-import torch
 
 from robrel_torch import InputDataError
 from robrel_torch.solvers.lp import LPConfig
