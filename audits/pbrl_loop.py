@@ -10,7 +10,8 @@ all labels so far. After each round a :class:`~robrel_torch.training.auditor.Rob
 started) reports [m_hat, M_hat], the model's verdict x = J^pi1 - J^pi2 under its reward, the
 worst-case loss of x and whether the model's reward is in the feasible set; the loop stops
 asking for labels once the uninformativeness (M_hat - m_hat)/2 is below the threshold.
-Writes rounds.csv and interval.png into --out.
+Writes rounds.csv and interval.png into --out and says where.  A label is one annotated pair (two
+comparisons in the feasible set); the screen, the plot and rounds.csv count labels alike.
 """
 
 from __future__ import annotations
@@ -52,7 +53,9 @@ def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.07, out: Path
     opt = torch.optim.Adam([w], lr=0.1)
     labels_s, labels_a = [], []
     out.mkdir(parents=True, exist_ok=True)
-    logger = CSVRoundLogger(out / "rounds.csv", estimate=lambda: float(auditor.implied_estimate(torch.sigmoid(w.detach()))))
+    n_labels = lambda: sum(int(p.shape[0]) for p, _ in labels_s)  # noqa: E731 - annotated pairs so far
+    logger = CSVRoundLogger(out / "rounds.csv", estimate=lambda: float(auditor.implied_estimate(torch.sigmoid(w.detach()))),
+                            labels=n_labels)
     hist = []
     steps = torch.arange(H)
     for rnd in range(1, rounds + 1):
@@ -82,13 +85,13 @@ def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.07, out: Path
         m, M = auditor.refresh()
         theta_model = torch.sigmoid(w).detach()
         x = float(auditor.implied_estimate(theta_model))
-        row = dict(round=rnd, labels=int(ps.shape[0]), m=float(m), M=float(M), x=x, true=true_dj,
+        row = dict(round=rnd, labels=n_labels(), m=float(m), M=float(M), x=x, true=true_dj,
                    worst_case_loss=float(auditor(torch.tensor(x, dtype=torch.float64))),
                    uninformativeness=float(M - m) / 2, in_feasible_set=auditor.contains(theta_model),
                    iterations=auditor.last_iterations)
         hist.append(row)
         logger.on_round(auditor, rnd)
-        print(f"round {rnd:2d} labels {row['labels']:3d}  [m, M] = [{row['m']:+.3f}, {row['M']:+.3f}]  "
+        print(f"round {rnd:2d} labels {row['labels']:3d} ({auditor.feasible_set.n_constraints} comparisons)  [m, M] = [{row['m']:+.3f}, {row['M']:+.3f}]  "
               f"x_model = {x:+.3f} (true {true_dj:+.3f})  worst-case loss {row['worst_case_loss']:.3f}  "
               f"model feasible: {row['in_feasible_set']}  PDSM iterations {row['iterations']}")
         if row["uninformativeness"] < threshold:
@@ -106,6 +109,7 @@ def run(rounds: int = 12, per_round: int = 6, threshold: float = 0.07, out: Path
         ax.set_xlabel("labels"); ax.set_ylabel("J^π1 − J^π2"); ax.legend(); fig.tight_layout()
         fig.savefig(out / "interval.png", dpi=120)
         plt.close(fig)
+    print(f"wrote {out / 'rounds.csv'}" + (f" and {out / 'interval.png'}" if plot else ""))
     return hist
 
 

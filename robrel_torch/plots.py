@@ -18,7 +18,7 @@ from torch import Tensor
 from .errors import InputDataError
 from .solvers.result import BoundResult
 
-__all__ = ["plot_feasible_set", "plot_item_maps", "plot_pdsm_trajectories"]
+__all__ = ["plot_feasible_set", "feasible_set_figure", "plot_item_maps", "plot_pdsm_trajectories", "MARKER_STYLES"]
 
 ITEM_LETTERS = ("B", "S", "T", "N")
 LANE_LETTERS = ("L", "C", "R")
@@ -35,33 +35,56 @@ def _pyplot():
     return plt
 
 
+#: How :func:`plot_feasible_set` marks a reward: colour, marker, size.  Markers are drawn above the point
+#: cloud, in this order; ``robust`` last, on top, a large black star edged in white.
+MARKER_STYLES = {"r*": ("red", "o", 70), "r_hat_m": ("blue", "v", 70), "r_hat_M": ("green", "^", 70),
+                 "robust": ("black", "*", 260)}
+
+
 def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str | Path, *,
                       axis_names: Sequence[str] = ("B", "S", "T"), title: str = "feasible set",
                       max_points: int = 20000) -> Path:
-    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)``; returns the PNG path."""
+    """3-D scatter of feasible points ``(F, 3)`` with labelled marker rewards ``(3,)``; returns the PNG path.
+
+    The markers (:data:`MARKER_STYLES`) are drawn on top of the cloud, the robust reward last, so a
+    reward inside the feasible set stays visible.
+    """
+    plt = _pyplot()
+    fig, _ = feasible_set_figure(feasible, markers, axis_names=axis_names, title=title, max_points=max_points)
+    out = Path(path)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def feasible_set_figure(feasible: Tensor, markers: Mapping[str, Tensor], *, axis_names: Sequence[str] = ("B", "S", "T"),
+                        title: str = "feasible set", max_points: int = 20000):
+    """The figure of :func:`plot_feasible_set`: ``(figure, 3-D axes)`` (the caller closes it)."""
     if feasible.dim() != 2 or feasible.shape[1] != 3:
         raise InputDataError(f"plot_feasible_set: needs points of shape (F, 3), got {tuple(feasible.shape)}")
     plt = _pyplot()
-    pts = feasible
+    pts = feasible.detach().cpu()
     if pts.shape[0] > max_points:
         idx = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(0))[:max_points]
         pts = pts[idx]
     fig = plt.figure(figsize=(6, 5))
-    ax = fig.add_subplot(projection="3d")
-    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=6, alpha=0.25, color="orange", label="feasible set", depthshade=False)
-    colors = {"r*": "red", "r_hat_m": "blue", "r_hat_M": "green", "robust": "black"}
-    for name, th in markers.items():
-        th = torch.as_tensor(th).reshape(-1).cpu()
-        ax.scatter([th[0]], [th[1]], [th[2]], s=60, color=colors.get(name, None), label=name, depthshade=False)
+    # computed_zorder=False: draw in zorder (cloud, then markers) instead of by depth, which buries a
+    # marker inside the cloud
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=6, alpha=0.25, color="orange", label="feasible set",
+               depthshade=False, zorder=1)
+    order = sorted(markers, key=lambda n: n == "robust")  # the robust reward last, on top
+    for z, name in enumerate(order, start=3):
+        color, marker, size = MARKER_STYLES.get(name, (None, "D", 70))
+        th = torch.as_tensor(markers[name]).reshape(-1).cpu()
+        ax.scatter([th[0]], [th[1]], [th[2]], s=size, color=color, marker=marker, label=name, depthshade=False,
+                   edgecolors="white", linewidths=1.0, zorder=z)
     ax.set_xlabel(axis_names[0]); ax.set_ylabel(axis_names[1]); ax.set_zlabel(axis_names[2])
     ax.set_xlim(0, 1); ax.set_ylim(0, 1); ax.set_zlim(0, 1)
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
-    out = Path(path)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return fig, ax
 
 
 def plot_item_maps(maps: Mapping[str, Tensor], path: str | Path, *, starts: Mapping[str, int] | None = None) -> Path:
@@ -141,7 +164,7 @@ def read_item_maps(path: str | Path) -> dict[str, Tensor]:
 
 
 def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method: str = "auto", config=None,
-                   grid_step: float = 0.02) -> list[Path]:
+                   grid_step: float = 0.02, threads: int | None = None) -> list[Path]:
     """Write the figures of one audit of a read bundle into ``out``; returns the PNG paths.
 
     The bounds come from :func:`~robrel_torch.solvers.table.solve_bounds` with ``method`` and
@@ -149,10 +172,10 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
     iterates; PDSM only, the other solvers record none), ``feasible_set.png`` (3-parameter feature
     rewards only: grid points, the first reward model as ``r*``, the solver's ``r_hat_m``,
     ``r_hat_M`` and the robust reward) and ``maps.png`` (when the bundle has ``maps.csv``; start
-    lanes read with the road encoding ``state = 4 * lane + item``).
+    lanes read with the road encoding ``state = 4 * lane + item``).  ``threads``: intra-op threads of
+    the solve and the grid (default: chosen by size, :func:`~robrel_torch.auditing.threads.choose_threads`).
     """
-    from .auditing.discretization import grid_bounds
-    from .solvers.table import solve_bounds
+    from .auditing.threads import choose_threads, intra_op_threads
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -162,6 +185,15 @@ def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method:
     fs = bundle.audits[name]
     if isinstance(fs, Exception):
         raise InputDataError(f"audit {name}: {fs}")
+    with intra_op_threads(choose_threads(fs, threads)):
+        return _audit_figures(bundle, fs, out, method, config, grid_step)
+
+
+def _audit_figures(bundle, fs, out: Path, method: str, config, grid_step: float) -> list[Path]:
+    """The figures of :func:`bundle_figures` for the audit ``fs``."""
+    from .auditing.discretization import grid_bounds
+    from .solvers.table import solve_bounds
+
     c = bundle.d1 - bundle.d2
     lo, hi = solve_bounds(fs, c, method=method, config=config)
     written = []

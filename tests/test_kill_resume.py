@@ -102,6 +102,7 @@ def _journal_started(journal: Path, proc, before=None) -> float:
 
 def _kill_and_resume(tmp_path: Path, bundle: Path, kills: int, extra: tuple[str, ...], seed: int) -> dict:
     ref = tmp_path / "ref" / "r.json"
+    ref.parent.mkdir()
     ref_journal = ref.with_name(ref.name + ".partial.jsonl")
     proc = subprocess.Popen(_cmd(bundle, ref, *extra), env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -109,6 +110,7 @@ def _kill_and_resume(tmp_path: Path, bundle: Path, kills: int, extra: tuple[str,
     span = time.perf_counter() - t_start if proc.wait() == 1 else pytest.fail("reference run failed")
     reference = json.loads(ref.read_text())
     out = tmp_path / "run" / "r.json"
+    out.parent.mkdir()
     journal = out.with_name(out.name + ".partial.jsonl")
     rng = random.Random(seed)
     stats = {"kills": 0, "journaled_at_kill": [], "finished_early": 0, "solve_seconds": round(span, 3)}
@@ -211,11 +213,13 @@ def test_read_only_output_dir(tmp_path, capsys):
 def test_output_parent_not_a_directory(tmp_path, capsys):
     bundle = many_audits(tmp_path / "bundle", n_audits=2)
     (tmp_path / "afile").write_text("x")
+    what = {"--json": "the report", "--csv": "the CSV report"}
     for opt in ("--json", "--csv"):
         rc = main(["audit", str(bundle), "--method", "lp", opt, str(tmp_path / "afile" / "r.out"), "--quiet"])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2 and len(err) >= 1 and err[-1].startswith("robrel: error: cannot write"), err
-        assert "r.out" in err[-1]
+        assert err[-1] == f"robrel: error: cannot write {what[opt]} {tmp_path / 'afile' / 'r.out'}: " \
+                          f"{tmp_path / 'afile'} is not a folder"
     assert (tmp_path / "afile").read_text() == "x"
 
 
@@ -227,6 +231,7 @@ def test_disk_full_on_report(tmp_path, capsys, monkeypatch):
 
     bundle = many_audits(tmp_path / "bundle", n_audits=3)
     out = tmp_path / "o" / "r.json"
+    out.parent.mkdir()
     real_fdopen = os.fdopen
 
     class Full:
@@ -268,6 +273,7 @@ def test_disk_full_on_journal(tmp_path, capsys, monkeypatch):
 
     bundle = many_audits(tmp_path / "bundle", n_audits=3)
     out = tmp_path / "o" / "r.json"
+    out.parent.mkdir()
     real_open = open
 
     class Full:

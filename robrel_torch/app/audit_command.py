@@ -15,10 +15,14 @@ import sys
 import time
 from pathlib import Path
 
-from .common import UsageError, add_debug, bundle_root, inside, positive_float, positive_int
+from .common import UsageError, add_debug, bundle_root, failure_line, inside, positive_float, positive_int
 from .solver_options import DEFAULT_CHUNK, METHODS, SolverPlan, command_plan
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "RELAX_CHOICES"]
+
+#: ``--relax`` values (the keys of :data:`robrel_torch.io.report_format.RELAX_MODES`; kept here so that
+#: building the parser does not import torch).
+RELAX_CHOICES = ("uniform", "total")
 
 
 def add_parser(subparsers) -> None:
@@ -36,6 +40,11 @@ def add_parser(subparsers) -> None:
     a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
                    "audits/road_paper_settings.toml); command-line options override it in turn")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
+    a.add_argument("--threads", type=positive_int, help="intra-op threads of the solves (default: chosen from the "
+                   "problem's size, one for small problems; OMP_NUM_THREADS, when set, is kept)")
+    a.add_argument("--relax", choices=RELAX_CHOICES, help="audit an empty feasible set's smallest relaxation "
+                   "instead of failing: every threshold raised by the same amount (uniform), or by the least "
+                   "total amount (total); the report says what was relaxed and by how much")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.add_argument("--chunk-size", type=positive_int, help="pdsm, pdhg: audits per batched solve, journaled "
                    f"together (default {DEFAULT_CHUNK})")
@@ -65,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
     entries = [by_name[n] for n in names]
     report = build_report(shown, entries, time.perf_counter() - t_start)
     _write_outputs(args, report, journal)
-    return 1 if any("error" in e for e in entries) else 0
+    failed = [(e["audit"], e["error"]["type"], e["error"]["message"]) for e in entries if "error" in e]
+    if failed:  # the last stderr line, whatever --json, --csv or --quiet send where
+        print(failure_line(failed, len(entries)), file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _check_usage(args: argparse.Namespace) -> None:
@@ -73,12 +85,10 @@ def _check_usage(args: argparse.Namespace) -> None:
         raise UsageError("--json - and --csv - cannot both write to stdout")
     if args.resume and (args.json is None or args.json == "-"):
         raise UsageError("--resume needs --json FILE (the journal is FILE.partial.jsonl)")
-    if args.device == "cuda":
-        import torch
+    if args.device is not None:
+        from ..model.device import check_device
 
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: CUDA is not available on this machine (torch.cuda.is_available() "
-                             "is False)")
+        check_device(args.device)
 
 
 def _check_outputs(args: argparse.Namespace, root: Path) -> None:
@@ -100,7 +110,8 @@ def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan):
 
     if args.json in (None, "-"):
         return None
-    journal = Journal(Path(args.json), bundle_digest(root), plan.settings())
+    settings = plan.settings() if args.relax is None else {**plan.settings(), "relax": args.relax}
+    journal = Journal(Path(args.json), bundle_digest(root), settings)
     if inside(journal.path, root):
         raise UsageError(f"journal {journal.path}: refusing to write inside the bundle directory {root}")
     return journal
@@ -132,7 +143,8 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
             for entry in named_audits.solve_audits(
                     part, bundle.c, method=plan.method, config=plan.config, device=args.device,
                     estimates=bundle.estimates, reward_models=bundle.reward_models, callback=bar,
-                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size):
+                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size,
+                    relax=args.relax, threads=args.threads):
                 solved[entry["audit"]] = entry
     finally:
         bar.close()

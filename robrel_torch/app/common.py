@@ -7,7 +7,10 @@ import math
 from pathlib import Path
 
 __all__ = ["UsageError", "positive_int", "positive_float", "default_bundle", "bundle_root", "inside",
-           "add_debug"]
+           "add_debug", "failure_line", "FAILURES_NAMED"]
+
+#: The last stderr line of a run with failed audits names at most this many (the report has them all).
+FAILURES_NAMED = 5
 
 
 class UsageError(Exception):
@@ -42,25 +45,21 @@ def add_debug(parser: argparse.ArgumentParser) -> None:
 
 
 def default_bundle() -> Path:
-    """The road example bundled with the package (repository layout: ``datasets/road``)."""
-    import robrel_torch
+    """The road example shipped with the package (:func:`robrel_torch.io.examples.example_bundle`).
 
-    pkg = Path(robrel_torch.__file__).resolve().parent
-    for cand in (pkg.parent / "datasets" / "road", pkg / "data" / "road"):
-        if (cand / "bundle.toml").is_file():
-            return cand
-    return pkg.parent / "datasets" / "road"
+    Raises:
+        InputDataError: the package was installed without its examples.
+    """
+    from ..io.examples import example_bundle
+
+    return example_bundle()
 
 
 def bundle_root(arg: str | None) -> tuple[Path, str]:
     """``(directory, name shown in the report)`` of the ``BUNDLE`` argument; ``None``: the bundled example."""
-    from ..errors import InputDataError
-
     if arg is not None:
         return Path(arg), arg
     root = default_bundle()
-    if not (root / "bundle.toml").is_file():
-        raise InputDataError(f"bundled example not found at {root}")
     return root, str(root)
 
 
@@ -68,3 +67,17 @@ def inside(p: Path, root: Path) -> bool:
     """Whether ``p`` is ``root`` or lies under it (symlinks resolved)."""
     p, root = p.resolve(), root.resolve()
     return p == root or root in p.parents
+
+
+def failure_line(failures: list[tuple[str, str, str]], total: int, what: str = "failed") -> str:
+    """The one stderr line that ends a run with failed audits (exit 1), whatever goes to stdout.
+
+    ``failures``: ``(audit, error type, message)``; ``total``: the audits of the run.  E.g.
+    ``robrel: 1 of 3 audits failed: monday (InfeasibleFeedbackError: preferences.csv rows 2, 7 ...)``;
+    past :data:`FAILURES_NAMED` failures the rest are counted, not named.
+    """
+    named = [f"{name} ({kind}: {' '.join(str(msg).split())})" for name, kind, msg in failures[:FAILURES_NAMED]]
+    more = len(failures) - len(named)
+    tail = f"; and {more} more (see the report)" if more else ""
+    noun = "audit" if total == 1 else "audits"
+    return f"robrel: {len(failures)} of {total} {noun} {what}: {'; '.join(named)}{tail}"

@@ -24,6 +24,8 @@ def add_parser(subparsers) -> None:
     pl.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations")
     pl.add_argument("--step-size", type=positive_float, help="pdsm: fixed step alpha, the paper's schedule")
     pl.add_argument("--grid-step", type=positive_float, default=0.02, help="grid step of the feasible-set figure")
+    pl.add_argument("--threads", type=positive_int, help="intra-op threads (default: chosen from the problem's "
+                    "size; OMP_NUM_THREADS, when set, is kept)")
     add_debug(pl)
     pl.set_defaults(run=run)
 
@@ -37,14 +39,26 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if inside(out, root):
         raise UsageError(f"--out {out}: refusing to write inside the bundle directory {root}")
+    _check_out(out)
     bundle = read_bundle(root)
     plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
                                                 "step_size": args.step_size})
     paths = bundle_figures(bundle, out, audit=args.audit, method=plan.method, config=plan.config,
-                           grid_step=args.grid_step)
+                           grid_step=args.grid_step, threads=args.threads)
     if not any(Path(p).name == "pdsm_trajectories.png" for p in paths):
         print(f"robrel: note: no pdsm_trajectories.png: method {plan.method} records no iterates (--method pdsm "
               "does)", file=sys.stderr)
     for path in paths:
         print(path)
     return 0
+
+
+def _check_out(out: Path) -> None:
+    """``--out`` is an existing folder, or a new one in an existing folder (created then; never its parents)."""
+    from ..io.journal import OutputError, check_folder
+
+    if out.is_dir():
+        return
+    if out.exists():
+        raise OutputError(f"cannot write the figures to --out {out}: {out} is not a folder")
+    check_folder(out.parent, "the figures folder", out)

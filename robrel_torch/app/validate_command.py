@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from .common import add_debug
+from .common import add_debug, failure_line
 
 __all__ = ["add_parser", "run"]
 
@@ -19,7 +20,8 @@ def add_parser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """0: valid (and, with ``--feasibility``, every feasible set non-empty); 1: some feasible set is empty."""
+    """0: valid (and, with ``--feasibility``, every feasible set non-empty); 1: some feasible set is empty
+    (the last stderr line names those audits and why)."""
     from ..io.bundle_read import read_bundle
 
     b = read_bundle(args.bundle)
@@ -35,24 +37,29 @@ def run(args: argparse.Namespace) -> int:
     print(f"  application: {b.manifest['application']['policy1']} vs {b.manifest['application']['policy2']}, "
           f"{len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
     print(f"  audits: {len(b.audits)}")
-    status = 0
+    failed = []
     for name, fs in b.audits.items():
-        line, empty = _audit_line(name, fs, args.feasibility)
-        status = 1 if empty else status
+        line, error = _audit_line(name, fs, args.feasibility)
         print(line)
-    return status
+        if error is not None:
+            failed.append((name, type(error).__name__, str(error)))
+    if failed:
+        print(failure_line(failed, len(b.audits), "failed the feasibility check"), file=sys.stderr)
+    return 1 if failed else 0
 
 
-def _audit_line(name: str, fs, feasibility: bool) -> tuple[str, bool]:
-    """The audit's summary line and whether its feasible set is empty (checked only with ``feasibility``)."""
+def _audit_line(name: str, fs, feasibility: bool):
+    """The audit's summary line and, when its feasible set is empty (checked only with ``feasibility``),
+    the :class:`~robrel_torch.errors.InfeasibleFeedbackError` naming the conflict (else ``None``)."""
     line = (f"    {name}: {fs.n_demonstrations} demonstration(s), {fs.n_trajectory_comparisons} trajectory "
             f"comparison(s), {fs.n_policy_comparisons} policy comparison(s)")
     if not feasibility:
-        return line, False
+        return line, None
     from ..auditing.diagnosis import infeasible_error
     from ..solvers.lp import slater_slack
 
     xi = slater_slack(fs).xi
     if xi < -1e-9:
-        return line + f" -- EMPTY feasible set: {infeasible_error(fs)}", True
-    return line + f" -- feasible (Slater slack {xi:.3g})", False
+        error = infeasible_error(fs)
+        return line + f" -- EMPTY feasible set: {error}", error
+    return line + f" -- feasible (Slater slack {xi:.3g})", None

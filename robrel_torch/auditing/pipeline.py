@@ -35,6 +35,7 @@ from .audit_report import AuditReport, RewardEstimate, report_from_bounds, rewar
 from .certificate import LP_VALUE_TOLERANCE, Certificate, certify_bounds
 from .feasibility import (AUTO_LP_VARIABLES, FEASIBILITY_MODES, FEASIBILITY_TOLERANCE, SLATER_TOLERANCE,
                           check_feasibility)
+from .threads import choose_threads, intra_op_threads
 
 __all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "audit_objective", "worst_case_loss",
            "choose_method", "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES", "SLATER_TOLERANCE", "AUTO_LP_VARIABLES",
@@ -55,6 +56,7 @@ def audit(
     certify: bool = False,
     feasibility: str = "auto",
     names: Sequence[str] | None = None,
+    threads: int | None = None,
 ) -> AuditReport:
     """Audit the policy preference ``J^pi1 - J^pi2`` over ``feasible_set``.
 
@@ -86,16 +88,20 @@ def audit(
             empty single set, audit the smallest uniform relaxation ``t_i + |xi|`` instead and
             report it) or ``"relax-total"`` (per constraint, the relaxation of least total violation).
         names: one name per element of a batch, used in warnings and errors instead of indices.
+        threads: intra-op threads (``torch.set_num_threads``) of the solve; default: chosen from
+            the problem's size (one where the work per iteration is small, see
+            :func:`~robrel_torch.auditing.threads.choose_threads`; a set ``OMP_NUM_THREADS`` is
+            kept).  The caller's setting is restored afterwards.
 
     Raises:
         InfeasibleFeedbackError: the feasible set is empty (found by the check or the LP); for
             a batch, ``error.elements`` lists the empty elements when the check found them.
-        InputDataError: shapes or values are malformed.
+        InputDataError: shapes or values are malformed, or ``device`` is not available here.
     """
     fs = feasible_set if device is None else feasible_set.to(device)
     c = application_objective(fs, d_pi1, d_pi2)
     return audit_objective(fs, c, x, rewards=rewards, method=method, config=config, callback=callback,
-                           certify=certify, feasibility=feasibility, names=names)
+                           certify=certify, feasibility=feasibility, names=names, threads=threads)
 
 
 def application_objective(fs: FeasibleSet, d_pi1: Tensor, d_pi2: Tensor) -> Tensor:
@@ -124,6 +130,7 @@ def audit_objective(
     certify: bool = False,
     feasibility: str = "auto",
     names: Sequence[str] | None = None,
+    threads: int | None = None,
 ) -> AuditReport:
     """:func:`audit` for a given objective ``c = d^pi1 - d^pi2``, ``(H, S, A)`` or ``(*batch, H, S, A)``
     (what a bundle stores); every other argument as for :func:`audit`."""
@@ -134,14 +141,15 @@ def audit_objective(
     _check_names(fs, names)
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
-    feas = check_feasibility(fs, feasibility, certify=certify, names=names)
-    fs = feas.feasible_set
-    run = choose_method(fs, config) if method == "auto" else method
-    t0 = time.perf_counter()
-    lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
-    seconds = time.perf_counter() - t0
-    certificate = certify_bounds(fs, c, lo, hi, feas) if certify else None
-    audited = tuple(reward_estimate(fs, c, theta, lo.value, hi.value) for theta in thetas)
+    with intra_op_threads(choose_threads(fs, threads)):
+        feas = check_feasibility(fs, feasibility, certify=certify, names=names)
+        fs = feas.feasible_set
+        run = choose_method(fs, config) if method == "auto" else method
+        t0 = time.perf_counter()
+        lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
+        seconds = time.perf_counter() - t0
+        certificate = certify_bounds(fs, c, lo, hi, feas) if certify else None
+        audited = tuple(reward_estimate(fs, c, theta, lo.value, hi.value) for theta in thetas)
     return report_from_bounds(lo, hi, estimates=est, seconds=seconds, rewards=audited, certificate=certificate,
                               feasibility=feas)
 

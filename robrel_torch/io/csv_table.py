@@ -96,6 +96,21 @@ def _decode(path: Path, name: str) -> str:
     return text
 
 
+#: Delimiters a spreadsheet may have written instead of commas (a European locale's semicolons, tabs).
+OTHER_DELIMITERS = ((";", "semicolons"), ("\t", "tabs"), ("|", "'|' characters"))
+
+
+def _delimiter_hint(header: Sequence[str], required: Sequence[str]) -> str:
+    """``" (...)"``: a hint when the header holds the expected column names separated by another delimiter."""
+    line = ",".join(header)
+    for delimiter, name in OTHER_DELIMITERS:
+        cells = [c.strip() for c in line.split(delimiter)]
+        if len(cells) > 1 and any(c in cells for c in required):
+            return (f" (the header row is separated by {name}: bundle CSV files are comma-separated; "
+                    "save the file as CSV with ',' as the delimiter)")
+    return ""
+
+
 def read_table(path: Path, name: str, required: Sequence[str], optional: Iterable[str] = (),
                *, extra: "re.Pattern[str] | None" = None) -> Table:
     """Read ``path`` (displayed as ``name``) with exactly the ``required`` columns, any of the
@@ -122,7 +137,7 @@ def read_table(path: Path, name: str, required: Sequence[str], optional: Iterabl
     missing = [c for c in required if c not in seen]
     if missing:
         raise InputDataError(f"{name} row {hrow}: missing column(s) {', '.join(repr(c) for c in missing)}; "
-                             f"expected columns {', '.join(required)}")
+                             f"expected columns {', '.join(required)}{_delimiter_hint(header, required)}")
     allowed = set(required) | set(optional)
     for c in header:
         if c not in allowed and not (extra is not None and extra.fullmatch(c)):

@@ -9,20 +9,22 @@ or not JSON) is dropped, so that entry is solved again.
 Every file is written to a temporary ``.NAME.XXXX.tmp`` in the same folder, fsynced and renamed
 over ``NAME``: a reader never sees a half-written report, and a failed write (disk full,
 permission) leaves no file behind and raises :class:`OutputError` naming the file and the reason.
+The folder must exist (a missing folder is an error naming it, never created) and the files get
+the usual mode, ``0o666`` less the umask, like any file the user's shell would create.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Sequence
 
 from ..errors import InputDataError
 
 __all__ = ["JOURNAL_FORMAT", "Journal", "JournalError", "OutputError", "atomic_write", "check_writable",
-           "clean_temps"]
+           "check_folder", "clean_temps"]
 
 JOURNAL_FORMAT = "robrel-journal/1"
 
@@ -41,9 +43,30 @@ def output_error(what: str, path: Path, exc: OSError) -> OutputError:
     return OutputError(f"cannot write {what} {path}: {reason}")
 
 
+def check_folder(folder: Path, what: str, path: Path) -> None:
+    """:class:`OutputError` unless ``folder`` (where ``what`` ``path`` goes) is an existing folder: a
+    missing one is named, never created; a file in its place is "not a folder"."""
+    folder = Path(folder)
+    try:
+        if folder.is_dir():
+            return
+        blocker = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    except OSError as exc:
+        raise output_error(what, path, exc) from exc
+    if blocker is not None and not blocker.is_dir():
+        raise OutputError(f"cannot write {what} {path}: {blocker} is not a folder")
+    raise OutputError(f"cannot write {what} {path}: the folder {folder} does not exist (create it first)")
+
+
 def _temp_in(path: Path) -> tuple[int, str]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """A new temporary file beside ``path``, mode ``0o666`` less the umask (``mkstemp`` would give ``0o600``)."""
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), str(tmp)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path}")
 
 
 def _remove_quietly(path: str | None) -> None:
@@ -60,6 +83,7 @@ def atomic_write(path: Path, text: str, what: str = "the output file") -> None:
     On any failure (disk full, permission, interruption) the temporary file is removed, ``path``
     is untouched, and an :class:`OutputError` names ``what``, the file and the reason.
     """
+    check_folder(path.parent, what, path)
     tmp = None
     try:
         fd, tmp = _temp_in(path)
@@ -76,7 +100,9 @@ def atomic_write(path: Path, text: str, what: str = "the output file") -> None:
 
 
 def check_writable(path: Path, what: str) -> None:
-    """Fail (:class:`OutputError`) before any work when ``path``'s folder cannot take a new file."""
+    """Fail (:class:`OutputError`) before any work when ``path``'s folder is missing, is not a folder, or
+    cannot take a new file."""
+    check_folder(path.parent, what, path)
     tmp = None
     try:
         fd, tmp = _temp_in(path)

@@ -17,6 +17,7 @@ the report format).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -24,7 +25,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
-from .report_format import audit_entries, error_entry
+from .report_format import RELAX_MODES, audit_entries, error_entry, relaxation_entry
 from ..model.feasible_set import FeasibleSet
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
@@ -51,6 +52,8 @@ class _Run:
     rewards: tuple[Tensor, ...]
     callback: ProgressCallback | None
     feasibility: str
+    relax: str | None
+    threads: int | None
 
 
 def solve_audits(
@@ -66,6 +69,8 @@ def solve_audits(
     on_entry: Callable[[dict], None] | None = None,
     check_feasibility: bool = True,
     chunk_size: int | None = None,
+    relax: str | None = None,
+    threads: int | None = None,
 ) -> list[dict]:
     """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
 
@@ -75,21 +80,31 @@ def solve_audits(
     ``chunk_size`` audits (default :data:`MAX_BATCH`; each audit of a batch is solved
     independently, though an adaptive batch stops when all its audits converge); the LP runs
     audit by audit.  ``check_feasibility``: the Slater-slack LP of every audit first
-    (``audit(feasibility="check")``), else ``"skip"``.  Returns one report entry per audit, in the
-    given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.
+    (``audit(feasibility="check")``), else ``"skip"``.  ``relax``: ``"uniform"`` or ``"total"``
+    (:data:`~robrel_torch.io.report_format.RELAX_MODES`): an audit whose feasible set is empty is
+    audited alone on its smallest relaxation (``audit(feasibility="relax")`` / ``"relax-total"``)
+    and its entry says what was relaxed and by how much (``"relaxation"``), instead of failing.
+    ``threads``: intra-op threads of each solve (default: chosen by size, see
+    :func:`~robrel_torch.auditing.threads.choose_threads`).  Returns one report entry per audit, in
+    the given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.
 
     Raises:
-        InputDataError: an unknown ``method``, a ``config`` of another solver, a bad ``chunk_size``.
+        InputDataError: an unknown ``method`` or ``relax``, a ``config`` of another solver, a bad
+            ``chunk_size``, ``relax`` without ``check_feasibility``.
     """
     chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
     if chunk < 1:
         raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
+    if relax is not None and relax not in RELAX_MODES:
+        raise InputDataError(f"relax: expected one of {', '.join(RELAX_MODES)}, got {relax!r}")
+    if relax is not None and not check_feasibility:
+        raise InputDataError("relax: needs the feasibility check (check_feasibility=True) to find the empty sets")
     if not audits:
         return []
     run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
                estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
-               feasibility="check" if check_feasibility else "skip")
+               feasibility="check" if check_feasibility else "skip", relax=relax, threads=threads)
     step = 1 if run.method == "lp" else chunk  # the LP has nothing to batch: journal every audit
     entries: dict[str, dict] = {}
     for start in range(0, len(audits), step):
@@ -120,12 +135,13 @@ def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
     try:
         report = audit_objective(FeasibleSet.stack([fs for _, fs in part]), run.c, run.estimates,
                                  rewards=run.rewards, method=run.method, config=run.config, device=run.device,
-                                 callback=run.callback, feasibility=run.feasibility, names=names)
+                                 callback=run.callback, feasibility=run.feasibility, names=names,
+                                 threads=run.threads)
     except InfeasibleFeedbackError as exc:
         if not exc.elements:  # found by the solver: which audit is unknown
             return _isolate(part, run, exc)
         empty = set(exc.elements)
-        failed = [_failure(name, fs, exc) for i, (name, fs) in enumerate(part) if i in empty]
+        failed = [_empty_entry(name, fs, exc, run) for i, (name, fs) in enumerate(part) if i in empty]
         rest = [item for i, item in enumerate(part) if i not in empty]
         by_name = {e["audit"]: e for e in failed + (_solve_chunk(rest, run) if rest else [])}
         return [by_name[name] for name in names]
@@ -139,6 +155,27 @@ def _isolate(part: list[tuple[str, FeasibleSet]], run: _Run, exc: RobrelError) -
     if len(part) == 1:
         return [_failure(*part[0], exc)]
     return [entry for item in part for entry in _solve_chunk([item], run)]
+
+
+def _empty_entry(name: str, fs: FeasibleSet, exc: InfeasibleFeedbackError, run: _Run) -> dict:
+    """The entry of an audit whose feasible set is empty: its relaxation's audit under ``run.relax``, else the failure."""
+    if run.relax is None:
+        return _failure(name, fs, exc)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            report = audit_objective(fs, run.c, run.estimates, rewards=run.rewards, method=run.method,
+                                     config=run.config, device=run.device, callback=run.callback,
+                                     feasibility=RELAX_MODES[run.relax], threads=run.threads)
+    except RobrelError as other:
+        return _failure(name, fs, other)
+    finally:
+        for w in caught:  # the set's warnings, said of the audit
+            warnings.warn(f"audit {name}: {w.message}", w.category, stacklevel=4)
+    entry = audit_entries(report, [name], fs.space, run.sources)[0]
+    if report.relaxation is not None:  # (alone, the set may be found non-empty after all: then nothing was relaxed)
+        entry["relaxation"] = relaxation_entry(run.relax, report.relaxation, fs.labels)
+    return entry
 
 
 def _failure(name: str, fs: FeasibleSet, exc: RobrelError) -> dict:

@@ -19,12 +19,18 @@ from ..model.rewards import RewardSpace
 if TYPE_CHECKING:
     from ..auditing.audit_report import AuditReport
 
-__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "audit_entries", "error_entry", "build_report", "csv_rows", "write_csv",
-           "csv_text", "format_tables"]
+__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "RELAX_MODES", "audit_entries", "error_entry", "relaxation_entry",
+           "build_report", "csv_rows", "write_csv", "csv_text", "format_tables"]
 
 REPORT_FORMAT = "robrel-report/1"
 CSV_COLUMNS = ("audit", "m", "M", "x_robust", "uninformativeness", "x", "source", "worst_case_loss",
                "in_feasible_set")
+#: ``robrel audit --relax MODE`` -> the ``feasibility=`` mode of :func:`~robrel_torch.auditing.pipeline.audit`.
+RELAX_MODES = {"uniform": "relax", "total": "relax-total"}
+#: Threshold increases up to this are "not relaxed" (solver round-off of the least-total relaxation LP).
+RELAXED_ABOVE = 1e-12
+#: The tables name at most this many relaxed constraints (the JSON lists them all).
+TABLE_RELAXED = 5
 
 
 def _column(t: Tensor, B: int) -> list:
@@ -95,6 +101,36 @@ def error_entry(name: str, exc: BaseException) -> dict:
     return entry
 
 
+def relaxation_entry(mode: str, delta: Tensor, labels: Sequence[str]) -> dict:
+    """The ``relaxation`` of an entry audited on a relaxed feasible set (``robrel audit --relax MODE``).
+
+    ``mode``: ``"uniform"`` or ``"total"`` (:data:`RELAX_MODES`); ``delta (n,)``: the threshold
+    increases ``t_i + delta_i``; ``labels``: the ``n`` constraint labels.  Returns
+    ``{"mode", "total": sum(delta), "relaxed": [{"constraint": label, "delta": d}, ...]}``, the
+    constraints raised by more than :data:`RELAXED_ABOVE`, in constraint order.
+    """
+    if mode not in RELAX_MODES:
+        raise InputDataError(f"relax: expected one of {', '.join(RELAX_MODES)}, got {mode!r}")
+    values = delta.detach().to("cpu", torch.float64).reshape(-1).tolist()
+    if len(values) != len(labels):
+        raise InputDataError(f"relaxation_entry: {len(values)} increases for {len(labels)} constraint labels")
+    relaxed = [{"constraint": str(lab), "delta": float(d)} for lab, d in zip(labels, values) if d > RELAXED_ABOVE]
+    return {"mode": mode, "total": float(sum(values)), "relaxed": relaxed}
+
+
+def _relaxation_line(r: dict) -> str:
+    """``RELAXED (uniform): ...`` of the tables."""
+    rows = r["relaxed"]
+    if r["mode"] == "uniform" and rows:
+        what = f"every one of {len(rows)} constraint(s) by {rows[0]['delta']:.4g}"
+    else:
+        what = ", ".join(f"{e['constraint']} by {e['delta']:.4g}" for e in rows[:TABLE_RELAXED]) or "nothing"
+        if len(rows) > TABLE_RELAXED:
+            what += f" and {len(rows) - TABLE_RELAXED} more (see the JSON report)"
+    return f"  RELAXED ({r['mode']}): the feasible set is empty; audited with thresholds raised: {what} " \
+           f"(total {r['total']:.4g})"
+
+
 def build_report(bundle: str, entries: Sequence[dict], seconds: float) -> dict:
     """``{"format", "bundle", "seconds", "audits"}``; ``bundle`` is the path as given."""
     return {"format": REPORT_FORMAT, "bundle": str(bundle), "seconds": float(seconds), "audits": list(entries)}
@@ -145,6 +181,8 @@ def format_tables(report: dict) -> str:
             out.append(f"  FAILED ({a['error']['type']}): {a['error']['message']}")
             out.append("")
             continue
+        if "relaxation" in a:
+            out.append(_relaxation_line(a["relaxation"]))
         out.append(f"  m = {a['m']:.6g}   M = {a['M']:.6g}   x_robust = {a['x_robust']:.6g}   "
                    f"uninformativeness = {a['uninformativeness']:.6g}")
         s = a["solver"]

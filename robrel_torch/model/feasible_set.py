@@ -32,6 +32,7 @@ from torch.autograd.function import once_differentiable
 
 from ..errors import InputDataError
 from .constraint_tensors import ConstraintTensors, default_labels, split_labels
+from .device import check_device
 from .feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
 from .mdp import optimal_return
 from .rewards import RewardSpace
@@ -374,7 +375,12 @@ class FeasibleSet:
         return sum(self.counts)
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "FeasibleSet":
-        """The set on ``device`` with floating tensors in ``dtype`` (indices keep their integer type)."""
+        """The set on ``device`` with floating tensors in ``dtype`` (indices keep their integer type).
+
+        Raises:
+            InputDataError: ``device`` is not available here (:func:`~robrel_torch.model.device.check_device`).
+        """
+        device = check_device(device)
         return self._derive(self.tensors.to(device, dtype), self.labels, self.block_sizes,
                             space=self.space.to(device=device, dtype=dtype))
 

@@ -23,6 +23,7 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from ..errors import InputDataError
+from .shapes import broadcast_shapes
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 
 __all__ = [
@@ -248,7 +249,7 @@ def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> 
     """
     H, S, A = reward.shape[-3:]
     with torch.no_grad():
-        batch = torch.broadcast_shapes(transitions.shape[:-4], initial.shape[:-1], reward.shape[:-3])
+        batch = broadcast_shapes(transitions.shape[:-4], initial.shape[:-1], reward.shape[:-3])
         v_next = torch.zeros(batch + (S,), dtype=reward.dtype, device=reward.device)
         Vs = [v_next]
         Qs, pis = [], []
@@ -294,7 +295,7 @@ def deterministic_occupancy(transitions: Tensor, initial: Tensor, policy: Tensor
 def evaluate_policy(transitions: Tensor, initial: Tensor, policy: Tensor, reward: Tensor) -> PolicyEvaluation:
     """Backward recursion for a fixed stochastic policy ``(*B, H, S, A)``: ``V``, ``Q`` and ``J^pi``."""
     H, S, A = reward.shape[-3:]
-    batch = torch.broadcast_shapes(transitions.shape[:-4], initial.shape[:-1], reward.shape[:-3], policy.shape[:-3])
+    batch = broadcast_shapes(transitions.shape[:-4], initial.shape[:-1], reward.shape[:-3], policy.shape[:-3])
     v_next = torch.zeros(batch + (S,), dtype=reward.dtype, device=reward.device)
     Vs, Qs = [v_next], []
     for h in range(H - 1, -1, -1):

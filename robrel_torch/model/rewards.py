@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from .device import check_device
 
 __all__ = ["RewardSpace", "state_features", "stationary_features"]
 
@@ -85,7 +86,7 @@ class RewardSpace:
     ) -> "RewardSpace":
         """The box ``[lower, upper]^{H x S x A}`` (bounds scalars or ``(H, S, A)`` tensors)."""
         k = horizon * states * actions
-        dev = torch.device(device) if device is not None else torch.device("cpu")
+        dev = check_device(device) or torch.device("cpu")
         return cls(
             (horizon, states, actions),
             _bounds(lower, k, "lower", dtype, dev),
@@ -136,6 +137,8 @@ class RewardSpace:
         return self.lower.device
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "RewardSpace":
+        """The space on ``device`` (checked: :func:`~robrel_torch.model.device.check_device`) in ``dtype``."""
+        device = check_device(device)
         f = None if self.features is None else self.features.to(device=device, dtype=dtype)
         return RewardSpace(self.shape, self.lower.to(device=device, dtype=dtype),
                            self.upper.to(device=device, dtype=dtype), f)

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from .shapes import broadcast_shapes
 
 __all__ = ["SparseTransitions", "auto_dynamics", "max_successors", "SPARSE_DENSITY", "SPARSE_MIN_STATES",
            "is_sparse"]
@@ -203,7 +204,7 @@ def auto_dynamics(p: "Tensor | SparseTransitions", density: float = SPARSE_DENSI
 def continuation(index_h: Tensor, prob_h: Tensor, v_next: Tensor) -> Tensor:
     """``sum_k prob[s,a,k] v[index[s,a,k]]``: index/prob ``(*Bp, S, A, K)``, v ``(*Bv, S)`` -> ``(*B, S, A)``."""
     S, A, K = index_h.shape[-3:]
-    batch = torch.broadcast_shapes(index_h.shape[:-3], v_next.shape[:-1])
+    batch = broadcast_shapes(index_h.shape[:-3], v_next.shape[:-1])
     Sv = v_next.shape[-1]
     v = v_next.expand(batch + (Sv,)).unsqueeze(-2).unsqueeze(-2).expand(batch + (S, A, Sv))
     idx = index_h.expand(batch + (S, A, K))
@@ -214,7 +215,7 @@ def continuation(index_h: Tensor, prob_h: Tensor, v_next: Tensor) -> Tensor:
 def propagate(index_h: Tensor, prob_h: Tensor, d_h: Tensor, n_states: int) -> Tensor:
     """Next-state law ``sum_{s,a} d_h(s,a) p(.|s,a)``: d_h ``(*Bd, S, A)`` -> ``(*B, S')``."""
     S, A, K = index_h.shape[-3:]
-    batch = torch.broadcast_shapes(index_h.shape[:-3], d_h.shape[:-2])
+    batch = broadcast_shapes(index_h.shape[:-3], d_h.shape[:-2])
     src = (d_h.unsqueeze(-1) * prob_h).expand(batch + (S, A, K)).reshape(batch + (S * A * K,))
     idx = index_h.expand(batch + (S, A, K)).reshape(batch + (S * A * K,))
     out = torch.zeros(batch + (n_states,), dtype=src.dtype, device=src.device)

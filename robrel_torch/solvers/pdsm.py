@@ -83,12 +83,13 @@ class PDSMConfig:
             ``tau sigma ||J||^2 = eta^2 < 1``).
         radius: ``s``, the bound on ``||lambda||_2``.  ``"paper"``: default ``1e3``.
             ``"adaptive"``: on the rescaled multipliers, default ``1e6`` (in effect unbounded).
-        tol: stopping tolerance, in units of ``H`` (adaptive only): stop when the returned
-            reward's exact violation and its weak-duality gap are both below ``tol * H``.
+        tol: tolerance, in units of ``H``, on the returned reward's exact violation and its
+            weak-duality gap: the adaptive schedule stops when both are below ``tol * H``; the
+            paper's (no stopping rule) warns when either is above it.
         check_every: iterations between two checks (stopping rule, new cuts, restarts).
         record_every: iterations between two history records.
         restarts: adaptive only: restart from the better of current and average at every check.
-        warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
+        warn: emit :class:`ConvergenceWarning` when the tolerances are not met (both schedules).
     """
 
     iterations: int = 50000
@@ -237,6 +238,8 @@ def pdsm_solve(
             ConvergenceWarning,
             stacklevel=2,
         )
+    if cfg.schedule == "paper" and cfg.warn:
+        _warn_unconverged_paper(obj, theta, dual, vio, cfg, fs.space.shape[0], iterations)
     value = (c_theta.unsqueeze(0) * theta).sum(-1)
     seconds = time.perf_counter() - t0
     results = tuple(BoundResult(
@@ -317,6 +320,20 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     if not trace.iteration:
         trace.record(0, (c_theta.unsqueeze(0) * avg_theta).sum(-1), violation(fs, avg_theta), theta)
     return avg_theta, avg_lam, dual, status, K
+
+
+def _warn_unconverged_paper(obj: Tensor, theta: Tensor, dual: Tensor, vio: Tensor, cfg: PDSMConfig, H: int,
+                            iterations: int) -> None:
+    """A :class:`ConvergenceWarning` when the paper schedule's averaged reward ``theta (P, *batch, k)`` misses
+    ``tol * H``: its exact violation ``vio (P, *batch)`` or its gap to the weak-duality bound ``dual``
+    of the minimisation ``min <obj, theta>``."""
+    gap = (obj * theta).sum(-1) - dual
+    worst_violation, worst_gap, tolerance = float(vio.max()), float(gap.max()), cfg.tol * H
+    if not max(worst_violation, worst_gap) <= tolerance:
+        warnings.warn(
+            f"PDSM (paper schedule, fixed step) after {iterations} iterations: max violation "
+            f"{worst_violation:.3g}, duality gap {worst_gap:.3g}, above tol={cfg.tol}*H = {tolerance:.3g}; "
+            "the bounds may be inaccurate", ConvergenceWarning, stacklevel=3)
 
 
 def pdsm_bound(fs: FeasibleSet, c: Tensor, sense: str = "min", config: PDSMConfig | None = None) -> BoundResult:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
+import torch
 from torch import Tensor
 
 from ..errors import InputDataError
@@ -98,13 +99,16 @@ def choose_method(fs: FeasibleSet, config: SolverConfig | None = None) -> str:
 
 
 def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "auto", config: SolverConfig | None = None,
-                 senses: Sequence[str] = ("min", "max"),
-                 callback: ProgressCallback | None = None) -> tuple[BoundResult, ...]:
+                 senses: Sequence[str] = ("min", "max"), callback: ProgressCallback | None = None,
+                 device: torch.device | str | None = None) -> tuple[BoundResult, ...]:
     """The ``senses`` bounds of ``<c, r>`` over ``fs`` (single or batched) with ``method``.
 
     ``"auto"``: :func:`choose_method`; ``BoundResult.method`` says which ran.  A ``config`` of
-    another solver than ``method`` is an error.
+    another solver than ``method`` is an error.  ``device``: solve there (``fs.to(device)``; ``c``
+    follows); default: the feasible set's.  An unavailable device is an :class:`InputDataError`.
     """
+    if device is not None:
+        fs = fs.to(device)
     name = choose_method(fs, config) if method == "auto" else solver_entry(method).name
     entry = SOLVERS[name]
     if config is not None and not isinstance(config, entry.config_type):

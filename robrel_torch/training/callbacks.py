@@ -22,20 +22,25 @@ class CSVRoundLogger:
     Args:
         path: the CSV file (created with a header; an existing file is replaced).
         estimate: returns the model's current ``x`` (e.g. ``lambda: float(auditor.implied_estimate(theta))``).
+        labels: returns the number of labels so far, as the loop counts them (a graded label may add
+            several constraints); default: the auditor's number of constraints.
     """
 
     columns = ("round", "labels", "m", "M", "x", "worst_case_loss", "uninformativeness", "iterations")
 
-    def __init__(self, path: str | Path, estimate: Callable[[], float]) -> None:
+    def __init__(self, path: str | Path, estimate: Callable[[], float],
+                 labels: Callable[[], int] | None = None) -> None:
         self.path = Path(path)
         self.estimate = estimate
+        self.labels = labels
         with self.path.open("w", newline="") as f:
             csv.writer(f).writerow(self.columns)
 
     def on_round(self, auditor: RobustAuditor, round: int) -> None:
         x = float(self.estimate())
         rep = auditor.report(x=[x])
-        row = (round, auditor.feasible_set.n_constraints, repr(float(rep.m)), repr(float(rep.M)), repr(x),
+        n = auditor.feasible_set.n_constraints if self.labels is None else int(self.labels())
+        row = (round, n, repr(float(rep.m)), repr(float(rep.M)), repr(x),
                repr(float(rep.estimate_losses[0])), repr(float(rep.uninformativeness)), rep.min_result.iterations)
         with self.path.open("a", newline="") as f:
             csv.writer(f).writerow(row)

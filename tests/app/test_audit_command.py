@@ -35,6 +35,7 @@ def test_one_empty_audit_exit_1(tmp_path, capsys):
 
 def test_json_and_csv_schema(feature_problem, tmp_path, capsys):
     out_json, out_csv = tmp_path / "out" / "r.json", tmp_path / "out" / "r.csv"
+    out_json.parent.mkdir()
     rc, out, err = run(capsys, "audit", feature_problem.path, "--method", "pdsm", "--iterations", "100",
                        "--json", out_json, "--csv", out_csv, "--quiet")
     assert rc == 0
@@ -99,6 +100,7 @@ def test_resume(tmp_path, capsys, monkeypatch):
     full = tmp_path / "full.json"
     assert run(capsys, "audit", p.path, "--method", "lp", "--json", full, "--quiet")[0] == 0
     out = tmp_path / "res" / "r.json"
+    out.parent.mkdir()
     journal = out.parent / "r.json.partial.jsonl"
     with monkeypatch.context() as m:
         _interrupt_after(m, 2)

@@ -143,13 +143,16 @@ def test_usage_errors(problem, capsys, argv, needle):
     assert not (problem.path / "report.json").exists()
 
 
-def test_default_bundle(capsys):
+def test_default_bundle(capsys, tmp_path, monkeypatch):
     from robrel_torch.app.cli import default_bundle
-    root = default_bundle()
-    if (root / "bundle.toml").is_file():
-        pytest.skip("the road example is present; exercised elsewhere")
+    from robrel_torch.io import examples
+
+    assert default_bundle() == Path(__file__).resolve().parents[2] / "datasets" / "road"
+    # a package installed without its examples: one line naming where it looked, exit 2
+    monkeypatch.setattr(examples, "example_folders", lambda: [tmp_path / "_datasets"])
     rc, _, err = run(capsys, "audit")
-    assert rc == 2 and "bundled example not found at" in err.strip().splitlines()[-1]
+    assert rc == 2 and err.strip().splitlines()[-1].startswith(
+        f"robrel: error: bundled example not found at {tmp_path / '_datasets' / 'road'}")
 
 
 def test_python_m(problem):

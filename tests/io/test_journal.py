@@ -20,6 +20,7 @@ E2 = {"audit": "b", "error": {"type": "InfeasibleFeedbackError", "message": "emp
 
 
 def _journal(tmp_path, digest="abc", settings=SETTINGS):
+    (tmp_path / "out").mkdir(exist_ok=True)  # a report's folder must exist (never created)
     return Journal(tmp_path / "out" / "r.json", digest, settings)
 
 
@@ -68,7 +69,7 @@ def test_torn_last_line(tmp_path, tail, kept):
 
 def test_header_without_newline_is_kept(tmp_path):
     j = _journal(tmp_path)
-    j.path.parent.mkdir(parents=True)
+    j.path.parent.mkdir(parents=True, exist_ok=True)
     j.path.write_text(json.dumps(j.header))
     assert j.load() == {}
 
@@ -80,7 +81,7 @@ def test_header_without_newline_is_kept(tmp_path):
 ])
 def test_corrupted_journal(tmp_path, text, needle):
     j = _journal(tmp_path)
-    j.path.parent.mkdir(parents=True)
+    j.path.parent.mkdir(parents=True, exist_ok=True)
     j.path.write_text(text)
     with pytest.raises(JournalError) as info:
         j.load()
@@ -89,7 +90,7 @@ def test_corrupted_journal(tmp_path, text, needle):
 
 def test_not_utf8(tmp_path):
     j = _journal(tmp_path)
-    j.path.parent.mkdir(parents=True)
+    j.path.parent.mkdir(parents=True, exist_ok=True)
     j.path.write_bytes(b"\xff\xfe\n")
     with pytest.raises(JournalError, match="not UTF-8 text"):
         j.load()
@@ -98,7 +99,7 @@ def test_not_utf8(tmp_path):
 def test_report_write_and_finish(tmp_path):
     j = _journal(tmp_path)
     stale = j.report.parent / ".r.json.x1.tmp"
-    j.report.parent.mkdir(parents=True)
+    j.report.parent.mkdir(parents=True, exist_ok=True)
     stale.write_text("left by a killed run")
     j.start()
     assert not stale.exists()  # start() cleans the temporary files of both outputs
@@ -137,11 +138,41 @@ def test_atomic_write_failure_leaves_nothing(tmp_path, monkeypatch):
 
 def test_check_writable_and_clean_temps(tmp_path):
     (tmp_path / "afile").write_text("x")
-    with pytest.raises(OutputError, match=r"^cannot write the CSV report .*afile/r.csv: "):
+    with pytest.raises(OutputError) as info:
         check_writable(tmp_path / "afile" / "r.csv", "the CSV report")
-    check_writable(tmp_path / "new" / "r.csv", "the CSV report")  # creates the folder, leaves no file
-    assert list((tmp_path / "new").iterdir()) == []
+    assert str(info.value) == f"cannot write the CSV report {tmp_path / 'afile' / 'r.csv'}: {tmp_path / 'afile'} is not a folder"
+    check_writable(tmp_path / "r.csv", "the CSV report")  # leaves no file
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["afile"]
     for name in (".r.csv.a.tmp", ".r.csv.b.tmp", ".other.tmp"):
         (tmp_path / name).write_text("")
     clean_temps(tmp_path / "r.csv")
-    assert sorted(q.name for q in tmp_path.iterdir()) == [".other.tmp", "afile", "new"]
+    assert sorted(q.name for q in tmp_path.iterdir()) == [".other.tmp", "afile"]
+
+
+@pytest.mark.parametrize("write", [
+    lambda p: check_writable(p, "the report"),
+    lambda p: atomic_write(p, "{}", "the report"),
+])
+def test_a_missing_folder_is_an_error_not_created(tmp_path, write):
+    target = tmp_path / "missing" / "deeper" / "r.json"
+    with pytest.raises(OutputError) as info:
+        write(target)
+    assert str(info.value) == (f"cannot write the report {target}: the folder {target.parent} does not exist "
+                               "(create it first)")
+    assert sorted(q.name for q in tmp_path.iterdir()) == []
+    # a file further up is named as what is not a folder
+    (tmp_path / "blocker").write_text("x")
+    with pytest.raises(OutputError, match=f"{tmp_path / 'blocker'} is not a folder$"):
+        write(tmp_path / "blocker" / "sub" / "r.json")
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_reports_get_the_usual_mode(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        atomic_write(tmp_path / "r.json", "{}", "the report")
+        (tmp_path / "plain").write_text("")  # what the user's shell would create
+    finally:
+        os.umask(old)
+    mode = (tmp_path / "r.json").stat().st_mode & 0o777
+    assert mode == 0o666 & ~umask == (tmp_path / "plain").stat().st_mode & 0o777
