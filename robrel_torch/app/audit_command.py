@@ -4,7 +4,10 @@ The audits are cut into chunks by position (``--chunk-size`` for the first-order
 audit per chunk for the LP); a chunk is solved as one batch and journaled when it is done, so a
 resumed run solves exactly the batches of an uninterrupted one.  Outputs: the JSON report
 (``--json``), the CSV rows (``--csv``) and readable tables (stdout, or stderr when stdout carries
-``--json -`` / ``--csv -``).
+``--json -`` / ``--csv -``); when an audit failed (exit 1) the last stderr line names the failed
+audits and why, whatever the outputs.  ``--relax uniform|total`` audits an empty feasible set's
+smallest relaxation instead of failing it; ``--threads N`` overrides the thread count chosen
+from the problem's size.
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """The ``robrel`` command: the parser, :func:`main`, one-line errors and the exit codes.
 
-Exit status: 0 every audit succeeded; 1 some audit failed (the others are reported); 2 bad input
+Exit status: 0 every audit succeeded; 1 some audit failed (the others are reported; the last stderr
+line names the failed audits); 2 bad input
 or usage, or an output file that cannot be written (disk full, permission): no report is written
 then (solved audits stay in the journal, so ``--resume`` redoes nothing); 130 interrupted.  Errors
 are one line on stderr (``--debug``: the traceback).

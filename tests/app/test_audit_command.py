@@ -274,3 +274,11 @@ def test_journal_settings_name_the_method_that_runs(problem, capsys, monkeypatch
     monkeypatch.setattr(batch, "solve_audits", lambda a, *x, **k: calls.append([n for n, _ in a]) or real(a, *x, **k))
     assert run(capsys, "audit", problem.path, "--quiet", "--json", out, "--resume")[0] == 0
     assert calls == [["b"]]
+
+
+def test_paper_schedule_warning_at_the_command(capsys):
+    """The road example with the paper's settings is not converged after 300 iterations: the command says so."""
+    settings = Path(__file__).resolve().parents[2] / "audits" / "road_paper_settings.toml"
+    rc, _, err = run(capsys, "audit", "--settings", settings, "--iterations", "300", "--quiet")
+    assert rc == 0
+    assert "robrel: warning: PDSM (paper schedule, fixed step) after 300 iterations: max violation" in err

@@ -330,6 +330,66 @@ def test_fuzz_validate_command(data):
         shutil.rmtree(work, ignore_errors=True)
 
 
+#: ``validate --feasibility`` solves an LP per audit: mutated bundles larger than this many LP variables are
+#: counted, not solved (the base bundles have a few hundred).
+FEASIBILITY_LP_LIMIT = 5_000
+
+
+def _contradict(data, root: Path) -> None:
+    """Ask one preference for a return gap no reward in the box gives (its ``t``, when it has one)."""
+    f = root / "preferences.csv"
+    lines = f.read_text(encoding="utf-8").split("\n")
+    header = lines[0].split(",")
+    rows = [i for i, line in enumerate(lines) if i and line.strip()]
+    if "t" in header and rows:
+        i = data.draw(st.sampled_from(rows))
+        cells = lines[i].split(",")
+        cells[header.index("t")] = data.draw(st.sampled_from(["-1000", "-50", "-7.5"]))
+        lines[i] = ",".join(cells)
+        f.write_text("\n".join(lines), encoding="utf-8")
+
+
+@settings(FUZZ, max_examples=max((N or 700) // 10, 20))
+@given(data=st.data())
+def test_fuzz_validate_feasibility(data):
+    """``robrel validate --feasibility`` on a mutated bundle: exit 0, 1 (an empty feasible set, said in the
+    audit's line and in the last stderr line) or 2 (one error line); never an internal error, never a write."""
+    from robrel_torch.solvers.lp import lp_size
+
+    work, root, outside = _fresh(data)
+    try:
+        if data.draw(st.booleans()):
+            _contradict(data, root)
+        for _ in range(data.draw(st.integers(0, 2))):
+            _mutate(data, root, outside)
+        try:
+            sizes = [lp_size(fs) for fs in read_bundle(root).audits.values()]
+        except InputDataError:
+            sizes = []
+        if sizes and max(sizes) > FEASIBILITY_LP_LIMIT:
+            COUNTS["validate --feasibility:too large"] += 1
+            return
+        before = _snapshot(work)
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            rc = main(["validate", str(root), "--feasibility"])
+        assert _snapshot(work) == before
+        assert rc in (0, 1, 2), (rc, err.getvalue())
+        assert "internal error" not in err.getvalue(), err.getvalue()
+        lines = err.getvalue().strip().splitlines()
+        if rc == 2:
+            assert lines[-1].startswith("robrel: error: ")
+        elif rc == 1:
+            assert " -- EMPTY feasible set: " in out.getvalue()
+            assert lines[-1].startswith("robrel: ") and " failed the feasibility check: " in lines[-1]
+        else:
+            assert out.getvalue().count(" -- feasible (Slater slack ") == len(sizes)
+        COUNTS["inputs"] += 1
+        COUNTS[f"validate --feasibility:exit {rc}"] += 1
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _report():
     yield

@@ -161,3 +161,25 @@ def test_pdsm_with_linear_feedback_on_tabular_rewards_matches_lp(S):
         warnings.simplefilter("error", ConvergenceWarning)
         rm, rM = pdsm_bounds(fs, c)
     assert abs(float(rm.value - lo.value)) <= 0.01 * 3 and abs(float(rM.value - hi.value)) <= 0.01 * 3
+
+
+@pytest.mark.parametrize("tol", [2e-3, 0.1, 10.0])
+def test_paper_schedule_warns_exactly_when_it_misses_the_tolerance(tol):
+    """Like the adaptive schedule, the fixed step says when its returned rewards miss tol * H: the exact
+    violation or the gap to the certified dual bound, recomputed here from the results."""
+    pr = random_problem(6, 3, 4, seed=0, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
+    fs, c = pr.feasible_set, pr.c
+    H = fs.space.shape[0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rm, rM = pdsm_bounds(fs, c, PDSMConfig(iterations=150, schedule="paper", step_size=0.01, tol=tol))
+    worst = max(float(rm.max_violation), float(rM.max_violation), float(rm.value - rm.dual_bound),
+                float(rM.dual_bound - rM.value))
+    said = [w for w in caught if issubclass(w.category, ConvergenceWarning)]
+    assert len(said) == (1 if worst > tol * H else 0), (worst, tol * H)
+    if said:
+        assert "paper schedule" in str(said[0].message) and f"tol={tol}*H" in str(said[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pdsm_bounds(fs, c, PDSMConfig(iterations=150, schedule="paper", step_size=0.01, tol=tol, warn=False))
+

@@ -149,9 +149,13 @@ def test_csv_round_logger(tmp_path):
     m, M = (float(v) for v in a.bounds())
     assert rows[0]["round"] == "1" and float(rows[0]["m"]) == m
     assert float(rows[0]["worst_case_loss"]) == pytest.approx(max(0.25 - m, M - 0.25))
+    assert rows[0]["labels"] == str(a.feasible_set.n_constraints)  # default: the constraints
+    counted = CSVRoundLogger(tmp_path / "l.csv", estimate=lambda: 0.25, labels=lambda: 7)
+    counted.on_round(a, 1)
+    assert next(csv.DictReader((tmp_path / "l.csv").open()))["labels"] == "7"
 
 
-def test_pbrl_loop_example(tmp_path):
+def test_pbrl_loop_example(tmp_path, capsys):
     sys.path.insert(0, str(ROOT / "audits"))
     try:
         import pbrl_loop
@@ -159,6 +163,13 @@ def test_pbrl_loop_example(tmp_path):
         sys.path.pop(0)
     hist = pbrl_loop.run(rounds=3, per_round=4, threshold=0.0, out=tmp_path, plot=True)
     assert len(hist) == 3 and (tmp_path / "interval.png").stat().st_size > 1000
+    # one label = one annotated pair (two comparisons): the screen, the plot's data and rounds.csv agree
+    shown = capsys.readouterr().out
+    logged = [int(r["labels"]) for r in csv.DictReader((tmp_path / "rounds.csv").open())]
+    assert [h["labels"] for h in hist] == logged == [4, 8, 12]
+    for h in hist:
+        assert f"round {h['round']:2d} labels {h['labels']:3d} ({2 * h['labels']} comparisons)" in shown
+    assert shown.strip().splitlines()[-1] == f"wrote {tmp_path / 'rounds.csv'} and {tmp_path / 'interval.png'}"
     for h in hist:
         # the hidden reward is feasible, so the truth lies in the interval (PDSM accuracy 0.01 H)
         assert h["m"] - 0.05 <= h["true"] <= h["M"] + 0.05
