@@ -43,8 +43,8 @@ def add_parser(subparsers) -> None:
     a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
                    "audits/road_paper_settings.toml); command-line options override it in turn")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
-    a.add_argument("--threads", type=positive_int, help="intra-op threads of the solves (default: chosen from the "
-                   "problem's size, one for small problems; OMP_NUM_THREADS, when set, is kept)")
+    a.add_argument("--threads", type=positive_int, metavar="N", help="intra-op threads of the solves (default: "
+                   "chosen from the problem's size, one for small problems; OMP_NUM_THREADS, when set, is kept)")
     a.add_argument("--relax", choices=RELAX_CHOICES, help="audit an empty feasible set's smallest relaxation "
                    "instead of failing: every threshold raised by the same amount (uniform), or by the least "
                    "total amount (total); the report says what was relaxed and by how much")

@@ -24,8 +24,8 @@ def add_parser(subparsers) -> None:
     pl.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations")
     pl.add_argument("--step-size", type=positive_float, help="pdsm: fixed step alpha, the paper's schedule")
     pl.add_argument("--grid-step", type=positive_float, default=0.02, help="grid step of the feasible-set figure")
-    pl.add_argument("--threads", type=positive_int, help="intra-op threads (default: chosen from the problem's "
-                    "size; OMP_NUM_THREADS, when set, is kept)")
+    pl.add_argument("--threads", type=positive_int, metavar="N", help="intra-op threads (default: chosen from the "
+                    "problem's size; OMP_NUM_THREADS, when set, is kept)")
     add_debug(pl)
     pl.set_defaults(run=run)
 
