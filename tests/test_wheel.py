@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import zipfile
 from pathlib import Path
 
@@ -28,8 +29,8 @@ def _example_files() -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def wheel(tmp_path_factory) -> Path:
-    """The wheel built from a copy of the checkout (the build backend of this environment, offline)."""
+def source(tmp_path_factory) -> Path:
+    """A copy of the checkout's packaged files (the build writes build/ and *.egg-info beside them)."""
     setuptools = pytest.importorskip("setuptools")
     if tuple(int(x) for x in setuptools.__version__.split(".")[:2]) < (70, 1):
         pytest.skip(f"building a wheel offline needs setuptools >= 70.1 (bdist_wheel), found {setuptools.__version__}")
@@ -37,6 +38,13 @@ def wheel(tmp_path_factory) -> Path:
     for name in SOURCES:
         s = ROOT / name
         (shutil.copytree(s, src / name, ignore=JUNK) if s.is_dir() else shutil.copy2(s, src / name))
+    return src
+
+
+@pytest.fixture(scope="module")
+def wheel(source, tmp_path_factory) -> Path:
+    """The wheel built from the copy (the build backend of this environment, offline)."""
+    src = source
     out = tmp_path_factory.mktemp("dist")
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
                         "-q", "-w", str(out), str(src)], capture_output=True, text=True, timeout=300)
@@ -55,6 +63,16 @@ def test_the_wheel_carries_every_example_file(wheel):
             assert z.read(f"robrel_torch/_datasets/{rel}") == data, rel
         assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
         assert not [n for n in names if n.startswith("datasets/")], "the examples belong inside the package"
+
+
+def test_the_sdist_carries_the_examples_folder(source, tmp_path):
+    code = f"from setuptools import build_meta; print(build_meta.build_sdist({str(tmp_path)!r}))"
+    r = subprocess.run([sys.executable, "-c", code], cwd=source, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    with tarfile.open(tmp_path / r.stdout.strip().splitlines()[-1]) as t:
+        names = {n.split("/", 1)[1] for n in t.getnames() if "/" in n}
+    assert {"setup.py", "pyproject.toml"} <= names
+    assert {f"datasets/{rel}" for rel in _example_files()} <= names  # the wheel built from it maps them
 
 
 def test_the_installed_command_audits_the_example_from_an_empty_folder(wheel, tmp_path):
