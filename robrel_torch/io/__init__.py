@@ -4,7 +4,8 @@ Reading: :func:`read_bundle` (``bundle_read``: one function per manifest table, 
 ``bundle_paths``, ``read_environments``, ``read_rollouts``, ``read_rewards``, ``preferences``,
 ``solver_table`` and ``csv_table``) -> :class:`Bundle` (``bundle``).  Writing: :func:`write_bundle`
 of a :class:`BundleSpec` (``bundle_write``).  Reports: ``report_format`` (``robrel-report/1``);
-the ``--resume`` journal and atomic writes: ``journal``.
+the ``--resume`` journal and atomic writes: ``journal``.  The example bundles shipped with the package
+(``datasets/`` of the repository): ``examples``.
 """
 
 from .bundle import Bundle
