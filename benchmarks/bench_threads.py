@@ -1,6 +1,6 @@
 """The road audit under contention: the thread count audit() chooses against 2 intra-op threads.
 
-    python benchmarks/bench_threads.py [--repeats 3] [--limit 40] [--quick]
+    python benchmarks/bench_threads.py [--repeats 2] [--limit 20] [--quick]
 
 The road example (H = 5, 12 states, 3 actions, 3 features) is audited with the paper's settings
 (PDSM, fixed step 0.01, K = 1200; ``audits/road_paper_settings.toml``) and with the default
@@ -10,7 +10,8 @@ Each case runs with ``threads=None`` (the default: :func:`~robrel_torch.auditing
 gives 1 here) and ``threads=2``.  A run longer than ``--limit`` seconds is stopped by the progress
 callback and its time extrapolated to the full run (marked ``>``).  Prints medians and the ratio
 "2 threads / default", measured in this run; writes benchmarks/results/threads.json.
-(The ``iteration_work`` sweep at the end shows where the default would take more threads.)
+The sweep at the end (no busy loops) gives, on growing random problems, the elements an iteration reads,
+the default thread count of 16 and the seconds per iteration with 1 and 2 threads.
 """
 
 from __future__ import annotations
@@ -92,18 +93,35 @@ def _case(fs, c, name: str, contention: bool, repeats: int, limit: float) -> dic
     return out
 
 
+def _per_iteration(fs, c, threads: int, iterations: int = 20) -> float:
+    """Seconds per iteration of the paper's PDSM (no stopping rule: a fixed amount of work), best of 2."""
+    config = PDSMConfig(iterations=iterations, schedule="paper", step_size=0.01, warn=False)
+    best = float("inf")
+    for _ in range(2):
+        t0 = time.perf_counter()
+        audit_objective(fs, c, method="pdsm", config=config, feasibility="skip", threads=threads)
+        best = min(best, time.perf_counter() - t0)
+    return best / iterations
+
+
 def _work_sweep() -> list[dict]:
-    """``iteration_work`` and the default thread count (of up to 16) on growing random problems."""
+    """Per growing random problem (no busy loops): ``iteration_work``, the default thread count (of up to 16)
+    and the seconds per iteration with 1 and 2 threads."""
     rows = []
     before = torch.get_num_threads()
-    torch.set_num_threads(16)
     try:
-        for S, A, H in ((12, 3, 5), (50, 4, 10), (100, 5, 20), (200, 5, 20), (400, 5, 30)):
-            fs = random_problem(S, A, H, seed=0, demonstrations=2, trajectory_comparisons=50,
-                                policy_comparisons=10).feasible_set
-            rows.append({"shape": [H, S, A], "work": iteration_work(fs), "threads": choose_threads(fs)})
-            print(f"  (H, S, A) = ({H}, {S}, {A}): {rows[-1]['work']:.3g} elements per iteration -> "
-                  f"{rows[-1]['threads']} thread(s) of 16", flush=True)
+        for S, A, H in ((12, 3, 5), (50, 4, 10), (100, 5, 20), (200, 5, 20)):
+            pr = random_problem(S, A, H, seed=0, demonstrations=2, trajectory_comparisons=50, policy_comparisons=10)
+            fs, c = pr.feasible_set, pr.d_pi1 - pr.d_pi2
+            torch.set_num_threads(16)
+            row = {"shape": [H, S, A], "work": iteration_work(fs), "threads": choose_threads(fs)}
+            torch.set_num_threads(2)
+            row.update({f"s_per_iteration_{t}": _per_iteration(fs, c, t) for t in (1, 2)})
+            rows.append(row)
+            print(f"  (H, S, A) = ({H}, {S}, {A}): {row['work']:.3g} elements per iteration -> {row['threads']} "
+                  f"thread(s) of 16; 1 thread {row['s_per_iteration_1'] * 1e3:.3g} ms/iteration, 2 threads "
+                  f"{row['s_per_iteration_2'] * 1e3:.3g} ms ({row['s_per_iteration_2'] / row['s_per_iteration_1']:.2f}x)",
+                  flush=True)
     finally:
         torch.set_num_threads(before)
     return rows
@@ -111,8 +129,8 @@ def _work_sweep() -> list[dict]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--limit", type=float, default=40.0, help="seconds after which a run is stopped")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--limit", type=float, default=20.0, help="seconds after which a run is stopped")
     ap.add_argument("--quick", action="store_true", help="the paper's settings under contention only")
     args = ap.parse_args()
     torch.set_num_threads(max(2, torch.get_num_threads()))  # the caller's setting: at least 2 to choose from
