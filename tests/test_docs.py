@@ -32,3 +32,12 @@ def test_the_python_blocks_of_a_page_run(page, tmp_path):
 
 def test_the_readme_and_the_docs_have_blocks():
     assert len(_blocks(ROOT / "README.md")) >= 2 and len([p for p in PAGES if _blocks(p)]) >= 3
+
+
+@pytest.mark.parametrize("path", sorted([*(ROOT / "docs").glob("*.md"), ROOT / "README.md",
+                                         *(ROOT / "datasets").glob("*/README.md")]), ids=lambda p: p.name)
+def test_docs_do_not_refer_to_issues(path):
+    """The docs speak of the project, not of its issue tracker."""
+    text = path.read_text(encoding="utf-8")
+    hits = [m.group(0) for m in re.finditer(r"\bissues?\b[^.\n]{0,20}", text, re.I)]
+    assert not hits, f"{path.relative_to(ROOT)}: {hits}"

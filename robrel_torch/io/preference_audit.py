@@ -36,6 +36,7 @@ from ..auditing.pipeline import audit_objective
 from ..auditing.row_conflicts import drop_conflicts, row_conflict
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from ..model.feasible_set import FeasibleSet
+from ..model.btl import band_labels, btl_thresholds, warn_equalities
 from ..model.feedback import LinearFeedback
 from ..model.rewards import RewardSpace
 from ..solvers.result import ProgressCallback
@@ -154,16 +155,47 @@ def _agreement(sc: Tensor, sr: Tensor) -> dict:
             "ties": int((sc == sr).sum()), "source": "scores"}
 
 
-def _feasible(fs: FeasibleSet, relax: str, rows: np.ndarray, nodes) -> tuple[FeasibleSet, str, dict]:
-    """The set to audit, the audit pipeline's feasibility mode, and the ``relax`` record (step 2)."""
+def _rows(log: PreferenceLog, feats: "PairFeatures", rows: np.ndarray, nodes):
+    """The linear rows of the log's ``rows`` in parameter space: ``G (m, k)``, ``t (m,)``, labels, and for each row
+    the responses it compares (``u[i]`` loses to ``v[i]`` by at least ``-t_i``).
+
+    A hard row is ``<phi(rejected) - phi(chosen), theta> <= -margin``; a soft row (a probability ``q``) the BTL
+    band's two rows ``<phi(rejected) - phi(chosen), theta> <= tol - logit(q)`` (``... (BTL lower)``) and
+    ``<phi(chosen) - phi(rejected), theta> <= tol + logit(q)`` (``... (BTL upper)``).
+    """
+    rej, cho, _ = nodes
+    idx = torch.as_tensor(rows, dtype=torch.long)
+    soft = (torch.zeros(len(rows), dtype=torch.bool) if log.probability is None
+            else ~torch.isnan(log.probability[idx]))
+    hard_i, soft_i = idx[~soft], idx[soft]
+    diff = feats.rejected - feats.chosen
+    parts_g, parts_t = [diff[hard_i]], [-log.margin[hard_i]]
+    labels = [log.labels[i] for i in hard_i.tolist()]
+    u, v = [rej[hard_i.numpy()]], [cho[hard_i.numpy()]]
+    if soft_i.numel():
+        lower_t, upper_t = btl_thresholds(log.probability[soft_i], 1.0, log.tolerance[soft_i])
+        parts_g += [diff[soft_i], -diff[soft_i]]
+        parts_t += [lower_t, upper_t]
+        for which in (0, 1):
+            labels += [band_labels(log.labels[i])[which] for i in soft_i.tolist()]
+        u += [rej[soft_i.numpy()], cho[soft_i.numpy()]]
+        v += [cho[soft_i.numpy()], rej[soft_i.numpy()]]
+        warn_equalities(int((log.tolerance[soft_i] == 0).sum()), log.name)
+    return torch.cat(parts_g), torch.cat(parts_t), labels, np.concatenate(u), np.concatenate(v)
+
+
+def _feasible(fs: FeasibleSet, relax: str, u: np.ndarray, v: np.ndarray, n_nodes: int
+              ) -> tuple[FeasibleSet, str, dict]:
+    """The set to audit, the audit pipeline's feasibility mode, and the ``relax`` record (step 2); row ``i``
+    of ``fs`` compares the responses ``u[i]`` (loses) and ``v[i]`` (wins)."""
     xi = float(slack_of(fs).xi)
     record = {"mode": relax, "empty": xi < EMPTY_SLACK, "slater_slack": xi}
     if xi >= EMPTY_SLACK:
         warn_if_not_strictly_feasible(fs, torch.tensor(xi))
         return fs, "skip", record
-    rej, cho, n_nodes = nodes
+    rej, cho = u, v
     if relax == "none":
-        conflict = row_conflict(fs, rej[rows], cho[rows], n_nodes)
+        conflict = row_conflict(fs, rej, cho, n_nodes)
         names = [fs.labels[i] for i in conflict]
         raise InfeasibleFeedbackError(
             f"the feasible set is empty (Slater slack {xi:.4g} < 0): no reward in the set explains every label; "
@@ -171,7 +203,7 @@ def _feasible(fs: FeasibleSet, relax: str, rows: np.ndarray, nodes) -> tuple[Fea
     if relax == "uniform":
         record["raised_by"] = -xi
         return fs, "relax", record
-    drop = drop_conflicts(fs, rej[rows], cho[rows], n_nodes)
+    drop = drop_conflicts(fs, rej, cho, n_nodes)
     record.update(dropped=[fs.labels[i] for i in drop.dropped], cycles=drop.cycles,
                   slater_slack_after=drop.slack)
     return drop.feasible_set, "skip", record
@@ -190,10 +222,9 @@ def _one_audit(name: str, rows: np.ndarray, log: PreferenceLog, feats: PairFeatu
     """Steps 2-4 for the audit ``name`` of the log's ``rows``."""
     idx = torch.as_tensor(rows, dtype=torch.long)
     space = reward.space(int(feats.chosen.shape[-1]))
-    G = feats.rejected[idx] - feats.chosen[idx]
-    fs = FeasibleSet(space, labels=[log.labels[i] for i in rows],
-                     linear_feedback=LinearFeedback(G, -log.margin[idx]))
-    fs, mode, record = _feasible(fs, relax, rows, nodes)
+    G, t, labels, u, v = _rows(log, feats, rows, nodes)
+    fs = FeasibleSet(space, labels=labels, linear_feedback=LinearFeedback(G, t))
+    fs, mode, record = _feasible(fs, relax, u, v, nodes[2])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SlaterWarning)  # the relaxation is reported in the entry instead
         report = audit_objective(fs, c.reshape(1, 1, -1), [] if x is None else [x],
@@ -234,13 +265,10 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
         method: a solver of :data:`~robrel_torch.solvers.table.METHODS`.
 
     Raises:
-        InputDataError: bad input (policies, soft labels until they are supported, shapes).
+        InputDataError: bad input (policies, shapes).
     """
     if relax not in RELAX_MODES:
         raise InputDataError(f"--relax must be one of {', '.join(RELAX_MODES)}, got {relax!r}")
-    if log.probability is not None:
-        raise InputDataError(f"{log.name}, column 'probability': soft labels (BTL bands) are not audited yet; "
-                             "give hard labels (chosen is preferred) with an optional margin")
     p1, p2 = pick_policies(samples, policies)
     s1, s2 = samples.rows_of(p1), samples.rows_of(p2)
     c = features.samples[s1].mean(0) - features.samples[s2].mean(0)

@@ -35,6 +35,7 @@ def test_one_empty_audit_exit_1(tmp_path, capsys):
 
 def test_json_and_csv_schema(feature_problem, tmp_path, capsys):
     out_json, out_csv = tmp_path / "out" / "r.json", tmp_path / "out" / "r.csv"
+    out_json.parent.mkdir()
     rc, out, err = run(capsys, "audit", feature_problem.path, "--method", "pdsm", "--iterations", "100",
                        "--json", out_json, "--csv", out_csv, "--quiet")
     assert rc == 0
@@ -99,6 +100,7 @@ def test_resume(tmp_path, capsys, monkeypatch):
     full = tmp_path / "full.json"
     assert run(capsys, "audit", p.path, "--method", "lp", "--json", full, "--quiet")[0] == 0
     out = tmp_path / "res" / "r.json"
+    out.parent.mkdir()
     journal = out.parent / "r.json.partial.jsonl"
     with monkeypatch.context() as m:
         _interrupt_after(m, 2)
@@ -313,3 +315,11 @@ def test_trajectory_kind_audits_the_return_difference(problem, capsys):
         assert e["estimates"][0]["worst_case_loss"] == pytest.approx(float(rep.estimate_losses[0]), abs=1e-9)
     rc, out, _ = run(capsys, "validate", problem.path)
     assert rc == 0 and "application: trajectory logs-2 vs logs-5, 1 estimate(s)" in out
+
+
+def test_paper_schedule_warning_at_the_command(capsys):
+    """The road example with the paper's settings is not converged after 300 iterations: the command says so."""
+    settings = Path(__file__).resolve().parents[2] / "audits" / "road_paper_settings.toml"
+    rc, _, err = run(capsys, "audit", "--settings", settings, "--iterations", "300", "--quiet")
+    assert rc == 0
+    assert "robrel: warning: PDSM (paper schedule, fixed step) after 300 iterations: max violation" in err

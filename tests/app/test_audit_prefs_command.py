@@ -177,3 +177,34 @@ def test_the_rlhf_toy_example_with_minilm_offline(tmp_path, capsys, monkeypatch)
     assert e["policies"] == ["sft", "rlhf-v2"] and len(e["relax"]["dropped"]) == 3
     assert e["m"] < 0 < e["M"]  # 303 pairs cannot settle it: the reward model's verdict (x < 0) may be wrong
     assert e["estimates"][0]["x"] < 0 and e["agreement"]["accuracy"] > 0.9
+
+
+def test_soft_labels_are_btl_bands_equal_to_an_independent_lp(tmp_path, capsys):
+    """Rows with a probability q (and a tolerance) are the bands |<phi(ch) - phi(rej), theta> - logit(q)| <= tol:
+    the report equals HiGHS on the explicit rows; a band narrows [m, M] compared with the hard label."""
+    prefs, samples, G, t, c, x, acc = _log(tmp_path)
+    rows = [json.loads(line) for line in prefs.read_text().splitlines()]
+    theta0 = linprog(c, A_ub=G, b_ub=t, bounds=[(-1, 1)] * len(c), method="highs").x  # a reward the hard rows allow
+    q = {i: (float(1 / (1 + np.exp(G[i] @ theta0))), tol) for i, tol in ((2, 0.1), (5, 0.05), (7, 0.0))}
+    for i, (p, tol) in q.items():  # probabilities that theta0 explains: the bands keep the set non-empty
+        rows[i].pop("margin")
+        rows[i].update(probability=p, tolerance=tol)
+    _write(prefs, rows)
+    hard = [i for i in range(len(rows)) if i not in q]
+    A, b = [G[hard]], [t[hard]]
+    for i, (p, tol) in q.items():
+        lg = np.log(p / (1 - p))
+        A += [G[i:i + 1], -G[i:i + 1]]
+        b += [np.array([tol - lg]), np.array([tol + lg])]
+    m, M = _lp(np.concatenate(A), np.concatenate(b), c)
+    rc, out, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--json", "-", "--quiet")
+    assert rc == 0, err
+    assert "1 BTL comparison(s) with tolerance 0 are equalities" in err  # row 7: no tolerance
+    (a,) = json.loads(out)["audits"]
+    assert a["m"] == pytest.approx(m, abs=1e-7) and a["M"] == pytest.approx(M, abs=1e-7)
+    m0, M0 = _lp(G, t, c)
+    assert M - m < M0 - m0 - 1e-6  # the bands say more than the hard labels
+    rows[2]["probability"] = 1.0
+    _write(prefs, rows)
+    rc, _, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--quiet")
+    assert rc == 2 and "line 3" in err and "'probability'" in err and "write the row without a probability" in err

@@ -35,7 +35,7 @@ def test_json_rows_are_the_api_table(problem, capsys):
 
 
 def test_csv_figure_and_table(problem, capsys, tmp_path):
-    fig, csv_path = tmp_path / "out" / "ms.png", tmp_path / "ms.csv"
+    fig, csv_path = tmp_path / "ms.png", tmp_path / "ms.csv"  # (a missing output folder is an error, exit 2)
     rc, out, _ = run(capsys, "compare-assertions", problem.path, "--method", "lp", "--csv", csv_path,
                      "--figure", fig, "--suboptimal", "1", "--margin", "50")
     assert rc == 0
