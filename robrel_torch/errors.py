@@ -8,7 +8,7 @@ handlers still catch them.
 
 from __future__ import annotations
 
-__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning", "SlaterWarning"]
+__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning", "SlaterWarning", "DataWarning"]
 
 
 class RobrelError(Exception):
@@ -40,3 +40,8 @@ class ConvergenceWarning(UserWarning):
 
 class SlaterWarning(UserWarning):
     """The feasible set has no strictly feasible reward (Slater slack ~ 0): the theorem's guarantees do not apply."""
+
+
+class DataWarning(UserWarning):
+    """Input data was read, with a caveat the message states and counts (e.g. episodes that an upstream
+    fragmenter discarded, so that no label speaks of them)."""

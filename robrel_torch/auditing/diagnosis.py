@@ -30,7 +30,7 @@ from ..model.feasible_set import FeasibleSet
 from .feasibility import EMPTY_SLACK
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "CYCLE_TOLERANCE", "PreferenceCycle", "subset", "is_empty",
-           "preference_cycles", "contradictory_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
+           "trajectory_nodes", "preference_cycles", "contradictory_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
 
 #: Deletion filter (one LP per constraint) only for sets with at most this many constraints.
 CONFLICT_LIMIT = 60
@@ -95,8 +95,9 @@ def is_empty(fs: FeasibleSet) -> bool:
 
 
 # ---------------------------------------------------------------------------------------- cycles
-def _trajectory_nodes(fs: FeasibleSet) -> tuple[np.ndarray, np.ndarray, int]:
-    """Node id of the rejected and preferred trajectory of every comparison; identical trajectories share a node."""
+def trajectory_nodes(fs: FeasibleSet) -> tuple[np.ndarray, np.ndarray, int]:
+    """Node ids ``(mT,)`` of the rejected and the preferred trajectory of every trajectory comparison, and the
+    number of nodes; trajectories (segments) with the same ``(h, s, a)`` set share a node."""
     mT = fs.n_trajectory_comparisons
     pref = fs.tc_preferred.reshape(mT, -1).cpu().numpy()
     rej = fs.tc_rejected.reshape(mT, -1).cpu().numpy()
@@ -168,7 +169,7 @@ def preference_cycles(fs: FeasibleSet, *, tol: float = CYCLE_TOLERANCE,
     mT = fs.n_trajectory_comparisons
     if mT == 0:
         return []
-    u, v, n = _trajectory_nodes(fs)
+    u, v, n = trajectory_nodes(fs)
     w = fs.tc_t.detach().cpu().to(torch.float64).numpy().copy()
     return contradictory_cycles(u, v, w, n, fs.labels, offset=fs.n_demonstrations, tol=tol, max_cycles=max_cycles)
 

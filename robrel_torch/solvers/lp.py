@@ -291,10 +291,14 @@ class SlackResult:
         xi: largest ``xi`` (capped at ``cap``) such that some reward in the box has
             ``g_i <= -xi`` for every constraint; negative when the feasible set is empty.
         theta: ``(k,)`` a reward attaining it (the most strictly feasible reward).
+        multipliers: ``(n,)`` float64 optimal dual multipliers ``>= 0`` of the constraints (stacking order;
+            they sum to 1 below the cap), from the exact LP; ``None`` from other backends.  When the set is
+            empty the constraints with a positive multiplier are an infeasible subset (LP duality).
     """
 
     xi: float
     theta: Tensor
+    multipliers: Tensor | None = None
 
 
 def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
@@ -320,7 +324,9 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
     if res.status != 0:
         raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
     theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
-    return SlackResult(xi=float(res.x[-1]), theta=theta)
+    marginals = getattr(getattr(res, "ineqlin", None), "marginals", None)
+    lam = None if marginals is None else torch.as_tensor(-np.asarray(marginals)[data.n_bellman:], dtype=torch.float64)
+    return SlackResult(xi=float(res.x[-1]), theta=theta, multipliers=lam)
 
 
 def lp_size(fs: FeasibleSet) -> int:
