@@ -359,7 +359,7 @@ def _by_content(f: Any, trajectories: Sequence[Any], k: int) -> tuple[int, int]:
 
 def _placement(lengths: list[tuple[int, int]], horizon: int, starts: Any, trajectories: Any, frags: list,
                stationary: bool) -> tuple[np.ndarray | None, str]:
-    """``(m, 2)`` start steps of the fragments (``None``: all whole trajectories from step 0) and how they were found."""
+    """``(m, 2)`` start steps of the fragments (``None``: whole trajectories from step 0), and how they were found."""
     m = len(lengths)
     if starts is not None:
         st = np.asarray(starts)

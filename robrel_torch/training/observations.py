@@ -109,7 +109,7 @@ class ObservationEncoding:
         """
         m = torch.as_tensor(np.asarray(matrix, dtype=np.float64))
         if m.dim() != 2 or m.shape[0] < 1 or m.shape[1] < 1 or not bool(torch.isfinite(m).all()):
-            raise InputDataError(f"observation matrix: expected a finite (states, d) matrix, got shape {tuple(m.shape)}")
+            raise InputDataError(f"observation matrix: expected a finite (states, d) matrix, got {tuple(m.shape)}")
         if not float(atol) >= 0:
             raise InputDataError(f"observation matrix: atol must be >= 0, got {atol}")
         gap = torch.cdist(m, m, p=float("inf")) + torch.diag(torch.full((m.shape[0],), float("inf"), dtype=m.dtype))

@@ -84,3 +84,12 @@ def replicate_random_fragmenter(trajectories, fragment_length, num_pairs, seed):
 def fragmenter_draws():
     """:func:`replicate_random_fragmenter`, as a fixture."""
     return replicate_random_fragmenter
+
+
+@pytest.fixture(scope="session")
+def quiet(tmp_path_factory):
+    """An imitation logger that writes nothing (imitation's default makes a folder of logs in /tmp per object)."""
+    pytest.importorskip("imitation", reason="the optional 'imitation' extra is not installed")
+    from imitation.util import logger
+
+    return logger.configure(tmp_path_factory.mktemp("imitation-logs"), format_strs=[])

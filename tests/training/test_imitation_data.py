@@ -22,6 +22,12 @@ from robrel_torch.training.observations import ObservationEncoding
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
 
+def _fragments(trajectories, length, pairs, seed, log):
+    """imitation's RandomFragmenter, seeded, with a quiet logger."""
+    return pc.RandomFragmenter(rng=np.random.default_rng(seed), warning_threshold=0, custom_logger=log)(
+        trajectories, length, pairs)
+
+
 
 def _dataset(pairs, gatherer):
     ds = pc.PreferenceDataset()
@@ -46,12 +52,12 @@ def _quiet_data(fn, *args, **kwargs):
         return fn(*args, **kwargs)
 
 
-def test_ties_are_equalities_that_shrink_the_interval_and_keep_the_true_reward(frozen_lake):
+def test_ties_are_equalities_that_shrink_the_interval_and_keep_the_true_reward(frozen_lake, quiet):
     """SyntheticGatherer(temperature=0) labels equal returns 0.5: each is the two-sided G1 = G2 (not dropped); the
     true reward satisfies every row, and the exact bounds with the ties lie inside those without them."""
     fl = frozen_lake
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(3), warning_threshold=0)(fl.trajectories, 4, 120)
-    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=0, sample=False))
+    pairs = _fragments(fl.trajectories, 4, 120, 3, quiet)
+    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=0, sample=False, custom_logger=quiet))
     g1, g2 = _returns(ds)
     with pytest.warns(SlaterWarning, match=f"{int((g1 == g2).sum())} BTL comparison"):
         fb = _quiet_data(feedback_from_imitation, ds, horizon=fl.H, states=fl.S, actions=fl.A, temperature=0,
@@ -70,12 +76,12 @@ def test_ties_are_equalities_that_shrink_the_interval_and_keep_the_true_reward(f
     assert hi - lo < 0.9 * (hi_h - lo_h)
 
 
-def test_a_tiny_temperature_gives_hard_labels_on_both_sides(frozen_lake):
+def test_a_tiny_temperature_gives_hard_labels_on_both_sides(frozen_lake, quiet):
     """temperature 1e-3: imitation's labels are 1.0 or ~2e-22 (its clipping) for unequal returns: both are hard
     (the cut-off is symmetric), each row prefers the fragment of the larger return; equal returns are 0.5."""
     fl = frozen_lake
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(5), warning_threshold=0)(fl.trajectories, 4, 150)
-    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1e-3, sample=False))
+    pairs = _fragments(fl.trajectories, 4, 150, 5, quiet)
+    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1e-3, sample=False, custom_logger=quiet))
     g1, g2 = _returns(ds)
     q = ds.preferences
     assert (q[g1 < g2] <= HARD_LABEL_CUTOFF).all() and (q[g1 < g2] > 0).all() and (q[g1 > g2] == 1).all()
@@ -93,15 +99,15 @@ def test_a_tiny_temperature_gives_hard_labels_on_both_sides(frozen_lake):
                                 temperature=0, trajectories=fl.trajectories)
 
 
-def test_start_steps_are_recovered_from_the_trajectories(frozen_lake, fragmenter_draws):
+def test_start_steps_are_recovered_from_the_trajectories(frozen_lake, fragmenter_draws, quiet):
     """RandomFragmenter's fragments are slices of the episodes: their start steps come back exactly (compared with
     the fragmenter's own draws, replayed), and each row's value is the return difference at those steps."""
     fl = frozen_lake
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(7), warning_threshold=0)(fl.trajectories, 3, 60)
+    pairs = _fragments(fl.trajectories, 3, 60, 7, quiet)
     ref = fragmenter_draws(fl.trajectories, 3, 60, seed=7)
     frags = [f for p in pairs for f in p]
     np.testing.assert_array_equal(fragment_starts(frags, fl.trajectories), ref)
-    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1.0, sample=False))
+    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1.0, sample=False, custom_logger=quiet))
     fb = _quiet(feedback_from_imitation, ds, horizon=fl.H, states=fl.S, actions=fl.A, temperature=1.0,
                 trajectories=fl.trajectories)
     assert fb.summary.placement == "trajectories" and fb.comparisons.is_segments
@@ -125,9 +131,9 @@ def test_start_steps_are_recovered_from_the_trajectories(frozen_lake, fragmenter
         fragment_starts(copies, fl.trajectories)
 
 
-def test_copied_fragments_of_unique_content_are_found(seals_random, fragmenter_draws):
+def test_copied_fragments_of_unique_content_are_found(seals_random, fragmenter_draws, quiet):
     sr = seals_random
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(2), warning_threshold=0)(sr.trajectories, 10, 20)
+    pairs = _fragments(sr.trajectories, 10, 20, 2, quiet)
     copies = [pc.TrajectoryWithRew(obs=f.obs.copy(), acts=f.acts.copy(), infos=None, terminal=f.terminal,
                                    rews=f.rews.copy()) for p in pairs for f in p]
     ref = fragmenter_draws(sr.trajectories, 10, 20, seed=2)
@@ -136,14 +142,14 @@ def test_copied_fragments_of_unique_content_are_found(seals_random, fragmenter_d
         fragment_starts(copies[:1], sr.trajectories[:0])
 
 
-def test_short_episodes_and_terminal_flags_are_counted(frozen_lake, fragmenter_draws):
+def test_short_episodes_and_terminal_flags_are_counted(frozen_lake, fragmenter_draws, quiet):
     """Episodes shorter than the fragments (RandomFragmenter drops them with a log line) are counted with a
     DataWarning; fragments that end their episode are counted, and those cut by the TimeLimit told apart (by
     FrozenLake's map: an episode that ends elsewhere than in a hole or the goal was truncated)."""
     fl = frozen_lake
     L, n = 4, 80
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(11), warning_threshold=0)(fl.trajectories, L, n)
-    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1.0, sample=False))
+    pairs = _fragments(fl.trajectories, L, n, 11, quiet)
+    ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1.0, sample=False, custom_logger=quiet))
     lens = np.array([len(t) for t in fl.trajectories])
     with pytest.warns(DataWarning, match=f"{int((lens < L).sum())} of {len(lens)} episodes are shorter than the "
                                          f"fragments \\({L} actions\\)"):
@@ -153,7 +159,8 @@ def test_short_episodes_and_terminal_flags_are_counted(frozen_lake, fragmenter_d
     ends = [(h + L == len(fl.trajectories[e])) for e, h in ref]
     cut = [end and int(fl.trajectories[e].obs[-1]) not in fl.terminal_cells for (e, _), end in zip(ref, ends)]
     s = fb.summary
-    assert 0 < (lens < L).sum() and s.too_short == int((lens < L).sum()) and s.short_episodes == int((lens < fl.H).sum())
+    assert 0 < (lens < L).sum() and s.too_short == int((lens < L).sum())
+    assert s.short_episodes == int((lens < fl.H).sum())
     assert s.episodes == 150 and s.terminal == sum(ends) and 0 < s.truncated == sum(cut) < s.terminal
     assert f"{s.terminal} fragments end their episode (terminal), {s.truncated} of them by a TimeLimit" in str(s)
 

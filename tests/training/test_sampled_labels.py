@@ -22,6 +22,12 @@ from robrel_torch.training.sampled_labels import label_conflicts, sampled_label_
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
 
+def _fragments(trajectories, length, pairs, seed, log):
+    """imitation's RandomFragmenter, seeded, with a quiet logger."""
+    return pc.RandomFragmenter(rng=np.random.default_rng(seed), warning_threshold=0, custom_logger=log)(
+        trajectories, length, pairs)
+
+
 
 def _frag(states, actions, rews=None):
     rews = np.zeros(len(actions), np.float32) if rews is None else np.asarray(rews, np.float32)
@@ -84,7 +90,7 @@ def test_cycles_and_linear_contradictions_are_named():
     assert not label_conflicts(clean, space) and "no conflict" in str(label_conflicts(clean, space))
 
 
-def test_the_threshold_is_the_union_bound():
+def test_the_threshold_is_the_union_bound(quiet):
     for beta, m, conf in ((0.5, 300, 0.95), (2.0, 10, 0.9), (1.0, 1, 0.99)):
         t = sampled_label_threshold(beta, m, confidence=conf)
         p_wrong = 1 / (1 + math.exp(t / beta))  # a label against a gap just above t
@@ -95,19 +101,20 @@ def test_the_threshold_is_the_union_bound():
     t = sampled_label_threshold(beta, m)
     pairs = [(_frag([0], [0], [0.0]), _frag([1], [0], [t + 1e-6])) for _ in range(m)]
     runs = 400
-    bad = sum(bool((pc.SyntheticGatherer(temperature=beta, sample=True, rng=np.random.default_rng(seed))(pairs)
-                    == 1).any()) for seed in range(runs))
+    gatherers = [pc.SyntheticGatherer(temperature=beta, sample=True, rng=np.random.default_rng(seed),
+                                      custom_logger=quiet) for seed in range(runs)]
+    bad = sum(bool((g(pairs) == 1).any()) for g in gatherers)
     assert bad / runs <= 0.05 + 3 * math.sqrt(0.05 * 0.95 / runs)
 
 
-def test_sampled_labels_of_seals_random(seals_random):
+def test_sampled_labels_of_seals_random(seals_random, quiet):
     """imitation's sampled labels on seals Random-v0, audited with state rewards (the judge's reward is one): the
     conflicts are named, each an irreducible subset with a row the judge's reward does not satisfy strictly; with
     the threshold the judge's reward is feasible and nothing conflicts."""
     sr = seals_random
     H, S, A = sr.H, sr.S, sr.A
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(12), warning_threshold=0)(sr.trajectories, 5, 150)
-    gatherer = pc.SyntheticGatherer(temperature=1.0, sample=True, rng=np.random.default_rng(2))
+    pairs = _fragments(sr.trajectories, 5, 150, 12, quiet)
+    gatherer = pc.SyntheticGatherer(temperature=1.0, sample=True, rng=np.random.default_rng(2), custom_logger=quiet)
     ds = pc.PreferenceDataset()
     ds.push(pairs, gatherer(pairs).astype(np.float32))
     enc = ObservationEncoding.for_env(sr.env)
@@ -136,14 +143,14 @@ def _states(f, enc):
                                 terminal=f.terminal, rews=f.rews)
 
 
-def test_sampled_labels_of_frozen_lake_tie_in_cycles(frozen_lake):
+def test_sampled_labels_of_frozen_lake_tie_in_cycles(frozen_lake, quiet):
     """FrozenLake's returns are mostly 0: imitation samples ties 50/50, and the same fragments come back with
     opposite labels.  These cycles are named; the judge's reward ties on them, so it is still feasible."""
     fl = frozen_lake
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(8), warning_threshold=0)(fl.trajectories, 4, 100)
+    pairs = _fragments(fl.trajectories, 4, 100, 8, quiet)
     ds = pc.PreferenceDataset()
-    ds.push(pairs, pc.SyntheticGatherer(temperature=0.2, sample=True, rng=np.random.default_rng(9))(pairs)
-            .astype(np.float32))
+    gatherer = pc.SyntheticGatherer(temperature=0.2, sample=True, rng=np.random.default_rng(9), custom_logger=quiet)
+    ds.push(pairs, gatherer(pairs).astype(np.float32))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", (DataWarning, SlaterWarning))
         fb = feedback_from_imitation(ds, horizon=fl.H, states=fl.S, actions=fl.A, trajectories=fl.trajectories)
