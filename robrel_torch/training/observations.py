@@ -144,7 +144,7 @@ class ObservationEncoding:
                              f"space {space!r} and no observation_matrix: give ObservationEncoding.from_function(...)")
 
     # ------------------------------------------------------------------ observation -> state
-    def states(self, observations: Any, where: Callable[[int], str] = lambda i: f"observation {i}") -> Tensor:
+    def states(self, observations: Any, where: Callable[[int], str] = lambda i: f"at index {i}") -> Tensor:
         """State indices ``(N,)`` int64 of ``N`` observations (``(N,)`` or ``(N, d)``), checked.
 
         ``where(i)`` names observation ``i`` in messages (e.g. ``"pair 3 fragment 1 step 2"``).

@@ -42,7 +42,8 @@ def _bounds(rows, t, c, lower, upper):
 def _train(net, ds, log, trainer=None, epochs=3):
     trainer = trainer or pc.BasicRewardTrainer
     model = pc.PreferenceModel(net)
-    trainer(model, pc.CrossEntropyRewardLoss(), rng=np.random.default_rng(0), epochs=epochs, custom_logger=log).train(ds)
+    trainer(model, pc.CrossEntropyRewardLoss(), rng=np.random.default_rng(0), epochs=epochs,
+            custom_logger=log).train(ds)
     return net
 
 

@@ -18,7 +18,7 @@ def test_integer_observations_are_checked():
     assert enc.states(np.array([2.0, 4.0])).tolist() == [0, 2]  # whole floats are fine
     with pytest.raises(InputDataError, match=r"step 1: observation 2\.5 is not an integer state"):
         enc.states(np.array([2, 2.5]), lambda i: f"step {i}")
-    with pytest.raises(InputDataError, match=r"observation 6 is state 4, out of range 0\.\.3"):
+    with pytest.raises(InputDataError, match=r"at index 0: observation 6 is state 4, out of range 0\.\.3"):
         enc.states(np.array([6]))
     assert enc.observations(torch.tensor([0, 3])).tolist() == [2, 5]
 
@@ -38,7 +38,7 @@ def test_observation_matrix_names_the_state_or_the_offending_observation():
     enc = ObservationEncoding.from_matrix(m, n_states=4)
     assert (enc.n_states, enc.n_observed) == (4, 3)
     assert enc.states(m[[1, 2, 0, 1]]).tolist() == [1, 2, 0, 1]
-    with pytest.raises(InputDataError, match=r"observation 1: observation \[2\.1, 0\] is no state's observation "
+    with pytest.raises(InputDataError, match=r"at index 1: observation \[2\.1, 0\] is no state's observation "
                                              r"\(nearest: state 1, max-abs distance 0\.1"):
         enc.states(np.array([[0.5, -1.0], [2.1, 0.0]]))
     with pytest.raises(InputDataError, match="states 0 and 2 have the same observation"):
@@ -50,7 +50,7 @@ def test_function_encoding():
     names = {"a": 0, "b": 1}
     enc = ObservationEncoding.from_function(names.__getitem__, 2, to_observation="ab".__getitem__)
     assert enc.states(np.array(["b", "a"])).tolist() == [1, 0]
-    with pytest.raises(InputDataError, match=r"observation 0: the observation mapping failed on 'c'"):
+    with pytest.raises(InputDataError, match=r"at index 0: the observation mapping failed on 'c'"):
         enc.states(np.array(["c"]))
     assert enc.observations(torch.tensor([1])).tolist() == ["b"]
     no_inverse = ObservationEncoding.from_function(names.__getitem__, 2)
