@@ -314,6 +314,9 @@ def tabulate_reward_net(
         InputDataError: a missing choice, a network that reads ``s'`` / ``done`` without transitions, shapes that
             do not fit, non-finite values.
     """
+    for option, value, allowed in (("shaping", shaping, SHAPING), ("normalization", normalization, NORMALIZATION)):
+        if value is not None and value not in allowed:
+            raise InputDataError(f"{option}: one of {allowed} (or None), got {value!r}")
     enc = _encoding(net, observations, states)
     n_obs = enc.n_observed
     if n_obs < states and unobserved_reward is None:
