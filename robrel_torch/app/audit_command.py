@@ -4,7 +4,9 @@ The audits are cut into chunks by position (``--chunk-size`` for the first-order
 audit per chunk for the LP); a chunk is solved as one batch and journaled when it is done, so a
 resumed run solves exactly the batches of an uninterrupted one.  Outputs: the JSON report
 (``--json``), the CSV rows (``--csv``) and readable tables (stdout, or stderr when stdout carries
-``--json -`` / ``--csv -``).
+``--json -`` / ``--csv -``).  ``--certify`` certifies every audit (``audit(certify=True)``): each JSON
+entry gains ``"certificate"``, the CSV the certificate's columns, the tables a ``certified:`` line,
+and the worst-case losses are the certified ones.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ def add_parser(subparsers) -> None:
     a.add_argument("--time-limit", type=positive_float, help="lp, pdhg: time limit in seconds")
     a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
                    "audits/road_paper_settings.toml); command-line options override it in turn")
+    a.add_argument("--certify", action="store_true", help="certify every audit: intervals that provably contain m "
+                   "and M (each audit's \"certificate\" in the JSON report); worst-case losses become the certified "
+                   "ones; a first-order solver stops on the certified gap")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     a.add_argument("--chunk-size", type=positive_int, help="pdsm, pdhg: audits per batched solve, journaled "
@@ -59,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
                                                 "time_limit": args.time_limit}, args.chunk_size)
     names = list(bundle.audits)
     chunks = [names[i:i + plan.chunk_size] for i in range(0, len(names), plan.chunk_size)]
-    journal = _journal(args, root, plan)
+    journal = _journal(args, root, plan, args.certify)
     done = _resume(journal, chunks, args.resume)
     by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
     entries = [by_name[n] for n in names]
@@ -93,14 +98,15 @@ def _check_outputs(args: argparse.Namespace, root: Path) -> None:
         check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
 
 
-def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan):
-    """The journal of ``--json FILE`` (``None`` without one)."""
+def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan, certify: bool):
+    """The journal of ``--json FILE`` (``None`` without one); ``--certify`` is part of its settings."""
     from ..io.bundle_paths import bundle_digest
     from ..io.journal import Journal
 
     if args.json in (None, "-"):
         return None
-    journal = Journal(Path(args.json), bundle_digest(root), plan.settings())
+    settings = {**plan.settings(), "certify": True} if certify else plan.settings()
+    journal = Journal(Path(args.json), bundle_digest(root), settings)
     if inside(journal.path, root):
         raise UsageError(f"journal {journal.path}: refusing to write inside the bundle directory {root}")
     return journal
@@ -132,7 +138,8 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
             for entry in named_audits.solve_audits(
                     part, bundle.c, method=plan.method, config=plan.config, device=args.device,
                     estimates=bundle.estimates, reward_models=bundle.reward_models, callback=bar,
-                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size):
+                    on_entry=None if journal is None else journal.record, chunk_size=plan.chunk_size,
+                    certify=args.certify):
                 solved[entry["audit"]] = entry
     finally:
         bar.close()

@@ -27,6 +27,7 @@ from .feasibility import Feasibility, reward_membership
 
 if TYPE_CHECKING:
     from .certificate import Certificate
+    from .slater_point import SlaterPoint
 
 __all__ = ["AuditReport", "RewardEstimate", "worst_case_loss", "reward_estimate", "report_from_bounds"]
 
@@ -79,9 +80,12 @@ class AuditReport:
         seconds: wall-clock time of the solve (both bounds, the whole batch).
         certificate: certified intervals (``certify=True``), else ``None``; then
             ``estimate_losses`` are the certified (outer) worst-case losses.
-        slater_slack: ``(*batch,)`` the feasible set's Slater slack ``xi`` when it was computed, else ``None``.
+        slater_slack: ``(*batch,)`` the feasible set's Slater slack ``xi`` when it was computed, else ``None``
+            (the exact LP's on small sets, the verified slack of the Slater point on large ones: a lower bound).
         relaxation: ``(n,)`` threshold increases applied (``feasibility="relax..."`` on an
             empty feasible set), else ``None``.
+        slater: the :class:`~robrel_torch.auditing.slater_point.SlaterPoint` found by the feasibility step
+            (``None`` when it computed nothing); pass it to ``audit(..., slater=)`` to reuse it.
     """
 
     m: Tensor
@@ -101,6 +105,7 @@ class AuditReport:
     certificate: Certificate | None = None
     slater_slack: Tensor | None = None
     relaxation: Tensor | None = None
+    slater: SlaterPoint | None = None
 
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
         """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``."""
@@ -155,4 +160,5 @@ def report_from_bounds(
         certificate=certificate,
         slater_slack=None if feasibility is None else feasibility.slack,
         relaxation=None if feasibility is None else feasibility.relaxation,
+        slater=None if feasibility is None else feasibility.slater,
     )

@@ -1,8 +1,11 @@
 """The feasibility step of an audit: is the feasible set empty, and is it strictly feasible?
 
 Before solving, :func:`check_feasibility` computes the Slater slack ``xi`` of every element of
-the feasible set (one exact LP each, :func:`~robrel_torch.solvers.lp.slater_slack`): the
-largest margin with which some reward in the box satisfies every constraint.
+the feasible set, the largest margin with which some reward in the box satisfies every
+constraint, and a reward attaining it (the Slater point, :mod:`~robrel_torch.auditing.slater_point`):
+on small sets by the exact LP (:func:`~robrel_torch.solvers.lp.slater_slack`, one per element),
+on large ones by a first-order solve whose point is verified exactly (``xi`` is then its verified
+slack, a lower bound on the largest), the exact LP deciding what the first-order solve leaves open.
 
 - ``xi < EMPTY_SLACK``: the set is empty.  An :class:`InfeasibleFeedbackError` whose
   ``elements`` are the empty batch elements, or, under ``feasibility="relax"`` /
@@ -26,6 +29,7 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
 from ..model.feasible_set import FeasibleSet
 from ..solvers.lp import lp_size, minimum_total_violation, slater_slack
+from .slater_point import SlaterPoint, exact_point, slater_point
 
 __all__ = ["FEASIBILITY_MODES", "AUTO_LP_VARIABLES", "EMPTY_SLACK", "SLATER_TOLERANCE", "FEASIBILITY_TOLERANCE",
            "Feasibility", "slater_slacks", "check_feasibility", "empty_error", "warn_if_not_strictly_feasible",
@@ -52,12 +56,14 @@ class Feasibility:
         slack: ``(*batch,)`` float64 Slater slack ``xi`` of ``feasible_set``, ``None`` when not computed.
         slater_point: ``(*batch, k)`` a reward attaining it (the most strictly feasible one), or ``None``.
         relaxation: ``(n,)`` threshold increases applied to an empty set, else ``None``.
+        slater: the :class:`~robrel_torch.auditing.slater_point.SlaterPoint` (verified slack, upper bound), or ``None``.
     """
 
     feasible_set: FeasibleSet
     slack: Tensor | None = None
     slater_point: Tensor | None = None
     relaxation: Tensor | None = None
+    slater: SlaterPoint | None = None
 
 
 def slater_slacks(fs: FeasibleSet) -> tuple[Tensor, Tensor]:
@@ -115,12 +121,19 @@ def _relax(fs: FeasibleSet, mode: str, xi: Tensor) -> tuple[FeasibleSet, Tensor]
 
 
 def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = False,
-                      names: Sequence[str] | None = None) -> Feasibility:
+                      names: Sequence[str] | None = None, slater: SlaterPoint | None = None) -> Feasibility:
     """The feasibility step of :func:`~robrel_torch.auditing.pipeline.audit` (see its ``feasibility=``).
 
     ``"skip"`` (and ``"auto"`` above :data:`AUTO_LP_VARIABLES` LP variables) computes nothing
     unless ``certify`` (a certificate needs the Slater point).  ``names``: one per batch
-    element, used in the messages.
+    element, used in the messages.  ``slater``: an earlier Slater point to re-verify and reuse
+    (:func:`~robrel_torch.auditing.slater_point.slater_point`).
+
+    The Slater point comes from :func:`~robrel_torch.auditing.slater_point.slater_point` (the exact LP on
+    small sets, a first-order solve on large ones).  An element is decided by it when its verified
+    slack is ``>= SLATER_TOLERANCE * H`` (strictly feasible) or its upper bound is below
+    ``SLATER_TOLERANCE * H`` (no strictly feasible reward; empty below :data:`EMPTY_SLACK`); the
+    exact LP decides the others.  The relaxation modes run the exact LP throughout.
 
     Raises:
         InfeasibleFeedbackError: some element is empty (``elements`` lists them) and ``mode``
@@ -130,15 +143,37 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
         raise InputDataError(f"feasibility must be one of {FEASIBILITY_MODES}, got {mode!r}")
     if not certify and (mode == "skip" or (mode == "auto" and lp_size(fs) > AUTO_LP_VARIABLES)):
         return Feasibility(fs)
-    xi, theta = slater_slacks(fs)
-    relaxation = None
+    if mode in ("relax", "relax-total"):
+        return _relaxed(fs, mode, names)
+    limit = SLATER_TOLERANCE * fs.space.shape[0]
+    point = slater_point(fs, previous=slater, floor=limit)
+    point = _decided(fs, point, limit)
+    xi = point.xi
     if bool((xi < EMPTY_SLACK).any()):
-        if mode not in ("relax", "relax-total"):
-            raise empty_error(fs, xi, names)
-        fs, relaxation = _relax(fs, mode, xi)
-        xi, theta = slater_slacks(fs)
+        raise empty_error(fs, xi, names)
     warn_if_not_strictly_feasible(fs, xi, names)
-    return Feasibility(fs, xi, theta, relaxation)
+    return Feasibility(fs, xi, point.theta, None, point)
+
+
+def _decided(fs: FeasibleSet, point: SlaterPoint, limit: float) -> SlaterPoint:
+    """``point``, with the exact LP's where it decides neither "strictly feasible" nor "not strictly feasible"."""
+    strict = point.slack >= limit
+    none_strict = (point.upper < limit) & ((point.slack >= EMPTY_SLACK) | (point.upper < EMPTY_SLACK))
+    undecided = ~(point.exact | strict | none_strict)
+    if not bool(undecided.any()):
+        return point
+    return point.select(~undecided, exact_point(fs))
+
+
+def _relaxed(fs: FeasibleSet, mode: str, names: Sequence[str] | None) -> Feasibility:
+    """The exact LP's feasibility step; an empty single set is replaced by its smallest relaxation."""
+    point = exact_point(fs)
+    relaxation = None
+    if bool((point.xi < EMPTY_SLACK).any()):
+        fs, relaxation = _relax(fs, mode, point.xi)
+        point = exact_point(fs)
+    warn_if_not_strictly_feasible(fs, point.xi, names)
+    return Feasibility(fs, point.xi, point.theta, relaxation, point)
 
 
 def reward_membership(fs: FeasibleSet, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:

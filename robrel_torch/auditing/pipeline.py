@@ -6,9 +6,10 @@ short driver over named steps:
 
 1. validate the inputs (occupancies or the objective ``c = d^pi1 - d^pi2``, estimates, rewards);
 2. the feasibility step (:func:`~robrel_torch.auditing.feasibility.check_feasibility`): empty
-   sets, relaxations, the Slater slack and its :class:`~robrel_torch.errors.SlaterWarning`;
+   sets, relaxations, the Slater point and slack and its :class:`~robrel_torch.errors.SlaterWarning`;
 3. solve both bounds with the solver table (:func:`~robrel_torch.solvers.table.solve_bounds`:
-   the exact LP, PDSM or PDHG; ``"auto"`` picks by size);
+   the exact LP, PDSM or PDHG; ``"auto"`` picks by size); under ``certify=True`` a first-order
+   solver stops on the certified gap (:mod:`~robrel_torch.auditing.certified_gap`);
 4. certify them (:mod:`~robrel_torch.auditing.certificate`), on request;
 5. audit the given rewards and estimates, and build the
    :class:`~robrel_torch.auditing.audit_report.AuditReport` (worst-case losses ``max(x - m, M - x)``).
@@ -21,24 +22,27 @@ whether that reward lies in the feasible set, per element of a batch.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Sequence
 
 import torch
 from torch import Tensor
 
-from ..errors import InputDataError
+from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import check_occupancy
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
 from .audit_report import AuditReport, RewardEstimate, report_from_bounds, reward_estimate, worst_case_loss
-from .certificate import LP_VALUE_TOLERANCE, Certificate, certify_bounds
+from .certificate import LP_VALUE_TOLERANCE, Certificate, CertifiedBounds, certify_bounds
+from .certified_gap import CERTIFY_TOL, CertifiedGapRule, certified_config
 from .feasibility import (AUTO_LP_VARIABLES, FEASIBILITY_MODES, FEASIBILITY_TOLERANCE, SLATER_TOLERANCE,
-                          check_feasibility)
+                          Feasibility, check_feasibility)
+from .slater_point import SlaterPoint
 
-__all__ = ["AuditReport", "Certificate", "RewardEstimate", "audit", "audit_objective", "worst_case_loss",
-           "choose_method", "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES", "SLATER_TOLERANCE", "AUTO_LP_VARIABLES",
-           "LP_VALUE_TOLERANCE"]
+__all__ = ["AuditReport", "Certificate", "RewardEstimate", "SlaterPoint", "audit", "audit_objective",
+           "worst_case_loss", "choose_method", "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES", "SLATER_TOLERANCE",
+           "AUTO_LP_VARIABLES", "LP_VALUE_TOLERANCE", "CERTIFY_TOL"]
 
 
 def audit(
@@ -55,6 +59,8 @@ def audit(
     certify: bool = False,
     feasibility: str = "auto",
     names: Sequence[str] | None = None,
+    certify_tol: float = CERTIFY_TOL,
+    slater: SlaterPoint | None = None,
 ) -> AuditReport:
     """Audit the policy preference ``J^pi1 - J^pi2`` over ``feasible_set``.
 
@@ -77,7 +83,10 @@ def audit(
         callback: a :class:`~robrel_torch.solvers.result.SolverProgress` at every check of the solver.
         device: run on this device (``"cpu"``, ``"cuda"``); default: the feasible set's.
         certify: also compute a :class:`Certificate` (intervals that provably contain ``m`` and
-            ``M``) and report the certified worst-case losses of ``x``.
+            ``M``) and report the certified worst-case losses of ``x`` and of the audited rewards.
+            A first-order solver then stops on the certified gap: once both certified intervals of
+            every element are at most ``certify_tol * H`` wide (its own tolerances are switched
+            off; its iteration budget and time limit stay those of ``config``).
         feasibility: before solving, decide whether the feasible set is empty and compute its
             Slater slack ``xi`` (an LP per element): ``"check"`` (raise
             :class:`InfeasibleFeedbackError` when some element is empty, warn
@@ -86,6 +95,10 @@ def audit(
             empty single set, audit the smallest uniform relaxation ``t_i + |xi|`` instead and
             report it) or ``"relax-total"`` (per constraint, the relaxation of least total violation).
         names: one name per element of a batch, used in warnings and errors instead of indices.
+        certify_tol: the certified-gap target, in units of ``H`` (default :data:`CERTIFY_TOL`).
+        slater: a :class:`SlaterPoint` of an earlier audit of the same feedback (or of less feedback,
+            e.g. ``report.slater``): re-verified exactly on this set and reused where it is still
+            strictly feasible, instead of computing a new one.
 
     Raises:
         InfeasibleFeedbackError: the feasible set is empty (found by the check or the LP); for
@@ -95,7 +108,8 @@ def audit(
     fs = feasible_set if device is None else feasible_set.to(device)
     c = application_objective(fs, d_pi1, d_pi2)
     return audit_objective(fs, c, x, rewards=rewards, method=method, config=config, callback=callback,
-                           certify=certify, feasibility=feasibility, names=names)
+                           certify=certify, feasibility=feasibility, names=names, certify_tol=certify_tol,
+                           slater=slater)
 
 
 def application_objective(fs: FeasibleSet, d_pi1: Tensor, d_pi2: Tensor) -> Tensor:
@@ -124,6 +138,8 @@ def audit_objective(
     certify: bool = False,
     feasibility: str = "auto",
     names: Sequence[str] | None = None,
+    certify_tol: float = CERTIFY_TOL,
+    slater: SlaterPoint | None = None,
 ) -> AuditReport:
     """:func:`audit` for a given objective ``c = d^pi1 - d^pi2``, ``(H, S, A)`` or ``(*batch, H, S, A)``
     (what a bundle stores); every other argument as for :func:`audit`."""
@@ -134,16 +150,46 @@ def audit_objective(
     _check_names(fs, names)
     if method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
-    feas = check_feasibility(fs, feasibility, certify=certify, names=names)
-    fs = feas.feasible_set
+    if not (isinstance(certify_tol, (int, float)) and certify_tol > 0):
+        raise InputDataError(f"certify_tol must be a positive number (units of H), got {certify_tol!r}")
     run = choose_method(fs, config) if method == "auto" else method
+    feas = check_feasibility(fs, feasibility, certify=certify, names=names, slater=slater)
+    fs = feas.feasible_set
     t0 = time.perf_counter()
-    lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
+    lo, hi, bounds = _solve(fs, c, run, config, callback, feas if certify else None, certify_tol)
     seconds = time.perf_counter() - t0
-    certificate = certify_bounds(fs, c, lo, hi, feas) if certify else None
-    audited = tuple(reward_estimate(fs, c, theta, lo.value, hi.value) for theta in thetas)
+    certificate = certify_bounds(fs, c, lo, hi, feas.slater, bounds) if certify else None
+    if bounds is not None and getattr(config, "warn", True):
+        _warn_if_wide(certificate, certify_tol * fs.space.shape[0], lo)
+    m, M = (lo.value, hi.value) if certificate is None else (certificate.m_lower, certificate.M_upper)
+    audited = tuple(reward_estimate(fs, c, theta, m, M) for theta in thetas)
     return report_from_bounds(lo, hi, estimates=est, seconds=seconds, rewards=audited, certificate=certificate,
                               feasibility=feas)
+
+
+def _solve(fs: FeasibleSet, c: Tensor, run: str, config: SolverConfig | None, callback: ProgressCallback | None,
+           certify: Feasibility | None, tol: float):
+    """Both bounds; when certifying with a first-order solver, stopped by the certified-gap rule.
+
+    Returns ``(lo, hi, bounds)``: ``bounds`` the certified bounds the rule collected (``None`` otherwise).
+    """
+    if certify is None or run == "lp":
+        lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
+        return lo, hi, None
+    bounds = CertifiedBounds(fs, c, certify.slater)
+    rule = CertifiedGapRule(bounds, tol * fs.space.shape[0], callback)
+    lo, hi = solve_bounds(fs, c, method=run, config=certified_config(run, config), callback=rule)
+    return lo, hi, bounds
+
+
+def _warn_if_wide(certificate: Certificate, target: float, lo) -> None:
+    """A :class:`ConvergenceWarning` when some certified interval is wider than ``target`` (the budget ran out)."""
+    if bool((certificate.gap <= target).all()):
+        return
+    worst_m, worst_M = float(certificate.m_width.max()), float(certificate.M_width.max())
+    warnings.warn(f"certify: {lo.method} stopped ({lo.status}) after {lo.iterations} iterations with certified "
+                  f"intervals up to {worst_m:.3g} (m) and {worst_M:.3g} (M) wide, above the target {target:.3g} "
+                  f"(certify_tol * H); raise the iteration budget", ConvergenceWarning, stacklevel=4)
 
 
 def _objective(fs: FeasibleSet, c: Tensor) -> Tensor:

@@ -51,6 +51,7 @@ class _Run:
     rewards: tuple[Tensor, ...]
     callback: ProgressCallback | None
     feasibility: str
+    certify: bool
 
 
 def solve_audits(
@@ -66,6 +67,7 @@ def solve_audits(
     on_entry: Callable[[dict], None] | None = None,
     check_feasibility: bool = True,
     chunk_size: int | None = None,
+    certify: bool = False,
 ) -> list[dict]:
     """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
 
@@ -77,6 +79,8 @@ def solve_audits(
     audit by audit.  ``check_feasibility``: the Slater-slack LP of every audit first
     (``audit(feasibility="check")``), else ``"skip"``.  Returns one report entry per audit, in the
     given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.
+    ``certify``: certify every audit (``audit(certify=True)``): each entry gains ``"certificate"`` and its
+    estimates' ``worst_case_loss`` are the certified ones.
 
     Raises:
         InputDataError: an unknown ``method``, a ``config`` of another solver, a bad ``chunk_size``.
@@ -89,7 +93,7 @@ def solve_audits(
     run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
                estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
-               feasibility="check" if check_feasibility else "skip")
+               feasibility="check" if check_feasibility else "skip", certify=bool(certify))
     step = 1 if run.method == "lp" else chunk  # the LP has nothing to batch: journal every audit
     entries: dict[str, dict] = {}
     for start in range(0, len(audits), step):
@@ -120,7 +124,8 @@ def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
     try:
         report = audit_objective(FeasibleSet.stack([fs for _, fs in part]), run.c, run.estimates,
                                  rewards=run.rewards, method=run.method, config=run.config, device=run.device,
-                                 callback=run.callback, feasibility=run.feasibility, names=names)
+                                 callback=run.callback, feasibility=run.feasibility, names=names,
+                                 certify=run.certify)
     except InfeasibleFeedbackError as exc:
         if not exc.elements:  # found by the solver: which audit is unknown
             return _isolate(part, run, exc)

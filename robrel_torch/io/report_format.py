@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from typing import TYPE_CHECKING, Sequence
 
 import torch
@@ -19,17 +20,30 @@ from ..model.rewards import RewardSpace
 if TYPE_CHECKING:
     from ..auditing.audit_report import AuditReport
 
-__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "audit_entries", "error_entry", "build_report", "csv_rows", "write_csv",
-           "csv_text", "format_tables"]
+__all__ = ["REPORT_FORMAT", "CSV_COLUMNS", "CERTIFICATE_KEYS", "audit_entries", "error_entry", "build_report",
+           "csv_rows", "csv_columns", "write_csv", "csv_text", "format_tables"]
 
 REPORT_FORMAT = "robrel-report/1"
 CSV_COLUMNS = ("audit", "m", "M", "x_robust", "uninformativeness", "x", "source", "worst_case_loss",
                "in_feasible_set")
+#: The keys of an entry's ``"certificate"`` (certified audits), also the CSV's extra columns then.
+CERTIFICATE_KEYS = ("m_lower", "m_upper", "M_lower", "M_upper")
 
 
 def _column(t: Tensor, B: int) -> list:
     """A ``(*batch,)`` tensor as ``B`` Python numbers."""
     return t.detach().reshape(B).cpu().tolist()
+
+
+def _certificates(report: "AuditReport", B: int) -> list[dict] | None:
+    """Per batch element ``{"m_lower", "m_upper", "M_lower", "M_upper"}`` (``None`` for a bound not certified:
+    no feasible reward was found), or ``None`` without a certificate."""
+    ce = report.certificate
+    if ce is None:
+        return None
+    cols = [_column(getattr(ce, key).to(torch.float64), B) for key in CERTIFICATE_KEYS]
+    return [{key: (v if math.isfinite(v) else None) for key, v in zip(CERTIFICATE_KEYS, (c[b] for c in cols))}
+            for b in range(B)]
 
 
 def _reward_json(space: RewardSpace, theta: Tensor) -> list:
@@ -61,7 +75,9 @@ def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpac
     ``report``: a single audit (one name) or a batch ``(B,)`` (``B`` names, in batch order);
     ``space``: its reward space (rewards are written as nested ``(H, S, A)`` lists when tabular);
     ``reward_sources``: the label of each of ``report.reward_estimates``.  ``solver.seconds`` is
-    the batch's solve time divided by ``B``.
+    the batch's solve time divided by ``B``.  A certified report (``audit(certify=True)``) gives each
+    entry ``"certificate": {"m_lower", "m_upper", "M_lower", "M_upper"}`` (after ``reward_max``), and
+    its estimates' ``worst_case_loss`` are the certified ones already.
     """
     batch = tuple(report.m.shape)
     B = batch[0] if len(batch) == 1 else 1
@@ -79,11 +95,16 @@ def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpac
     its = report.min_result.iterations
     solver = {"method": report.method, "iterations": None if its is None else int(its)}
     seconds = float(report.seconds) / B
-    return [{"audit": name, "m": m[b], "M": M[b], "x_robust": x_robust[b], "uninformativeness": unin[b],
-             "estimates": estimates[b],
-             "solver": {**solver, "max_violation": float(violation[b]), "seconds": seconds},
-             "reward_min": r_min[b], "reward_max": r_max[b]}
-            for b, name in enumerate(names)]
+    entries = [{"audit": name, "m": m[b], "M": M[b], "x_robust": x_robust[b], "uninformativeness": unin[b],
+                "estimates": estimates[b],
+                "solver": {**solver, "max_violation": float(violation[b]), "seconds": seconds},
+                "reward_min": r_min[b], "reward_max": r_max[b]}
+               for b, name in enumerate(names)]
+    certificates = _certificates(report, B)
+    if certificates is not None:
+        for entry, ce in zip(entries, certificates):
+            entry["certificate"] = ce
+    return entries
 
 
 def error_entry(name: str, exc: BaseException) -> dict:
@@ -104,27 +125,42 @@ def _num(x) -> str:
     return "" if x is None else repr(float(x))
 
 
+def _certified(report: dict) -> bool:
+    return any("certificate" in a for a in report["audits"])
+
+
+def csv_columns(report: dict) -> tuple[str, ...]:
+    """:data:`CSV_COLUMNS`, then :data:`CERTIFICATE_KEYS` when some audit of ``report`` is certified (its
+    ``worst_case_loss`` cells are then the certified ones)."""
+    return CSV_COLUMNS + (CERTIFICATE_KEYS if _certified(report) else ())
+
+
 def csv_rows(report: dict) -> list[dict]:
     """One row per (audit, estimate); an audit without estimates (or a failed one) gets one row
-    with the estimate cells (and, when failed, the bound cells) empty."""
+    with the estimate cells (and, when failed, the bound cells) empty.  A certified report's rows
+    also carry the certificate (:func:`csv_columns`; empty for a bound not certified)."""
     rows = []
+    columns = csv_columns(report)
     for a in report["audits"]:
         base = {"audit": a["audit"]}
         if "error" in a:
-            rows.append({**base, **{c: "" for c in CSV_COLUMNS[1:]}})
+            rows.append({**base, **{c: "" for c in columns[1:]}})
             continue
         base.update({k: _num(a[k]) for k in ("m", "M", "x_robust", "uninformativeness")})
+        if len(columns) > len(CSV_COLUMNS):
+            ce = a.get("certificate") or {}
+            base.update({k: _num(ce.get(k)) for k in CERTIFICATE_KEYS})
         if not a["estimates"]:
             rows.append({**base, "x": "", "source": "", "worst_case_loss": "", "in_feasible_set": ""})
         for e in a["estimates"]:
             inside = e["in_feasible_set"]
             rows.append({**base, "x": _num(e["x"]), "source": e["source"], "worst_case_loss": _num(e["worst_case_loss"]),
                          "in_feasible_set": "" if inside is None else ("true" if inside else "false")})
-    return rows
+    return [{c: r[c] for c in columns} for r in rows]
 
 
 def write_csv(report: dict, stream) -> None:
-    w = csv.DictWriter(stream, fieldnames=list(CSV_COLUMNS), lineterminator="\n")
+    w = csv.DictWriter(stream, fieldnames=list(csv_columns(report)), lineterminator="\n")
     w.writeheader()
     for r in csv_rows(report):
         w.writerow(r)
@@ -150,11 +186,25 @@ def format_tables(report: dict) -> str:
         s = a["solver"]
         it = "" if s["iterations"] is None else f", {s['iterations']} iterations"
         out.append(f"  solver: {s['method']}{it}, max violation {s['max_violation']:.3g}, {s['seconds']:.3g} s")
+        ce = a.get("certificate")
+        if ce is not None:
+            out.append(f"  certified: m in {_interval(ce['m_lower'], ce['m_upper'])}   "
+                       f"M in {_interval(ce['M_lower'], ce['M_upper'])}")
         if a["estimates"]:
             w = max(len("source"), *(len(e["source"]) for e in a["estimates"]))
-            out.append(f"  {'source':<{w}}  {'x':>12}  {'worst-case loss':>15}  in feasible set")
+            loss = "certified worst-case loss" if ce is not None else "worst-case loss"
+            lw = len(loss)
+            out.append(f"  {'source':<{w}}  {'x':>12}  {loss:>{lw}}  in feasible set")
             for e in a["estimates"]:
                 inside = "-" if e["in_feasible_set"] is None else ("yes" if e["in_feasible_set"] else "no")
-                out.append(f"  {e['source']:<{w}}  {e['x']:>12.6g}  {e['worst_case_loss']:>15.6g}  {inside}")
+                out.append(f"  {e['source']:<{w}}  {e['x']:>12.6g}  {e['worst_case_loss']:>{lw}.6g}  {inside}")
         out.append("")
     return "\n".join(out)
+
+
+def _interval(lower: float | None, upper: float | None) -> str:
+    """``[lower, upper] (width w)``; a bound not certified shows as ``?``."""
+    lo = "?" if lower is None else f"{lower:.6g}"
+    hi = "?" if upper is None else f"{upper:.6g}"
+    width = "" if lower is None or upper is None else f" (width {upper - lower:.3g})"
+    return f"[{lo}, {hi}]{width}"

@@ -31,6 +31,7 @@ __all__ = [
     "OptimalSolution",
     "PolicyEvaluation",
     "backward_induction",
+    "optimal_values",
     "evaluate_policy",
     "occupancy",
     "deterministic_occupancy",
@@ -266,6 +267,34 @@ def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> 
         value = (initial * V[..., 0, :]).sum(-1)
         occ = deterministic_occupancy(transitions, initial, policy)
     return OptimalSolution(V=V, Q=Q, policy=policy, value=value, occupancy=occ)
+
+
+def optimal_values(transitions: "Tensor | SparseTransitions", initial: Tensor, reward: Tensor) -> Tensor:
+    """Optimal returns ``J*(r)`` ``(N, D)`` of ``N`` rewards ``reward (N, H, S, A)`` in each of ``D`` MDPs.
+
+    ``transitions``: ``(D, H, S, A, S)`` dense or :class:`SparseTransitions`; ``initial (D, S)``.  Values
+    only (no policy, no occupancy), the rewards as the columns of one matrix-matrix product per stage
+    and MDP: for many rewards at once (a line search) far cheaper than :func:`backward_induction`,
+    which reads the transitions once per reward.  Equal to ``backward_induction(...).value``.
+    """
+    N, H, S, A = reward.shape
+    with torch.no_grad():
+        if isinstance(transitions, SparseTransitions):
+            v = reward.new_zeros(N, initial.shape[0], S)
+            for h in range(H - 1, -1, -1):
+                q = reward[:, h].unsqueeze(1)
+                if h < H - 1:
+                    q = q + transitions.continuation(h, v)
+                v = q.amax(-1)
+            return (initial * v).sum(-1)
+        D = transitions.shape[0]
+        v = reward.new_zeros(D, S, N)
+        for h in range(H - 1, -1, -1):
+            q = reward[:, h].reshape(N, S * A).T
+            if h < H - 1:
+                q = q + torch.matmul(transitions[:, h].reshape(D, S * A, S), v)
+            v = q.reshape(-1, S, A, N).amax(2).expand(D, S, N)
+        return (initial.unsqueeze(-1) * v).sum(1).T
 
 
 def occupancy(transitions: Tensor, initial: Tensor, policy: Tensor) -> Tensor:

@@ -11,6 +11,12 @@ bounds) so that :meth:`RobustAuditor.refresh` warm-starts from the previous solv
         m, M = auditor.refresh()
         loss = auditor(x_model)            # max(x - m, M - x), differentiable in x
         penalty = auditor.penalty(theta)   # relu(g(theta)).sum(): hard feedback as a penalty
+
+With ``certify=True`` every refresh also certifies the bounds (:attr:`RobustAuditor.certificate`;
+the solve stops on the certified gap) and the losses are the certified ones.  The Slater point
+is computed once and kept (a buffer): each refresh re-verifies it exactly on the grown feedback
+and computes a new one only where the new rows make it infeasible or cut most of its slack
+(:func:`~robrel_torch.auditing.slater_point.slater_point` with ``previous=``).
 """
 
 from __future__ import annotations
@@ -22,6 +28,9 @@ import torch
 from torch import Tensor, nn
 
 from ..auditing.audit_report import AuditReport, report_from_bounds, worst_case_loss
+from ..auditing.certificate import Certificate, CertifiedBounds, certify_bounds
+from ..auditing.certified_gap import CERTIFY_TOL, CertifiedGapRule, certified_config
+from ..auditing.slater_point import SLATER_POINT_METHODS, SlaterPoint, slater_point
 from ..errors import InputDataError
 from ..model.constraint_tensors import ConstraintTensors, default_labels
 from ..model.feasible_set import FeasibleSet
@@ -55,6 +64,11 @@ class RobustAuditor(nn.Module):
         demonstrations, trajectory_comparisons, policy_comparisons: initial feedback.
         config: PDSM settings for :meth:`refresh` (adaptive schedule; default
             ``PDSMConfig()``).
+        certify: certify the bounds at every refresh (:attr:`certificate`); the losses are then the
+            certified ones (``max(x - m_lower, M_upper - x)``).
+        certify_tol: the certified-gap target of the refreshes, in units of ``H``.
+        slater_method: how a Slater point is computed when one is needed (``"auto"``, ``"lp"``,
+            ``"pdsm"``, ``"pdhg"``; see :func:`~robrel_torch.auditing.slater_point.slater_point`).
     """
 
     def __init__(
@@ -67,9 +81,17 @@ class RobustAuditor(nn.Module):
         trajectory_comparisons: TrajectoryComparisons | Sequence = (),
         policy_comparisons: Sequence[PolicyComparison] = (),
         config: PDSMConfig | None = None,
+        certify: bool = False,
+        certify_tol: float = CERTIFY_TOL,
+        slater_method: str = "auto",
     ) -> None:
         super().__init__()
         self.config = config or PDSMConfig()
+        if slater_method not in SLATER_POINT_METHODS:
+            raise InputDataError(f"slater_method must be one of {SLATER_POINT_METHODS}, got {slater_method!r}")
+        if not (isinstance(certify_tol, (int, float)) and certify_tol > 0):
+            raise InputDataError(f"certify_tol must be a positive number (units of H), got {certify_tol!r}")
+        self.certify, self.certify_tol, self.slater_method = bool(certify), float(certify_tol), slater_method
         if self.config.schedule != "adaptive":
             raise InputDataError("RobustAuditor warm-starts the adaptive PDSM schedule; use schedule='adaptive'")
         shape = tuple(space.shape)
@@ -92,9 +114,15 @@ class RobustAuditor(nn.Module):
         self.register_buffer("M_hat", torch.tensor(float("nan"), dtype=space.dtype))
         self.register_buffer("reward_min", torch.zeros(space.dim, dtype=space.dtype))
         self.register_buffer("reward_max", torch.zeros(space.dim, dtype=space.dtype))
+        for name in ("theta", "slack", "upper"):
+            self.register_buffer(f"slater_{name}", None)
         self._results: tuple[BoundResult, BoundResult] | None = None
         self._stale = True
         self.last_iterations = 0
+        #: the certificate of the latest refresh (``certify=True``), else ``None``
+        self.certificate: Certificate | None = None
+        #: how the latest refresh got its Slater point: ``"reused"``, ``"lp"``, ``"pdsm"``... (``None`` before)
+        self.slater_source: str | None = None
 
     # ------------------------------------------------------------------ feasible set from buffers
     @property
@@ -169,10 +197,22 @@ class RobustAuditor(nn.Module):
                          iterations=its)
 
     def refresh(self, iterations: int | None = None, *, warm: bool = True) -> tuple[Tensor, Tensor]:
-        """Continue PDSM from the previous state (``warm=False``: cold start); returns ``(m_hat, M_hat)``."""
+        """Continue PDSM from the previous state (``warm=False``: cold start); returns ``(m_hat, M_hat)``.
+
+        With ``certify=True`` the solve stops on the certified gap and :attr:`certificate` is updated.
+        """
         cfg = self.config if iterations is None else replace(self.config, iterations=int(iterations))
         fs = self.feasible_set
-        (lo, hi), state = pdsm_solve(fs, self.d_pi1 - self.d_pi2, cfg, state=self._state() if warm else None)
+        c = self.d_pi1 - self.d_pi2
+        state = self._state() if warm else None
+        if self.certify:
+            point = self._slater_point(fs)
+            bounds = CertifiedBounds(fs, c, point)
+            rule = CertifiedGapRule(bounds, self.certify_tol * fs.space.shape[0])
+            (lo, hi), state = pdsm_solve(fs, c, certified_config("pdsm", cfg), state=state, callback=rule)
+            self.certificate = certify_bounds(fs, c, lo, hi, point, bounds)
+        else:
+            (lo, hi), state = pdsm_solve(fs, c, cfg, state=state)
         for name in _STATE_TENSORS:
             setattr(self, f"pdsm_{name}", getattr(state, name))
         self.pdsm_counts = torch.tensor([state.n_tc, state.n_pc, state.iterations], dtype=torch.int64,
@@ -184,6 +224,22 @@ class RobustAuditor(nn.Module):
         self.last_iterations = int(lo.iterations or 0)
         return self.m_hat, self.M_hat
 
+    @property
+    def slater(self) -> SlaterPoint | None:
+        """The kept Slater point (as last verified), or ``None`` before the first certified refresh."""
+        if self.slater_theta is None:
+            return None
+        exact = torch.zeros_like(self.slater_slack, dtype=torch.bool)
+        return SlaterPoint(self.slater_theta, self.slater_slack, self.slater_upper, exact, "kept")
+
+    def _slater_point(self, fs: FeasibleSet) -> SlaterPoint:
+        """The kept Slater point re-verified on ``fs`` (a new one where it no longer serves), kept in the buffers."""
+        point = slater_point(fs, self.slater_method, previous=self.slater)
+        self.slater_theta, self.slater_slack = point.theta.detach().clone(), point.slack.detach().clone()
+        self.slater_upper = point.upper.detach().clone()
+        self.slater_source = point.method
+        return point
+
     def bounds(self) -> tuple[Tensor, Tensor]:
         """``(m_hat, M_hat)``; solves first if the bounds were never computed or the feedback changed."""
         if self._stale or torch.isnan(self.m_hat):
@@ -191,8 +247,11 @@ class RobustAuditor(nn.Module):
         return self.m_hat, self.M_hat
 
     def forward(self, x: Tensor) -> Tensor:
-        """Worst-case loss ``max(x - m_hat, M_hat - x)`` of estimates ``x (*q)``, differentiable in ``x``."""
+        """Worst-case loss ``max(x - m_hat, M_hat - x)`` of estimates ``x (*q)``, differentiable in ``x``
+        (``certify=True``: the certified ``max(x - m_lower, M_upper - x)``)."""
         m, M = self.bounds()
+        if self.certify and self.certificate is not None:
+            m, M = self.certificate.m_lower.to(m.dtype), self.certificate.M_upper.to(M.dtype)
         return worst_case_loss(x, m, M)
 
     def penalty(self, theta: Tensor) -> Tensor:
@@ -215,7 +274,8 @@ class RobustAuditor(nn.Module):
             self.refresh()
         lo, hi = self._results  # type: ignore[misc]
         est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64)
-        return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds)
+        return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds,
+                                  certificate=self.certificate if self.certify else None)
 
     # ------------------------------------------------------------------ state_dict with growing buffers
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
@@ -230,6 +290,7 @@ class RobustAuditor(nn.Module):
             if prefix + name in missing_keys and getattr(self, name).shape[0] == 0:
                 missing_keys.remove(prefix + name)
         self._stale, self._results, self._fs = True, None, None
+        self.certificate = None
         counts = self._tensors().counts()
         if len(self.labels) != sum(counts):
             self.labels = list(default_labels(counts))
