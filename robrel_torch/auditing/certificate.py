@@ -104,8 +104,9 @@ class CertifiedBounds:
     def offer_inner(self, theta: Tensor, rounds: int = FINAL_ROUNDS, target: float | None = None) -> None:
         """Rewards ``theta (2, *batch, k)`` for ``min`` and ``max``, made feasible (line search) where they are not.
 
-        ``target``: skip the line search (all but its first evaluation) when, even at the smallest ``beta``
-        the linear rows allow, some certified interval would stay wider than ``target``.
+        ``target``: when, even at the smallest ``beta`` the linear rows allow, some certified interval would
+        stay wider than ``target``, skip the grid search and keep the chords' ``beta`` (feasible by convexity;
+        two evaluations of the constraints in all).
         """
         fs = self.fs
         theta = theta.detach().to(fs.space.device, fs.space.dtype)
@@ -116,7 +117,7 @@ class CertifiedBounds:
         theta_s = self.point.theta.to(theta.dtype)
         theta, lo, hi = bracket(fs, theta, self.g_s)
         if target is not None and not bool((self._best_widths(theta, theta_s, lo) <= target).all()):
-            return
+            rounds = 0
         mixed, _, ok = settle(fs, theta, theta_s, lo, hi, rounds=rounds)
         self._keep(mixed, ok)
 

@@ -149,12 +149,13 @@ def slater_solve(fs: FeasibleSet, method: str = "pdsm", config: PDSMConfig | PDH
     if not 0 < quality <= 1:
         raise InputDataError(f"quality must be in (0, 1], got {quality!r}")
     t0 = time.perf_counter()
+    cfg = _config(method, config)
     problem = slack_problem(fs)
     watch = _Watch(problem, quality, floor, callback)
     if fs.n_constraints == 0:
         return SlaterSolve(watch.theta, watch.slack, watch.upper, method, Status.OPTIMAL, 0, time.perf_counter() - t0)
-    (res,) = solve_bounds(problem.feasible_set, problem.objective, method=method, config=_config(method, config),
-                          senses=("min",), callback=watch)
+    (res,) = solve_bounds(problem.feasible_set, problem.objective, method=method, config=cfg, senses=("min",),
+                          callback=watch)
     watch.offer(res.theta, res.dual_bound)
     return SlaterSolve(theta=watch.theta, slack=watch.slack, upper=torch.maximum(watch.upper, watch.slack),
                        method=method, status=res.status, iterations=int(res.iterations or 0),

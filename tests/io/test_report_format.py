@@ -119,3 +119,34 @@ def test_error_entry_lists_conflicts_only_when_known():
     assert error_entry("x", ValueError("bad")) == {"audit": "x", "error": {"type": "ValueError", "message": "bad"}}
     e = error_entry("y", InfeasibleFeedbackError("empty", ("row 2", "row 3")))
     assert e["error"]["conflicting"] == ["row 2", "row 3"]
+
+
+def test_a_certified_report_entry_the_csv_and_the_tables(tmp_path):
+    """audit_entries writes the certificate of each element (null where no feasible reward was certified); the CSV
+    gains its four columns and the tables say certified."""
+    from dataclasses import replace
+
+    from robrel_torch.io.report_format import CERTIFICATE_KEYS, csv_columns
+
+    p = Problem(tmp_path / "b")
+    fs = FeasibleSet.stack([p.feasible_set("a"), p.feasible_set("b")])
+    rep = audit_objective(fs, p.d1 - p.d2, [0.25], certify=True, method="pdsm")
+    ce = rep.certificate
+    entries = audit_entries(rep, ["a", "b"], fs.space)
+    for b, e in enumerate(entries):
+        assert list(e)[-1] == "certificate" and tuple(e["certificate"]) == CERTIFICATE_KEYS
+        assert e["certificate"]["m_upper"] == float(ce.m_upper[b]) and e["certificate"]["M_upper"] == float(ce.M_upper[b])
+        assert e["estimates"][0]["worst_case_loss"] == pytest.approx(max(0.25 - float(ce.m_lower[b]),
+                                                                         float(ce.M_upper[b]) - 0.25))
+    # an element without a certified inner bound: null in JSON, an empty CSV cell, "?" in the table
+    missing = replace(ce, m_upper=torch.tensor([float(ce.m_upper[0]), float("inf")], dtype=torch.float64))
+    entries = audit_entries(replace(rep, certificate=missing), ["a", "b"], fs.space)
+    assert entries[1]["certificate"]["m_upper"] is None
+    report = build_report("bundle", entries, 1.0)
+    assert json.loads(json.dumps(report)) == report
+    assert csv_columns(report) == CSV_COLUMNS + CERTIFICATE_KEYS
+    rows = csv_rows(report)
+    assert rows[1]["m_upper"] == "" and float(rows[0]["m_upper"]) == float(ce.m_upper[0])
+    text = format_tables(report)
+    assert "certified: m in [" in text and ", ?]" in text and "certified worst-case loss" in text
+

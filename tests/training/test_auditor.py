@@ -170,3 +170,62 @@ def test_pbrl_loop_example(tmp_path):
     first = hist[0]["uninformativeness"]
     stopped = pbrl_loop.run(rounds=3, per_round=4, threshold=first + 1e-6, out=tmp_path / "again", plot=False)
     assert len(stopped) == 1
+
+
+def _separating(space, inside, outside):
+    """A trajectory comparison (index tensors and threshold) that holds at ``inside`` and fails at ``outside``: per
+    stage the rejected path takes the entry where ``r(outside) - r(inside)`` is largest, the preferred the smallest,
+    and ``t`` is half-way between the two return differences."""
+    H, S, A = space.shape
+    w = (space.reward(outside) - space.reward(inside)).reshape(H, S * A)
+    rej, pref = w.argmax(-1), w.argmin(-1)
+
+    def diff(theta):
+        r = space.reward(theta).reshape(H, S * A)
+        return float(r[torch.arange(H), rej].sum() - r[torch.arange(H), pref].sum())
+
+    t = (diff(inside) + diff(outside)) / 2
+    return (pref // A).unsqueeze(0), (pref % A).unsqueeze(0), (rej // A).unsqueeze(0), (rej % A).unsqueeze(0), \
+        torch.tensor([t])
+
+
+@pytest.mark.parametrize("slater_method", ["lp", "pdsm"])
+def test_certified_refreshes_reuse_the_slater_point_until_new_feedback_cuts_it(slater_method):
+    """Every certified refresh contains the LP's m and M; the Slater point is computed once, re-verified at each
+    refresh, kept while the new rows leave it its slack, and recomputed when a new row makes it infeasible."""
+    pr, fs, (ps, pa, rs, ra, t), demo = make(1)
+    auditor = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo, certify=True,
+                            slater_method=slater_method)
+    sources = []
+    for lo, hi, loosen in ((0, 8, 0.0), (8, 10, 9.0), (10, 12, 9.0)):  # feedback only grows; 2H + 1: slack >= 1
+        auditor.add_trajectory_comparisons(ps[lo:hi], pa[lo:hi], rs[lo:hi], ra[lo:hi], t[lo:hi] + loosen)
+        auditor.refresh()
+        sources.append(auditor.slater_source)
+        full = auditor.feasible_set
+        m, M = float(lp_bound(full, pr.c, "min").value), float(lp_bound(full, pr.c, "max").value)
+        ce = auditor.certificate
+        tol = 1e-7 * (1 + abs(m) + abs(M))
+        assert float(ce.m_lower) <= m + tol and float(ce.m_upper) >= m - tol
+        assert float(ce.M_lower) <= M + tol and float(ce.M_upper) >= M - tol
+        assert float(auditor.slater_slack) == pytest.approx(
+            float(-full.values(auditor.slater_theta).max()), abs=1e-12) and float(auditor.slater_slack) > 0
+        assert float(auditor(torch.tensor(0.0))) == pytest.approx(max(-float(ce.m_lower), float(ce.M_upper)))
+    assert sources == [slater_method, "reused", "reused"]
+    # a new comparison that the kept point violates and theta_star satisfies (the set stays non-empty)
+    kept = auditor.slater_theta.clone()
+    auditor.add_trajectory_comparisons(*_separating(fs.space, pr.theta_star, kept))
+    assert float(-auditor.feasible_set.values(kept).max()) < 0
+    auditor.refresh()
+    assert auditor.slater_source == slater_method  # rejected by re-verification, computed again
+    assert not torch.equal(auditor.slater_theta, kept) and float(auditor.slater_slack) > 0
+    assert bool(auditor.feasible_set.contains(auditor.slater_theta, 0.0))
+    rep = auditor.report([0.0])
+    assert rep.certificate is auditor.certificate
+    assert float(rep.estimate_losses[0]) == pytest.approx(max(-float(rep.certificate.m_lower),
+                                                              float(rep.certificate.M_upper)))
+    # the point travels with the state_dict and is re-verified after loading
+    clone = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, certify=True, slater_method=slater_method)
+    clone.load_state_dict(auditor.state_dict())
+    assert torch.equal(clone.slater_theta, auditor.slater_theta)
+    clone.refresh()
+    assert clone.slater_source == "reused"

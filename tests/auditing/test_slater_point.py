@@ -1,0 +1,105 @@
+"""The Slater point of an audit (auditing/slater_point.py): exact LP or first-order, one per distinct element of a
+batch, re-verified and reused, recomputed where new feedback makes it infeasible."""
+
+import pytest
+import torch
+
+from robrel_torch import FeasibleSet, InputDataError, TrajectoryComparisons, audit, slater_slack
+from robrel_torch.auditing import slater_point as sp_module
+from robrel_torch.auditing.slater_point import SLATER_LP_VARIABLES, slater_point, verify_slater_point
+from robrel_torch.solvers.lp import lp_size
+from robrel_torch.solvers.slack_problem import exact_slack
+from robrel_torch.testing import random_problem
+
+
+def _problem(seed=0, **kw):
+    args = dict(demonstrations=1, trajectory_comparisons=5, policy_comparisons=1)
+    args.update(kw)
+    return random_problem(5, 2, 3, seed=seed, **args)
+
+
+def _comparison(fs, theta, margin):
+    """A trajectory comparison that holds at ``theta`` with slack ``margin`` (violated by ``-margin`` if negative)."""
+    H = fs.space.shape[0]
+    s = torch.tensor([[0] * H, [1] * H])
+    a = torch.zeros_like(s)
+    r = fs.space.reward(theta)
+    G = [float(r[torch.arange(H), row, torch.zeros(H, dtype=torch.long)].sum()) for row in s]
+    pref, rej = (0, 1) if G[0] >= G[1] else (1, 0)
+    t = (G[rej] - G[pref]) + margin  # G(rej) - G(pref) <= t
+    return TrajectoryComparisons(s[pref:pref + 1], a[:1], s[rej:rej + 1], a[:1], torch.tensor([t]))
+
+
+def test_auto_is_the_exact_lp_on_small_sets_and_first_order_above():
+    pr = _problem()
+    fs = pr.feasible_set
+    assert lp_size(fs) <= SLATER_LP_VARIABLES
+    exact = slater_point(fs)
+    assert exact.method == "lp" and bool(exact.exact)
+    assert float(exact.xi) == pytest.approx(slater_slack(fs).xi, abs=1e-12)
+    assert float(exact.slack) == pytest.approx(float(exact.xi), abs=1e-6)  # verified at HiGHS' point
+    big = random_problem(30, 4, 6, seed=1, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
+    assert lp_size(big.feasible_set) > SLATER_LP_VARIABLES
+    fo = slater_point(big.feasible_set)
+    assert fo.method == "pdsm" and not bool(fo.exact)
+    assert float(fo.slack) > 0 and float(fo.xi) == float(fo.slack) <= float(fo.upper)
+    assert float(fo.slack) == float(exact_slack(big.feasible_set, fo.theta))
+
+
+def test_one_point_per_distinct_element_of_a_batch(monkeypatch):
+    """Identical elements (the same feedback audited twice) are solved once, in one batched solve."""
+    a, b = _problem(0).feasible_set, _problem(0, trajectory_comparisons=3).feasible_set  # same demonstrations
+    batch = FeasibleSet.stack([a, b, a, a])
+    seen = []
+    real = sp_module.slater_solve
+
+    def counting(fs, *args, **kw):
+        seen.append(fs.batch_shape)
+        return real(fs, *args, **kw)
+
+    monkeypatch.setattr(sp_module, "slater_solve", counting)
+    point = slater_point(batch, "pdsm")
+    assert seen == [(2,)]  # one solve, of the two distinct elements
+    assert torch.equal(point.theta[0], point.theta[2]) and torch.equal(point.theta[0], point.theta[3])
+    for e, one in enumerate([a, b, a, a]):
+        assert float(point.slack[e]) == float(exact_slack(one, point.theta[e])) > 0
+
+
+def test_reuse_re_verifies_and_recomputes_only_where_the_new_feedback_cuts(monkeypatch):
+    a = _problem(2).feasible_set
+    first = slater_point(a, "pdsm")
+    calls = []
+    real = sp_module.slater_solve
+    monkeypatch.setattr(sp_module, "slater_solve", lambda fs, *x, **k: calls.append(fs.batch_shape) or real(fs, *x, **k))
+    # the same set: re-verified, nothing solved
+    again = slater_point(a, "pdsm", previous=first)
+    assert again.method == "reused" and calls == [] and torch.equal(again.theta, first.theta)
+    # a comparison the point violates (the set stays non-empty): rejected, a new point for the new set
+    cut = a.with_feedback(trajectory_comparisons=_comparison(a, first.theta, -0.05))
+    assert slater_slack(cut).xi > 0 and float(exact_slack(cut, first.theta)) < 0
+    new = slater_point(cut, "pdsm", previous=first)
+    assert new.method == "pdsm" and calls == [()] and float(new.slack) > 0
+    assert float(new.slack) == float(exact_slack(cut, new.theta))
+    # in a batch, only the element that lost its point is solved again
+    previous = slater_point(FeasibleSet.stack([a, a]), "pdsm")
+    loose = _comparison(a, previous.theta[0], 1.0)  # holds with slack 1 there: the point keeps its slack
+    both = FeasibleSet.stack([a.with_feedback(trajectory_comparisons=loose), cut])
+    kept = verify_slater_point(both, previous)
+    assert float(kept.slack[0]) == pytest.approx(float(previous.slack[0])) and float(kept.slack[1]) < 0
+    calls.clear()
+    mixed = slater_point(both, "pdsm", previous=previous)
+    assert calls == [(1,)] and mixed.method == "mixed"
+    assert torch.equal(mixed.theta[0], previous.theta[0]) and float(mixed.slack[1]) > 0
+    assert float(mixed.slack[1]) == float(exact_slack(cut, mixed.theta[1]))
+
+
+def test_audits_reuse_a_point_and_bad_points_are_rejected():
+    pr = _problem(3)
+    fs = pr.feasible_set
+    rep = audit(fs, pr.d_pi1, pr.d_pi2, certify=True, method="pdsm")
+    again = audit(fs, pr.d_pi2, pr.d_pi1, certify=True, method="pdsm", slater=rep.slater)  # another application
+    assert again.slater.method == "reused" and torch.equal(again.slater.theta, rep.slater.theta)
+    with pytest.raises(InputDataError, match="slater point: expected theta"):
+        verify_slater_point(FeasibleSet.stack([fs, fs]), rep.slater)
+    with pytest.raises(InputDataError, match="method must be one of"):
+        slater_point(fs, "simplex")
