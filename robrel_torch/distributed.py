@@ -21,7 +21,7 @@ from .errors import InputDataError
 __all__ = ["audit_bundle_distributed"]
 
 
-def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "Any":
+def _solve_partition(pdf, shared: dict, common: list, method: str, config, certify: bool = False) -> "Any":
     import pandas as pd
 
     from .io.named_audits import solve_audits
@@ -41,7 +41,7 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
     t = Table("preferences.csv", cols, rows)
     per, _ = parse_preferences(t, b["trajectory_index"], True)
     audits = build_audits(b["space"], b["datasets"], b["demos"], b["demo_labels"], b["pcs"], b["pc_labels"], per, common)
-    entries = solve_audits(list(audits.items()), b["c"], method=method, config=config,
+    entries = solve_audits(list(audits.items()), b["c"], method=method, config=config, certify=certify,
                            estimates=b["estimates"], reward_models=b["reward_models"])
     first = {name: min(it[4] for it in per[name]) for name in per}
     return pd.DataFrame({"audit": [e["audit"] for e in entries],
@@ -50,14 +50,15 @@ def _solve_partition(pdf, shared: dict, common: list, method: str, config) -> "A
 
 
 def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", config=None, client=None,
-                             n_workers: int = 2, blocksize: str | int = "64MB", npartitions: int | None = None
-                             ) -> list[dict]:
+                             n_workers: int = 2, blocksize: str | int = "64MB", npartitions: int | None = None,
+                             certify: bool = False) -> list[dict]:
     """Audit every audit of the bundle at ``path`` on a dask cluster; return the report entries
     (as :func:`robrel_torch.io.named_audits.solve_audits`) in order of first appearance.
 
     ``method``: ``"auto"`` (default, as everywhere), ``"lp"``, ``"pdsm"`` or ``"pdhg"``, with its
     ``config``.  ``client``: a ``dask.distributed.Client``; default: a ``LocalCluster`` with
-    ``n_workers`` worker processes, closed afterwards.
+    ``n_workers`` worker processes, closed afterwards.  ``certify``: certified audits, as ``robrel audit
+    --certify`` (each entry gains ``"certificate"``; ``docs/certificates.md``).
     """
     try:
         import dask.dataframe as dd
@@ -78,7 +79,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
               "c": bundle.c, "estimates": bundle.estimates, "reward_models": bundle.reward_models}
     pref = root / PREFERENCES
     if not pref.is_file():
-        return solve_audits(list(bundle.audits.items()), bundle.c, method=method, config=config,
+        return solve_audits(list(bundle.audits.items()), bundle.c, method=method, config=config, certify=certify,
                             estimates=bundle.estimates, reward_models=bundle.reward_models)
     df = dd.read_csv(str(pref), dtype=str, keep_default_na=False, encoding="utf-8-sig", blocksize=blocksize,
                      skipinitialspace=True)
@@ -120,7 +121,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
         import pandas as pd
         meta_out = pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
                                  "entry": pd.Series([], dtype=object)})
-        fut = parts.map_partitions(_solve_partition, shared, common, method, config, meta=meta_out)
+        fut = parts.map_partitions(_solve_partition, shared, common, method, config, certify, meta=meta_out)
         result = client.compute(fut).result()
     finally:
         if own_client:
@@ -130,7 +131,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
         from .io.preferences import build_audits
         audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
                               bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common)
-        return solve_audits(list(audits.items()), bundle.c, method=method, config=config,
+        return solve_audits(list(audits.items()), bundle.c, method=method, config=config, certify=certify,
                             estimates=bundle.estimates, reward_models=bundle.reward_models)
     result = result.sort_values("first_row")
     return [json.loads(e) for e in result["entry"]]

@@ -155,3 +155,15 @@ def test_certificate_of_a_batch_contains_each_elements_exact_bounds():
         assert float(ce.m_lower[b]) <= m + tol and float(ce.m_upper[b]) >= m - tol
         assert float(ce.M_lower[b]) <= M + tol and float(ce.M_upper[b]) >= M - tol
         assert bool(one.contains(ce.theta_min[b], 0.0)) and bool(one.contains(ce.theta_max[b], 0.0))
+
+
+def test_the_certificates_page_runs():
+    """docs/certificates.md: its python block runs as written (its asserts against the exact LP included)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "certificates.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert blocks
+    for code in blocks:
+        exec(compile(code, "docs/certificates.md", "exec"), {})
