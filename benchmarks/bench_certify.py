@@ -39,6 +39,8 @@ from robrel_torch.auditing.slater_point import slater_point  # noqa: E402
 from robrel_torch.testing import random_problem  # noqa: E402
 
 FAMILY = dict(demonstrations=2, trajectory_comparisons=50, policy_comparisons=10)
+#: Time limit of the exact Slater-slack LP (the former certificate's first step), up to S = 50.
+SLATER_LP_LIMIT = 120
 
 
 def machine() -> dict:
@@ -146,6 +148,7 @@ def bench_scale(sizes, limit, reps):
                "certified_status": str(cert.min_result.status), "slater_seconds": t_slater,
                "slater_method": point.method, "slater_slack": float(point.slack),
                "m_width_over_H": float(ce.m_width) / H, "M_width_over_H": float(ce.M_width) / H,
+               **{key: float(getattr(ce, key)) for key in ("m_lower", "m_upper", "M_lower", "M_upper")},
                "lp_limit": limit, "lp_seconds": None if lp is None else lp.get("seconds")}
         if lp is not None and "m" in lp:
             tol = 1e-7 * (1 + abs(lp["m"]) + abs(lp["M"]))
@@ -153,9 +156,9 @@ def bench_scale(sizes, limit, reps):
                                       and float(ce.M_lower) <= lp["M"] + tol and float(ce.M_upper) >= lp["M"] - tol)
             row["lp_over_certified"] = lp["seconds"] / t_cert
         if S <= 50:
-            slack_lp = run_lp(S, A, H, min(limit, 120), what="slack")
+            slack_lp = run_lp(S, A, H, min(limit, SLATER_LP_LIMIT), what="slack")
             row["exact_slater_lp_seconds"] = None if slack_lp is None else slack_lp.get("seconds")
-            row["exact_slater_lp_limit"] = min(limit, 120)
+            row["exact_slater_lp_limit"] = min(limit, SLATER_LP_LIMIT)
             if slack_lp is not None and "xi" in slack_lp:
                 row["exact_slack"] = slack_lp["xi"]
         rows.append(row)

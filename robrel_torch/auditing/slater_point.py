@@ -24,7 +24,6 @@ point stays feasible only while it satisfies the new rows), computing a new one 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Callable
 
 import torch
 from torch import Tensor
@@ -35,8 +34,8 @@ from ..solvers.lp import lp_size, slater_slack
 from ..solvers.slack_problem import exact_slack
 from ..solvers.slater import SLATER_METHODS, slater_solve
 
-__all__ = ["SlaterPoint", "slater_point", "verify_slater_point", "SLATER_LP_VARIABLES", "REUSE_FRACTION",
-           "SLATER_POINT_METHODS"]
+__all__ = ["SlaterPoint", "slater_point", "verify_slater_point", "exact_point", "SLATER_LP_VARIABLES",
+           "REUSE_FRACTION", "SLATER_POINT_METHODS"]
 
 #: ``method="auto"`` uses the exact LP up to this many LP variables, a first-order solve above.
 SLATER_LP_VARIABLES = 500
@@ -147,7 +146,7 @@ def _solve(fs: FeasibleSet, method: str, floor: float) -> SlaterPoint:
                        exact=torch.zeros_like(res.slack, dtype=torch.bool), method=res.method)
 
 
-def exact_point(fs: FeasibleSet, elements: Callable[[int], bool] | None = None) -> SlaterPoint:
+def exact_point(fs: FeasibleSet) -> SlaterPoint:
     """The exact LP's Slater point of every element of ``fs`` (one LP each), verified."""
     singles = [fs] if fs.batch_shape == () else [fs[b] for b in range(fs.batch_shape[0])]
     res = [slater_slack(one) for one in singles]
@@ -168,9 +167,9 @@ def _representatives(fs: FeasibleSet) -> list[int]:
     g = torch.Generator().manual_seed(0)
     prints = []
     for name in batched:
-        x = getattr(t, name).reshape(B, -1).to(torch.float64)
+        x = getattr(t, name).reshape(B, -1)
         w = torch.rand(x.shape[1], generator=g, dtype=torch.float64).to(x.device)
-        prints.append((x * w).sum(-1).tolist() if x.shape[1] else [0.0] * B)
+        prints.append((x.to(torch.float64) @ w).tolist() if x.shape[1] else [0.0] * B)
     groups: dict[tuple, list[int]] = {}
     out = []
     for b in range(B):
