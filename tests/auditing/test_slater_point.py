@@ -103,3 +103,52 @@ def test_audits_reuse_a_point_and_bad_points_are_rejected():
         verify_slater_point(FeasibleSet.stack([fs, fs]), rep.slater)
     with pytest.raises(InputDataError, match="method must be one of"):
         slater_point(fs, "simplex")
+
+
+def test_the_feasibility_step_above_the_lp_size_decides_by_the_first_order_point():
+    """Above SLATER_LP_VARIABLES: a strictly feasible element is decided by its verified point (no LP), an empty one
+    by the dual bound, and a feasible one without a strictly feasible reward falls back to the exact LP."""
+    import warnings
+
+    from robrel_torch import InfeasibleFeedbackError, SlaterWarning
+    from robrel_torch.auditing import feasibility as feas_module
+    from robrel_torch.auditing.feasibility import check_feasibility
+
+    pr = random_problem(30, 3, 5, seed=4, demonstrations=1, trajectory_comparisons=6, policy_comparisons=1)
+    fs = pr.feasible_set
+    assert lp_size(fs) > SLATER_LP_VARIABLES
+    H = fs.space.shape[0]
+    s = torch.tensor([[0] * H, [1] * H])
+    a = torch.zeros_like(s)
+    tight = fs.with_feedback(trajectory_comparisons=TrajectoryComparisons(s, a, s.flip(0), a, torch.zeros(2)))
+    empty = fs.with_feedback(trajectory_comparisons=TrajectoryComparisons(s, a, s.flip(0), a, -torch.ones(2)))
+    lp_calls = []
+    real = feas_module.exact_point
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(feas_module, "exact_point", lambda f: lp_calls.append(f.batch_shape) or real(f))
+        feas = check_feasibility(fs, "check")
+        assert lp_calls == [] and feas.slater.method == "pdsm" and float(feas.slack) > 0
+        assert float(feas.slack) == float(exact_slack(fs, feas.slater_point))
+        with pytest.raises(InfeasibleFeedbackError, match=r"\(audit empty\)") as err:
+            check_feasibility(FeasibleSet.stack([fs, empty]), "check", names=["ok", "empty"])
+        assert err.value.elements == (1,)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            feas = check_feasibility(tight, "check")
+        assert any(issubclass(w.category, SlaterWarning) for w in caught)
+        limit = 1e-6 * H  # SLATER_TOLERANCE * H: decided by the dual bound, or else by the LP
+        assert (float(feas.slater.upper) < limit and not lp_calls) or lp_calls
+        assert -1e-9 <= float(feas.slack) < limit
+        # a first-order solve that decides nothing (budget spent): the exact LP decides
+        from robrel_torch.solvers.slater import SlaterSolve
+
+        inconclusive = SlaterSolve(tight.space.center(), torch.tensor(-1.0, dtype=torch.float64),
+                                   torch.tensor(1.0, dtype=torch.float64), "pdsm", "max_iterations", 1, 0.0)
+        mp.setattr(sp_module, "slater_solve", lambda *a, **k: inconclusive)
+        lp_calls.clear()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            feas = check_feasibility(tight, "check")
+        assert lp_calls == [()] and feas.slater.method == "lp" and bool(feas.slater.exact)
+        assert float(feas.slack) == pytest.approx(slater_slack(tight).xi, abs=1e-12)
+        assert any(issubclass(w.category, SlaterWarning) for w in caught)
