@@ -19,6 +19,7 @@ makes every variable bounded.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import Tensor
@@ -68,7 +69,7 @@ class LPOperator:
                 self.P = SparseTransitions(dynamics.index[:, : H - 1].contiguous(),
                                            f(dynamics.prob[:, : H - 1].to(dt)).contiguous(), S)
                 if H > 1:
-                    self.csr = block_csr(self.P.index, self.P.prob)  # over (demonstration, stage) blocks
+                    self.csr = _int32_indices(block_csr(self.P.index, self.P.prob))  # (demonstration, stage) blocks
             else:
                 self.P = f(dynamics[:, : H - 1].to(dt)).contiguous()
             self.mu = f(fs.demo_initial.to(dt))
@@ -99,7 +100,7 @@ class LPOperator:
         mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
         Lf = int(math.prod(L))
         if self.csr is not None:  # one block-diagonal CSR product over every demonstration and stage
-            out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T  # (mD*Hm*S*A, Lf)
+            out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T.contiguous()  # (mD*Hm*S*A, Lf)
             return out.T.reshape(*L, mD, Hm, S, A)
         Vt = Vn.reshape(Lf, mD * Hm, S).permute(1, 2, 0)
         out = torch.bmm(self.P.reshape(mD * Hm, S * A, S), Vt)  # (mD*Hm, S*A, Lf)
@@ -111,7 +112,7 @@ class LPOperator:
         mD, Hm, S, A = self.mD, self.H - 1, self.S, self.A
         Lf = int(math.prod(L))
         if self.csr is not None:
-            out = self.csr[1] @ yB.reshape(Lf, mD * Hm * S * A).T  # (mD*Hm*S, Lf)
+            out = self.csr[1] @ yB.reshape(Lf, mD * Hm * S * A).T.contiguous()  # (mD*Hm*S, Lf)
             return out.T.reshape(*L, mD, Hm, S)
         yt = yB.reshape(Lf, mD * Hm, S * A).permute(1, 0, 2)
         out = torch.bmm(yt, self.P.reshape(mD * Hm, S * A, S))  # (mD*Hm, Lf, S)
@@ -207,6 +208,17 @@ class LPOperator:
         if self.phi is not None:
             torch.matmul(g_r, self.phi, out=out[..., : self.k])
         return out
+
+
+def _int32_indices(mats: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+    """The CSR matrices with int32 row and column indices where they fit (MKL and cuSPARSE take int32:
+    with int64 indices every product first converts them, 2x the time of the product at (200, 5, 20))."""
+    if max(int(m.values().numel()) for m in mats) >= 2 ** 31 - 1:
+        return mats
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+        return tuple(torch.sparse_csr_tensor(m.crow_indices().to(torch.int32), m.col_indices().to(torch.int32),
+                                             m.values(), m.shape, check_invariants=False) for m in mats)
 
 
 def value_box(fs: FeasibleSet, dt: torch.dtype) -> tuple[Tensor, Tensor]:

@@ -39,7 +39,7 @@ from torch import Tensor
 
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
-from ..model.mdp import backward_induction
+from ..model.mdp import backward_induction, occupancy
 from .lp_operator import LPOperator, value_box
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
@@ -68,6 +68,10 @@ class PDHGConfig:
             ``"constant"`` (``0.95 / ||K~||_2``; the Halpern scheme always uses it).
         primal_weight: initial primal weight: ``"box"`` (``||c~|| / ||u~ - l~||``), ``"rhs"``
             (PDLP's ``||c~|| / ||q~||``) or a positive number (in the preconditioned space).
+        dual_repair: at every check also offer, for each dual candidate, its flow-conserving repair
+            (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
+            of the policy they imply), whose bound pays nothing for the width of the value box; its
+            bound is a valid weak-duality bound like any other dual point's.
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
         dtype: computation dtype (default: the feasible set's, float64 by default).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
@@ -83,6 +87,7 @@ class PDHGConfig:
     reflection: float = 1.0
     step: str = "adaptive"
     primal_weight: str | float = "box"
+    dual_repair: bool = True
     time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
@@ -178,6 +183,27 @@ class _ScaledLP:
         """``(n, B)`` weak-duality bound of a scaled dual point (its value equals the original one)."""
         return -(self.qs * ys).sum(-1) + box_min(self.cs + KTy, self.lo_s, self.hi_s)
 
+    def flow_repair(self, ys: Tensor) -> Tensor:
+        """A dual point ``(n, B, ny)`` whose Bellman multipliers conserve flow: ``yD_d`` times the occupancy,
+        in demonstration ``d``'s MDP, of the policy ``pi_h(a|s) ~ yB_h(s, a)`` (uniform where ``yB_h(s, .) = 0``).
+
+        Its ``V`` reduced costs are zero, so its dual bound pays nothing for the width of the value box.
+        """
+        op = self.op
+        if not op.mD:
+            return ys
+        n, B = self.shape
+        H, S, A = op.H, op.S, op.A
+        y = ys * self.D1
+        yB = y[..., : op.nB].reshape(n, B, op.mD, H, S, A)
+        yD = y[..., op.nB: op.nB + op.mD]
+        mass = yB.sum(-1, keepdim=True)
+        pi = torch.where(mass > 0, yB / mass.clamp_min(1e-300), torch.full_like(yB, 1.0 / A))
+        occ = occupancy(self.dyn, yD.unsqueeze(-1) * self.fs.demo_initial.to(y.dtype), pi)
+        out = y.clone()
+        out[..., : op.nB] = occ.reshape(n, B, op.nB)
+        return out / self.D1
+
     def kkt(self, xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor, omega: Tensor):
         """KKT error, dual bound, primal residual norm and gap, each ``(n, B)``."""
         pres = torch.linalg.vector_norm((Kxs - self.qs).clamp_min(0), dim=-1)
@@ -185,23 +211,22 @@ class _ScaledLP:
         gap = ((self.cs * xs).sum(-1) - db).abs()
         return _kkt_error(pres, gap, omega), db, pres, gap
 
-    def step(self, x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def step(self, x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor,
+             sigma: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One PDHG step: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
 
-        Returns ``(x+, K x+, y+)``; the arithmetic runs in place on fresh tensors.
+        Returns ``(x+, K x+, y+, K x+ - K x)``.  Fused to few passes over the vectors: ``q`` is
+        zero on the Bellman rows, so only the feedback rows subtract it.
         """
         g = self.KTt(y)
         g += self.cs
-        g *= -tau
-        g += x
-        x_new = self.proj(g)
+        x_new = torch.addcmul(x, g, tau, value=-1.0).clamp_(min=self.lo_s, max=self.hi_s)
         Kx_new = self.Kt(x_new)
-        d = Kx_new * 2
-        d -= Kx
-        d -= self.qs
-        d *= sigma
-        d += y
-        return x_new, Kx_new, d.clamp_min_(0)
+        dK = Kx_new - Kx
+        e = Kx_new + dK
+        nB = self.op.nB
+        e[..., nB:] -= self.qs[..., nB:]
+        return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
 
 
 def _kkt_error(pres: Tensor, gap: Tensor, omega: Tensor) -> Tensor:
@@ -298,12 +323,18 @@ class _Candidates:
         self.viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
         self.done = torch.zeros(n, B, dtype=torch.bool, device=dev)
         self.tol_gap, self.tol_feas = cfg.tol * H, cfg.feasibility_tol * H
+        self.dual_repair = cfg.dual_repair and lp.op.mD > 0
 
     def offer_dual(self, db: Tensor, ys: Tensor) -> None:
         """Keep the scaled dual point ``ys`` where its bound ``db`` is the best so far."""
         better = (db > self.db) & ~self.done
         self.db = torch.where(better, db, self.db)
         self.y = torch.where(better.unsqueeze(-1), ys, self.y)
+
+    def offer_repaired(self, ys: Tensor) -> None:
+        """Offer the flow-conserving repair of ``ys`` (:meth:`_ScaledLP.flow_repair`), a valid dual point too."""
+        yr = self.lp.flow_repair(ys)
+        self.offer_dual(self.lp.dual_bound(yr, self.lp.KTt(yr)), yr)
 
     def offer_primal(self, xs: Tensor) -> None:
         """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best."""
@@ -387,21 +418,30 @@ class _AverageState:
 
 
 def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> None:
-    """PDLP's adaptive step: a step is accepted where ``eta <= ||dz||^2_omega / (2 |dy^T K dx|)``, per problem."""
+    """PDLP's adaptive step: a step is accepted where ``eta <= ||dz||^2_omega / (2 |dy^T K dx|)``, per problem.
+
+    On the CPU a step accepted by every problem skips the masked updates (one host check per step;
+    on an accelerator the masks always run, so the iteration never waits for the host).
+    """
+    on_host = st.x.device.type == "cpu"
     for j in range(steps):
-        x_new, Kx_new, y_new = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
+        x_new, Kx_new, y_new, dK = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
         dx, dy = x_new - st.x, y_new - st.y
-        num = st.omega * dx.square().sum(-1, keepdim=True) + dy.square().sum(-1, keepdim=True) / st.omega
-        den = 2 * ((Kx_new - st.Kx) * dy).sum(-1, keepdim=True).abs()
+        num = (st.omega * torch.linalg.vector_norm(dx, dim=-1, keepdim=True).square()
+               + torch.linalg.vector_norm(dy, dim=-1, keepdim=True).square() / st.omega)
+        den = 2 * torch.linalg.vecdot(dK, dy, dim=-1).unsqueeze(-1).abs()
         limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
         kth = it + j + 1
         acc = st.eta <= limit
         w = st.eta * acc  # the step weighs the average (0 for a rejected step)
-        st.x = torch.where(acc, x_new, st.x)
-        st.Kx = torch.where(acc, Kx_new, st.Kx)
-        st.y = torch.where(acc, y_new, st.y)
-        st.x_sum += w * st.x
-        st.y_sum += w * st.y
+        if on_host and bool(acc.all()):
+            st.x, st.Kx, st.y = x_new, Kx_new, y_new
+        else:
+            st.x = torch.where(acc, x_new, st.x)
+            st.Kx = torch.where(acc, Kx_new, st.Kx)
+            st.y = torch.where(acc, y_new, st.y)
+        st.x_sum.addcmul_(w, st.x)
+        st.y_sum.addcmul_(w, st.y)
         st.cnt += w
         st.eta = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * st.eta)
 
@@ -409,7 +449,7 @@ def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> No
 def _constant_steps(lp: _ScaledLP, st: _AverageState, steps: int) -> None:
     tau, sigma = st.eta / st.omega, st.eta * st.omega
     for _ in range(steps):
-        st.x, st.Kx, st.y = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        st.x, st.Kx, st.y, _ = lp.step(st.x, st.Kx, st.y, tau, sigma)
         st.x_sum += st.x
         st.y_sum += st.y
     st.cnt += steps
@@ -439,6 +479,9 @@ def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _Aver
     kkt_a, db_a, pres_a, gap_a = lp.kkt(x_avg, lp.Kt(x_avg), y_avg, lp.KTt(y_avg), st.omega)
     best.offer_dual(db_c, st.y)
     best.offer_dual(db_a, y_avg)
+    if best.dual_repair:
+        best.offer_repaired(st.y)
+        best.offer_repaired(y_avg)
     best.offer_primal(st.x)
     best.offer_primal(x_avg)
     return _AverageCandidates(x_avg, y_avg, kkt_c, kkt_a, pres_c, pres_a, gap_c, gap_a)
@@ -528,7 +571,7 @@ def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rh
     ``(xh, K xh, yh)`` and the point it was applied to ``(xp, yp)``."""
     tau, sigma = eta / st.omega, eta * st.omega
     for _ in range(steps):
-        xh, Kxh, yh = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        xh, Kxh, yh, _ = lp.step(st.x, st.Kx, st.y, tau, sigma)
         w = (st.j + 1) / (st.j + 2)
         xp, yp = st.x, st.y
         st.x = w * ((1 + rho) * xh - rho * st.x) + (1 - w) * st.x0
@@ -570,6 +613,8 @@ def _halpern_scheme(lp: _ScaledLP, best: _Candidates, st: _HalpernState, eta: Te
         it += steps
         _, db, _, _ = lp.kkt(xh, Kxh, yh, lp.KTt(yh), st.omega)  # the check's candidate is T(z)
         best.offer_dual(db, yh)
+        if best.dual_repair:
+            best.offer_repaired(yh)
         best.offer_primal(xh)
         stop = check(it)
         if stop is not None:
