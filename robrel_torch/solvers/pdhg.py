@@ -28,6 +28,7 @@ Everything is batched along ``(n_senses, B)``, device-agnostic, and synchronises
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -72,6 +73,11 @@ class PDHGConfig:
             (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
             of the policy they imply), whose bound pays nothing for the width of the value box; its
             bound is a valid weak-duality bound like any other dual point's.
+        polish: feasibility polishing (:class:`_Polisher`; adaptive step of the ``"average"`` scheme):
+            where a candidate's gap is below ``0.2 tol H`` but the primal candidate is infeasible, run
+            PDHG on the zero-objective LP from the averaged iterate (at most ``1/8`` of the iterations
+            so far, once per doubling); its iterates are offered as primal candidates and counted in
+            ``iterations``.
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
         dtype: computation dtype (default: the feasible set's, float64 by default).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
@@ -88,6 +94,7 @@ class PDHGConfig:
     step: str = "adaptive"
     primal_weight: str | float = "box"
     dual_repair: bool = True
+    polish: bool = True
     time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
@@ -518,10 +525,50 @@ def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates,
     st.cnt = torch.where(rs, torch.zeros_like(st.cnt), st.cnt)
 
 
+#: Feasibility polishing starts when a candidate's gap is below this fraction of ``tol * H`` ...
+POLISH_GAP = 0.2
+#: ... with a budget of this fraction of the iterations so far (at least one check's worth), at most
+#: once each time the iteration count doubles.
+POLISH_SHARE = 1 / 8
+
+
+@dataclass(eq=False)
+class _Polisher:
+    """Feasibility polishing (after PDLP's): where the gap is small but the primal candidate is not
+    yet feasible, run PDHG on the zero-objective LP from the averaged iterate, offering its iterates as
+    primal candidates; it stops at the first check where every problem's candidate is feasible.
+
+    ``last``: the iteration of the last polish; ``spent``: the polishing iterations so far.
+    """
+
+    last: int = 0
+    spent: int = 0
+
+    def __call__(self, lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, best: _Candidates,
+                 it: int, check_every: int) -> None:
+        if it < 2 * self.last:
+            return
+        small_gap = torch.minimum(cand.gap_c, cand.gap_a) <= POLISH_GAP * best.tol_gap
+        if not bool((small_gap & (best.viol > best.tol_feas) & ~best.done).any()):
+            return
+        self.last = it
+        lp0 = dataclasses.replace(lp, cs=torch.zeros_like(lp.cs))
+        ps = _AverageState.start(cand.x_avg, lp.Kt(cand.x_avg), torch.zeros_like(st.y), st.omega, st.eta.clone())
+        for k in range(max(1, int(it * POLISH_SHARE) // check_every)):
+            _adaptive_steps(lp0, ps, check_every, k * check_every)
+            self.spent += check_every
+            best.offer_primal(ps.x)
+            best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300))
+            if bool(((best.viol <= best.tol_feas) | best.done).all()):
+                return
+
+
 def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PDHGConfig,
                     check: _Checks) -> tuple[Status, int]:
-    """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run."""
+    """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run
+    (feasibility polishing's included)."""
     it = 0
+    polish = _Polisher() if cfg.polish and cfg.step == "adaptive" else None
     while it < cfg.iterations:
         steps = min(cfg.check_every, cfg.iterations - it)
         if cfg.step == "adaptive":
@@ -531,11 +578,13 @@ def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PD
         it += steps
         st.since += steps
         cand = _average_check(lp, st, best)
+        if polish is not None:
+            polish(lp, st, cand, best, it, cfg.check_every)
         stop = check(it)
         if stop is not None:
-            return stop, it
+            return stop, it + (polish.spent if polish is not None else 0)
         _average_restart(lp, st, cand, it)
-    return Status.MAX_ITERATIONS, it
+    return Status.MAX_ITERATIONS, it + (polish.spent if polish is not None else 0)
 
 
 # ---------------------------------------------------------------------------------------- Halpern scheme
