@@ -79,7 +79,10 @@ class PDHGConfig:
             so far, once per doubling); its iterates are offered as primal candidates and counted in
             ``iterations``.
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
-        dtype: computation dtype (default: the feasible set's, float64 by default).
+        dtype: computation dtype (default: the feasible set's, float64 by default).  A lower precision
+            than the set's (``torch.float32``) still reports in the set's dtype: ``value`` from the
+            returned ``theta``, and ``dual_bound`` re-evaluated from the best dual point in that dtype
+            (one ``K^T y`` product), so the certificate keeps the set's precision.
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
 
@@ -263,16 +266,14 @@ def _precondition(fs: FeasibleSet, dyn, dt: torch.dtype, ruiz_iterations: int) -
     return D1, D2 * _safe_inv_sqrt(cols)
 
 
-def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig) -> _ScaledLP:
-    """Operators, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, boxes and their scaling."""
+def _unscaled(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], dyn, dt: torch.dtype):
+    """The LP before scaling: operator, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, box ``(nx,)`` x2."""
     sp = fs.space
-    dt = cfg.dtype or sp.dtype
     dev = sp.device
     H, S, A = sp.shape
     B = fs.batch_shape[0] if fs.batch_shape else 1
     n = len(senses)
     c = check_objective(fs, c, dt).expand(B, H, S, A)
-    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics.to(dtype=dt)
     op = LPOperator(fs, dyn, "signed", dt)
     mD = op.mD
     sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)
@@ -284,10 +285,28 @@ def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig)
     vlo, vhi = value_box(fs, dt)
     xlo = torch.cat([sp.lower.to(dt), vlo.view(1, H, 1).expand(mD, H, S).reshape(-1)])  # (nx,)
     xhi = torch.cat([sp.upper.to(dt), vhi.view(1, H, 1).expand(mD, H, S).reshape(-1)])
+    return op, cvec, q, xlo, xhi
+
+
+def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig) -> _ScaledLP:
+    """Operators, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, boxes and their scaling."""
+    dt = cfg.dtype or fs.space.dtype
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics.to(dtype=dt)
+    op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, dyn, dt)
     D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
     comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
     return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,
                      lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t)
+
+
+def _certificate(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], y: Tensor) -> Tensor:
+    """``(n, B)`` weak-duality bounds of the original dual points ``y (n, B, ny)`` in the feasible set's
+    dtype: a run in a lower precision keeps a certificate in the set's (float64 by default)."""
+    dt = fs.space.dtype
+    op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, fs.demo_dynamics, dt)
+    y = y.to(dt)
+    return -(q * y).sum(-1) + box_min(cvec + op.transpose(y), xlo, xhi)
 
 
 def _step_size(lp: _ScaledLP) -> Tensor:
@@ -716,13 +735,17 @@ def _results(lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], c: Tenso
              seconds: float) -> tuple[BoundResult, ...]:
     """One :class:`BoundResult` per sense from the best candidates (original units, the set's batch shape)."""
     fs = lp.fs
-    dt = lp.cs.dtype
+    y = best.y * lp.D1  # (n, B, ny) original dual points of min sign*c
+    mult = y[..., lp.op.nB:]  # original multipliers of the constraints
+    db_all, theta = best.db, best.theta
+    if torch.finfo(lp.cs.dtype).eps > torch.finfo(fs.space.dtype).eps:  # value and certificate in the set's dtype
+        db_all, theta, mult = _certificate(fs, c, senses, y), theta.to(fs.space.dtype), mult.to(fs.space.dtype)
+    dt = theta.dtype
     sp_dt = fs.space.to(dtype=dt)
     c_full = check_objective(fs, c, dt)
-    mult = (best.y * lp.D1)[..., lp.op.nB:]  # (n, B, n_constraints) original multipliers of min sign*c
     out = []
     for i, s in enumerate(senses):
-        th, db, mu = best.theta[i], best.db[i], mult[i]
+        th, db, mu = theta[i], db_all[i], mult[i]
         if fs.batch_shape == ():
             th, db, mu = th[0], db[0], mu[0]
         out.append(BoundResult(

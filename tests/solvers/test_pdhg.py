@@ -104,9 +104,10 @@ def test_float32_and_single_sense():
     pr = random_problem(S=5, A=2, H=3, seed=6)
     (hi,) = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(dtype=torch.float32, tol=2e-3, feasibility_tol=1e-3),
                         senses=("max",))
-    assert hi.value.dtype == torch.float32 and hi.sense == "max"
+    # computed in float32, reported (value and re-evaluated certificate) in the set's float64
+    assert hi.value.dtype == torch.float64 and hi.sense == "max"
     M = float(lp_bound(pr.feasible_set, pr.c, "max").value)
-    assert abs(float(hi.value) - M) <= 0.03
+    assert abs(float(hi.value) - M) <= 0.03 and float(hi.dual_bound) >= M - 1e-9
 
 
 def test_max_iterations_warns_and_bound_stays_valid():
@@ -160,3 +161,47 @@ def test_adaptive_step_and_box_weight_take_fewer_iterations():
     old = pdhg_bounds(fs, c, PDHGConfig(step="constant", primal_weight="rhs"))
     assert 2 * new[0].iterations <= old[0].iterations
     _check(fs, c, *new, 8)
+
+
+# ---------------------------------------------------------------------------------------- issue 18
+@pytest.mark.parametrize("family", ["optimal", "features", "dense_random"])
+def test_float32_run_keeps_a_float64_certificate(family):
+    """A float32 run returns float64 results whose dual bound is re-evaluated in float64 (valid against the LP)."""
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem(family, S=20, A=3, H=5, seed=2)
+    fs, c = pr.feasible_set, pr.c
+    lo, hi = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
+    assert lo.value.dtype == torch.float64 and lo.dual_bound.dtype == torch.float64
+    _check(fs, c, lo, hi, 5)
+
+
+def test_flow_repair_conserves_flow_and_bounds_stay_valid():
+    """The repaired dual point has zero value reduced costs (K^T y on the V block equals 0) and a valid bound."""
+    from robrel_torch.solvers.pdhg import _build
+
+    pr = random_problem(S=6, A=3, H=4, seed=3, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2)
+    fs, c = pr.feasible_set, pr.c
+    lp = _build(fs, c, ("min", "max"), PDHGConfig())
+    g = torch.Generator().manual_seed(0)
+    ys = torch.rand(2, 1, lp.op.ny, generator=g, dtype=torch.float64)
+    yr = lp.flow_repair(ys)
+    assert bool((yr >= 0).all())
+    assert torch.allclose(yr[..., lp.op.nB:], ys[..., lp.op.nB:], rtol=1e-13, atol=0)  # feedback multipliers kept
+    KTy = lp.op.transpose(yr * lp.D1)
+    assert float(KTy[..., lp.op.k:].abs().max()) <= 1e-12
+    m, M = (float(r.value) for r in (lp_bound(fs, c, "min"), lp_bound(fs, c, "max")))
+    db = lp.dual_bound(yr, lp.KTt(yr))
+    assert float(db[0, 0]) <= m + 1e-9 and -float(db[1, 0]) >= M - 1e-9
+
+
+@pytest.mark.parametrize("family", ["near_optimal", "features"])
+def test_repair_and_polish_each_off_still_match_lp(family):
+    """Each of the two new steps, or both, switched off: the solver still meets the LP."""
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem(family, S=20, A=3, H=5, seed=2)
+    fs, c = pr.feasible_set, pr.c
+    for cfg in (PDHGConfig(dual_repair=False), PDHGConfig(polish=False), PDHGConfig(polish=False, dual_repair=False)):
+        lo, hi = pdhg_bounds(fs, c, cfg)
+        _check(fs, c, lo, hi, 5)
