@@ -171,6 +171,8 @@ def bench_row(family: str, size, args, dev) -> dict:
         sec, (lo, hi) = timed(lambda: solve_bounds(fs, c, method=row["default_method"]), dev)
         row["default"] = summary(lo, hi, sec, lp, H)
     row["default"]["vs_lp"] = ratio(lp, row["default"]["seconds"], args.lp_limit)
+    if "pdlp" in row and "seconds" in row["pdlp"] and row["default"].get("seconds"):
+        row["default"]["vs_pdlp"] = row["pdlp"]["seconds"] / row["default"]["seconds"]
     return row
 
 

@@ -13,7 +13,7 @@ subprocess with a time limit (reported ``>limit``).  Sections:
 5. the road example with the paper's settings: seconds per bound;
 6. iterations and seconds to the accuracy target: paper's fixed step, PDSM default, PDHG.
 
-Usage: python benchmarks/bench_scale.py [--quick] [--lp-limit 300] [--large] [--device cuda]
+Usage: python benchmarks/bench_scale.py [--quick] [--lp-limit 300] [--large] [--device cuda] [--dtypes float64,float32]
 Writes benchmarks/results/scale.json.
 """
 
@@ -97,8 +97,9 @@ def run_lp(S, A, H, succ, limit, seed=0):
 PREVIOUS_PDHG_MAX_S = 100
 
 
-def bench_vs_lp(sizes, limit, dev):
-    """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables)."""
+def bench_vs_lp(sizes, limit, dev, dtypes=()):
+    """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables);
+    PDHG also in each of ``dtypes`` (e.g. ``torch.float32``; float64 is the default run)."""
     from robrel_torch.solvers.table import choose_method, solve_bounds
 
     rows = []
@@ -137,6 +138,19 @@ def bench_vs_lp(sizes, limit, dev):
                 row["pdhg_constant_rhs_seconds"] = time.perf_counter() - t
                 row["pdhg_constant_rhs_iterations"] = plo.iterations
                 row["pdhg_adaptive_vs_constant"] = row["pdhg_constant_rhs_seconds"] / tp
+            for dt in dtypes:  # other computation dtypes (the certificate stays in the set's float64)
+                name = str(dt).replace("torch.", "")
+                sync(dev)
+                t = time.perf_counter()
+                xlo, xhi = pdhg_bounds(fs, c, PDHGConfig(warn=False, time_limit=limit, dtype=dt))
+                sync(dev)
+                row[f"pdhg_{name}"] = {"seconds": time.perf_counter() - t, "iterations": xlo.iterations,
+                                       "status": str(xlo.status)}
+                if lp is not None and "m" in lp:
+                    row[f"pdhg_{name}"]["err_over_H"] = max(abs(float(xlo.value) - lp["m"]),
+                                                            abs(float(xhi.value) - lp["M"])) / H
+                    row[f"pdhg_{name}"]["dual_bounds_valid"] = bool(float(xlo.dual_bound) <= lp["m"] + 1e-9
+                                                                    and float(xhi.dual_bound) >= lp["M"] - 1e-9)
             if lp is not None and "m" in lp:
                 row["pdhg_err_over_H"] = max(abs(float(lo.value) - lp["m"]), abs(float(hi.value) - lp["M"])) / H
                 row["pdhg_speedup_vs_lp"] = lp["seconds"] / tp
@@ -443,6 +457,7 @@ def main() -> None:
     ap.add_argument("--large", action="store_true", help="add (500, 4, 30) to section 1 and use it in section 2")
     ap.add_argument("--lp-limit", type=float, default=None)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--dtypes", default="float64", help="section 1 PDHG dtypes, e.g. float64,float32 (float64 always runs)")
     ap.add_argument("--sections", default="123456")
     ap.add_argument("--comparisons", default="1000,10000,100000", help="section 4 sizes")
     ap.add_argument("--sizes", default=None, help='section 1 sizes, e.g. "12,3,5;50,4,10" (default: the issue\'s)')
@@ -464,7 +479,8 @@ def main() -> None:
     res = {"machine": machine(), "device": str(dev), "quick": args.quick, "lp_limit": limit}
     print(f"machine: {res['machine']}")
     if "1" in args.sections:
-        res["vs_lp"] = guarded(lambda: bench_vs_lp(sizes, limit, dev))
+        extra = [getattr(torch, d) for d in args.dtypes.split(",") if d != "float64"]
+        res["vs_lp"] = guarded(lambda: bench_vs_lp(sizes, limit, dev, extra))
     if "2" in args.sections:
         res["iteration_floor"] = guarded(lambda: bench_floor(dev, args.large))
     if "3" in args.sections:

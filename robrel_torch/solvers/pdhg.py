@@ -21,9 +21,19 @@ Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"), as a driver
    :func:`_halpern_scheme` (reflected restarted Halpern PDHG, r2HPDHG / cuPDLPx);
 4. every ``check_every`` iterations :class:`_Candidates` keeps, per problem, the best dual bound and
    the primal candidate of best score (weak-duality gap and *exact* violation by backward induction),
-   and freezes problems that met the stopping rule.
+   and freezes problems that met the stopping rule.  Two steps feed it better candidates:
 
-Everything is batched along ``(n_senses, B)``, device-agnostic, and synchronises with the host only at checks.
+   - the **dual repair** (:meth:`_ScaledLP.flow_repair`, ``dual_repair=True``): each dual candidate's
+     Bellman multipliers are replaced by ``yD`` times the occupancy of the policy they imply, which
+     conserves flow, so the bound pays nothing for the width of the value box (the dual bound was
+     what lagged on near-optimal experts: 3,904 -> 1,984 iterations at (50, 4, 10));
+   - **feasibility polishing** (:class:`_Polisher`, ``polish=True``, after PDLP's): where the gap is
+     already small but the primal candidate infeasible, PDHG on the zero-objective LP from the
+     averaged iterate (feature rewards: 1,024 -> 128 iterations at (50, 4, 10), 3,392 -> 1,344 at
+     (100, 5, 20)).
+
+Everything is batched along ``(n_senses, B)`` and device-agnostic; on an accelerator it synchronises with the
+host only at checks (on the CPU also once a step, to skip the masked updates when every step was accepted).
 """
 
 from __future__ import annotations
@@ -69,6 +79,10 @@ class PDHGConfig:
             ``"constant"`` (``0.95 / ||K~||_2``; the Halpern scheme always uses it).
         primal_weight: initial primal weight: ``"box"`` (``||c~|| / ||u~ - l~||``), ``"rhs"``
             (PDLP's ``||c~|| / ||q~||``) or a positive number (in the preconditioned space).
+        primal_weight_smoothing: ``s`` of the primal-weight update at a restart,
+            ``log omega <- s log(dy / dx) + (1 - s) log omega`` (PDLP's is 0.5; 0.85 took 24% fewer
+            iterations over the 28 instances of the seven families at (50, 4, 10) and (100, 5, 20),
+            seeds 0 and 1: 36,224 vs 47,488; 1.0 took 35,968 with a larger worst error).
         dual_repair: at every check also offer, for each dual candidate, its flow-conserving repair
             (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
             of the policy they imply), whose bound pays nothing for the width of the value box; its
@@ -96,6 +110,7 @@ class PDHGConfig:
     reflection: float = 1.0
     step: str = "adaptive"
     primal_weight: str | float = "box"
+    primal_weight_smoothing: float = 0.85
     dual_repair: bool = True
     polish: bool = True
     time_limit: float | None = None
@@ -123,6 +138,8 @@ class PDHGConfig:
                 raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
         elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
             raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
+        if not 0.0 < self.primal_weight_smoothing <= 1.0:
+            raise InputDataError(f"primal_weight_smoothing must be in (0, 1], got {self.primal_weight_smoothing!r}")
         if not 0.0 <= self.reflection <= 1.0:
             raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
 
@@ -513,7 +530,8 @@ def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _Aver
     return _AverageCandidates(x_avg, y_avg, kkt_c, kkt_a, pres_c, pres_a, gap_c, gap_a)
 
 
-def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int) -> None:
+def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int,
+                     smoothing: float) -> None:
     """cuPDLP's restarts, masked per problem, to the better candidate; the primal weight is updated there."""
     use_avg = cand.kkt_a < cand.kkt_c
     kkt_cand = torch.where(use_avg, cand.kkt_a, cand.kkt_c)
@@ -528,7 +546,7 @@ def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates,
     yc = torch.where(ua, cand.y_avg, st.y)
     dx = torch.linalg.vector_norm(xc - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yc - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
     # the KKT error weighs the residual by omega: re-measure the restart point (and the previous
     # candidate) in the new weight, or a growing omega blocks every later restart
     st.kkt_prev = _kkt_error(pres_cand, gap_cand, st.omega)
@@ -602,7 +620,7 @@ def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PD
         stop = check(it)
         if stop is not None:
             return stop, it + (polish.spent if polish is not None else 0)
-        _average_restart(lp, st, cand, it)
+        _average_restart(lp, st, cand, it, cfg.primal_weight_smoothing)
     return Status.MAX_ITERATIONS, it + (polish.spent if polish is not None else 0)
 
 
@@ -650,7 +668,7 @@ def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rh
 
 
 def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp: Tensor, yp: Tensor,
-                     it: int) -> None:
+                     it: int, smoothing: float) -> None:
     """Restarts on the fixed-point residual ``||z - T(z)||`` in the primal-weighted norm, to ``T(z)``."""
     om = st.omega.squeeze(-1)
     res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
@@ -662,7 +680,7 @@ def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp:
     rs = restart.unsqueeze(-1)
     dx = torch.linalg.vector_norm(xh - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yh - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
     st.x, st.y, st.Kx = torch.where(rs, xh, st.x), torch.where(rs, yh, st.y), torch.where(rs, Kxh, st.Kx)
     st.x0, st.y0, st.Kx0 = torch.where(rs, xh, st.x0), torch.where(rs, yh, st.y0), torch.where(rs, Kxh, st.Kx0)
     st.x_last, st.y_last = torch.where(rs, xh, st.x_last), torch.where(rs, yh, st.y_last)
@@ -687,7 +705,7 @@ def _halpern_scheme(lp: _ScaledLP, best: _Candidates, st: _HalpernState, eta: Te
         stop = check(it)
         if stop is not None:
             return stop, it
-        _halpern_restart(st, xh, Kxh, yh, xp, yp, it)
+        _halpern_restart(st, xh, Kxh, yh, xp, yp, it, cfg.primal_weight_smoothing)
     return Status.MAX_ITERATIONS, it
 
 
