@@ -51,6 +51,7 @@ from torch import Tensor
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.mdp import backward_induction, occupancy
+from ..model.sparse_dynamics import SPARSE_MIN_STATES, SparseTransitions
 from .lp_operator import LPOperator, value_box
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
@@ -87,6 +88,12 @@ class PDHGConfig:
             (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
             of the policy they imply), whose bound pays nothing for the width of the value box; its
             bound is a valid weak-duality bound like any other dual point's.
+        operator: how ``K~`` is applied: ``"explicit"`` (the scaled constraint matrix built once as a
+            CSR matrix: one sparse product each way, no per-pass vector arithmetic; 3-7x faster a
+            product at (50, 4, 10) and (100, 5, 20)), ``"matrix_free"`` (backward-induction and
+            occupancy passes over the transitions, :class:`LPOperator`: no matrix beyond the
+            transitions), or ``"auto"`` (:func:`_use_explicit`: explicit unless the transitions are
+            dense with 64 states or more, up to :data:`EXPLICIT_NONZEROS` non-zeros).
         polish: feasibility polishing (:class:`_Polisher`; adaptive step of the ``"average"`` scheme):
             where a candidate's gap is below ``0.2 tol H`` but the primal candidate is infeasible, run
             PDHG on the zero-objective LP from the averaged iterate (at most ``1/8`` of the iterations
@@ -113,6 +120,7 @@ class PDHGConfig:
     primal_weight_smoothing: float = 0.85
     dual_repair: bool = True
     polish: bool = True
+    operator: str = "auto"
     time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
@@ -138,6 +146,8 @@ class PDHGConfig:
                 raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
         elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
             raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
+        if self.operator not in ("auto", "explicit", "matrix_free"):
+            raise InputDataError(f"operator must be 'auto', 'explicit' or 'matrix_free', got {self.operator!r}")
         if not 0.0 < self.primal_weight_smoothing <= 1.0:
             raise InputDataError(f"primal_weight_smoothing must be in (0, 1], got {self.primal_weight_smoothing!r}")
         if not 0.0 <= self.reflection <= 1.0:
@@ -164,17 +174,22 @@ class _ScaledLP:
     lo_s: Tensor
     hi_s: Tensor
     comp_t: Tensor
+    mat: tuple[Tensor, Tensor] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.cvec.shape[0]), int(self.cvec.shape[1])
 
     def Kt(self, xs: Tensor) -> Tensor:
-        """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)``."""
+        """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)`` (one CSR product where ``mat`` holds ``K~``)."""
+        if self.mat is not None:
+            return _csr_apply(self.mat[0], xs, self.op.ny)
         return self.D1 * self.op.forward(self.D2 * xs)
 
     def KTt(self, ys: Tensor) -> Tensor:
         """Scaled ``K~^T y~``: ``(n, B, ny) -> (n, B, nx)``."""
+        if self.mat is not None:
+            return _csr_apply(self.mat[1], ys, self.op.nx)
         return self.D2 * self.op.transpose(self.D1 * ys)
 
     def proj(self, xs: Tensor) -> Tensor:
@@ -256,6 +271,46 @@ class _ScaledLP:
         return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
 
 
+def _csr_apply(mat: Tensor, v: Tensor, rows: int) -> Tensor:
+    """A block-diagonal ``(B rows, B cols)`` CSR matrix applied to ``v (n, B, cols)`` -> ``(n, B, rows)``."""
+    n, B = v.shape[:2]
+    return (mat @ v.reshape(n, -1).T.contiguous()).T.reshape(n, B, rows)
+
+
+def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor) -> tuple[Tensor, Tensor]:
+    """``K~ = D1 K D2`` and its transpose as block-diagonal CSR matrices over the batch (int32 indices).
+
+    ``K`` is the exact LP's constraint matrix (built by :mod:`robrel_torch.solvers.lp`, with the same
+    rows and columns as :class:`LPOperator`), once, on the CPU.
+    """
+    import numpy as np
+    import scipy.sparse as sps
+
+    from .lp import _build as lp_matrix
+
+    B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
+    d1, d2 = D1.reshape(B, -1).cpu().double().numpy(), D2.reshape(B, -1).cpu().double().numpy()
+    blocks = []
+    for b in range(B):
+        one = fs if fs.batch_shape == () else fs[b]
+        A = lp_matrix(one).A.tocoo()
+        # an element of a batch has no padding rows: its policy comparisons move past the padded trajectory ones
+        first_pc = ny - one.n_policy_comparisons - (fs.n_policy_comparisons - one.n_policy_comparisons)
+        row = np.where(A.row >= A.shape[0] - one.n_policy_comparisons,
+                       A.row - (A.shape[0] - one.n_policy_comparisons) + first_pc, A.row)
+        blocks.append(sps.csr_matrix((A.data * d1[b][row] * d2[b][A.col], (row, A.col)), shape=(ny, nx)))
+    K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
+
+    def to_torch(m) -> Tensor:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+            return torch.sparse_csr_tensor(torch.from_numpy(m.indptr.astype(np.int32)),
+                                           torch.from_numpy(m.indices.astype(np.int32)),
+                                           torch.from_numpy(m.data).to(D1.dtype), m.shape,
+                                           device=D1.device, check_invariants=False)
+    return to_torch(K), to_torch(K.T.tocsr())
+
+
 def _kkt_error(pres: Tensor, gap: Tensor, omega: Tensor) -> Tensor:
     """KKT error in the primal weight ``omega (n, B, 1)``: ``sqrt(omega ||res||^2 + gap^2)``."""
     return torch.sqrt(omega.squeeze(-1) * pres ** 2 + gap ** 2)
@@ -313,8 +368,37 @@ def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig)
     op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, dyn, dt)
     D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
     comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
+    explicit = _use_explicit(fs, dyn, cfg.operator)
     return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,
-                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t)
+                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t,
+                     mat=_explicit_operator(fs, D1, D2) if explicit else None)
+
+
+#: ``operator="auto"``: the explicit scaled CSR ``K~`` up to this many non-zeros over the batch (two
+#: matrices of 12 bytes a non-zero: about 100 MB), the matrix-free passes above.
+EXPLICIT_NONZEROS = 4_000_000
+
+
+def _use_explicit(fs: FeasibleSet, dyn, operator: str) -> bool:
+    """``operator="auto"``: explicit unless the transitions are dense and wide (stored dense with at least
+    :data:`~robrel_torch.model.sparse_dynamics.SPARSE_MIN_STATES` states: there the batched dense products
+    read 8 bytes an entry against CSR's 12, measured 1.4x faster at (100, 5, 20) dense) or too many non-zeros.
+    Per iteration, explicit vs matrix-free: 2.2x faster at (50, 4, 10) with 5 successors, 1.4x with dense
+    transitions, 1.4x at (100, 5, 20) and 1.3x at (200, 5, 20) sparse."""
+    if operator != "auto":
+        return operator == "explicit"
+    wide_dense = (fs.n_demonstrations > 0 and not isinstance(dyn, SparseTransitions)
+                  and fs.space.shape[1] >= SPARSE_MIN_STATES)
+    return not wide_dense and _nonzeros(fs) <= EXPLICIT_NONZEROS
+
+
+def _nonzeros(fs: FeasibleSet) -> int:
+    """Non-zeros of the LP matrices of every problem of the batch (:func:`~robrel_torch.solvers.lp.lp_nonzeros`)."""
+    from .lp import lp_nonzeros
+
+    if fs.batch_shape == ():
+        return lp_nonzeros(fs)
+    return sum(lp_nonzeros(fs[b]) for b in range(fs.batch_shape[0]))
 
 
 def _certificate(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], y: Tensor) -> Tensor:

@@ -205,3 +205,32 @@ def test_repair_and_polish_each_off_still_match_lp(family):
     for cfg in (PDHGConfig(dual_repair=False), PDHGConfig(polish=False), PDHGConfig(polish=False, dual_repair=False)):
         lo, hi = pdhg_bounds(fs, c, cfg)
         _check(fs, c, lo, hi, 5)
+
+
+def test_explicit_operator_equals_matrix_free_on_a_padded_batch():
+    """The explicit scaled CSR K~ (operator="explicit") applies the same map as the matrix-free passes,
+    on a batch whose elements have different comparison counts (padding rows), and solves to the LP."""
+    from robrel_torch.model.feedback import PolicyComparison
+    from robrel_torch.solvers.pdhg import _build
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem("optimal", S=8, A=3, H=4, seed=5)
+    fs = pr.feasible_set
+    d = pr.mdp.occupancy(torch.full((4, 8, 3), 1 / 3, dtype=torch.float64))
+    extra = fs.with_feedback(policy_comparisons=[PolicyComparison(d, d, 0.5)])  # one more policy comparison
+    small = FeasibleSet._from_tensors(fs.space, {**fs._tensors(), "tc_preferred": fs.tc_preferred[:30],
+                                                 "tc_rejected": fs.tc_rejected[:30], "tc_t": fs.tc_t[:30]},
+                                      fs.labels[:32] + fs.labels[52:], ())
+    batch = FeasibleSet.stack([extra, small])
+    c = pr.c.expand(2, *pr.c.shape).contiguous()
+    a = _build(batch, c, ("min", "max"), PDHGConfig(operator="explicit"))
+    b = _build(batch, c, ("min", "max"), PDHGConfig(operator="matrix_free"))
+    assert a.mat is not None and b.mat is None
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 2, a.op.nx, generator=g, dtype=torch.float64)
+    y = torch.randn(2, 2, a.op.ny, generator=g, dtype=torch.float64)
+    assert float((a.Kt(x) - b.Kt(x)).abs().max()) <= 1e-12
+    assert float((a.KTt(y) - b.KTt(y)).abs().max()) <= 1e-12
+    for cfg in (PDHGConfig(operator="explicit"), PDHGConfig(operator="matrix_free")):
+        lo, hi = pdhg_bounds(fs, pr.c, cfg)
+        _check(fs, pr.c, lo, hi, 4)
