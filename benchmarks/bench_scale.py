@@ -29,6 +29,7 @@ import time
 import warnings
 from pathlib import Path
 
+import scipy.sparse  # noqa: F401  (imported once here: PDHG's explicit operator and the LP use it; not solve time)
 import torch
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -47,11 +47,13 @@ SOLVERS: Mapping[str, SolverEntry] = {
 #: Every ``method=`` value: ``"auto"`` and the table's names.
 METHODS = ("auto",) + tuple(SOLVERS)
 
-#: ``method="auto"``: the exact LP up to this many LP variables ...
-AUTO_LP_LIMIT = 5_000
-#: ... and this many constraint-matrix non-zeros (measured faster there, benchmarks/bench_scale.py: at
-#: (50, 4, 10) dense, 3,000 variables and 1.9e5 non-zeros, HiGHS takes 3.1 s and PDHG 5 s; at (100, 5, 20),
-#: 1.4e4 variables and 1.9e6 non-zeros, HiGHS 77 s and PDHG 30-40 s).
+#: ``method="auto"``: the exact LP up to this many LP variables ... (benchmarks/bench_families.py, issue 18:
+#: at (30, 4, 8), 1,440 variables, PDHG was as fast as HiGHS or faster on all seven families, median 2x;
+#: at (12, 3, 5), 300 variables, HiGHS was 3-4x faster than issue 5's PDHG, benchmarks/bench_scale.py)
+AUTO_LP_LIMIT = 1_000
+#: ... and this many constraint-matrix non-zeros (at (50, 4, 10) dense, 3,000 variables and 1.9e5
+#: non-zeros, HiGHS took 3.1 s and the PDHG of issue 5 5 s; at (100, 5, 20), 1.4e4 variables and 1.9e6
+#: non-zeros, HiGHS 77 s and PDHG 30-40 s).
 AUTO_LP_NONZEROS = 500_000
 #: ``method="auto"``: PDSM for reward spaces with at most this many parameters (it converges in a few hundred
 #: iterations on feature rewards), PDHG for larger (tabular) ones.
