@@ -52,11 +52,17 @@ DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 # ---------------------------------------------------------------------- child processes: LP and PDLP
 def child_lp(family: str, S: int, A: int, H: int, seed: int, limit: float) -> dict:
+    from robrel_torch.errors import RobrelError
     from robrel_torch.solvers.lp import LPConfig, lp_bounds
 
     pr = family_problem(family, S, A, H, seed=seed)
     t = time.perf_counter()
-    lo, hi = lp_bounds(pr.feasible_set, pr.c, LPConfig(solver="auto", time_limit=limit))
+    try:
+        lo, hi = lp_bounds(pr.feasible_set, pr.c, LPConfig(solver="auto", time_limit=limit))
+    except RobrelError as exc:  # HiGHS' own time limit (per bound)
+        if "Time limit" in str(exc):
+            return {"timeout": True, "seconds_before_limit": time.perf_counter() - t}
+        raise
     return {"seconds": time.perf_counter() - t, "m": float(lo.value), "M": float(hi.value)}
 
 
