@@ -247,7 +247,7 @@ def bench_floor(dev, large):
     pr = problem(S, A, H, 5)
     fs, c = pr.feasible_set.to(dev), pr.c.to(dev)
     t_d = per_iteration(pdhg_runner(fs, c, False, dev), 10, 30)
-    t_s = per_iteration(pdhg_runner(fs, c, True, dev), 10, 30)
+    t_s = per_iteration(pdhg_runner(fs, c, True, dev), 20, 220)  # cheap iterations: a long window over the set-up noise
     m_d = per_iteration(pdsm_runner(fs.with_dynamics(False), c, dev), 2, 8)
     m_s = per_iteration(pdsm_runner(fs.with_dynamics(True), c, dev), 4, 24)
     P = fs.demo_transitions
