@@ -21,13 +21,24 @@ Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"), as a driver
    :func:`_halpern_scheme` (reflected restarted Halpern PDHG, r2HPDHG / cuPDLPx);
 4. every ``check_every`` iterations :class:`_Candidates` keeps, per problem, the best dual bound and
    the primal candidate of best score (weak-duality gap and *exact* violation by backward induction),
-   and freezes problems that met the stopping rule.
+   and freezes problems that met the stopping rule.  Two steps feed it better candidates:
 
-Everything is batched along ``(n_senses, B)``, device-agnostic, and synchronises with the host only at checks.
+   - the **dual repair** (:meth:`_ScaledLP.flow_repair`, ``dual_repair=True``): each dual candidate's
+     Bellman multipliers are replaced by ``yD`` times the occupancy of the policy they imply, which
+     conserves flow, so the bound pays nothing for the width of the value box (the dual bound was
+     what lagged on near-optimal experts: 3,904 -> 1,984 iterations at (50, 4, 10));
+   - **feasibility polishing** (:class:`_Polisher`, ``polish=True``, after PDLP's): where the gap is
+     already small but the primal candidate infeasible, PDHG on the zero-objective LP from the
+     averaged iterate (feature rewards: 1,024 -> 128 iterations at (50, 4, 10), 3,392 -> 1,344 at
+     (100, 5, 20)).
+
+Everything is batched along ``(n_senses, B)`` and device-agnostic; on an accelerator it synchronises with the
+host only at checks (on the CPU also once a step, to skip the masked updates when every step was accepted).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import warnings
@@ -39,7 +50,8 @@ from torch import Tensor
 
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
-from ..model.mdp import backward_induction
+from ..model.mdp import backward_induction, occupancy
+from ..model.sparse_dynamics import SPARSE_MIN_STATES, SparseTransitions
 from .lp_operator import LPOperator, value_box
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
@@ -68,8 +80,30 @@ class PDHGConfig:
             ``"constant"`` (``0.95 / ||K~||_2``; the Halpern scheme always uses it).
         primal_weight: initial primal weight: ``"box"`` (``||c~|| / ||u~ - l~||``), ``"rhs"``
             (PDLP's ``||c~|| / ||q~||``) or a positive number (in the preconditioned space).
+        primal_weight_smoothing: ``s`` of the primal-weight update at a restart,
+            ``log omega <- s log(dy / dx) + (1 - s) log omega`` (PDLP's is 0.5; 0.85 took 24% fewer
+            iterations over the 28 instances of the seven families at (50, 4, 10) and (100, 5, 20),
+            seeds 0 and 1: 36,224 vs 47,488; 1.0 took 35,968 with a larger worst error).
+        dual_repair: at every check also offer, for each dual candidate, its flow-conserving repair
+            (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
+            of the policy they imply), whose bound pays nothing for the width of the value box; its
+            bound is a valid weak-duality bound like any other dual point's.
+        operator: how ``K~`` is applied: ``"explicit"`` (the scaled constraint matrix built once as a
+            CSR matrix: one sparse product each way, no per-pass vector arithmetic; 3-7x faster a
+            product at (50, 4, 10) and (100, 5, 20)), ``"matrix_free"`` (backward-induction and
+            occupancy passes over the transitions, :class:`LPOperator`: no matrix beyond the
+            transitions), or ``"auto"`` (:func:`_use_explicit`: explicit unless the transitions are
+            dense with 64 states or more, up to :data:`EXPLICIT_NONZEROS` non-zeros).
+        polish: feasibility polishing (:class:`_Polisher`; adaptive step of the ``"average"`` scheme):
+            where a candidate's gap is below ``0.2 tol H`` but the primal candidate is infeasible, run
+            PDHG on the zero-objective LP from the averaged iterate (at most ``1/8`` of the iterations
+            so far, once per doubling); its iterates are offered as primal candidates and counted in
+            ``iterations``.
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
-        dtype: computation dtype (default: the feasible set's, float64 by default).
+        dtype: computation dtype (default: the feasible set's, float64 by default).  A lower precision
+            than the set's (``torch.float32``) still reports in the set's dtype: ``value`` from the
+            returned ``theta``, and ``dual_bound`` re-evaluated from the best dual point in that dtype
+            (one ``K^T y`` product), so the certificate keeps the set's precision.
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
 
@@ -83,6 +117,10 @@ class PDHGConfig:
     reflection: float = 1.0
     step: str = "adaptive"
     primal_weight: str | float = "box"
+    primal_weight_smoothing: float = 0.85
+    dual_repair: bool = True
+    polish: bool = True
+    operator: str = "auto"
     time_limit: float | None = None
     dtype: torch.dtype | None = None
     warn: bool = True
@@ -108,6 +146,10 @@ class PDHGConfig:
                 raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
         elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
             raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
+        if self.operator not in ("auto", "explicit", "matrix_free"):
+            raise InputDataError(f"operator must be 'auto', 'explicit' or 'matrix_free', got {self.operator!r}")
+        if not 0.0 < self.primal_weight_smoothing <= 1.0:
+            raise InputDataError(f"primal_weight_smoothing must be in (0, 1], got {self.primal_weight_smoothing!r}")
         if not 0.0 <= self.reflection <= 1.0:
             raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
 
@@ -132,17 +174,22 @@ class _ScaledLP:
     lo_s: Tensor
     hi_s: Tensor
     comp_t: Tensor
+    mat: tuple[Tensor, Tensor] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.cvec.shape[0]), int(self.cvec.shape[1])
 
     def Kt(self, xs: Tensor) -> Tensor:
-        """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)``."""
+        """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)`` (one CSR product where ``mat`` holds ``K~``)."""
+        if self.mat is not None:
+            return _csr_apply(self.mat[0], xs, self.op.ny)
         return self.D1 * self.op.forward(self.D2 * xs)
 
     def KTt(self, ys: Tensor) -> Tensor:
         """Scaled ``K~^T y~``: ``(n, B, ny) -> (n, B, nx)``."""
+        if self.mat is not None:
+            return _csr_apply(self.mat[1], ys, self.op.nx)
         return self.D2 * self.op.transpose(self.D1 * ys)
 
     def proj(self, xs: Tensor) -> Tensor:
@@ -179,6 +226,27 @@ class _ScaledLP:
         """``(n, B)`` weak-duality bound of a scaled dual point (its value equals the original one)."""
         return -(self.qs * ys).sum(-1) + box_min(self.cs + KTy, self.lo_s, self.hi_s)
 
+    def flow_repair(self, ys: Tensor) -> Tensor:
+        """A dual point ``(n, B, ny)`` whose Bellman multipliers conserve flow: ``yD_d`` times the occupancy,
+        in demonstration ``d``'s MDP, of the policy ``pi_h(a|s) ~ yB_h(s, a)`` (uniform where ``yB_h(s, .) = 0``).
+
+        Its ``V`` reduced costs are zero, so its dual bound pays nothing for the width of the value box.
+        """
+        op = self.op
+        if not op.mD:
+            return ys
+        n, B = self.shape
+        H, S, A = op.H, op.S, op.A
+        y = ys * self.D1
+        yB = y[..., : op.nB].reshape(n, B, op.mD, H, S, A)
+        yD = y[..., op.nB: op.nB + op.mD]
+        mass = yB.sum(-1, keepdim=True)
+        pi = torch.where(mass > 0, yB / mass.clamp_min(1e-300), torch.full_like(yB, 1.0 / A))
+        occ = occupancy(self.dyn, yD.unsqueeze(-1) * self.fs.demo_initial.to(y.dtype), pi)
+        out = y.clone()
+        out[..., : op.nB] = occ.reshape(n, B, op.nB)
+        return out / self.D1
+
     def kkt(self, xs: Tensor, Kxs: Tensor, ys: Tensor, KTy: Tensor, omega: Tensor):
         """KKT error, dual bound, primal residual norm and gap, each ``(n, B)``."""
         pres = torch.linalg.vector_norm((Kxs - self.qs).clamp_min(0), dim=-1)
@@ -186,23 +254,62 @@ class _ScaledLP:
         gap = ((self.cs * xs).sum(-1) - db).abs()
         return _kkt_error(pres, gap, omega), db, pres, gap
 
-    def step(self, x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor, sigma: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def step(self, x: Tensor, Kx: Tensor, y: Tensor, tau: Tensor,
+             sigma: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One PDHG step: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
 
-        Returns ``(x+, K x+, y+)``; the arithmetic runs in place on fresh tensors.
+        Returns ``(x+, K x+, y+, K x+ - K x)``.  Fused to few passes over the vectors: ``q`` is
+        zero on the Bellman rows, so only the feedback rows subtract it.
         """
         g = self.KTt(y)
         g += self.cs
-        g *= -tau
-        g += x
-        x_new = self.proj(g)
+        x_new = torch.addcmul(x, g, tau, value=-1.0).clamp_(min=self.lo_s, max=self.hi_s)
         Kx_new = self.Kt(x_new)
-        d = Kx_new * 2
-        d -= Kx
-        d -= self.qs
-        d *= sigma
-        d += y
-        return x_new, Kx_new, d.clamp_min_(0)
+        dK = Kx_new - Kx
+        e = Kx_new + dK
+        nB = self.op.nB
+        e[..., nB:] -= self.qs[..., nB:]
+        return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
+
+
+def _csr_apply(mat: Tensor, v: Tensor, rows: int) -> Tensor:
+    """A block-diagonal ``(B rows, B cols)`` CSR matrix applied to ``v (n, B, cols)`` -> ``(n, B, rows)``."""
+    n, B = v.shape[:2]
+    return (mat @ v.reshape(n, -1).T.contiguous()).T.reshape(n, B, rows)
+
+
+def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor) -> tuple[Tensor, Tensor]:
+    """``K~ = D1 K D2`` and its transpose as block-diagonal CSR matrices over the batch (int32 indices).
+
+    ``K`` is the exact LP's constraint matrix (built by :mod:`robrel_torch.solvers.lp`, with the same
+    rows and columns as :class:`LPOperator`), once, on the CPU.
+    """
+    import numpy as np
+    import scipy.sparse as sps
+
+    from .lp import _build as lp_matrix
+
+    B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
+    d1, d2 = D1.reshape(B, -1).cpu().double().numpy(), D2.reshape(B, -1).cpu().double().numpy()
+    blocks = []
+    for b in range(B):
+        one = fs if fs.batch_shape == () else fs[b]
+        A = lp_matrix(one).A.tocoo()
+        # an element of a batch has no padding rows: its policy comparisons move past the padded trajectory ones
+        first_pc = ny - one.n_policy_comparisons - (fs.n_policy_comparisons - one.n_policy_comparisons)
+        row = np.where(A.row >= A.shape[0] - one.n_policy_comparisons,
+                       A.row - (A.shape[0] - one.n_policy_comparisons) + first_pc, A.row)
+        blocks.append(sps.csr_matrix((A.data * d1[b][row] * d2[b][A.col], (row, A.col)), shape=(ny, nx)))
+    K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
+
+    def to_torch(m) -> Tensor:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+            return torch.sparse_csr_tensor(torch.from_numpy(m.indptr.astype(np.int32)),
+                                           torch.from_numpy(m.indices.astype(np.int32)),
+                                           torch.from_numpy(m.data).to(D1.dtype), m.shape,
+                                           device=D1.device, check_invariants=False)
+    return to_torch(K), to_torch(K.T.tocsr())
 
 
 def _kkt_error(pres: Tensor, gap: Tensor, omega: Tensor) -> Tensor:
@@ -232,16 +339,14 @@ def _precondition(fs: FeasibleSet, dyn, dt: torch.dtype, ruiz_iterations: int) -
     return D1, D2 * _safe_inv_sqrt(cols)
 
 
-def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig) -> _ScaledLP:
-    """Operators, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, boxes and their scaling."""
+def _unscaled(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], dyn, dt: torch.dtype):
+    """The LP before scaling: operator, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, box ``(nx,)`` x2."""
     sp = fs.space
-    dt = cfg.dtype or sp.dtype
     dev = sp.device
     H, S, A = sp.shape
     B = fs.batch_shape[0] if fs.batch_shape else 1
     n = len(senses)
     c = check_objective(fs, c, dt).expand(B, H, S, A)
-    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics.to(dtype=dt)
     op = LPOperator(fs, dyn, "signed", dt)
     mD = op.mD
     sign = torch.tensor([1.0 if s == "min" else -1.0 for s in senses], dtype=dt, device=dev).view(n, 1, 1)
@@ -257,10 +362,57 @@ def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig)
         vlo, vhi = torch.where(bad, -vhi, vlo), torch.where(bad, -vlo, vhi)
     xlo = torch.cat([sp.lower.to(dt), vlo.reshape(-1)])  # (nx,)
     xhi = torch.cat([sp.upper.to(dt), vhi.reshape(-1)])
+    return op, cvec, q, xlo, xhi
+
+
+def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig) -> _ScaledLP:
+    """Operators, objective ``(n, B, nx)``, right-hand side ``(1, B, ny)``, boxes and their scaling."""
+    dt = cfg.dtype or fs.space.dtype
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    dyn = (fs if cfg.sparse is None else fs.with_dynamics(cfg.sparse)).demo_dynamics.to(dtype=dt)
+    op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, dyn, dt)
     D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
     comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
+    explicit = _use_explicit(fs, dyn, cfg.operator)
     return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,
-                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t)
+                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t,
+                     mat=_explicit_operator(fs, D1, D2) if explicit else None)
+
+
+#: ``operator="auto"``: the explicit scaled CSR ``K~`` up to this many non-zeros over the batch (two
+#: matrices of 12 bytes a non-zero: about 100 MB), the matrix-free passes above.
+EXPLICIT_NONZEROS = 4_000_000
+
+
+def _use_explicit(fs: FeasibleSet, dyn, operator: str) -> bool:
+    """``operator="auto"``: explicit unless the transitions are dense and wide (stored dense with at least
+    :data:`~robrel_torch.model.sparse_dynamics.SPARSE_MIN_STATES` states: there the batched dense products
+    read 8 bytes an entry against CSR's 12, measured 1.4x faster at (100, 5, 20) dense) or too many non-zeros.
+    Per iteration, explicit vs matrix-free: 2.2x faster at (50, 4, 10) with 5 successors, 1.4x with dense
+    transitions, 1.4x at (100, 5, 20) and 1.3x at (200, 5, 20) sparse."""
+    if operator != "auto":
+        return operator == "explicit"
+    wide_dense = (fs.n_demonstrations > 0 and not isinstance(dyn, SparseTransitions)
+                  and fs.space.shape[1] >= SPARSE_MIN_STATES)
+    return not wide_dense and _nonzeros(fs) <= EXPLICIT_NONZEROS
+
+
+def _nonzeros(fs: FeasibleSet) -> int:
+    """Non-zeros of the LP matrices of every problem of the batch (:func:`~robrel_torch.solvers.lp.lp_nonzeros`)."""
+    from .lp import lp_nonzeros
+
+    if fs.batch_shape == ():
+        return lp_nonzeros(fs)
+    return sum(lp_nonzeros(fs[b]) for b in range(fs.batch_shape[0]))
+
+
+def _certificate(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], y: Tensor) -> Tensor:
+    """``(n, B)`` weak-duality bounds of the original dual points ``y (n, B, ny)`` in the feasible set's
+    dtype: a run in a lower precision keeps a certificate in the set's (float64 by default)."""
+    dt = fs.space.dtype
+    op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, fs.demo_dynamics, dt)
+    y = y.to(dt)
+    return -(q * y).sum(-1) + box_min(cvec + op.transpose(y), xlo, xhi)
 
 
 def _step_size(lp: _ScaledLP) -> Tensor:
@@ -303,12 +455,18 @@ class _Candidates:
         self.viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
         self.done = torch.zeros(n, B, dtype=torch.bool, device=dev)
         self.tol_gap, self.tol_feas = cfg.tol * H, cfg.feasibility_tol * H
+        self.dual_repair = cfg.dual_repair and lp.op.mD > 0
 
     def offer_dual(self, db: Tensor, ys: Tensor) -> None:
         """Keep the scaled dual point ``ys`` where its bound ``db`` is the best so far."""
         better = (db > self.db) & ~self.done
         self.db = torch.where(better, db, self.db)
         self.y = torch.where(better.unsqueeze(-1), ys, self.y)
+
+    def offer_repaired(self, ys: Tensor) -> None:
+        """Offer the flow-conserving repair of ``ys`` (:meth:`_ScaledLP.flow_repair`), a valid dual point too."""
+        yr = self.lp.flow_repair(ys)
+        self.offer_dual(self.lp.dual_bound(yr, self.lp.KTt(yr)), yr)
 
     def offer_primal(self, xs: Tensor) -> None:
         """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best."""
@@ -393,21 +551,30 @@ class _AverageState:
 
 
 def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> None:
-    """PDLP's adaptive step: a step is accepted where ``eta <= ||dz||^2_omega / (2 |dy^T K dx|)``, per problem."""
+    """PDLP's adaptive step: a step is accepted where ``eta <= ||dz||^2_omega / (2 |dy^T K dx|)``, per problem.
+
+    On the CPU a step accepted by every problem skips the masked updates (one host check per step;
+    on an accelerator the masks always run, so the iteration never waits for the host).
+    """
+    on_host = st.x.device.type == "cpu"
     for j in range(steps):
-        x_new, Kx_new, y_new = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
+        x_new, Kx_new, y_new, dK = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
         dx, dy = x_new - st.x, y_new - st.y
-        num = st.omega * dx.square().sum(-1, keepdim=True) + dy.square().sum(-1, keepdim=True) / st.omega
-        den = 2 * ((Kx_new - st.Kx) * dy).sum(-1, keepdim=True).abs()
+        num = (st.omega * torch.linalg.vector_norm(dx, dim=-1, keepdim=True).square()
+               + torch.linalg.vector_norm(dy, dim=-1, keepdim=True).square() / st.omega)
+        den = 2 * torch.linalg.vecdot(dK, dy, dim=-1).unsqueeze(-1).abs()
         limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
         kth = it + j + 1
         acc = st.eta <= limit
         w = st.eta * acc  # the step weighs the average (0 for a rejected step)
-        st.x = torch.where(acc, x_new, st.x)
-        st.Kx = torch.where(acc, Kx_new, st.Kx)
-        st.y = torch.where(acc, y_new, st.y)
-        st.x_sum += w * st.x
-        st.y_sum += w * st.y
+        if on_host and bool(acc.all()):
+            st.x, st.Kx, st.y = x_new, Kx_new, y_new
+        else:
+            st.x = torch.where(acc, x_new, st.x)
+            st.Kx = torch.where(acc, Kx_new, st.Kx)
+            st.y = torch.where(acc, y_new, st.y)
+        st.x_sum.addcmul_(w, st.x)
+        st.y_sum.addcmul_(w, st.y)
         st.cnt += w
         st.eta = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * st.eta)
 
@@ -415,7 +582,7 @@ def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> No
 def _constant_steps(lp: _ScaledLP, st: _AverageState, steps: int) -> None:
     tau, sigma = st.eta / st.omega, st.eta * st.omega
     for _ in range(steps):
-        st.x, st.Kx, st.y = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        st.x, st.Kx, st.y, _ = lp.step(st.x, st.Kx, st.y, tau, sigma)
         st.x_sum += st.x
         st.y_sum += st.y
     st.cnt += steps
@@ -445,12 +612,16 @@ def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _Aver
     kkt_a, db_a, pres_a, gap_a = lp.kkt(x_avg, lp.Kt(x_avg), y_avg, lp.KTt(y_avg), st.omega)
     best.offer_dual(db_c, st.y)
     best.offer_dual(db_a, y_avg)
+    if best.dual_repair:
+        best.offer_repaired(st.y)
+        best.offer_repaired(y_avg)
     best.offer_primal(st.x)
     best.offer_primal(x_avg)
     return _AverageCandidates(x_avg, y_avg, kkt_c, kkt_a, pres_c, pres_a, gap_c, gap_a)
 
 
-def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int) -> None:
+def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int,
+                     smoothing: float) -> None:
     """cuPDLP's restarts, masked per problem, to the better candidate; the primal weight is updated there."""
     use_avg = cand.kkt_a < cand.kkt_c
     kkt_cand = torch.where(use_avg, cand.kkt_a, cand.kkt_c)
@@ -465,7 +636,7 @@ def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates,
     yc = torch.where(ua, cand.y_avg, st.y)
     dx = torch.linalg.vector_norm(xc - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yc - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
     # the KKT error weighs the residual by omega: re-measure the restart point (and the previous
     # candidate) in the new weight, or a growing omega blocks every later restart
     st.kkt_prev = _kkt_error(pres_cand, gap_cand, st.omega)
@@ -481,10 +652,50 @@ def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates,
     st.cnt = torch.where(rs, torch.zeros_like(st.cnt), st.cnt)
 
 
+#: Feasibility polishing starts when a candidate's gap is below this fraction of ``tol * H`` ...
+POLISH_GAP = 0.2
+#: ... with a budget of this fraction of the iterations so far (at least one check's worth), at most
+#: once each time the iteration count doubles.
+POLISH_SHARE = 1 / 8
+
+
+@dataclass(eq=False)
+class _Polisher:
+    """Feasibility polishing (after PDLP's): where the gap is small but the primal candidate is not
+    yet feasible, run PDHG on the zero-objective LP from the averaged iterate, offering its iterates as
+    primal candidates; it stops at the first check where every problem's candidate is feasible.
+
+    ``last``: the iteration of the last polish; ``spent``: the polishing iterations so far.
+    """
+
+    last: int = 0
+    spent: int = 0
+
+    def __call__(self, lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, best: _Candidates,
+                 it: int, check_every: int) -> None:
+        if it < 2 * self.last:
+            return
+        small_gap = torch.minimum(cand.gap_c, cand.gap_a) <= POLISH_GAP * best.tol_gap
+        if not bool((small_gap & (best.viol > best.tol_feas) & ~best.done).any()):
+            return
+        self.last = it
+        lp0 = dataclasses.replace(lp, cs=torch.zeros_like(lp.cs))
+        ps = _AverageState.start(cand.x_avg, lp.Kt(cand.x_avg), torch.zeros_like(st.y), st.omega, st.eta.clone())
+        for k in range(max(1, int(it * POLISH_SHARE) // check_every)):
+            _adaptive_steps(lp0, ps, check_every, k * check_every)
+            self.spent += check_every
+            best.offer_primal(ps.x)
+            best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300))
+            if bool(((best.viol <= best.tol_feas) | best.done).all()):
+                return
+
+
 def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PDHGConfig,
                     check: _Checks) -> tuple[Status, int]:
-    """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run."""
+    """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run
+    (feasibility polishing's included)."""
     it = 0
+    polish = _Polisher() if cfg.polish and cfg.step == "adaptive" else None
     while it < cfg.iterations:
         steps = min(cfg.check_every, cfg.iterations - it)
         if cfg.step == "adaptive":
@@ -494,11 +705,13 @@ def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PD
         it += steps
         st.since += steps
         cand = _average_check(lp, st, best)
-        stop = check(it)
+        if polish is not None:
+            polish(lp, st, cand, best, it, cfg.check_every)
+        stop = check(it + (polish.spent if polish is not None else 0))  # the progress counts polishing too
         if stop is not None:
-            return stop, it
-        _average_restart(lp, st, cand, it)
-    return Status.MAX_ITERATIONS, it
+            return stop, it + (polish.spent if polish is not None else 0)
+        _average_restart(lp, st, cand, it, cfg.primal_weight_smoothing)
+    return Status.MAX_ITERATIONS, it + (polish.spent if polish is not None else 0)
 
 
 # ---------------------------------------------------------------------------------------- Halpern scheme
@@ -534,7 +747,7 @@ def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rh
     ``(xh, K xh, yh)`` and the point it was applied to ``(xp, yp)``."""
     tau, sigma = eta / st.omega, eta * st.omega
     for _ in range(steps):
-        xh, Kxh, yh = lp.step(st.x, st.Kx, st.y, tau, sigma)
+        xh, Kxh, yh, _ = lp.step(st.x, st.Kx, st.y, tau, sigma)
         w = (st.j + 1) / (st.j + 2)
         xp, yp = st.x, st.y
         st.x = w * ((1 + rho) * xh - rho * st.x) + (1 - w) * st.x0
@@ -545,7 +758,7 @@ def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rh
 
 
 def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp: Tensor, yp: Tensor,
-                     it: int) -> None:
+                     it: int, smoothing: float) -> None:
     """Restarts on the fixed-point residual ``||z - T(z)||`` in the primal-weighted norm, to ``T(z)``."""
     om = st.omega.squeeze(-1)
     res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
@@ -557,7 +770,7 @@ def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp:
     rs = restart.unsqueeze(-1)
     dx = torch.linalg.vector_norm(xh - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yh - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
     st.x, st.y, st.Kx = torch.where(rs, xh, st.x), torch.where(rs, yh, st.y), torch.where(rs, Kxh, st.Kx)
     st.x0, st.y0, st.Kx0 = torch.where(rs, xh, st.x0), torch.where(rs, yh, st.y0), torch.where(rs, Kxh, st.Kx0)
     st.x_last, st.y_last = torch.where(rs, xh, st.x_last), torch.where(rs, yh, st.y_last)
@@ -576,11 +789,13 @@ def _halpern_scheme(lp: _ScaledLP, best: _Candidates, st: _HalpernState, eta: Te
         it += steps
         _, db, _, _ = lp.kkt(xh, Kxh, yh, lp.KTt(yh), st.omega)  # the check's candidate is T(z)
         best.offer_dual(db, yh)
+        if best.dual_repair:
+            best.offer_repaired(yh)
         best.offer_primal(xh)
         stop = check(it)
         if stop is not None:
             return stop, it
-        _halpern_restart(st, xh, Kxh, yh, xp, yp, it)
+        _halpern_restart(st, xh, Kxh, yh, xp, yp, it, cfg.primal_weight_smoothing)
     return Status.MAX_ITERATIONS, it
 
 
@@ -632,13 +847,17 @@ def _results(lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], c: Tenso
              seconds: float) -> tuple[BoundResult, ...]:
     """One :class:`BoundResult` per sense from the best candidates (original units, the set's batch shape)."""
     fs = lp.fs
-    dt = lp.cs.dtype
+    y = best.y * lp.D1  # (n, B, ny) original dual points of min sign*c
+    mult = y[..., lp.op.nB:]  # original multipliers of the constraints
+    db_all, theta = best.db, best.theta
+    if torch.finfo(lp.cs.dtype).eps > torch.finfo(fs.space.dtype).eps:  # value and certificate in the set's dtype
+        db_all, theta, mult = _certificate(fs, c, senses, y), theta.to(fs.space.dtype), mult.to(fs.space.dtype)
+    dt = theta.dtype
     sp_dt = fs.space.to(dtype=dt)
     c_full = check_objective(fs, c, dt)
-    mult = (best.y * lp.D1)[..., lp.op.nB:]  # (n, B, n_constraints) original multipliers of min sign*c
     out = []
     for i, s in enumerate(senses):
-        th, db, mu = best.theta[i], best.db[i], mult[i]
+        th, db, mu = theta[i], db_all[i], mult[i]
         if fs.batch_shape == ():
             th, db, mu = th[0], db[0], mu[0]
         out.append(BoundResult(
