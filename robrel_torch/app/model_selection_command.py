@@ -49,6 +49,8 @@ def add_parser(subparsers) -> None:
                    help="margins of the comparisons (default 0.05 of H*(upper-lower))")
     p.add_argument("--relax", type=_non_negative, nargs="+", metavar="X",
                    help="relaxations of the comparisons (default 0.1 of H*(upper-lower))")
+    p.add_argument("--btl", type=_probability, nargs="+", metavar="Q",
+                   help="the comparisons as Bradley-Terry labels of probability at least Q (default 0.75)")
     p.add_argument("--method", choices=METHODS, help="solver (overrides [solver] method; default auto)")
     p.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's")
     p.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations")
@@ -88,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     data = bundle.audits[name]
     plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
                                                 "step_size": args.step_size, "time_limit": args.time_limit})
-    assertions = default_assertions(data, suboptimal=args.suboptimal, margins=args.margin, relaxations=args.relax)
+    assertions = default_assertions(data, suboptimal=args.suboptimal, margins=args.margin, relaxations=args.relax,
+                                    btl=args.btl)
     selection = compare_assertions(data, bundle.c, assertions, method=plan.method, config=plan.config)
     if args.json == "-":
         sys.stdout.write(json.dumps(selection_json(shown, name, selection), indent=2) + "\n")
@@ -135,3 +138,14 @@ def selection_csv(selection) -> str:
         cells = [repr(float(v)) if not math.isnan(v) else "" for v in (r.m, r.M, r.x_robust, r.uninformativeness)]
         w.writerow([r.name, "true" if r.feasible else "false", repr(float(r.slater_slack)), *cells])
     return buf.getvalue()
+
+
+def _probability(v: str) -> float:
+    """A probability strictly between 0.5 and 1 (an argparse type)."""
+    try:
+        q = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability in (0.5, 1), got {v!r}") from None
+    if not 0.5 < q < 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in (0.5, 1), got {v!r}")
+    return q

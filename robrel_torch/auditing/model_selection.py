@@ -14,9 +14,10 @@ from the data.  The data is the feedback *as recorded*, a
 :class:`~robrel_torch.model.feasible_set.FeasibleSet` holding every observed quantity (occupancies,
 trajectories, thresholds as written); an assertion returns the feasible set it asserts.  The ones
 here set thresholds: :func:`optimal_expert`, :func:`suboptimal_expert`, :func:`hard_comparisons`,
-:func:`comparisons_with_margin`, :func:`relaxed_comparisons`, and :func:`as_recorded`; they
-compose with :meth:`Assertion.then`.  An assertion that reads other data (a Bradley-Terry band
-from recorded preference probabilities) is one more function of the same signature.
+:func:`comparisons_with_margin`, :func:`relaxed_comparisons`, :func:`btl_comparisons` (every hard
+label a Bradley-Terry label of probability at least ``q``), and :func:`as_recorded`; they compose
+with :meth:`Assertion.then`.  Rows recorded as Bradley-Terry bands (a preference probability) keep
+their own thresholds under every assertion.
 """
 
 from __future__ import annotations
@@ -30,14 +31,19 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError, RobrelError
+from ..model.btl import BTL_SIDES, btl_offset
 from ..model.feasible_set import FeasibleSet
 from ..solvers.table import SolverConfig, choose_method
 from .feasibility import EMPTY_SLACK, slater_slacks
 from .pipeline import audit_objective
 
 __all__ = ["Assertion", "AssertionRow", "ModelSelection", "as_recorded", "optimal_expert", "suboptimal_expert",
-           "hard_comparisons", "comparisons_with_margin", "relaxed_comparisons", "default_assertions",
+           "hard_comparisons", "comparisons_with_margin", "relaxed_comparisons", "btl_comparisons", "default_assertions",
            "compare_assertions"]
+
+
+#: The label endings of a BTL band's two rows (model/btl.py ``band_labels``).
+BTL_SUFFIXES = tuple(f"(BTL {side})" for side in BTL_SIDES)
 
 
 @dataclass(frozen=True)
@@ -55,7 +61,8 @@ class Assertion:
 
 def _set_thresholds(data: FeasibleSet, *, demonstrations: float | None = None,
                     comparisons: float | None = None) -> FeasibleSet:
-    """``data`` with every demonstration threshold and/or every (trajectory and policy) comparison threshold set."""
+    """``data`` with every demonstration threshold and/or every hard (trajectory and policy) comparison threshold
+    set; the two rows of a Bradley-Terry band (labels ``... (BTL lower)`` / ``(BTL upper)``) keep theirs."""
     if data.batch_shape != ():
         raise InputDataError("assertions take a single feasible set (the recorded feedback of one audit)")
     t = data.tensors
@@ -63,7 +70,12 @@ def _set_thresholds(data: FeasibleSet, *, demonstrations: float | None = None,
         t = replace(t, demo_t=torch.full_like(t.demo_t, float(demonstrations)))
     if comparisons is not None:
         value = float(comparisons)
-        t = replace(t, tc_t=torch.full_like(t.tc_t, value), pc_t=torch.full_like(t.pc_t, value))
+        mD, mT, mP, _ = data.counts
+        band = torch.tensor([str(label).endswith(BTL_SUFFIXES) for label in data.labels], dtype=torch.bool,
+                            device=t.tc_t.device)
+        tc_band, pc_band = band[mD:mD + mT], band[mD + mT:mD + mT + mP]
+        t = replace(t, tc_t=torch.where(tc_band, t.tc_t, torch.full_like(t.tc_t, value)),
+                    pc_t=torch.where(pc_band, t.pc_t, torch.full_like(t.pc_t, value)))
     return FeasibleSet.from_tensors(data.space, t, data.labels)
 
 
@@ -100,6 +112,18 @@ def relaxed_comparisons(slack: float) -> Assertion:
     return Assertion(f"comparisons relaxed by {slack:g}", lambda data: _set_thresholds(data, comparisons=slack))
 
 
+def btl_comparisons(probability: float = 0.75, temperature: float = 1.0) -> Assertion:
+    """Every hard comparison is a Bradley-Terry label given with probability at least ``probability``:
+    ``P(preferred > rejected) = sigmoid((G(preferred) - G(rejected)) / beta) >= q`` holds exactly when
+    ``G(preferred) - G(rejected) >= beta * logit(q)``, a margin of ``beta logit(q)`` (``beta`` the temperature).
+    Rows that already are BTL bands keep their own thresholds."""
+    q = float(probability)
+    if not 0.5 < q < 1:
+        raise InputDataError(f"btl_comparisons: probability must be in (0.5, 1), got {probability!r}")
+    margin = float(btl_offset(torch.tensor([q], dtype=torch.float64), temperature)[0])
+    return Assertion(f"BTL comparisons, P >= {q:g}", lambda data: _set_thresholds(data, comparisons=-margin))
+
+
 def _non_negative(x: float, name: str) -> float:
     try:
         v = float(x)
@@ -112,10 +136,12 @@ def _non_negative(x: float, name: str) -> float:
 
 def default_assertions(data: FeasibleSet, *, suboptimal: Sequence[float] | None = None,
                        margins: Sequence[float] | None = None,
-                       relaxations: Sequence[float] | None = None) -> list[Assertion]:
+                       relaxations: Sequence[float] | None = None,
+                       btl: Sequence[float] | None = None) -> list[Assertion]:
     """As recorded; with demonstrations, optimal and ``t``-suboptimal experts (default ``t`` = 0.1, 0.2, 0.4 of
     the return range ``H * (upper - lower)``); with comparisons, hard ones, with a margin (default 0.05 of the
-    range) and relaxed (default 0.1 of the range)."""
+    range), relaxed (default 0.1 of the range) and as Bradley-Terry labels of probability at least ``btl``
+    (default 0.75, temperature 1)."""
     scale = float(data.space.shape[0] * (data.space.upper - data.space.lower).max())
     out = [as_recorded()]
     if data.n_demonstrations:
@@ -126,6 +152,7 @@ def default_assertions(data: FeasibleSet, *, suboptimal: Sequence[float] | None 
         out.append(hard_comparisons())
         out += [comparisons_with_margin(x) for x in (margins if margins is not None else (0.05 * scale,))]
         out += [relaxed_comparisons(x) for x in (relaxations if relaxations is not None else (0.1 * scale,))]
+        out += [btl_comparisons(q) for q in (btl if btl is not None else (0.75,))]
     return out
 
 

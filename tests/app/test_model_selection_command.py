@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from robrel_torch.auditing.model_selection import (as_recorded, compare_assertions, comparisons_with_margin,
-                                                   hard_comparisons, optimal_expert, relaxed_comparisons,
-                                                   suboptimal_expert)
+from robrel_torch.auditing.model_selection import (as_recorded, btl_comparisons, compare_assertions,
+                                                   comparisons_with_margin, hard_comparisons, optimal_expert,
+                                                   relaxed_comparisons, suboptimal_expert)
 from robrel_torch.io import read_bundle
 
 from app_helpers import run
@@ -14,14 +14,15 @@ from app_helpers import run
 
 def test_json_rows_are_the_api_table(problem, capsys):
     rc, out, err = run(capsys, "compare-assertions", problem.path, "--audit", "b", "--method", "lp", "--json", "-",
-                       "--suboptimal", "0.5", "2", "--margin", "0.1", "--relax", "0.3")
+                       "--suboptimal", "0.5", "2", "--margin", "0.1", "--relax", "0.3", "--btl", "0.6")
     assert rc == 0
     doc = json.loads(out)
     assert doc["format"] == "robrel-assertions/1" and doc["audit"] == "b" and doc["method"] == "lp"
     b = read_bundle(problem.path)
     want = compare_assertions(b.audits["b"], b.c, [as_recorded(), optimal_expert(), suboptimal_expert(0.5),
                                                    suboptimal_expert(2), hard_comparisons(),
-                                                   comparisons_with_margin(0.1), relaxed_comparisons(0.3)],
+                                                   comparisons_with_margin(0.1), relaxed_comparisons(0.3),
+                                                   btl_comparisons(0.6)],
                               method="lp")
     assert [r["assertion"] for r in doc["assertions"]] == [r.name for r in want.rows]
     for got, row in zip(doc["assertions"], want.rows):
@@ -31,7 +32,7 @@ def test_json_rows_are_the_api_table(problem, capsys):
             assert got["uninformativeness"] == pytest.approx(row.uninformativeness, abs=1e-12)
         else:
             assert got["m"] is None and got["M"] is None
-    assert "audit b under 7 assertions" in err and "optimal expert" in err  # the table goes to stderr
+    assert "audit b under 8 assertions" in err and "optimal expert" in err  # the table goes to stderr
 
 
 def test_csv_figure_and_table(problem, capsys, tmp_path):

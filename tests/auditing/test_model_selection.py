@@ -82,8 +82,8 @@ def test_pdsm_rows_agree_with_the_lp_and_defaults_cover_each_feedback_kind():
         if a.feasible:  # tol * H = 6e-3 per bound
             assert b.m == pytest.approx(a.m, abs=1.5e-2) and b.M == pytest.approx(a.M, abs=1.5e-2)
     no_demo = FeasibleSet(fs.space, (), (), [PolicyComparison(pr.d_pi1, pr.d_pi2, 0.5)])
-    assert [a.name for a in default_assertions(no_demo, margins=(0.1,), relaxations=())] == [
-        "as recorded", "hard comparisons", "comparisons with margin 0.1"]
+    assert [a.name for a in default_assertions(no_demo, margins=(0.1,), relaxations=(), btl=(0.9,))] == [
+        "as recorded", "hard comparisons", "comparisons with margin 0.1", "BTL comparisons, P >= 0.9"]
 
 
 def test_bad_assertions_are_clear_errors():
@@ -103,3 +103,42 @@ def test_bad_assertions_are_clear_errors():
     assert sel.rows[0].error is None and not math.isnan(sel.rows[0].m)
     assert "c: expected shape" in sel.rows[1].error and "got (3, 4, 2)" in sel.rows[1].error
     assert math.isnan(sel.rows[1].m)
+
+
+def test_btl_assertion_is_the_margin_of_its_probability_and_bands_keep_their_thresholds():
+    """A hard label read as a Bradley-Terry label of probability >= q: G1 - G2 >= beta logit(q); the exact LP of that
+    margin; rows that are already BTL bands (a recorded probability) keep their thresholds under every assertion."""
+    from robrel_torch.auditing.model_selection import btl_comparisons
+    from robrel_torch.model.btl import btl_trajectory_rows
+
+    pr = _data(seed=2)
+    fs = pr.feasible_set
+    a = btl_comparisons(0.8, temperature=2.0)
+    out = a.build(fs)
+    margin = 2.0 * math.log(0.8 / 0.2)
+    assert torch.allclose(out.tc_t, torch.full_like(fs.tc_t, -margin)) and torch.allclose(out.pc_t, torch.full_like(fs.pc_t, -margin))
+    ref = comparisons_with_margin(margin).build(fs)
+    row = compare_assertions(fs, pr.c, [a], method="lp").rows[0]
+    if row.feasible:
+        assert row.m == pytest.approx(float(lp_bound(ref, pr.c, "min").value), abs=1e-7)
+    # a set with a BTL band: its two rows keep their thresholds
+    bands = btl_trajectory_rows(fs_pairs := _pairs(fs), torch.tensor([0.7], dtype=torch.float64), tolerance=0.2)
+    with_band = fs.with_feedback(trajectory_comparisons=bands, labels=["p (BTL lower)", "p (BTL upper)"])
+    hard = hard_comparisons().build(with_band)
+    mT = fs.n_trajectory_comparisons
+    assert torch.equal(hard.tc_t[mT:], with_band.tc_t[mT:]) and bool((hard.tc_t[:mT] == 0).all())
+    assert fs_pairs is not None
+    with pytest.raises(InputDataError, match="probability must be in"):
+        btl_comparisons(0.4)
+
+
+def _pairs(fs):
+    from robrel_torch import TrajectoryComparisons
+
+    H = fs.space.shape[0]
+    S, A = fs.space.shape[1], fs.space.shape[2]
+    idx = fs.tc_preferred[:1].long()
+    rej = fs.tc_rejected[:1].long()
+    st, ac = (idx // A) % S, idx % A
+    rs, ra = (rej // A) % S, rej % A
+    return TrajectoryComparisons(st, ac, rs, ra, torch.zeros(1, dtype=torch.float64))
