@@ -7,7 +7,9 @@ resumed run solves exactly the batches of an uninterrupted one.  Outputs: the JS
 ``--json -`` / ``--csv -``); when an audit failed (exit 1) the last stderr line names the failed
 audits and why, whatever the outputs.  ``--relax uniform|total`` audits an empty feasible set's
 smallest relaxation instead of failing it; ``--threads N`` overrides the thread count chosen
-from the problem's size.
+from the problem's size.  ``--certify`` certifies every audit (``audit(certify=True)``): each JSON
+entry gains ``"certificate"``, the CSV the certificate's columns, the tables a ``certified:`` line,
+and the worst-case losses are the certified ones.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ def add_parser(subparsers) -> None:
     a.add_argument("--time-limit", type=positive_float, help="lp, pdhg: time limit in seconds")
     a.add_argument("--settings", metavar="TOML", help="a [solver] table overriding the manifest's (e.g. "
                    "audits/road_paper_settings.toml); command-line options override it in turn")
+    a.add_argument("--certify", action="store_true", help="certify every audit: intervals that provably contain m "
+                   "and M (each audit's \"certificate\" in the JSON report); worst-case losses become the certified "
+                   "ones; a first-order solver stops on the certified gap")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
     a.add_argument("--threads", type=positive_int, metavar="N", help="intra-op threads of the solves (default: "
                    "chosen from the problem's size, one for small problems; OMP_NUM_THREADS, when set, is kept)")
@@ -71,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                                                 "time_limit": args.time_limit}, args.chunk_size)
     names = list(bundle.audits)
     chunks = [names[i:i + plan.chunk_size] for i in range(0, len(names), plan.chunk_size)]
-    journal = _journal(args, root, plan)
+    journal = _journal(args, root, plan, args.certify)
     done = _resume(journal, chunks, args.resume)
     by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
     entries = [by_name[n] for n in names]
@@ -106,14 +111,16 @@ def _check_outputs(args: argparse.Namespace, root: Path) -> None:
         check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
 
 
-def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan):
-    """The journal of ``--json FILE`` (``None`` without one)."""
+def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan, certify: bool):
+    """The journal of ``--json FILE`` (``None`` without one); ``--certify`` is part of its settings."""
     from ..io.bundle_paths import bundle_digest
     from ..io.journal import Journal
 
     if args.json in (None, "-"):
         return None
     settings = plan.settings() if args.relax is None else {**plan.settings(), "relax": args.relax}
+    if certify:
+        settings = {**settings, "certify": True}
     journal = Journal(Path(args.json), bundle_digest(root), settings)
     if inside(journal.path, root):
         raise UsageError(f"journal {journal.path}: refusing to write inside the bundle directory {root}")
@@ -150,7 +157,7 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
                 entries = named_audits.solve_reward_audits(part, loss=bundle.loss, **common)
             else:
                 entries = named_audits.solve_audits(part, bundle.c, estimates=bundle.estimates, relax=args.relax,
-                                                     threads=args.threads, **common)
+                                                     threads=args.threads, certify=args.certify, **common)
             for entry in entries:
                 solved[entry["audit"]] = entry
     finally:

@@ -42,6 +42,7 @@ from ..solvers.result import BoundResult, ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
 from .certificate import Certificate, certify_bounds
 from .feasibility import Feasibility, check_feasibility, reward_membership
+from .slater_point import SlaterPoint
 from .pipeline import reward_parameters
 
 __all__ = ["LOSSES", "RewardDeployment", "DeployedReward", "deploy_reward", "coordinate_objectives",
@@ -174,17 +175,17 @@ def _coordinate_problems(fs: FeasibleSet, coords: Tensor) -> tuple[FeasibleSet, 
     return stacked, c.contiguous()
 
 
-def _replicated(feas: Feasibility, stacked: FeasibleSet, k: int) -> Feasibility:
-    """The feasibility step's Slater slack and point, repeated for the ``k`` copies of each element."""
-    def rep(x: Tensor | None, lead: int) -> Tensor | None:
-        if x is None:
-            return None
-        if lead == 0:  # a single set
-            return x.unsqueeze(0).expand(k, *x.shape).contiguous()
-        return x.repeat_interleave(k, dim=0)
+def _replicated(feas: Feasibility, k: int) -> SlaterPoint | None:
+    """The feasibility step's Slater point, repeated for the ``k`` copies of each element (``None`` without one)."""
+    point = feas.slater
+    if point is None:
+        return None
+    single = len(feas.feasible_set.batch_shape) == 0
 
-    lead = len(feas.feasible_set.batch_shape)
-    return Feasibility(stacked, rep(feas.slack, lead), rep(feas.slater_point, lead), feas.relaxation)
+    def rep(x: Tensor) -> Tensor:
+        return x.unsqueeze(0).expand(k, *x.shape).contiguous() if single else x.repeat_interleave(k, dim=0)
+
+    return replace(point, theta=rep(point.theta), slack=rep(point.slack), upper=rep(point.upper), exact=rep(point.exact))
 
 
 def _reshaped_certificate(cert: Certificate, batch: tuple[int, ...], k: int) -> Certificate:
@@ -245,7 +246,7 @@ def deploy_reward(
     batch, k = fs.batch_shape, fs.space.dim
     certificate = None
     if certify:
-        cert = certify_bounds(stacked, c, lo, hi, _replicated(feas, stacked, k))
+        cert = certify_bounds(stacked, c, lo, hi, _replicated(feas, k))
         certificate = _reshaped_certificate(cert, batch, k)
     return _deployment(fs, lo, hi, thetas, seconds, certificate, feas)
 

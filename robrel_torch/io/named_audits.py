@@ -59,6 +59,8 @@ class _Run:
     relax: str | None = None
     #: intra-op threads of each solve (``None``: chosen by size)
     threads: int | None = None
+    #: certify every audit (``audit(certify=True)``)
+    certify: bool = False
 
 
 def solve_audits(
@@ -76,6 +78,7 @@ def solve_audits(
     chunk_size: int | None = None,
     relax: str | None = None,
     threads: int | None = None,
+    certify: bool = False,
 ) -> list[dict]:
     """Solve ``audits`` (name, single feasible set sharing space and demonstrations) for ``c (H, S, A)``.
 
@@ -92,6 +95,8 @@ def solve_audits(
     (``audit(feasibility="relax")`` / ``"relax-total"``) and its entry says what was relaxed and by
     how much (``"relaxation"``), instead of failing.  ``threads``: intra-op threads of each solve
     (default: chosen by size, see :func:`~robrel_torch.auditing.threads.choose_threads`).
+    ``certify``: certify every audit (``audit(certify=True)``): each entry gains ``"certificate"`` and its
+    estimates' ``worst_case_loss`` are the certified ones.
 
     Raises:
         InputDataError: an unknown ``method`` or ``relax``, a ``config`` of another solver, a bad
@@ -107,7 +112,8 @@ def solve_audits(
     run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
                estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
-               feasibility="check" if check_feasibility else "skip", relax=relax, threads=threads)
+               feasibility="check" if check_feasibility else "skip", relax=relax, threads=threads,
+               certify=bool(certify))
     return _solve_all(audits, run, on_entry, chunk)
 
 
@@ -185,7 +191,7 @@ def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:
         report = audit_objective(stacked, run.c, run.estimates,
                                  rewards=run.rewards, method=run.method, config=run.config, device=run.device,
                                  callback=run.callback, feasibility=run.feasibility, names=names,
-                                 threads=run.threads)
+                                 threads=run.threads, certify=run.certify)
     except InfeasibleFeedbackError as exc:
         if not exc.elements:  # found by the solver: which audit is unknown
             return _isolate(part, run, exc)

@@ -96,9 +96,10 @@ def test_float32_and_single_sense():
     pr = random_problem(S=5, A=2, H=3, seed=6)
     (hi,) = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(dtype=torch.float32, tol=2e-3, feasibility_tol=1e-3),
                         senses=("max",))
-    assert hi.value.dtype == torch.float32 and hi.sense == "max"
+    # computed in float32, reported (value and re-evaluated certificate) in the set's float64
+    assert hi.value.dtype == torch.float64 and hi.sense == "max"
     M = float(lp_bound(pr.feasible_set, pr.c, "max").value)
-    assert abs(float(hi.value) - M) <= 0.03
+    assert abs(float(hi.value) - M) <= 0.03 and float(hi.dual_bound) >= M - 1e-9
 
 
 def test_max_iterations_warns_and_bound_stays_valid():
@@ -173,3 +174,75 @@ def test_pdhg_rejects_linear_feedback_and_auto_picks_another_solver():
     few = RewardSpace.linear(torch.rand(1, 2, 2, 384, dtype=torch.float64))  # an RLHF-sized parameter space
     many_rows = LinearFeedback(torch.ones(2000, 384, dtype=torch.float64), torch.ones(2000, dtype=torch.float64))
     assert choose_method(FeasibleSet(few, linear_feedback=many_rows)) == "cutting-plane"
+
+
+# ---------------------------------------------------------------------------------------- issue 18
+@pytest.mark.parametrize("family", ["optimal", "features", "dense_random"])
+def test_float32_run_keeps_a_float64_certificate(family):
+    """A float32 run returns float64 results whose dual bound is re-evaluated in float64 (valid against the LP)."""
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem(family, S=20, A=3, H=5, seed=2)
+    fs, c = pr.feasible_set, pr.c
+    lo, hi = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
+    assert lo.value.dtype == torch.float64 and lo.dual_bound.dtype == torch.float64
+    _check(fs, c, lo, hi, 5)
+
+
+def test_flow_repair_conserves_flow_and_bounds_stay_valid():
+    """The repaired dual point has zero value reduced costs (K^T y on the V block equals 0) and a valid bound."""
+    from robrel_torch.solvers.pdhg import _build
+
+    pr = random_problem(S=6, A=3, H=4, seed=3, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2)
+    fs, c = pr.feasible_set, pr.c
+    lp = _build(fs, c, ("min", "max"), PDHGConfig())
+    g = torch.Generator().manual_seed(0)
+    ys = torch.rand(2, 1, lp.op.ny, generator=g, dtype=torch.float64)
+    yr = lp.flow_repair(ys)
+    assert bool((yr >= 0).all())
+    assert torch.allclose(yr[..., lp.op.nB:], ys[..., lp.op.nB:], rtol=1e-13, atol=0)  # feedback multipliers kept
+    KTy = lp.op.transpose(yr * lp.D1)
+    assert float(KTy[..., lp.op.k:].abs().max()) <= 1e-12
+    m, M = (float(r.value) for r in (lp_bound(fs, c, "min"), lp_bound(fs, c, "max")))
+    db = lp.dual_bound(yr, lp.KTt(yr))
+    assert float(db[0, 0]) <= m + 1e-9 and -float(db[1, 0]) >= M - 1e-9
+
+
+@pytest.mark.parametrize("family", ["near_optimal", "features"])
+def test_repair_and_polish_each_off_still_match_lp(family):
+    """Each of the two new steps, or both, switched off: the solver still meets the LP."""
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem(family, S=20, A=3, H=5, seed=2)
+    fs, c = pr.feasible_set, pr.c
+    for cfg in (PDHGConfig(dual_repair=False), PDHGConfig(polish=False), PDHGConfig(polish=False, dual_repair=False)):
+        lo, hi = pdhg_bounds(fs, c, cfg)
+        _check(fs, c, lo, hi, 5)
+
+
+def test_explicit_operator_equals_matrix_free_on_a_padded_batch():
+    """The explicit scaled CSR K~ (operator="explicit") applies the same map as the matrix-free passes,
+    on a batch whose elements have different comparison counts (padding rows), and solves to the LP."""
+    from robrel_torch.model.feedback import PolicyComparison
+    from robrel_torch.solvers.pdhg import _build
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem("optimal", S=8, A=3, H=4, seed=5)
+    fs = pr.feasible_set
+    d = pr.mdp.occupancy(torch.full((4, 8, 3), 1 / 3, dtype=torch.float64))
+    extra = fs.with_feedback(policy_comparisons=[PolicyComparison(d, d, 0.5)])  # one more policy comparison
+    keep = torch.tensor([True] * 32 + [False] * 20 + [True] * 10)  # 2 demonstrations, 30 of 50 comparisons, 10
+    small = fs.select(keep)
+    batch = FeasibleSet.stack([extra, small])
+    c = pr.c.expand(2, *pr.c.shape).contiguous()
+    a = _build(batch, c, ("min", "max"), PDHGConfig(operator="explicit"))
+    b = _build(batch, c, ("min", "max"), PDHGConfig(operator="matrix_free"))
+    assert a.mat is not None and b.mat is None
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 2, a.op.nx, generator=g, dtype=torch.float64)
+    y = torch.randn(2, 2, a.op.ny, generator=g, dtype=torch.float64)
+    assert float((a.Kt(x) - b.Kt(x)).abs().max()) <= 1e-12
+    assert float((a.KTt(y) - b.KTt(y)).abs().max()) <= 1e-12
+    for cfg in (PDHGConfig(operator="explicit"), PDHGConfig(operator="matrix_free")):
+        lo, hi = pdhg_bounds(fs, pr.c, cfg)
+        _check(fs, pr.c, lo, hi, 4)
