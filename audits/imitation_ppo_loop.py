@@ -68,8 +68,8 @@ def train(timesteps: int, comparisons: int, temperature: float, seed: int):
                         post_wrappers=[lambda e, _: TimeLimit(AbsorbAfterDoneWrapper(e), H)])
     net = BasicRewardNet(venv.observation_space, venv.action_space, normalize_input_layer=networks.RunningNorm)
     agent = PPO(FeedForward32Policy, venv, seed=seed, n_steps=256, batch_size=64, ent_coef=0.01, gamma=0.95,
-                n_epochs=4, policy_kwargs=dict(features_extractor_class=NormalizeFeaturesExtractor,
-                                               features_extractor_kwargs=dict(normalize_class=networks.RunningNorm)))
+                n_epochs=4, policy_kwargs={"features_extractor_class": NormalizeFeaturesExtractor,
+                                           "features_extractor_kwargs": {"normalize_class": networks.RunningNorm}})
     loop = pc.PreferenceComparisons(
         pc.AgentTrainer(agent, net, venv, rng=rng, exploration_frac=0.05, custom_logger=quiet), net,
         num_iterations=5, fragmenter=pc.RandomFragmenter(rng=rng, warning_threshold=0, custom_logger=quiet),
@@ -93,7 +93,7 @@ def agent_policy(agent, S: int, A: int) -> torch.Tensor:
 
 def run(timesteps: int = 6000, comparisons: int = 300, temperature: float = 0.0, seed: int = 0) -> dict:
     torch.manual_seed(seed)
-    env, venv, agent, net, dataset = train(timesteps, comparisons, temperature, seed)
+    env, _venv, agent, net, dataset = train(timesteps, comparisons, temperature, seed)
     mdp, true_reward = absorbing_frozen_lake(env)
     S, A = mdp.S, mdp.A
     with warnings.catch_warnings():
@@ -106,8 +106,11 @@ def run(timesteps: int = 6000, comparisons: int = 300, temperature: float = 0.0,
     conflicts = label_conflicts(fb, space, temperature=temperature or None)
     print(str(conflicts)[:400])
     stats = {k: v.clone() for k, v in net.state_dict().items()}
+    count, mode = int(net.mlp.normalize_input.count), net.training
     table = tabulate_reward_net(net, horizon=H, states=S, actions=A)
     unchanged = all(torch.equal(stats[k], v) for k, v in net.state_dict().items())
+    print(f"RunningNorm count {count} before the tabulation, {int(net.mlp.normalize_input.count)} after; training "
+          f"mode {mode} before, {net.training} after")
     d1 = mdp.occupancy(agent_policy(agent, S, A))
     d2 = mdp.occupancy(torch.full((H, S, A), 1.0 / A, dtype=torch.float64))
     with warnings.catch_warnings():
@@ -118,9 +121,9 @@ def run(timesteps: int = 6000, comparisons: int = 300, temperature: float = 0.0,
           f"{float(learned.x):+.3f}, worst-case loss {float(learned.worst_case_loss):.3f}, in the feasible set: "
           f"{bool(learned.in_feasible_set)}; true reward: x = {float(true.x):+.3f}, in the feasible set: "
           f"{bool(true.in_feasible_set)}; network statistics unchanged by the tabulation: {unchanged}")
-    return dict(m=float(rep.m), M=float(rep.M), x=float(learned.x), loss=float(learned.worst_case_loss),
-                true_x=float(true.x), true_inside=bool(true.in_feasible_set), ties=fb.summary.ties,
-                pairs=fb.summary.pairs, unchanged=unchanged)
+    return {"m": float(rep.m), "M": float(rep.M), "x": float(learned.x), "loss": float(learned.worst_case_loss),
+            "true_x": float(true.x), "true_inside": bool(true.in_feasible_set), "ties": fb.summary.ties,
+            "pairs": fb.summary.pairs, "unchanged": unchanged, "count": count}
 
 
 def main() -> None:

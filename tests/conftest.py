@@ -162,6 +162,7 @@ def seals_random():
     reward = torch.as_tensor(u.reward_matrix, dtype=torch.float64)[None, :, None].expand(H, S, A).contiguous()
     rng = np.random.default_rng(1)
     venv = make_vec_env("seals/Random-v0", rng=rng, n_envs=1)
+    venv.action_space.seed(1)  # imitation's random policy (policy=None) samples the action space: seed it too
     trajs = rollout.generate_trajectories(None, venv, rollout.make_min_episodes(30), rng=rng)
     return SimpleNamespace(H=H, S=S, A=A, env=env, venv=venv, mdp=mdp, reward=reward, trajectories=trajs)
 

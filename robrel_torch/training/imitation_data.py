@@ -49,8 +49,9 @@ from __future__ import annotations
 
 import bisect
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -109,8 +110,8 @@ class FragmentSummary:
     def __str__(self) -> str:
         lens = ", ".join(f"{n} of {T}" for T, n in self.lengths)
         out = [f"{self.pairs} pairs: {self.hard} hard, {self.ties} ties, {self.soft} soft labels",
-               f"{2 * self.pairs} fragments ({lens} actions): {self.segments} segments (start steps: "
-               f"{self.placement}), {self.unequal_pairs} pairs of unequal lengths (linear rows)",
+               (f"{2 * self.pairs} fragments ({lens} actions): {self.segments} segments (start steps: "
+               f"{self.placement}), {self.unequal_pairs} pairs of unequal lengths (linear rows)"),
                f"{self.terminal} fragments end their episode (terminal), {self.truncated} of them by a TimeLimit"]
         if self.episodes is not None:
             out.append(f"{self.episodes} episodes: {self.short_episodes} shorter than H, {self.too_short} shorter "

@@ -19,7 +19,8 @@ reward-network classes are recognised only when imitation is already imported.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from .imitation_data import HARD_LABEL_CUTOFF, feedback_from_imitation
 from .observations import ObservationEncoding
 from .reward_nets import tabulate_reward_net
 
-__all__ = ["HARD_LABEL_CUTOFF", "comparisons_from_imitation", "reward_from_module", "reward_from_imitation_net"]
+__all__ = ["HARD_LABEL_CUTOFF", "comparisons_from_imitation", "reward_from_imitation_net", "reward_from_module"]
 
 
 def comparisons_from_imitation(

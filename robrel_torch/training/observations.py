@@ -26,8 +26,9 @@ the caller's choosing.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -89,18 +90,18 @@ class ObservationEncoding:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def integer(cls, n_observed: int, *, n_states: int | None = None, start: int = 0) -> "ObservationEncoding":
+    def integer(cls, n_observed: int, *, n_states: int | None = None, start: int = 0) -> ObservationEncoding:
         """Integer observations ``start .. start + n_observed - 1`` (a ``Discrete`` space) are states ``0 ..``."""
         return cls("integer", int(n_states or n_observed), int(n_observed), start=int(start))
 
     @classmethod
-    def one_hot(cls, n_observed: int, *, n_states: int | None = None) -> "ObservationEncoding":
+    def one_hot(cls, n_observed: int, *, n_states: int | None = None) -> ObservationEncoding:
         """One-hot rows of ``n_observed`` entries (checked: one 1, the rest 0)."""
         return cls("one-hot", int(n_states or n_observed), int(n_observed),
                    matrix=torch.eye(int(n_observed), dtype=torch.float64))
 
     @classmethod
-    def from_matrix(cls, matrix: Any, *, n_states: int | None = None, atol: float = 1e-6) -> "ObservationEncoding":
+    def from_matrix(cls, matrix: Any, *, n_states: int | None = None, atol: float = 1e-6) -> ObservationEncoding:
         """State ``s`` is observed as ``matrix[s]`` (``(n, d)``, e.g. a seals ``env.unwrapped.observation_matrix``).
 
         Raises:
@@ -121,7 +122,7 @@ class ObservationEncoding:
 
     @classmethod
     def from_function(cls, to_state: Callable[[Any], int], n_observed: int, *, n_states: int | None = None,
-                      to_observation: Callable[[int], Any] | None = None) -> "ObservationEncoding":
+                      to_observation: Callable[[int], Any] | None = None) -> ObservationEncoding:
         """A user mapping ``to_state(observation) -> state`` (checked to be in range); ``to_observation(state)``
         gives a state's observation (needed to evaluate a reward network on every state)."""
         if not callable(to_state) or (to_observation is not None and not callable(to_observation)):
@@ -130,7 +131,7 @@ class ObservationEncoding:
                    to_observation=to_observation)
 
     @classmethod
-    def for_env(cls, env: Any, *, n_states: int | None = None) -> "ObservationEncoding":
+    def for_env(cls, env: Any, *, n_states: int | None = None) -> ObservationEncoding:
         """The encoding of a Gymnasium environment's observations: ``Discrete`` -> integers; a seals tabular
         POMDP (``env.unwrapped.observation_matrix``) -> its matrix.  ``n_states``: the reward domain's ``S``
         (default: the observed states; more for an absorbing state)."""

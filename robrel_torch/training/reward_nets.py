@@ -37,8 +37,9 @@ from __future__ import annotations
 
 import contextlib
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,8 +49,15 @@ from ..errors import InputDataError
 from ..model.mdp import TabularMDP
 from .observations import ObservationEncoding
 
-__all__ = ["SHAPING", "NORMALIZATION", "DONE_MODES", "EnsembleTables", "evaluation_mode", "tabulate_reward_net",
-           "tabulate_ensemble"]
+__all__ = [
+    "DONE_MODES",
+    "NORMALIZATION",
+    "SHAPING",
+    "EnsembleTables",
+    "evaluation_mode",
+    "tabulate_ensemble",
+    "tabulate_reward_net",
+]
 
 #: ``shaping=`` choices for shaped networks.
 SHAPING = ("base", "shaped")
@@ -269,7 +277,7 @@ def _table_without_transitions(ev: Evaluator, horizon: int, n_obs: int, actions:
 
 def _expected_table(ev: Evaluator, p: Tensor, done: Tensor, n_obs: int) -> Tensor:
     """``(H, n_obs, A)`` expectations ``sum_s' p R(s, a, s', done)`` over every next state ``s'``."""
-    H, S, A, _ = p.shape
+    _H, S, A, _ = p.shape
     s, a, s2 = (x.reshape(-1) for x in torch.meshgrid(torch.arange(n_obs), torch.arange(A), torch.arange(S),
                                                       indexing="ij"))
     nxt = torch.where(s2 < n_obs, s2, s)  # a next state without an observation: evaluated as s' = s

@@ -39,7 +39,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..auditing.diagnosis import CONFLICT_LIMIT, contradictory_cycles, deletion_filter, trajectory_nodes
+from ..auditing.diagnosis import (
+    CONFLICT_LIMIT,
+    contradictory_cycles,
+    deletion_filter,
+    trajectory_nodes,
+)
 from ..auditing.feasibility import EMPTY_SLACK, SLATER_TOLERANCE
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet

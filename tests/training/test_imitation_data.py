@@ -15,7 +15,11 @@ import torch
 from robrel_torch import InputDataError, RewardSpace, SlaterWarning, stationary_features
 from robrel_torch.errors import DataWarning
 from robrel_torch.solvers.lp import lp_bounds
-from robrel_torch.training.imitation_data import HARD_LABEL_CUTOFF, feedback_from_imitation, fragment_starts
+from robrel_torch.training.imitation_data import (
+    HARD_LABEL_CUTOFF,
+    feedback_from_imitation,
+    fragment_starts,
+)
 from robrel_torch.training.interop import comparisons_from_imitation
 from robrel_torch.training.observations import ObservationEncoding
 

@@ -9,7 +9,11 @@ import torch
 
 from robrel_torch import FeasibleSet, InputDataError, RewardSpace, SlaterWarning
 from robrel_torch.solvers.lp import lp_bounds
-from robrel_torch.training.interop import comparisons_from_imitation, reward_from_imitation_net, reward_from_module
+from robrel_torch.training.interop import (
+    comparisons_from_imitation,
+    reward_from_imitation_net,
+    reward_from_module,
+)
 
 
 def frag(states, actions):
@@ -73,7 +77,7 @@ def test_fragment_errors():
 def test_reward_modules_are_tabulated():
     table = reward_from_module(lambda h, s, a: h * 100 + s * 10 + a, 2, 3, 2)
     assert table.shape == (2, 3, 2) and float(table[1, 2, 1]) == 121.0
-    net = lambda s, a, ns, done: (s * torch.arange(3.0)).sum(-1) + a[:, 1]  # noqa: E731
+    net = lambda s, a, ns, done: (s * torch.arange(3.0)).sum(-1) + a[:, 1]
     t2 = reward_from_imitation_net(net, 2, 3, 2)
     assert float(t2[0, 2, 1]) == 3.0 and torch.equal(t2[0], t2[1])
 
@@ -125,3 +129,41 @@ def test_soft_labels_of_the_real_imitation_pipeline_hold_for_the_target_reward()
     hard = comparisons_from_imitation(ds, np.round(ds.preferences), horizon=H, states=S, actions=A, stationary=True)
     lo_h, hi_h = lp_bounds(FeasibleSet(space, (), hard), d1 - d2)
     assert float(hi.value - lo.value) < float(hi_h.value - lo_h.value)
+
+
+def test_the_hard_label_cut_off_is_symmetric_and_ties_take_a_tolerance():
+    """q within HARD_LABEL_CUTOFF of 1 or of 0 is hard on either side (the mirror of a kept label is kept); just
+    outside it, on either side, a BTL band; 0.5 is a tie: G1 = G2, or |G1 - G2| <= tolerance (reference: the two
+    rows' thresholds written out, and their values G(rej) - G(pref) under a reward summed by hand)."""
+    from robrel_torch.model.btl import btl_offset
+    from robrel_torch.training.imitation_data import (
+        HARD_LABEL_CUTOFF,
+        feedback_from_imitation,
+        label_kinds,
+    )
+
+    eps = HARD_LABEL_CUTOFF
+    q = np.array([1.0, 0.0, 1 - eps, eps, 1.9e-22, 1 - 2 * eps, 2 * eps, 0.5])
+    assert label_kinds(q, 1.0).tolist() == [0, 1, 0, 1, 1, 3, 3, 2]
+    assert label_kinds(1 - q, 1.0).tolist() == [1, 0, 1, 0, 0, 3, 3, 2]  # the mirror labels: the mirror kinds
+    pair = (frag([0, 1], [1, 0]), frag([2, 2], [0, 1]))
+    fb = feedback_from_imitation([pair] * 4, [1 - eps, eps, 1 - 2 * eps, 2 * eps], horizon=2, states=3, actions=2,
+                                 tolerance=0.1)
+    assert fb.hard.tolist() == [True, True, False, False, False, False]
+    assert (fb.summary.hard, fb.summary.soft, fb.summary.ties) == (2, 2, 0)
+    # logit(1 - 2e-12) ~ 26.9 and logit(2e-12) ~ -26.9: bands far out, not hard rows (the two differ by 2e-5, as
+    # 1 - 2e-12 is no float64 number)
+    up, down = float(btl_offset(1 - 2 * eps)), float(btl_offset(2 * eps))
+    assert up == pytest.approx(-down, abs=1e-4) and up > 26
+    assert fb.comparisons.t[2:].tolist() == pytest.approx([0.1 - up, 0.1 + up, 0.1 - down, 0.1 + down], rel=1e-12)
+    r = torch.arange(12, dtype=torch.float64)  # flat index h * 6 + s * 2 + a
+    g1, g2 = (0 * 6 + 0 * 2 + 1) + (6 + 1 * 2 + 0), (0 + 2 * 2 + 0) + (6 + 2 * 2 + 1)
+    space = RewardSpace.tabular(2, 3, 2, lower=0.0, upper=11.0)
+    values = fb.feasible_set(space).values(r)
+    assert values[:2].tolist() == [g2 - g1, g1 - g2]  # 1 - eps prefers fragment 1, eps fragment 2
+    with pytest.warns(SlaterWarning, match="1 BTL comparison"):
+        tie0 = feedback_from_imitation([pair], [0.5], horizon=2, states=3, actions=2)
+    tie = feedback_from_imitation([pair], [0.5], horizon=2, states=3, actions=2, tolerance=0.25)
+    assert tie0.comparisons.t.tolist() == [0.0, 0.0] and tie.comparisons.t.tolist() == [0.25, 0.25]
+    assert sorted(tie.feasible_set(space).values(r).tolist()) == sorted([g2 - g1 - 0.25, g1 - g2 - 0.25])
+    assert tie.labels == ("pair 0 (BTL lower)", "pair 0 (BTL upper)") and not bool(tie.hard.any())

@@ -130,7 +130,7 @@ def test_shaped_networks_by_explicit_choice():
     mdp, _ = toy_text_mdp(env, H)
     torch.manual_seed(5)
     net = rn.BasicShapedRewardNet(env.observation_space, env.action_space, discount_factor=0.9)
-    kw = dict(horizon=H, states=17, actions=4, unobserved_reward=0.0)
+    kw = {"horizon": H, "states": 17, "actions": 4, "unobserved_reward": 0.0}
     with pytest.raises(InputDataError, match="BasicShapedRewardNet: choose shaping='base'.*or 'shaped'"):
         tabulate_reward_net(net, **kw)
     s, a = _grid(N_OBS, 4)
@@ -155,7 +155,7 @@ def test_normalized_networks_by_explicit_choice(frozen_lake):
     for k in range(3):  # imitation updates the statistics in predict_processed
         net.predict_processed(s[k:], a[k:], s[k:], np.zeros(len(s) - k, bool))
     before = copy.deepcopy(net.state_dict())
-    kw = dict(horizon=fl.H, states=fl.S, actions=fl.A, unobserved_reward=0.0)
+    kw = {"horizon": fl.H, "states": fl.S, "actions": fl.A, "unobserved_reward": 0.0}
     with pytest.raises(InputDataError, match="NormalizedRewardNet: choose normalization='raw'.*or 'normalized'"):
         tabulate_reward_net(net, **kw)
     raw = tabulate_reward_net(net, normalization="raw", **kw)
@@ -173,7 +173,7 @@ def test_ensembles_are_the_member_mean_and_each_member(frozen_lake):
     members = [rn.BasicRewardNet(fl.venv.observation_space, fl.venv.action_space) for _ in range(3)]
     ens = rn.RewardEnsemble(fl.venv.observation_space, fl.venv.action_space, members)
     std = rn.AddSTDRewardWrapper(ens, default_alpha=1.0)
-    kw = dict(horizon=fl.H, states=fl.S, actions=fl.A, unobserved_reward=0.0)
+    kw = {"horizon": fl.H, "states": fl.S, "actions": fl.A, "unobserved_reward": 0.0}
     s, a = _grid(N_OBS, fl.A)
     tabs = tabulate_ensemble(std, **kw)
     assert tabs.members.shape == (3, fl.H, 17, 4)
@@ -190,7 +190,7 @@ def test_ensembles_are_the_member_mean_and_each_member(frozen_lake):
 
 def test_plain_callables_are_checked_for_a_next_state():
     enc = ObservationEncoding.integer(3)
-    uses_next = lambda s, a, ns, done: (ns * torch.arange(3.0)).sum(-1)  # noqa: E731
+    uses_next = lambda s, a, ns, done: (ns * torch.arange(3.0)).sum(-1)
     with pytest.raises(InputDataError, match="depends on the next state"):
         tabulate_reward_net(uses_next, horizon=2, states=3, actions=2, observations=enc)
     p = torch.zeros(3, 2, 3, dtype=torch.float64)
@@ -204,7 +204,7 @@ def test_a_network_on_cuda_gives_the_cpu_table(frozen_lake):
     fl = frozen_lake
     torch.manual_seed(8)
     net = rn.BasicRewardNet(fl.venv.observation_space, fl.venv.action_space)
-    kw = dict(horizon=fl.H, states=fl.S, actions=fl.A, unobserved_reward=0.0)
+    kw = {"horizon": fl.H, "states": fl.S, "actions": fl.A, "unobserved_reward": 0.0}
     cpu = tabulate_reward_net(net, **kw)
     gpu = tabulate_reward_net(net.cuda(), **kw)
     assert gpu.device.type == "cpu" and torch.allclose(cpu, gpu, atol=1e-5)

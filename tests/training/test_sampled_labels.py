@@ -17,7 +17,10 @@ from robrel_torch import RewardSpace, SlaterWarning, state_features, stationary_
 from robrel_torch.errors import DataWarning
 from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.observations import ObservationEncoding
-from robrel_torch.training.sampled_labels import label_conflicts, sampled_label_threshold
+from robrel_torch.training.sampled_labels import (
+    label_conflicts,
+    sampled_label_threshold,
+)
 
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
