@@ -219,9 +219,13 @@ def test_buffers_changed_even_in_eval_mode_are_put_back():
 
         def forward(self, s, a, ns, done):
             self.calls += 1  # a side effect no mode switch prevents
+            self.seen.append((self.training, torch.is_grad_enabled()))
             return (s * self.w).sum(-1) + a[:, 1]
 
     net = Counting()
+    net.seen = []
     table = tabulate_reward_net(net, horizon=2, states=3, actions=2, observations=ObservationEncoding.integer(3))
-    assert int(net.calls) == 0 and net.training
+    assert int(net.calls) == 0 and net.training and torch.is_grad_enabled()
+    assert net.seen and set(net.seen) == {(False, False)}  # every call in eval mode, under no_grad
+    assert not table.requires_grad and net.w.grad is None
     assert table[1].tolist() == [[1.0, 2.0], [2.0, 3.0], [3.0, 4.0]]
