@@ -8,7 +8,8 @@ handlers still catch them.
 
 from __future__ import annotations
 
-__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning", "SlaterWarning", "DataWarning"]
+__all__ = ["RobrelError", "InputDataError", "InfeasibleFeedbackError", "ConvergenceWarning", "SlaterWarning",
+           "DataWarning"]
 
 
 class RobrelError(Exception):

@@ -30,7 +30,8 @@ from ..model.feasible_set import FeasibleSet
 from .feasibility import EMPTY_SLACK
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "CYCLE_TOLERANCE", "PreferenceCycle", "subset", "is_empty",
-           "trajectory_nodes", "preference_cycles", "contradictory_cycles", "deletion_filter", "find_conflict", "infeasible_error"]
+           "trajectory_nodes", "preference_cycles", "contradictory_cycles", "deletion_filter", "find_conflict",
+           "infeasible_error"]
 
 #: Deletion filter (one LP per constraint) only for sets with at most this many constraints.
 CONFLICT_LIMIT = 60
