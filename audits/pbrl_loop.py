@@ -21,7 +21,8 @@ from pathlib import Path
 
 import torch
 
-from robrel_torch import RewardSpace, state_features
+from robrel_torch import RewardSpace
+from robrel_torch.model.rewards import state_features
 from robrel_torch.training.auditor import RobustAuditor
 from robrel_torch.training.callbacks import CSVRoundLogger
 from robrel_torch.testing import random_mdp, sample_trajectories

@@ -21,7 +21,9 @@ from pathlib import Path
 
 import torch
 
-from robrel_torch import PDSMConfig, lp_bound, pdsm_bounds
+from robrel_torch import PDSMConfig
+from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdsm import pdsm_bounds
 from robrel_torch.testing import random_problem
 
 

@@ -27,7 +27,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from robrel_torch import PDSMConfig, TrajectoryComparisons, solve_bounds  # noqa: E402
+from robrel_torch import PDSMConfig, TrajectoryComparisons
+from robrel_torch.solvers.table import solve_bounds
 from robrel_torch.auditing.active_queries import rank_queries, with_answer  # noqa: E402
 from robrel_torch.auditing.pipeline import audit_objective  # noqa: E402
 from robrel_torch.auditing.reward_deployment import coordinate_objectives, deploy_reward  # noqa: E402

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import torch
 
-from robrel_torch import FeasibleSet, PDSMConfig, TrajectoryComparisons, solve_bounds
+from robrel_torch import FeasibleSet, PDSMConfig, TrajectoryComparisons
+from robrel_torch.solvers.table import solve_bounds
 from robrel_torch.testing import random_policy, random_problem, sample_trajectories
 
 

@@ -34,7 +34,8 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from robrel_torch import audit, lp_bound  # noqa: E402
+from robrel_torch import audit
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.slater_point import slater_point  # noqa: E402
 from robrel_torch.testing import random_problem  # noqa: E402
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import torch
 
-from robrel_torch import Demonstration, TabularMDP, TrajectoryComparisons, lp_bound
+from robrel_torch import Demonstration, TabularMDP, TrajectoryComparisons
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.training.auditor import RobustAuditor
 from robrel_torch.testing import random_problem
 

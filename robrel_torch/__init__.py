@@ -1,44 +1,44 @@
 """robrel_torch: robust audits of rewards learned from feedback (Rob-ReL, Lazzati & Metelli).
 
 Data flows one way: MDPs and feedback -> :class:`FeasibleSet` (stacked constraint tensors)
--> the solver table (the exact LP, the paper's PDSM, PDHG for large problems; ``method="auto"``
-picks by size) -> :func:`audit`, the one audit pipeline -> :class:`AuditReport` (and, for
-bundles, ``robrel-report/1`` entries).  Importing the package has no side effects.
+-> the solver table (the exact LP, the paper's PDSM, PDHG and cutting planes for large problems;
+``method="auto"`` picks by size) -> :func:`audit`, the one audit pipeline -> :class:`AuditReport`
+(and, for bundles, ``robrel-report/1`` entries).  Importing the package has no side effects.
+
+The top level holds what an audit needs and nothing more; everything else stays importable
+from its module (``robrel_torch.solvers.lp.lp_bound``, ``robrel_torch.model.mdp.occupancy``,
+``robrel_torch.solvers.table.solve_bounds``, ...).
 """
 
 from .auditing.pipeline import AuditReport, Certificate, RewardEstimate, audit, worst_case_loss
-from .solvers.table import solve_bounds
 from .errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
 from .model.btl import BTLPolicyComparison, BTLTrajectoryComparison
 from .model.feasible_set import FeasibleSet
 from .model.feedback import (
     Demonstration, LinearFeedback, PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons,
 )
-from .solvers.lp import lp_bound, slater_slack
-from .model.mdp import (
-    TabularMDP,
-    backward_induction,
-    deterministic_occupancy,
-    evaluate_policy,
-    occupancy,
-    optimal_return,
-)
-from .solvers.pdsm import PDSMConfig, pdsm_bound, pdsm_bounds, theorem_parameters
+from .model.mdp import TabularMDP
+from .model.rewards import RewardSpace
 from .solvers.lp import LPConfig
 from .solvers.pdhg import PDHGConfig
-from .solvers.result import BoundResult, SolverHistory
-from .model.rewards import RewardSpace, state_features, stationary_features
+from .solvers.pdsm import PDSMConfig
+from .solvers.result import BoundResult
 from .training.auditor import RobustAuditor
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "AuditReport", "BTLPolicyComparison", "BTLTrajectoryComparison", "BoundResult", "Certificate", "SlaterWarning", "ConvergenceWarning", "Demonstration", "FeasibleSet", "InfeasibleFeedbackError",
-    "InputDataError", "LinearFeedback", "LPConfig", "PDHGConfig", "PDSMConfig", "PolicyComparison", "RewardEstimate", "RewardSpace", "RobrelError",
-    "SolverHistory", "TabularMDP", "Trajectory", "TrajectoryComparison", "TrajectoryComparisons", "audit",
-    "backward_induction", "deterministic_occupancy", "evaluate_policy", "lp_bound", "occupancy", "optimal_return",
-    "pdsm_bound", "pdsm_bounds", "slater_slack", "solve_bounds", "state_features", "stationary_features",
-    "theorem_parameters", "worst_case_loss", "RobustAuditor", "read_bundle",
+    # data types
+    "TabularMDP", "RewardSpace", "Trajectory", "Demonstration", "TrajectoryComparison", "TrajectoryComparisons",
+    "PolicyComparison", "LinearFeedback", "BTLTrajectoryComparison", "BTLPolicyComparison", "FeasibleSet",
+    # the audit
+    "audit", "AuditReport", "RewardEstimate", "Certificate", "worst_case_loss", "BoundResult",
+    # solver configurations
+    "LPConfig", "PDSMConfig", "PDHGConfig",
+    # errors and warnings
+    "RobrelError", "InputDataError", "InfeasibleFeedbackError", "SlaterWarning", "ConvergenceWarning",
+    # training loops and bundles
+    "RobustAuditor", "read_bundle",
 ]
 
 

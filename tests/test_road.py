@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from robrel_torch import PDSMConfig, audit, lp_bound, pdsm_bounds
+from robrel_torch import PDSMConfig, audit
+from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdsm import pdsm_bounds
 from robrel_torch.app.cli import main
 from robrel_torch.auditing.discretization import grid_bounds
 from robrel_torch.io import read_bundle

@@ -8,7 +8,7 @@ import pytest
 
 from app_helpers import run
 from conftest import Problem
-from robrel_torch import lp_bound
+from robrel_torch.solvers.lp import lp_bound
 
 KEYS = ("m_lower", "m_upper", "M_lower", "M_upper")
 

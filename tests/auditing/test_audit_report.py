@@ -4,7 +4,8 @@ report_from_bounds, against the exact LP and per-element audits."""
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, audit, lp_bound
+from robrel_torch import FeasibleSet, audit
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.audit_report import report_from_bounds, worst_case_loss
 from robrel_torch.io import read_bundle
 

@@ -7,7 +7,8 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import ConvergenceWarning, PDHGConfig, PDSMConfig, TrajectoryComparisons, audit, lp_bound
+from robrel_torch import ConvergenceWarning, PDHGConfig, PDSMConfig, TrajectoryComparisons, audit
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.line_search import feasible_mix
 from robrel_torch.auditing.slater_point import slater_point
 from robrel_torch.solvers.slack_problem import exact_values

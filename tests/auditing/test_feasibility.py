@@ -6,7 +6,8 @@ import warnings
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InfeasibleFeedbackError, SlaterWarning, TrajectoryComparisons, audit, lp_bound
+from robrel_torch import FeasibleSet, InfeasibleFeedbackError, SlaterWarning, TrajectoryComparisons, audit
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.feasibility import (FEASIBILITY_TOLERANCE, check_feasibility, reward_membership,
                                               slater_slacks)
 from robrel_torch.solvers.lp import slater_slack

@@ -6,7 +6,8 @@ import math
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InputDataError, PDSMConfig, PolicyComparison, RewardSpace, lp_bound
+from robrel_torch import FeasibleSet, InputDataError, PDSMConfig, PolicyComparison, RewardSpace
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.model_selection import (Assertion, as_recorded, compare_assertions, comparisons_with_margin,
                                                    default_assertions, hard_comparisons, optimal_expert,
                                                    relaxed_comparisons, suboptimal_expert)
@@ -135,7 +136,6 @@ def test_btl_assertion_is_the_margin_of_its_probability_and_bands_keep_their_thr
 def _pairs(fs):
     from robrel_torch import TrajectoryComparisons
 
-    H = fs.space.shape[0]
     S, A = fs.space.shape[1], fs.space.shape[2]
     idx = fs.tc_preferred[:1].long()
     rej = fs.tc_rejected[:1].long()

@@ -7,7 +7,8 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import InputDataError, TrajectoryComparisons, audit, lp_bound, worst_case_loss
+from robrel_torch import InputDataError, TrajectoryComparisons, audit, worst_case_loss
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.pipeline import audit_objective
 from robrel_torch.testing import random_problem
 

@@ -8,8 +8,15 @@ import pytest
 import torch
 from scipy.optimize import linprog
 
-from robrel_torch import (FeasibleSet, InputDataError, LinearFeedback, PDSMConfig, RewardSpace, TrajectoryComparisons,
-                          lp_bound)
+from robrel_torch import (
+    FeasibleSet,
+    InputDataError,
+    LinearFeedback,
+    PDSMConfig,
+    RewardSpace,
+    TrajectoryComparisons,
+)
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.reward_deployment import coordinate_objectives, deploy_reward, linf_worst_case_loss
 from robrel_torch.testing import random_problem
 

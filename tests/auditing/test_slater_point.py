@@ -4,7 +4,8 @@ batch, re-verified and reused, recomputed where new feedback makes it infeasible
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InputDataError, TrajectoryComparisons, audit, slater_slack
+from robrel_torch import FeasibleSet, InputDataError, TrajectoryComparisons, audit
+from robrel_torch.solvers.lp import slater_slack
 from robrel_torch.auditing import slater_point as sp_module
 from robrel_torch.auditing.slater_point import SLATER_LP_VARIABLES, slater_point, verify_slater_point
 from robrel_torch.solvers.lp import lp_size

@@ -4,7 +4,8 @@ PDSM, batches, certified losses."""
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InputDataError, PDSMConfig, Trajectory, lp_bound
+from robrel_torch import FeasibleSet, InputDataError, PDSMConfig, Trajectory
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.trajectory_preference import audit_trajectories, trajectory_objective
 from robrel_torch.testing import random_policy, random_problem, sample_trajectories
 

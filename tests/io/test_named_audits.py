@@ -5,7 +5,8 @@ import pytest
 import torch
 
 import robrel_torch.auditing.pipeline as pipeline
-from robrel_torch import FeasibleSet, InputDataError, RobrelError, lp_bound
+from robrel_torch import FeasibleSet, InputDataError, RobrelError
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.io.named_audits import solve_audits
 from robrel_torch.auditing.pipeline import audit_objective
 from robrel_torch.io import read_bundle

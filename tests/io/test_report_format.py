@@ -6,7 +6,8 @@ import json
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InfeasibleFeedbackError, audit, lp_bound
+from robrel_torch import FeasibleSet, InfeasibleFeedbackError, audit
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.io.named_audits import solve_audits
 from robrel_torch.auditing.pipeline import audit_objective
 from robrel_torch.io import read_bundle

@@ -4,7 +4,8 @@
 import pytest
 import torch
 
-from robrel_torch import InputDataError, RewardSpace, audit, solve_bounds
+from robrel_torch import InputDataError, RewardSpace, audit
+from robrel_torch.solvers.table import solve_bounds
 from robrel_torch.model.device import check_device
 from robrel_torch.testing import random_problem
 

@@ -4,9 +4,16 @@ import pytest
 import torch
 
 from robrel_torch import (
-    Demonstration, FeasibleSet, InputDataError, PolicyComparison, RewardSpace, Trajectory, TrajectoryComparison,
-    TrajectoryComparisons, backward_induction,
+    Demonstration,
+    FeasibleSet,
+    InputDataError,
+    PolicyComparison,
+    RewardSpace,
+    Trajectory,
+    TrajectoryComparison,
+    TrajectoryComparisons,
 )
+from robrel_torch.model.mdp import backward_induction
 from robrel_torch.model.feedback import LinearFeedback
 from robrel_torch.model.sparse_dynamics import SparseTransitions
 from robrel_torch.testing import random_mdp, random_policy, random_problem
@@ -184,7 +191,7 @@ def test_linear_feedback_values_match_a_loop_over_its_definition(features):
 
 def test_linear_feedback_in_reward_space_is_a_policy_comparison_row():
     """``from_reward_coefficients`` with ``w = d^rej - d^pref`` is the policy comparison: same values, same LP bounds."""
-    from robrel_torch import lp_bound
+    from robrel_torch.solvers.lp import lp_bound
 
     for features in (None, 3):
         pr = random_problem(4, 2, 3, seed=5, features=features, demonstrations=1, trajectory_comparisons=3,

@@ -6,7 +6,8 @@ import pytest
 import torch
 from hypothesis import given, settings, strategies as st
 
-from robrel_torch import InputDataError, TabularMDP, backward_induction, evaluate_policy, occupancy, optimal_return
+from robrel_torch import InputDataError, TabularMDP
+from robrel_torch.model.mdp import backward_induction, evaluate_policy, occupancy, optimal_return
 from robrel_torch.model.mdp import deterministic_occupancy
 from robrel_torch.testing import random_mdp, random_policy
 

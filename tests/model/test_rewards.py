@@ -1,7 +1,8 @@
 import pytest
 import torch
 
-from robrel_torch import InputDataError, RewardSpace, state_features, stationary_features
+from robrel_torch import InputDataError, RewardSpace
+from robrel_torch.model.rewards import state_features, stationary_features
 
 
 def test_linear_reward_and_pullback_are_adjoint():

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InfeasibleFeedbackError, lp_bound, slater_slack
+from robrel_torch import FeasibleSet, InfeasibleFeedbackError
+from robrel_torch.solvers.lp import lp_bound, slater_slack
 from robrel_torch.model.feedback import TrajectoryComparisons
 from robrel_torch.testing import random_problem
 

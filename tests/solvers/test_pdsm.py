@@ -10,7 +10,9 @@ import warnings
 import pytest
 import torch
 
-from robrel_torch import ConvergenceWarning, FeasibleSet, PDSMConfig, lp_bound, pdsm_bounds, theorem_parameters
+from robrel_torch import ConvergenceWarning, FeasibleSet, PDSMConfig
+from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdsm import pdsm_bounds, theorem_parameters
 from robrel_torch.testing import random_problem
 
 CASES = [

@@ -8,7 +8,9 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import FeasibleSet, backward_induction, lp_bound, slater_slack
+from robrel_torch import FeasibleSet
+from robrel_torch.model.mdp import backward_induction
+from robrel_torch.solvers.lp import lp_bound, slater_slack
 from robrel_torch.model.mdp import optimal_values
 from robrel_torch.model.sparse_dynamics import SparseTransitions
 from robrel_torch.solvers.slack_problem import exact_slack, exact_values, own_constraints, slack_problem

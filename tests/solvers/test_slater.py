@@ -4,7 +4,8 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import FeasibleSet, InputDataError, slater_slack
+from robrel_torch import FeasibleSet, InputDataError
+from robrel_torch.solvers.lp import slater_slack
 from robrel_torch.solvers.slack_problem import exact_slack
 from robrel_torch.solvers.slater import slater_solve
 from robrel_torch.testing import random_problem

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from robrel_torch import TrajectoryComparisons, lp_bound
+from robrel_torch import TrajectoryComparisons
+from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.training.auditor import RobustAuditor
 from robrel_torch.training.callbacks import CSVRoundLogger
 from robrel_torch.auditing.envelope import differentiable_bounds
