@@ -4,7 +4,7 @@
 
     robrel audit-prefs PREFS --samples SAMPLES [--policies P1,P2] [--featurizer minilm|table:FILE|callable:MODULE:NAME]
         [--reward box|l2] [--lower L] [--upper U] [--radius R] [--relax none|uniform|drop]
-        [--json FILE|-] [--csv FILE|-] [--quiet]
+        [--certify] [--json FILE|-] [--csv FILE|-] [--quiet]
 
 ``PREFS`` and ``SAMPLES`` as :mod:`~robrel_torch.io.preference_log` and :mod:`~robrel_torch.io.policy_samples`
 read them.  Without ``--featurizer``: the files' precomputed embeddings when both have them, else
@@ -42,6 +42,8 @@ def add_parser(subparsers) -> None:
     a.add_argument("--relax", choices=("none", "uniform", "drop"), default="none",
                    help="an empty feasible set: fail (none, default), raise every threshold by the same amount "
                         "(uniform), or drop a minimal set of conflicting pairs (drop)")
+    a.add_argument("--certify", action="store_true", help="certify every audit: intervals that provably contain m "
+                   "and M (the report's \"certificate\"), and certified worst-case losses")
     a.add_argument("--json", metavar="FILE|-", help="write the JSON report to FILE, or '-' for stdout")
     a.add_argument("--csv", metavar="FILE|-", help="write one CSV row per (audit, estimate) to FILE or '-'")
     a.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -123,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     bar = ProgressBar(show, "solving")
     try:
         entries = audit_preferences(log, samples, feats, policies=policies, reward=reward, relax=args.relax,
-                                    callback=bar)
+                                    callback=bar, certify=args.certify)
     finally:
         bar.close()
     report = build_report(args.prefs, entries, time.perf_counter() - t0)

@@ -218,7 +218,7 @@ def _head(report, fs: FeasibleSet) -> dict:
 
 def _one_audit(name: str, rows: np.ndarray, log: PreferenceLog, feats: PairFeatures, c: Tensor, x: float | None,
                reward: RewardClass, relax: str, head: Tensor | None, method: str,
-               callback: ProgressCallback | None, nodes) -> dict:
+               callback: ProgressCallback | None, nodes, certify: bool = False) -> dict:
     """Steps 2-4 for the audit ``name`` of the log's ``rows``."""
     idx = torch.as_tensor(rows, dtype=torch.long)
     space = reward.space(int(feats.chosen.shape[-1]))
@@ -229,7 +229,7 @@ def _one_audit(name: str, rows: np.ndarray, log: PreferenceLog, feats: PairFeatu
         warnings.simplefilter("ignore", SlaterWarning)  # the relaxation is reported in the entry instead
         report = audit_objective(fs, c.reshape(1, 1, -1), [] if x is None else [x],
                                  rewards=[] if head is None else [head], method=method, callback=callback,
-                                 feasibility=mode)
+                                 feasibility=mode, certify=certify)
     entry = audit_entries(report, [name], space, [] if head is None else ["linear head"])[0]
     for e in entry["estimates"]:
         if e["source"] == "estimate":
@@ -251,7 +251,7 @@ def _one_audit(name: str, rows: np.ndarray, log: PreferenceLog, feats: PairFeatu
 def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: PairFeatures, *,
                       policies: tuple[str, str] | None = None, reward: RewardClass = RewardClass(),
                       relax: str = "none", head: Tensor | None = None, method: str = "auto",
-                      callback: ProgressCallback | None = None) -> list[dict]:
+                      callback: ProgressCallback | None = None, certify: bool = False) -> list[dict]:
     """One ``robrel-report/1`` entry per audit of ``log`` (a failing audit is an error entry; the others go on).
 
     Args:
@@ -263,6 +263,9 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
         head: ``theta (k,)`` of a reward model that is a linear head on the same features: whether it lies in
             the feasible set and which preferences it violates (``head``), its verdict ``<c, theta>``.
         method: a solver of :data:`~robrel_torch.solvers.table.METHODS`.
+        certify: certify every audit (``audit(certify=True)``): each entry gains ``"certificate"``
+            (``m_lower <= m <= m_upper``, ``M_lower <= M <= M_upper``, proven) and its estimates'
+            ``worst_case_loss`` become the certified (outer) ones.
 
     Raises:
         InputDataError: bad input (policies, shapes).
@@ -282,7 +285,8 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
     for name in _audit_names(log):
         rows = np.array([i for i, a in enumerate(log.audit) if a in ("", name)], dtype=np.int64)
         try:
-            entry = _one_audit(name, rows, log, features, c, x, reward, relax, head, method, callback, nodes)
+            entry = _one_audit(name, rows, log, features, c, x, reward, relax, head, method, callback, nodes,
+                               certify)
         except RobrelError as exc:
             entry = error_entry(name, exc)
         entry.setdefault("pairs", int(len(rows)))

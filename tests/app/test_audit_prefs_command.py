@@ -54,6 +54,22 @@ def _lp(G, t, c, lo=-1.0, hi=1.0):
     return m, M
 
 
+def _ball(G, t, c, radius):
+    """min and max of <c, theta> over {G theta <= t, ||theta||_2 <= radius} by Clarabel (a conic interior point)."""
+    import clarabel
+    import scipy.sparse as sp
+
+    n, k = G.shape
+    A = sp.vstack([sp.csc_matrix(G), sp.csc_matrix((1, k)), -sp.identity(k)]).tocsc()
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    cones = [clarabel.NonnegativeConeT(n), clarabel.SecondOrderConeT(k + 1)]
+    b = np.concatenate([t, [radius], np.zeros(k)])
+    m = clarabel.DefaultSolver(sp.csc_matrix((k, k)), c, A, b, cones, st).solve().obj_val
+    M = -clarabel.DefaultSolver(sp.csc_matrix((k, k)), -c, A, b, cones, st).solve().obj_val
+    return m, M
+
+
 def test_report_equals_an_independent_lp(tmp_path, capsys):
     prefs, samples, G, t, c, x, acc = _log(tmp_path)
     rc, out, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--json", "-", "--quiet",
@@ -78,22 +94,13 @@ def test_report_equals_an_independent_lp(tmp_path, capsys):
 
 
 def test_l2_ball_equals_a_conic_solve_and_policies_swap(tmp_path, capsys):
-    clarabel = pytest.importorskip("clarabel")
-    import scipy.sparse as sp
-
+    pytest.importorskip("clarabel")
     prefs, samples, G, t, c, _, _ = _log(tmp_path, seed=1)
     rc, out, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--reward", "l2", "--radius", "2",
                        "--policies", "p2,p1", "--json", "-", "--quiet")
     assert rc == 0, err
     a = json.loads(out)["audits"][0]
-    n, k = G.shape
-    A = sp.vstack([sp.csc_matrix(G), sp.csc_matrix((1, k)), -sp.identity(k)]).tocsc()
-    st = clarabel.DefaultSettings()
-    st.verbose = False
-    cones = [clarabel.NonnegativeConeT(n), clarabel.SecondOrderConeT(k + 1)]
-    b = np.concatenate([t, [2.0], np.zeros(k)])
-    m = clarabel.DefaultSolver(sp.csc_matrix((k, k)), -c, A, b, cones, st).solve().obj_val  # P1 = p2: -c
-    M = -clarabel.DefaultSolver(sp.csc_matrix((k, k)), c, A, b, cones, st).solve().obj_val
+    m, M = _ball(G, t, -c, 2.0)  # P1 = p2: -c
     assert a["m"] == pytest.approx(m, abs=1e-6) and a["M"] == pytest.approx(M, abs=1e-6)
     assert a["policies"] == ["p2", "p1"] and a["solver"]["method"] == "cutting-plane"
     assert np.linalg.norm(a["reward_max"]) <= 2 + 1e-6
@@ -208,3 +215,29 @@ def test_soft_labels_are_btl_bands_equal_to_an_independent_lp(tmp_path, capsys):
     _write(prefs, rows)
     rc, _, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--quiet")
     assert rc == 2 and "line 3" in err and "'probability'" in err and "write the row without a probability" in err
+
+
+@pytest.mark.parametrize("reward", ["box", "l2"])
+def test_certify_contains_the_exact_bounds_and_certifies_the_loss(tmp_path, capsys, reward):
+    prefs, samples, G, t, c, x, _ = _log(tmp_path, seed=2)
+    opts = ["--lower", "-0.5", "--upper", "2"] if reward == "box" else ["--reward", "l2", "--radius", "1.5"]
+    rc, out, err = run(capsys, "audit-prefs", prefs, "--samples", samples, "--certify", "--json", "-", "--quiet",
+                       *opts)
+    assert rc == 0, err
+    (a,) = json.loads(out)["audits"]
+    ce = a["certificate"]
+    assert set(ce) == {"m_lower", "m_upper", "M_lower", "M_upper"}
+    if reward == "box":
+        m, M = _lp(G, t, c, -0.5, 2.0)
+    else:
+        pytest.importorskip("clarabel")
+        m, M = _ball(G, t, c, 1.5)
+    slack = 1e-6  # the reference solvers' own tolerances (HiGHS 1e-9, Clarabel about 1e-8 relative)
+    assert ce["m_lower"] - slack <= m <= ce["m_upper"] + slack
+    assert ce["M_lower"] - slack <= M <= ce["M_upper"] + slack
+    # certified widths: at most 0.01 of the objective's scale (the features' units here)
+    assert ce["m_upper"] - ce["m_lower"] <= 1e-2 and ce["M_upper"] - ce["M_lower"] <= 1e-2
+    (e,) = a["estimates"]
+    assert e["worst_case_loss"] == pytest.approx(max(x - ce["m_lower"], ce["M_upper"] - x), abs=1e-12)
+    rc, out, _ = run(capsys, "audit-prefs", prefs, "--samples", samples, "--json", "-", "--quiet", *opts)
+    assert rc == 0 and "certificate" not in json.loads(out)["audits"][0]
