@@ -10,6 +10,8 @@ import re
 from pathlib import Path
 from typing import Iterable, Sequence
 
+import torch
+
 from ..errors import InputDataError
 
 __all__ = ["Table", "read_table"]
@@ -73,6 +75,26 @@ class Table:
         if nonnegative and x < 0:
             raise self.error(row, column, f"expected a non-negative probability, got {v}")
         return x
+
+    # ------------------------------------------------------------------ tables over (h, s, a)
+    def per_step_state_action(self, shape: tuple[int, int, int], column: str, what: str) -> tuple[torch.Tensor, int]:
+        """Values of ``column`` given by ``step, state, action`` rows: a float64 tensor ``(H, S, A)``
+        (zero where no row gives one) and how many entries the rows cover; a duplicate
+        ``(step, state, action)`` is an error naming both rows."""
+        import torch
+
+        H, S, A = shape
+        out = torch.zeros(H, S, A, dtype=torch.float64)
+        seen: dict[tuple, int] = {}
+        for row, cells in self.rows:
+            idx = (self.integer(row, cells, "step", upper=H, what="step"),
+                   self.integer(row, cells, "state", upper=S, what="state"),
+                   self.integer(row, cells, "action", upper=A, what="action"))
+            if idx in seen:
+                raise self.error(row, None, f"duplicate (step, state, action) {idx}; first given in row {seen[idx]}")
+            seen[idx] = row
+            out[idx] = self.number(row, cells, column, what=what)
+        return out, len(seen)
 
 
 def _decode(path: Path, name: str) -> str:

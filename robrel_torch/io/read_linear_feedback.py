@@ -82,15 +82,4 @@ def _per_feature(probe: Table, k: int) -> Tensor:
 
 
 def _per_entry(probe: Table, shape: tuple[int, int, int]) -> Tensor:
-    H, S, A = shape
-    w = torch.zeros(H, S, A, dtype=torch.float64)
-    seen: dict[tuple, int] = {}
-    for row, cells in probe.rows:
-        idx = (probe.integer(row, cells, "step", upper=H, what="step"),
-               probe.integer(row, cells, "state", upper=S, what="state"),
-               probe.integer(row, cells, "action", upper=A, what="action"))
-        if idx in seen:
-            raise probe.error(row, None, f"duplicate (step, state, action) {idx}; first given in row {seen[idx]}")
-        seen[idx] = row
-        w[idx] = probe.number(row, cells, "coefficient", what="a finite coefficient")
-    return w
+    return probe.per_step_state_action(shape, "coefficient", "a finite coefficient")[0]

@@ -142,17 +142,10 @@ def _theta(probe: Table, rel: str, k: int) -> Tensor:
 
 def _tabular(probe: Table, rel: str, shape: tuple[int, int, int]) -> Tensor:
     H, S, A = shape
-    r = torch.zeros(H, S, A, dtype=torch.float64)
-    seen: dict[tuple, int] = {}
-    for row, cells in probe.rows:
-        idx = (probe.integer(row, cells, "step", upper=H, what="step"),
-               probe.integer(row, cells, "state", upper=S, what="state"),
-               probe.integer(row, cells, "action", upper=A, what="action"))
-        if idx in seen:
-            raise probe.error(row, None, f"duplicate (step, state, action) {idx}; first given in row {seen[idx]}")
-        seen[idx] = row
-        r[idx] = probe.number(row, cells, "reward", what="a finite reward")
-    if len(seen) != H * S * A:
+    r, covered = probe.per_step_state_action(shape, "reward", "a finite reward")
+    if covered != H * S * A:
+        seen = {(int(probe.text(row, cells, "step")), int(probe.text(row, cells, "state")),
+                 int(probe.text(row, cells, "action"))) for row, cells in probe.rows}
         miss = next(i for i in itertools.product(range(H), range(S), range(A)) if i not in seen)
         raise InputDataError(f"{rel}: no row for (step, state, action) {miss}; every one must be covered")
     return r
