@@ -28,10 +28,11 @@ import warnings
 import numpy as np
 import torch
 
-from robrel_torch import RewardSpace, SlaterWarning, state_features
+from robrel_torch import RewardSpace, SlaterWarning
 from robrel_torch.errors import DataWarning
 from robrel_torch.finite_sample.forward_model import toy_text_mdp
 from robrel_torch.model.mdp import TabularMDP
+from robrel_torch.model.rewards import state_features
 from robrel_torch.solvers.lp import lp_bounds
 from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.observations import ObservationEncoding

@@ -20,9 +20,10 @@ import warnings
 import numpy as np
 import torch
 
-from robrel_torch import RewardSpace, SlaterWarning, audit, stationary_features
+from robrel_torch import RewardSpace, SlaterWarning, audit
 from robrel_torch.errors import DataWarning
 from robrel_torch.model.mdp import TabularMDP
+from robrel_torch.model.rewards import stationary_features
 from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.reward_nets import tabulate_reward_net
 from robrel_torch.training.sampled_labels import label_conflicts

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from robrel_torch import InputDataError, RewardSpace, SlaterWarning, stationary_features
+from robrel_torch import InputDataError, RewardSpace, SlaterWarning
 from robrel_torch.errors import DataWarning
+from robrel_torch.model.rewards import stationary_features
 from robrel_torch.solvers.lp import lp_bounds
 from robrel_torch.training.imitation_data import (
     HARD_LABEL_CUTOFF,

@@ -15,8 +15,9 @@ import pytest
 import torch
 from scipy.optimize import linprog
 
-from robrel_torch import RewardSpace, SlaterWarning, audit, stationary_features
+from robrel_torch import RewardSpace, SlaterWarning, audit
 from robrel_torch.errors import DataWarning
+from robrel_torch.model.rewards import stationary_features
 from robrel_torch.testing import random_policy
 from robrel_torch.training.ensemble_audit import audit_ensemble
 from robrel_torch.training.imitation_data import feedback_from_imitation

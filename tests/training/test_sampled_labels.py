@@ -13,8 +13,9 @@ import pytest
 import torch
 from scipy.optimize import linprog
 
-from robrel_torch import RewardSpace, SlaterWarning, state_features, stationary_features
+from robrel_torch import RewardSpace, SlaterWarning
 from robrel_torch.errors import DataWarning
+from robrel_torch.model.rewards import state_features, stationary_features
 from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.observations import ObservationEncoding
 from robrel_torch.training.sampled_labels import (
