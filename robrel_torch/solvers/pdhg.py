@@ -42,7 +42,7 @@ import dataclasses
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import torch
@@ -175,6 +175,8 @@ class _ScaledLP:
     hi_s: Tensor
     comp_t: Tensor
     mat: tuple[Tensor, Tensor] | None = None
+    #: ``mat`` repeated once per leading index ``n`` (:func:`_repeat_blocks`), built on first use
+    _repeated: dict = field(default_factory=dict, init=False, repr=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -183,14 +185,23 @@ class _ScaledLP:
     def Kt(self, xs: Tensor) -> Tensor:
         """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)`` (one CSR product where ``mat`` holds ``K~``)."""
         if self.mat is not None:
-            return _csr_apply(self.mat[0], xs, self.op.ny)
+            return _csr_apply(self._operator(0, xs.shape[0]), xs, self.op.ny)
         return self.D1 * self.op.forward(self.D2 * xs)
 
     def KTt(self, ys: Tensor) -> Tensor:
         """Scaled ``K~^T y~``: ``(n, B, ny) -> (n, B, nx)``."""
         if self.mat is not None:
-            return _csr_apply(self.mat[1], ys, self.op.nx)
+            return _csr_apply(self._operator(1, ys.shape[0]), ys, self.op.nx)
         return self.D2 * self.op.transpose(self.D1 * ys)
+
+    def _operator(self, which: int, n: int) -> Tensor:
+        """``K~`` (``which = 0``) or its transpose (1), block-diagonal over ``(n, B)``: ``n`` copies of ``mat``."""
+        if n == 1:
+            return self.mat[which]
+        key = (which, n)
+        if key not in self._repeated:
+            self._repeated[key] = _repeat_blocks(self.mat[which], n)
+        return self._repeated[key]
 
     def proj(self, xs: Tensor) -> Tensor:
         return torch.clamp(xs, min=self.lo_s, max=self.hi_s)
@@ -273,9 +284,27 @@ class _ScaledLP:
 
 
 def _csr_apply(mat: Tensor, v: Tensor, rows: int) -> Tensor:
-    """A block-diagonal ``(B rows, B cols)`` CSR matrix applied to ``v (n, B, cols)`` -> ``(n, B, rows)``."""
+    """A block-diagonal ``(n B rows, n B cols)`` CSR matrix applied to ``v (n, B, cols)`` -> ``(n, B, rows)``.
+
+    One sparse matrix-vector product over the flattened ``v``: on the CPU it is about 1.7x faster than
+    a sparse-dense product with ``n`` columns, and its output needs no transpose.
+    """
     n, B = v.shape[:2]
-    return (mat @ v.reshape(n, -1).T.contiguous()).T.reshape(n, B, rows)
+    return torch.mv(mat, v.reshape(-1)).reshape(n, B, rows)
+
+
+def _repeat_blocks(mat: Tensor, n: int) -> Tensor:
+    """The block-diagonal CSR matrix of ``n`` copies of ``mat`` (index dtype kept)."""
+    crow, col, val = mat.crow_indices(), mat.col_indices(), mat.values()
+    nnz, (r, c) = int(val.shape[0]), mat.shape
+    shifts = torch.arange(n, device=crow.device, dtype=crow.dtype)
+    new_crow = torch.cat([(crow[:-1].unsqueeze(0) + shifts.unsqueeze(1) * nnz).reshape(-1),
+                          crow.new_tensor([n * nnz])])
+    new_col = (col.unsqueeze(0) + shifts.unsqueeze(1).to(col.dtype) * c).reshape(-1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "sparse CSR support is in beta"
+        return torch.sparse_csr_tensor(new_crow, new_col, val.repeat(n), (n * r, n * c), device=val.device,
+                                       check_invariants=False)
 
 
 def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor) -> tuple[Tensor, Tensor]:
