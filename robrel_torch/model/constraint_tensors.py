@@ -150,6 +150,10 @@ class ConstraintTensors:
         n = dict(zip((blk.name for blk in BLOCKS), counts))
         return self._map(lambda f, blk, x: x if blk.shared else x[b, : n[blk.name]])
 
+    def take(self, idx: Tensor) -> "ConstraintTensors":
+        """Elements ``idx (n,)`` (int64, repeats allowed) of a batch ``(B,)``, padding kept: a batch ``(n,)``."""
+        return self._map(lambda f, blk, x: x if blk.shared else x.index_select(0, idx.to(x.device)))
+
     def concat(self, other: "ConstraintTensors") -> "ConstraintTensors":
         """Single sets: ``other``'s constraints appended to each block (a block ``other`` leaves empty is kept as is)."""
         def cat(f: Field, blk: Block, x: Tensor) -> Tensor:

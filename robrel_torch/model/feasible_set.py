@@ -24,6 +24,7 @@ A feasible set is immutable: every method returns a new one (sharing unchanged t
 
 from __future__ import annotations
 
+from dataclasses import replace
 from functools import cached_property
 from typing import Sequence
 
@@ -253,6 +254,20 @@ class FeasibleSet:
             raise IndexError("not a batch of feasible sets")
         sizes = self.block_sizes[b]
         return self._derive(self.tensors.index(b, sizes), self.labels[b], (), self.demo_dynamics)
+
+    def take(self, idx: Tensor) -> "FeasibleSet":
+        """The batch of elements ``idx (n,)`` (int64, repeats allowed) of a batch, padding kept (same counts):
+        what a batched solver runs on after some members stopped."""
+        if self.batch_shape == ():
+            raise IndexError("not a batch of feasible sets")
+        idx = torch.as_tensor(idx, dtype=torch.int64).reshape(-1)
+        rows = idx.tolist()
+        tensors = self.tensors.take(idx)
+        H, S, A = self.space.shape
+        if _index_dtype(len(rows) * H * S * A) == torch.int64:  # the flat indices of a larger batch need int64
+            tensors = replace(tensors, tc_preferred=tensors.tc_preferred.long(), tc_rejected=tensors.tc_rejected.long())
+        return self._derive(tensors, tuple(self.labels[b] for b in rows),
+                            tuple(self.block_sizes[b] for b in rows), self.demo_dynamics)
 
     def constraint_labels(self, b: int | None = None) -> tuple[str | None, ...]:
         """Label of each of the ``n`` stacked constraints (``None`` for padding) of element ``b`` of a batch."""

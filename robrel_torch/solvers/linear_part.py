@@ -10,12 +10,14 @@ products for ``N = P * B`` problems at once.  Small problems materialise the com
 
 from __future__ import annotations
 
+import copy
 import warnings
 
 import torch
 from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
+from .compaction import select_blocks
 from .shared import power_iteration
 
 __all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW"]
@@ -32,7 +34,9 @@ class LinearPart:
 
     ``cuts (N, C, k)`` unit-norm cut rows with right-hand sides ``cut_t (N, C)`` (one block per
     problem ``N = P * B``), ``cut_demo (N, C)`` the demonstration each cut belongs to (``-1``
-    for padding).  Comparisons (a feasible set ``lin`` without demonstrations), scaled by
+    for a slot this problem does not use: a zero row, ``0 <= 0``).  Slots are shared by the
+    problems only as storage: each problem adds and drops its own cuts, so its rows are those it
+    would have alone (plus zero rows).  Comparisons (a feasible set ``lin`` without demonstrations), scaled by
     ``lscale (N, nL)``, are either materialised as dense theta-space rows (small problems:
     one batched matrix product each way) or evaluated by index gathers with autograd
     (``O(m H)`` memory for many trajectory comparisons).
@@ -184,10 +188,11 @@ class LinearPart:
         return torch.cat(parts, -1)
 
     def operator_norm(self, theta: Tensor, lead: tuple[int, ...], iters: int = 40) -> Tensor:
-        """Largest singular value ``(N, 1)`` of the scaled Jacobian (power iteration on ``J^T J``)."""
+        """Largest singular value ``(N, 1)`` of the scaled Jacobian (power iteration on ``J^T J``, every
+        problem from the same start vector, so a problem's estimate does not depend on its batch)."""
         gen = torch.Generator(device="cpu").manual_seed(0)
-        v = (torch.rand(theta.shape, generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
-        v = v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-300)
+        v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
+        v = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
 
         def normal(u: Tensor) -> Tensor:
             _, ctx = self.forward(theta, lead)
@@ -195,29 +200,50 @@ class LinearPart:
 
         return power_iteration(normal, v, iters).clamp_min(1e-12)
 
+    def select(self, idx: Tensor, lin: FeasibleSet) -> "LinearPart":
+        """The linear part of problems ``idx (n,)`` only (``lin``: their comparisons, a batch ``(n,)`` or a single set)."""
+        out = copy.copy(self)
+        out.lin, out.lscale, out.N = lin, self.lscale[idx], int(idx.shape[0])
+        out.cuts, out.cut_t = self.cuts[idx], self.cut_t[idx]
+        out.cut_demo, out.cut_norm = self.cut_demo[idx], self.cut_norm[idx]
+        if self.dense is not None:
+            out.dense, out.dense_t = self.dense[idx], self.dense_t[idx]  # type: ignore[index]
+        if self.sparse is not None:
+            out.sparse = select_blocks(self.sparse, idx, self.nL, self.k)
+            out.sparse_T = select_blocks(self.sparse_T, idx, self.k, self.nL)  # type: ignore[arg-type]
+            out.sparse_t = self.sparse_t[idx]  # type: ignore[index]
+        out._G = out._t = None
+        return out
+
+    def clear_cuts(self, drop: Tensor) -> None:
+        """Drop the cuts where ``drop (N, C)``: each becomes a zero row of its problem (``cut_demo = -1``)."""
+        self.cuts = self.cuts.masked_fill(drop.unsqueeze(-1), 0.0)
+        self.cut_t = self.cut_t.masked_fill(drop, 0.0)
+        self.cut_demo = self.cut_demo.masked_fill(drop, -1)
+        self.cut_norm = self.cut_norm.masked_fill(drop, 1.0)
+        self._G = None
+
     def keep_cuts(self, keep: Tensor) -> None:
         """Keep only the cut slots where ``keep (C,)``."""
         self.cuts, self.cut_t = self.cuts[:, keep], self.cut_t[:, keep]
         self.cut_demo, self.cut_norm = self.cut_demo[:, keep], self.cut_norm[:, keep]
         self._G = None
 
-    def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> int:
+    def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> tuple[int, Tensor]:
         """Append cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
 
-        Rows already present (to 1e-12) are dropped; slots padding every problem are not added.
-        Returns the number of new slots.
+        Rows a problem already has (to 1e-12) are dropped; slots padding every problem are not added.
+        Returns the number of new slots and which problems gained a cut ``(N,)``.
         """
         norm = torch.linalg.vector_norm(rows, dim=-1)
         keep = keep & (norm > 1e-12)
         rows = rows / norm.clamp_min(1e-300).unsqueeze(-1)
         t = t / norm.clamp_min(1e-300)
         if self.C:
-            same = ((rows.unsqueeze(2) - self.cuts.unsqueeze(1)).abs().amax(-1) < 1e-12) & \
-                   ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
-            keep = keep & ~same.any(-1)
+            keep = keep & ~self._present(rows, t)
         cols = keep.any(0)
         if not bool(cols.any()):
-            return 0
+            return 0, keep.any(1)
         rows, t, keep, demo, norm = rows[:, cols], t[:, cols], keep[:, cols], demo[:, cols], norm[:, cols]
         rows = torch.where(keep.unsqueeze(-1), rows, torch.zeros_like(rows))
         t = torch.where(keep, t, torch.zeros_like(t))
@@ -227,4 +253,18 @@ class LinearPart:
         self.cut_demo = torch.cat([self.cut_demo, demo], 1)
         self.cut_norm = torch.cat([self.cut_norm, torch.where(keep, norm, torch.ones_like(norm))], 1)
         self._G = None
-        return int(cols.sum())
+        return int(cols.sum()), keep.any(1)
+
+    def _present(self, rows: Tensor, t: Tensor) -> Tensor:
+        """``(N, q)``: whether unit row ``q`` (rhs ``t``) equals, to 1e-12 entrywise, a cut its problem has.
+
+        Unit rows that close have an inner product above ``1 - k 1e-24``: one batched product finds the
+        candidate pairs, and only those are compared entrywise."""
+        dot = torch.bmm(rows, self.cuts.transpose(1, 2))  # (N, q, C)
+        close = (dot > 1 - 1e-9) & ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
+        present = torch.zeros(t.shape, dtype=torch.bool, device=t.device)
+        if bool(close.any()):
+            n, i, j = close.nonzero(as_tuple=True)
+            same = (rows[n, i] - self.cuts[n, j]).abs().amax(-1) < 1e-12
+            present[n[same], i[same]] = True
+        return present

@@ -227,9 +227,9 @@ def pdsm_solve(
     trace = HistoryRecorder()
     if cfg.schedule == "paper":
         theta, lam, dual, status, iterations = _paper(fs, obj, c_theta, cfg, report, trace)
-        new_state = None
+        new_state, per_problem = None, None
     else:
-        theta, lam, dual, status, iterations, new_state = adaptive_schedule(
+        theta, lam, dual, status, iterations, new_state, per_problem = adaptive_schedule(
             fs, _without_demonstrations(fs), obj, c_theta, cfg, report, trace, state)
     vio = violation(fs, theta)
     if cfg.schedule == "adaptive" and status != Status.CONVERGED and cfg.warn:
@@ -246,7 +246,8 @@ def pdsm_solve(
     results = tuple(BoundResult(
         sense=sense, value=value[p], theta=theta[p], reward=space.reward(theta[p]), multipliers=lam[p],
         max_violation=vio[p], status=status, method="pdsm", iterations=iterations, seconds=seconds,
-        dual_bound=sign[p] * dual[p], history=trace.history(p)) for p, sense in enumerate(senses))
+        dual_bound=sign[p] * dual[p], history=trace.history(p),
+        member_iterations=None if per_problem is None else per_problem[p]) for p, sense in enumerate(senses))
     return results, new_state
 
 

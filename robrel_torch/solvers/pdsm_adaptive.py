@@ -17,6 +17,7 @@ See :mod:`robrel_torch.solvers.pdsm` for the method itself.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 from typing import Callable
@@ -27,6 +28,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.mdp import optimal_return
+from .compaction import Members
 from .linear_part import LinearPart
 from .result import HistoryRecorder, Status
 from .shared import update_primal_weight
@@ -139,7 +141,7 @@ class _Problem:
         added = 0
         for rows, rhs, ids, val in cuts:
             keep = val > 0 if only_violated else torch.ones_like(val, dtype=torch.bool)
-            added += self.part.add_cuts(rows, rhs, ids, keep)
+            added += self.part.add_cuts(rows, rhs, ids, keep)[0]
         return added
 
     def add_cuts_at(self, points: list[Tensor], only_violated: bool) -> int:
@@ -165,6 +167,23 @@ class _Problem:
         if self.lin.n_constraints:
             vio = torch.maximum(vio, violation(self.lin, th.reshape(*self.lead, self.k)).reshape(self.N))
         return (self.objf * th).sum(-1), vio, lb, cuts
+
+    def select(self, local: Tensor) -> "_Problem":
+        """The problems ``local (n,)`` (int64 indices into the ``N`` current ones) alone, as a batch ``(1, n)``
+        of feasible sets (a batched set: its elements taken, repeats allowed) or ``(n,)`` problems of one set.
+
+        Every per-problem tensor (objective, scalings, cuts, comparison rows) is the same row as before: the
+        remaining problems' arithmetic does not change."""
+        fs, lin, k = self.fs, self.lin, self.k
+        if fs.batch_shape:
+            b = local % self.lead[-1]  # problem n = p * B + b of the lead (P, B)
+            fs, lin, lead = fs.take(b), lin.take(b), (1, int(local.shape[0]))
+        else:
+            lead = (int(local.shape[0]),)
+        center = fs.space.center().expand(*fs.batch_shape, k).contiguous()
+        return _Problem(fs=fs, lin=lin, part=self.part.select(local, lin), lead=lead, objf=self.objf[local],
+                        obj_s=self.obj_s[local], cscale=self.cscale[local], lscale=self.lscale[local],
+                        diam=self.diam, center=center)
 
 
 def _setup(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor) -> _Problem:
@@ -196,7 +215,7 @@ class _Iterate:
     """The primal-dual iterate and what the steps and restarts need.
 
     ``theta (N, k)``, ``lam (N, C + nL)`` (cuts first), ``omega (N, 1)`` the primal weight, ``op (N, 1)``
-    the scaled Jacobian's norm, ``idle (C,)`` checks each cut has been idle, running sums and count of
+    the scaled Jacobian's norm, ``idle (N, C)`` checks each problem's cut has been idle, running sums and count of
     the average since the last restart, the anchor (last restart point), the previous constraint value.
     """
 
@@ -215,20 +234,36 @@ class _Iterate:
     @classmethod
     def start(cls, pb: _Problem, theta: Tensor, lam: Tensor, omega: Tensor) -> "_Iterate":
         op = pb.part.operator_norm(theta, pb.lead) if lam.shape[-1] else torch.ones_like(omega)
-        idle = torch.zeros(pb.part.C, dtype=torch.int64, device=theta.device)
+        idle = torch.zeros(pb.N, pb.part.C, dtype=torch.int64, device=theta.device)
         return cls(theta=theta, lam=lam, omega=omega, op=op, idle=idle, sum_theta=theta.clone(),
                    sum_lam=lam.clone(), count=1, anchor_theta=theta.clone(), anchor_lam=lam.clone())
+
+    def select(self, local: Tensor) -> "_Iterate":
+        """The rows ``local (n,)`` of every per-problem tensor (``count`` is common: every problem restarts
+        at every check)."""
+        return _rows(self, local)
 
 
 @dataclass(eq=False)
 class _Best:
     """The best candidate so far per problem: ``theta (N, k)``, ``lam``, its ``score (N,)`` (max of exact
-    violation and gap), and the best weak-duality bound ``dual (N,)`` (original units)."""
+    violation and gap) and exact ``violation (N,)``, and the best weak-duality bound ``dual (N,)``
+    (original units)."""
 
     theta: Tensor
     lam: Tensor
     score: Tensor
     dual: Tensor
+    violation: Tensor
+
+    def select(self, local: Tensor) -> "_Best":
+        return _rows(self, local)
+
+
+def _rows(obj, local: Tensor):
+    """A dataclass of per-problem tensors (leading axis ``N``) cut to the rows ``local (n,)``; other fields kept."""
+    return dataclasses.replace(obj, **{f.name: getattr(obj, f.name)[local] for f in fields(obj)
+                                       if torch.is_tensor(getattr(obj, f.name))})
 
 
 def _cold_start(pb: _Problem) -> tuple[_Iterate, _Best]:
@@ -245,9 +280,8 @@ def _cold_start(pb: _Problem) -> tuple[_Iterate, _Best]:
 
 def _initial_best(theta: Tensor, lam: Tensor) -> _Best:
     N = theta.shape[0]
-    return _Best(theta=theta.clone(), lam=lam.clone(),
-                 score=torch.full((N,), math.inf, dtype=theta.dtype, device=theta.device),
-                 dual=torch.full((N,), -math.inf, dtype=theta.dtype, device=theta.device))
+    inf = torch.full((N,), math.inf, dtype=theta.dtype, device=theta.device)
+    return _Best(theta=theta.clone(), lam=lam.clone(), score=inf, dual=-inf, violation=inf.clone())
 
 
 def _fits(pb: _Problem, state: PDSMState | None) -> bool:
@@ -305,6 +339,11 @@ class _Candidate:
     current_violation: Tensor
     cuts: list
 
+    def select(self, local: Tensor) -> "_Candidate":
+        out = _rows(self, local)
+        out.cuts = [None if c is None else tuple(x[local] for x in c) for c in self.cuts]
+        return out
+
 
 def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
     """Assess the current and averaged iterates; keep the best candidate and the best dual bound."""
@@ -324,6 +363,7 @@ def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
     better = (cand_score < best.score).unsqueeze(-1)
     best.theta = torch.where(better, cand.theta, best.theta)
     best.lam = torch.where(better, cand.lam, best.lam)
+    best.violation = torch.where(better.squeeze(-1), cand.violation, best.violation)
     best.score = torch.minimum(best.score, cand_score)
     return cand
 
@@ -332,26 +372,47 @@ def _select_duals(st: _Iterate, best: _Best, cand: _Candidate, fn: Callable[[Ten
     """Apply a column map ``fn`` to every multiplier-shaped tensor (cuts were dropped or added)."""
     st.lam, st.sum_lam, st.anchor_lam = fn(st.lam), fn(st.sum_lam), fn(st.anchor_lam)
     best.lam, cand.lam = fn(best.lam), fn(cand.lam)
+    if st.g_prev is not None:  # without restarts the extrapolation needs the previous value of every row
+        st.g_prev = fn(st.g_prev)
 
 
 def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
-    """Drop cuts idle for 3 checks: zero multiplier everywhere and slack by a margin."""
+    """Drop each problem's cuts idle for 3 checks (zero multiplier and slack by a margin), per problem: a
+    dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go."""
     part = pb.part
     if not part.C:
         return
     Cn = part.C
-    zero = ((st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)).all(0)
+    zero = (st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)
     slack = ((part.cut_values(cand.theta) < -PRUNE_MARGIN * pb.diam)
-             & (part.cut_values(best.theta) < -PRUNE_MARGIN * pb.diam)).all(0)
-    st.idle = torch.where(zero & slack, st.idle[:Cn] + 1, torch.zeros_like(st.idle[:Cn]))
-    keep = st.idle < 3
+             & (part.cut_values(best.theta) < -PRUNE_MARGIN * pb.diam))
+    st.idle = torch.where(zero & slack & (part.cut_demo >= 0), st.idle + 1, torch.zeros_like(st.idle))
+    drop = st.idle >= 3
+    if not bool(drop.any()):
+        return
+    part.clear_cuts(drop)
+    st.idle = st.idle.masked_fill(drop, 0)
+    pad = torch.zeros(pb.N, part.nL, dtype=torch.bool, device=drop.device)
+    _select_duals(st, best, cand, lambda x: x.masked_fill(torch.cat([drop, pad], 1), 0.0))
+    _drop_unused_slots(pb, st, best, cand)
+    st.op = part.operator_norm(st.theta, pb.lead)
+
+
+def _drop_unused_slots(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate | None) -> None:
+    """Remove the cut slots that no problem uses (zero rows everywhere: storage only)."""
+    part = pb.part
+    keep = (part.cut_demo >= 0).any(0)
     if bool(keep.all()):
         return
     part.keep_cuts(keep)
-    st.idle = st.idle[keep]
+    st.idle = st.idle[:, keep]
     sel = torch.cat([keep, torch.ones(part.nL, dtype=torch.bool, device=keep.device)])
-    _select_duals(st, best, cand, lambda x: x[:, sel])
-    st.op = part.operator_norm(st.theta, pb.lead)
+    st.lam, st.sum_lam, st.anchor_lam = st.lam[:, sel], st.sum_lam[:, sel], st.anchor_lam[:, sel]
+    best.lam = best.lam[:, sel]
+    if cand is not None:
+        cand.lam = cand.lam[:, sel]
+    if st.g_prev is not None:
+        st.g_prev = st.g_prev[:, sel]
 
 
 def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
@@ -359,7 +420,7 @@ def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None
     added = pb.add_cuts(cand.cuts, only_violated=True) if pb.mD else 0
     if not added:
         return
-    st.idle = torch.cat([st.idle, torch.zeros(added, dtype=st.idle.dtype, device=st.idle.device)])
+    st.idle = torch.cat([st.idle, torch.zeros(pb.N, added, dtype=st.idle.dtype, device=st.idle.device)], 1)
     pad = torch.zeros(pb.N, added, dtype=st.lam.dtype, device=st.lam.device)
     C_old = pb.part.C - added
     _select_duals(st, best, cand, lambda x: torch.cat([x[:, :C_old], pad, x[:, C_old:]], -1))
@@ -379,7 +440,7 @@ def _restart(st: _Iterate, cand: _Candidate) -> None:
 
 # ---------------------------------------------------------------------------------------- results
 def _multipliers(pb: _Problem, best: _Best) -> Tensor:
-    """Multipliers in the original units ``(*lead, mD + nL)``: cuts summed per demonstration, comparisons unscaled."""
+    """Multipliers in the original units ``(N, mD + nL)``: cuts summed per demonstration, comparisons unscaled."""
     part, N, mD = pb.part, pb.N, pb.mD
     lam_s = best.lam * pb.cscale
     C = part.C
@@ -389,16 +450,79 @@ def _multipliers(pb: _Problem, best: _Best) -> Tensor:
         contrib = torch.where(part.cut_demo >= 0, lam_s[:, :C] / part.cut_norm, torch.zeros_like(lam_s[:, :C]))
         lam_demo = lam_demo.scatter_add(1, ids, contrib)
     lam_lin = lam_s[:, C:] / pb.lscale if part.nL else lam_s[:, C:]
-    return torch.cat([lam_demo, lam_lin], -1).reshape(*pb.lead, -1)
+    return torch.cat([lam_demo, lam_lin], -1)
 
 
-def _state(pb: _Problem, st: _Iterate, best: _Best, previous: PDSMState | None, iterations: int) -> PDSMState:
-    part = pb.part
-    return PDSMState(theta=best.theta.clone(), lam=best.lam.clone(), omega=st.omega.clone(), cuts=part.cuts,
-                     cut_t=part.cut_t, cut_demo=part.cut_demo, cut_norm=part.cut_norm,
-                     n_tc=pb.fs.n_trajectory_comparisons, n_pc=pb.fs.n_policy_comparisons,
-                     objective=pb.objf.clone(), dual_best=best.dual.clone(),
-                     iterations=(previous.iterations if previous is not None else 0) + iterations)
+class _Outcome:
+    """The results of the ``N`` problems of the full batch, filled in as members are frozen.
+
+    ``theta (N, k)``, ``multipliers (N, mD + nL)``, ``dual (N,)``, ``violation (N,)`` (the best
+    candidate's exact violation), ``iterations (N,)`` (int64: when each was frozen), and what the warm
+    start needs: the final iterate's pieces per problem (``omega``, comparison multipliers, and each
+    frozen chunk's cuts, padded to a common number of slots by :meth:`state`).
+    """
+
+    def __init__(self, pb: _Problem) -> None:
+        N, k, dt, dev = pb.N, pb.k, pb.objf.dtype, pb.objf.device
+        self.members = Members(N, dev)
+        self.theta = torch.zeros(N, k, dtype=dt, device=dev)
+        self.multipliers = torch.zeros(N, pb.mD + pb.part.nL, dtype=dt, device=dev)
+        self.dual = torch.full((N,), -math.inf, dtype=dt, device=dev)
+        self.violation = torch.full((N,), math.inf, dtype=dt, device=dev)
+        self.iterations = torch.zeros(N, dtype=torch.int64, device=dev)
+        self.omega = torch.ones(N, 1, dtype=dt, device=dev)
+        self.chunks: list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]] = []
+        self.nL = pb.part.nL
+
+    def write(self, pb: _Problem, st: _Iterate, best: _Best, mask: Tensor, it: int) -> None:
+        """Fix the results of the active problems where ``mask (n,)`` (their final values)."""
+        pos = self.members.positions(mask)
+        if not pos.numel():
+            return
+        part, C = pb.part, pb.part.C
+        self.theta[pos], self.dual[pos], self.violation[pos] = best.theta[mask], best.dual[mask], best.violation[mask]
+        self.multipliers[pos] = _multipliers(pb, best)[mask]
+        self.iterations[pos] = it
+        self.omega[pos] = st.omega[mask]
+        self.chunks.append((pos, best.lam[mask], part.cuts[mask], part.cut_t[mask], part.cut_demo[mask],
+                            part.cut_norm[mask], best.dual[mask]))
+
+    def progress(self, theta: Tensor, vio: Tensor, dual: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Full-batch ``(N, k)``, ``(N,)``, ``(N,)`` from the active problems' values and the frozen ones'."""
+        m = self.members
+        return (m.scatter(self.theta.clone(), theta), m.scatter(self.violation.clone(), vio),
+                m.scatter(self.dual.clone(), dual))
+
+    def state(self, objf: Tensor, n_tc: int, n_pc: int, iterations: int, previous: PDSMState | None) -> PDSMState:
+        """The warm-start state of the full batch: every chunk's cuts padded to the most slots (zero rows)."""
+        N, k = self.theta.shape
+        dt, dev = self.theta.dtype, self.theta.device
+        Cmax = max((c[2].shape[1] for c in self.chunks), default=0)
+        lam = torch.zeros(N, Cmax + self.nL, dtype=dt, device=dev)
+        cuts = torch.zeros(N, Cmax, k, dtype=dt, device=dev)
+        cut_t = torch.zeros(N, Cmax, dtype=dt, device=dev)
+        cut_demo = torch.full((N, Cmax), -1, dtype=torch.int64, device=dev)
+        cut_norm = torch.ones(N, Cmax, dtype=dt, device=dev)
+        dual = torch.full((N,), -math.inf, dtype=dt, device=dev)
+        for pos, lm, ct, tt, dm, nm, db in self.chunks:
+            C = ct.shape[1]
+            lam[pos, :C], lam[pos, Cmax:] = lm[:, :C], lm[:, C:]
+            cuts[pos, :C], cut_t[pos, :C], cut_demo[pos, :C], cut_norm[pos, :C] = ct, tt, dm, nm
+            dual[pos] = db
+        return PDSMState(theta=self.theta.clone(), lam=lam, omega=self.omega.clone(), cuts=cuts, cut_t=cut_t,
+                         cut_demo=cut_demo, cut_norm=cut_norm, n_tc=n_tc, n_pc=n_pc, objective=objf.clone(),
+                         dual_best=dual, iterations=(previous.iterations if previous is not None else 0) + iterations)
+
+
+def _freeze(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate, out: _Outcome, done: Tensor,
+            it: int) -> tuple[_Problem, _Iterate, _Best, _Candidate]:
+    """Freeze the problems where ``done (n,)`` (results written to ``out``) and compact the batch to the others:
+    every per-problem tensor cut to their rows, the cut slots none of them uses removed."""
+    out.write(pb, st, best, done, it)
+    local = out.members.keep(~done)
+    pb, st, best, cand = pb.select(local), st.select(local), best.select(local), cand.select(local)
+    _drop_unused_slots(pb, st, best, cand)
+    return pb, st, best, cand
 
 
 def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg, report,
@@ -407,38 +531,53 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     demonstrations, ``c_theta (*batch, k)`` the application (the trace records ``<c_theta, theta>``),
     ``report(it, theta, violation, dual)`` the progress reporter.
 
-    Returns ``(theta (P, *batch, k), multipliers, dual bound (P, *batch), status, iterations, state)``.
+    Each of the ``N = P * prod(batch)`` problems stops on its own: at the first check where it meets the
+    stopping rule it is frozen and the batch compacted (:func:`_freeze`), so it ends exactly where it would
+    have alone, and later iterations cost only the problems still running.
+
+    Returns ``(theta (P, *batch, k), multipliers, dual bound (P, *batch), status, iterations, state,
+    iterations per problem (P, *batch))``.
     """
     pb = _setup(fs, lin, obj)
+    lead, objf = pb.lead, pb.objf
     warm = _fits(pb, state)
     st, best = _warm_start(pb, state) if warm else _cold_start(pb)
+    out = _Outcome(pb)
     eta = 0.9 if cfg.step_size is None else float(cfg.step_size)
     radius = 1e6 if cfg.radius is None else float(cfg.radius)
     tolerance = cfg.tol * fs.space.shape[0]
-    nan = torch.full(pb.lead, math.nan, dtype=obj.dtype, device=obj.device)
+    nan = torch.full(lead, math.nan, dtype=obj.dtype, device=obj.device)
     status, K, it = Status.MAX_ITERATIONS, cfg.iterations, 0
     for it in range(K):
         _step(pb, st, eta, radius)
         if (it + 1) % cfg.record_every == 0 or it == 0:
-            th_now = st.theta.reshape(*pb.lead, pb.k)
+            th_now = out.members.scatter(out.theta.clone(), st.theta).reshape(*lead, pb.k)
             trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now)
         if (it + 1) % cfg.check_every != 0 and it + 1 != K:
             continue
         cand = _check(pb, st, best, it + 1)
-        trace.set_violation(it + 1, cand.current_violation.reshape(pb.lead))
-        stop = report(it + 1, cand.theta.reshape(*pb.lead, pb.k), cand.violation.reshape(pb.lead),
-                      best.dual.reshape(pb.lead))
-        if bool((best.score <= tolerance).all()):
+        trace.set_violation(it + 1, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
+        done = best.score <= tolerance
+        shown_theta = torch.where(done.unsqueeze(-1), best.theta, cand.theta)  # a frozen problem shows its result
+        th_all, vio_all, dual_all = out.progress(shown_theta, torch.where(done, best.violation, cand.violation),
+                                                 best.dual)
+        stop = report(it + 1, th_all.reshape(*lead, pb.k), vio_all.reshape(lead), dual_all.reshape(lead))
+        if bool(done.all()):
             status = Status.CONVERGED
             break
         if stop:
             status = Status.STOPPED
             break
+        if bool(done.any()):
+            pb, st, best, cand = _freeze(pb, st, best, cand, out, done, it + 1)
         _prune_cuts(pb, st, best, cand)
         _add_cuts(pb, st, best, cand)
         if cfg.restarts:
             _restart(st, cand)
     iterations = it + 1
-    new_state = _state(pb, st, best, state if warm else None, iterations)
-    return (best.theta.reshape(*pb.lead, pb.k), _multipliers(pb, best), best.dual.reshape(pb.lead), status,
-            iterations, new_state)
+    out.write(pb, st, best, torch.ones(pb.N, dtype=torch.bool, device=objf.device), iterations)
+    new_state = out.state(objf, fs.n_trajectory_comparisons, fs.n_policy_comparisons, iterations,
+                          state if warm else None)
+    return (out.theta.reshape(*lead, pb.k), out.multipliers.reshape(*lead, -1), out.dual.reshape(lead), status,
+            iterations, new_state, out.iterations.reshape(lead))
+

@@ -132,6 +132,9 @@ class BoundResult:
         dual_bound: ``(*batch,)`` a bound on the true optimum from weak duality (a lower
             bound on ``m`` for ``min``, an upper bound on ``M`` for ``max``; the LP: its optimum).
         history: :class:`SolverHistory` for PDSM, else ``None``.
+        member_iterations: ``(*batch,)`` int64, the iterations each problem ran before it met the stopping
+            rule and was frozen (batched first-order solves stop each problem on its own; ``iterations``
+            is the most of them), or ``None`` (the LP, the paper schedule).
     """
 
     sense: str
@@ -146,3 +149,4 @@ class BoundResult:
     seconds: float
     dual_bound: Tensor
     history: SolverHistory | None = None
+    member_iterations: Tensor | None = None
