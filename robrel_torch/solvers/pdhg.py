@@ -52,7 +52,9 @@ from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.mdp import backward_induction, occupancy
 from ..model.sparse_dynamics import SPARSE_MIN_STATES, SparseTransitions
+from .compaction import select_blocks
 from .lp_operator import LPOperator, value_box
+from .pdhg_members import Outcome, columns
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
 
@@ -194,6 +196,18 @@ class _ScaledLP:
 
     def proj(self, xs: Tensor) -> Tensor:
         return torch.clamp(xs, min=self.lo_s, max=self.hi_s)
+
+    def select(self, local: Tensor) -> "_ScaledLP":
+        """The audits ``local (b,)`` (int64 indices into the batch) alone: every per-audit tensor (scalings,
+        objective, boxes, the explicit operator's blocks) is the same as before, so their iterations are too."""
+        fs = self.fs.take(local)
+        op = LPOperator(fs, self.dyn, "signed", self.op.dtype)
+        mat = None if self.mat is None else (select_blocks(self.mat[0], local, self.op.ny, self.op.nx),
+                                             select_blocks(self.mat[1], local, self.op.nx, self.op.ny))
+        return dataclasses.replace(self, fs=fs, op=op, D1=self.D1[:, local], D2=self.D2[:, local],
+                                   cvec=self.cvec[:, local], cs=self.cs[:, local], qs=self.qs[:, local],
+                                   lo_s=self.lo_s[:, local], hi_s=self.hi_s[:, local], comp_t=self.comp_t[local],
+                                   mat=mat)
 
     def theta(self, xs: Tensor) -> Tensor:
         """Reward parameters ``(n, B, k)`` (original space) of a scaled primal point."""
@@ -454,8 +468,15 @@ class _Candidates:
         self.score = torch.full((n, B), float("inf"), dtype=dt, device=dev)
         self.viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
         self.done = torch.zeros(n, B, dtype=torch.bool, device=dev)
+        self.done_at = torch.zeros(n, B, dtype=torch.int64, device=dev)
         self.tol_gap, self.tol_feas = cfg.tol * H, cfg.feasibility_tol * H
         self.dual_repair = cfg.dual_repair and lp.op.mD > 0
+
+    def select(self, local: Tensor, lp: _ScaledLP) -> "_Candidates":
+        """The audits ``local (b,)`` only (``lp``: their scaled LP)."""
+        out = columns(self, local, ("db", "y", "theta", "score", "viol", "done", "done_at"))
+        out.lp = lp
+        return out
 
     def offer_dual(self, db: Tensor, ys: Tensor) -> None:
         """Keep the scaled dual point ``ys`` where its bound ``db`` is the best so far."""
@@ -468,33 +489,79 @@ class _Candidates:
         yr = self.lp.flow_repair(ys)
         self.offer_dual(self.lp.dual_bound(yr, self.lp.KTt(yr)), yr)
 
-    def offer_primal(self, xs: Tensor) -> None:
-        """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best."""
+    def offer_primal(self, xs: Tensor, mask: Tensor | None = None) -> None:
+        """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best (and ``mask``)."""
         theta = self.lp.theta(xs)
         viol = self.lp.exact_violation(theta)
         score = torch.maximum((self.lp.value(theta) - self.db).abs() / self.tol_gap, viol / self.tol_feas)
         take = (score < self.score) & ~self.done
+        if mask is not None:
+            take = take & mask
         self.score = torch.where(take, score, self.score)
         self.theta = torch.where(take.unsqueeze(-1), theta, self.theta)
         self.viol = torch.where(take, viol, self.viol)
 
-    def freeze_converged(self) -> bool:
-        """Freeze the problems that met the stopping rule; ``True`` when all have."""
-        self.done = self.done | (self.score <= 1.0)
+    def freeze_converged(self, done_at: Tensor) -> bool:
+        """Freeze the problems that met the stopping rule (``done_at (n, B)``: the iterations each has run,
+        its own polishing included); ``True`` when all have."""
+        new = (self.score <= 1.0) & ~self.done
+        self.done_at = torch.where(new, done_at, self.done_at)
+        self.done = self.done | new
         return bool(self.done.all())
+
+
+@dataclass(eq=False)
+class _Run:
+    """What a scheme iterates on, replaced as audits are frozen (:meth:`compact`): the scaled LP of the
+    active audits, their candidates, the scheme's state (``(n, b, ...)``), the Halpern step ``eta``, the
+    polisher, and the full batch's :class:`~robrel_torch.solvers.pdhg_members.Outcome`."""
+
+    lp: _ScaledLP
+    best: _Candidates
+    st: object
+    out: Outcome
+    eta: Tensor | None = None
+    polish: "_Polisher | None" = None
+
+    def spent(self) -> Tensor:
+        """Each active problem's polishing iterations ``(n, b)`` (int64)."""
+        if self.polish is None:
+            return torch.zeros_like(self.best.done_at)
+        return self.polish.spent
+
+    def compact(self, it: int) -> None:
+        """Freeze the audits whose every sense met the stopping rule; keep the others, their arithmetic unchanged."""
+        finished = self.best.done.all(0)
+        if not bool(finished.any()) or bool(finished.all()):
+            return
+        self.out.write(self.lp, self.best, finished, it + self.spent())
+        local = self.out.members.keep(~finished)
+        self.lp = self.lp.select(local)
+        self.best = self.best.select(local, self.lp)
+        self.st = columns(self.st, local, tuple(f.name for f in dataclasses.fields(self.st)))
+        if self.eta is not None:
+            self.eta = self.eta[:, local]
+        if self.polish is not None:
+            self.polish = columns(self.polish, local, ("last", "spent"))
+
+    def finish(self, it: int) -> None:
+        """Write the results of the audits still active after ``it`` iterations."""
+        self.out.write(self.lp, self.best, torch.ones(self.lp.shape[1], dtype=torch.bool, device=self.lp.cs.device),
+                       it + self.spent())
 
 
 class _Checks:
     """What happens at every check: freeze converged problems, report progress, apply the time limit."""
 
-    def __init__(self, lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], cfg: PDHGConfig,
-                 callback: ProgressCallback | None, t0: float) -> None:
-        self.lp, self.best, self.senses, self.cfg, self.callback, self.t0 = lp, best, senses, cfg, callback, t0
+    def __init__(self, run: _Run, senses: tuple[str, ...], cfg: PDHGConfig, callback: ProgressCallback | None,
+                 t0: float) -> None:
+        self.run, self.senses, self.cfg, self.callback, self.t0 = run, senses, cfg, callback, t0
+        self.batch_shape = tuple(run.lp.fs.batch_shape)
 
-    def __call__(self, it: int) -> Status | None:
-        """The stopping status after ``it`` iterations, or ``None`` to go on."""
-        all_done = self.best.freeze_converged()
-        stop = bool(self.callback(self._progress(it))) if self.callback is not None else False
+    def __call__(self, it: int, total: int) -> Status | None:
+        """The stopping status after ``it`` iterations (``total`` with polishing), or ``None`` to go on."""
+        all_done = self.run.best.freeze_converged(it + self.run.spent())
+        stop = bool(self.callback(self._progress(total))) if self.callback is not None else False
         if all_done:
             return Status.CONVERGED
         if stop:
@@ -504,14 +571,18 @@ class _Checks:
         return None
 
     def _progress(self, it: int) -> SolverProgress:
-        n, _ = self.lp.shape
-        lead = (n,) + tuple(self.lp.fs.batch_shape)
+        """The full batch's progress: the active audits' candidates, the frozen ones' results."""
+        lp, best, out = self.run.lp, self.run.best, self.run.out
+        n, _ = lp.shape
+        lead = (n,) + self.batch_shape
         sign = torch.tensor([1.0 if s == "min" else -1.0 for s in self.senses],
-                            dtype=self.best.db.dtype, device=self.best.db.device).view(n, 1)
+                            dtype=best.db.dtype, device=best.db.device).view(n, 1)
+        theta = out.fill(out.theta, best.theta)
         return SolverProgress(method="pdhg", senses=self.senses, iteration=it, max_iterations=self.cfg.iterations,
-                              value=(sign * self.lp.value(self.best.theta)).reshape(lead),
-                              dual_bound=(sign * self.best.db).reshape(lead), violation=self.best.viol.reshape(lead),
-                              theta=self.best.theta.reshape(*lead, self.lp.op.k),
+                              value=(sign * out.fill(out.value, lp.value(best.theta))).reshape(lead),
+                              dual_bound=(sign * out.fill(out.db, best.db)).reshape(lead),
+                              violation=out.fill(out.viol, best.viol).reshape(lead),
+                              theta=theta.reshape(*lead, lp.op.k),
                               seconds=time.perf_counter() - self.t0)
 
 
@@ -661,42 +732,51 @@ POLISH_SHARE = 1 / 8
 
 @dataclass(eq=False)
 class _Polisher:
-    """Feasibility polishing (after PDLP's): where the gap is small but the primal candidate is not
+    """Feasibility polishing (after PDLP's), per problem: where the gap is small but the primal candidate is not
     yet feasible, run PDHG on the zero-objective LP from the averaged iterate, offering its iterates as
-    primal candidates; it stops at the first check where every problem's candidate is feasible.
+    primal candidates to those problems until each one's candidate is feasible.
 
-    ``last``: the iteration of the last polish; ``spent``: the polishing iterations so far.
+    ``last (n, B)``: the iteration of each problem's last polish; ``spent (n, B)``: its polishing iterations
+    (int64); ``total``: the polishing iterations run (the batch's).
     """
 
-    last: int = 0
-    spent: int = 0
+    last: Tensor
+    spent: Tensor
+    total: int = 0
+
+    @classmethod
+    def start(cls, n: int, B: int, device: torch.device | str) -> "_Polisher":
+        zeros = torch.zeros(n, B, dtype=torch.int64, device=device)
+        return cls(last=zeros, spent=zeros.clone())
 
     def __call__(self, lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, best: _Candidates,
                  it: int, check_every: int) -> None:
-        if it < 2 * self.last:
-            return
         small_gap = torch.minimum(cand.gap_c, cand.gap_a) <= POLISH_GAP * best.tol_gap
-        if not bool((small_gap & (best.viol > best.tol_feas) & ~best.done).any()):
+        active = (it >= 2 * self.last) & small_gap & (best.viol > best.tol_feas) & ~best.done
+        if not bool(active.any()):
             return
-        self.last = it
+        self.last = torch.where(active, it, self.last)
         lp0 = dataclasses.replace(lp, cs=torch.zeros_like(lp.cs))
         ps = _AverageState.start(cand.x_avg, lp.Kt(cand.x_avg), torch.zeros_like(st.y), st.omega, st.eta.clone())
         for k in range(max(1, int(it * POLISH_SHARE) // check_every)):
             _adaptive_steps(lp0, ps, check_every, k * check_every)
-            self.spent += check_every
-            best.offer_primal(ps.x)
-            best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300))
-            if bool(((best.viol <= best.tol_feas) | best.done).all()):
+            self.total += check_every
+            self.spent += check_every * active
+            best.offer_primal(ps.x, active)
+            best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300), active)
+            active = active & (best.viol > best.tol_feas) & ~best.done
+            if not bool(active.any()):
                 return
 
 
-def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PDHGConfig,
-                    check: _Checks) -> tuple[Status, int]:
+def _average_scheme(run: _Run, cfg: PDHGConfig, check: _Checks) -> tuple[Status, int]:
     """Restarted averaged PDHG (PDLP / cuPDLP); returns the stopping status and the iterations run
-    (feasibility polishing's included)."""
+    (feasibility polishing's included).  Audits that converged leave the batch at the check (:meth:`_Run.compact`)."""
     it = 0
-    polish = _Polisher() if cfg.polish and cfg.step == "adaptive" else None
+    if cfg.polish and cfg.step == "adaptive":
+        run.polish = _Polisher.start(*run.lp.shape, run.lp.cs.device)
     while it < cfg.iterations:
+        lp, st, best = run.lp, run.st, run.best
         steps = min(cfg.check_every, cfg.iterations - it)
         if cfg.step == "adaptive":
             _adaptive_steps(lp, st, steps, it)
@@ -705,13 +785,17 @@ def _average_scheme(lp: _ScaledLP, best: _Candidates, st: _AverageState, cfg: PD
         it += steps
         st.since += steps
         cand = _average_check(lp, st, best)
-        if polish is not None:
-            polish(lp, st, cand, best, it, cfg.check_every)
-        stop = check(it + (polish.spent if polish is not None else 0))  # the progress counts polishing too
+        if run.polish is not None:
+            run.polish(lp, st, cand, best, it, cfg.check_every)
+        total = it + (run.polish.total if run.polish is not None else 0)
+        stop = check(it, total)  # the progress counts polishing too
         if stop is not None:
-            return stop, it + (polish.spent if polish is not None else 0)
+            run.finish(it)
+            return stop, total
         _average_restart(lp, st, cand, it, cfg.primal_weight_smoothing)
-    return Status.MAX_ITERATIONS, it + (polish.spent if polish is not None else 0)
+        run.compact(it)
+    run.finish(it)
+    return Status.MAX_ITERATIONS, it + (run.polish.total if run.polish is not None else 0)
 
 
 # ---------------------------------------------------------------------------------------- Halpern scheme
@@ -779,23 +863,26 @@ def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp:
     st.res_prev = torch.where(restart, torch.full_like(res, float("inf")), st.res_prev)
 
 
-def _halpern_scheme(lp: _ScaledLP, best: _Candidates, st: _HalpernState, eta: Tensor, cfg: PDHGConfig,
-                    check: _Checks) -> tuple[Status, int]:
-    """Reflected restarted Halpern PDHG (Lu & Yang 2024, r2HPDHG; cuPDLPx), constant step."""
+def _halpern_scheme(run: _Run, cfg: PDHGConfig, check: _Checks) -> tuple[Status, int]:
+    """Reflected restarted Halpern PDHG (Lu & Yang 2024, r2HPDHG; cuPDLPx), constant step ``run.eta``."""
     it = 0
     while it < cfg.iterations:
+        lp, st, best = run.lp, run.st, run.best
         steps = min(cfg.check_every, cfg.iterations - it)
-        xh, Kxh, yh, xp, yp = _halpern_steps(lp, st, steps, eta, cfg.reflection)
+        xh, Kxh, yh, xp, yp = _halpern_steps(lp, st, steps, run.eta, cfg.reflection)
         it += steps
         _, db, _, _ = lp.kkt(xh, Kxh, yh, lp.KTt(yh), st.omega)  # the check's candidate is T(z)
         best.offer_dual(db, yh)
         if best.dual_repair:
             best.offer_repaired(yh)
         best.offer_primal(xh)
-        stop = check(it)
+        stop = check(it, it)
         if stop is not None:
+            run.finish(it)
             return stop, it
         _halpern_restart(st, xh, Kxh, yh, xp, yp, it, cfg.primal_weight_smoothing)
+        run.compact(it)
+    run.finish(it)
     return Status.MAX_ITERATIONS, it
 
 
@@ -831,36 +918,38 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     x = lp.proj(torch.zeros(n, B, lp.op.nx, dtype=lp.cs.dtype, device=lp.cs.device))
     y = torch.zeros(n, B, lp.op.ny, dtype=lp.cs.dtype, device=lp.cs.device)
     best = _Candidates(lp, x, cfg)
-    check = _Checks(lp, best, senses, cfg, callback, t0)
+    out = Outcome(n, B, lp.op.k, lp.op.ny, lp.cs.dtype, lp.cs.device)
     if cfg.scheme == "halpern":
-        status, it = _halpern_scheme(lp, best, _HalpernState.start(x, lp.Kt(x), y, omega), eta, cfg, check)
+        run = _Run(lp, best, _HalpernState.start(x, lp.Kt(x), y, omega), out, eta=eta)
+        status, it = _halpern_scheme(run, cfg, _Checks(run, senses, cfg, callback, t0))
     else:
         step = eta.expand(n, B, 1).clone() if cfg.step == "adaptive" else eta
-        status, it = _average_scheme(lp, best, _AverageState.start(x, lp.Kt(x), y, omega, step), cfg, check)
+        run = _Run(lp, best, _AverageState.start(x, lp.Kt(x), y, omega, step), out)
+        status, it = _average_scheme(run, cfg, _Checks(run, senses, cfg, callback, t0))
     if status != Status.CONVERGED and cfg.warn:
         warnings.warn(f"PDHG stopped ({status}) after {it} iterations without meeting the tolerances "
-                      f"(worst score {float(best.score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
-    return _results(lp, best, senses, c, status, it, time.perf_counter() - t0)
+                      f"(worst score {float(out.score.max()):.3g} > 1)", ConvergenceWarning, stacklevel=2)
+    return _results(lp, out, senses, c, status, it, time.perf_counter() - t0)
 
 
-def _results(lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], c: Tensor, status: Status, it: int,
+def _results(lp: _ScaledLP, out: Outcome, senses: tuple[str, ...], c: Tensor, status: Status, it: int,
              seconds: float) -> tuple[BoundResult, ...]:
-    """One :class:`BoundResult` per sense from the best candidates (original units, the set's batch shape)."""
+    """One :class:`BoundResult` per sense from the full batch's results (original units, the set's batch shape)."""
     fs = lp.fs
-    y = best.y * lp.D1  # (n, B, ny) original dual points of min sign*c
+    y = out.y  # (n, B, ny) original dual points of min sign*c
     mult = y[..., lp.op.nB:]  # original multipliers of the constraints
-    db_all, theta = best.db, best.theta
+    db_all, theta = out.db, out.theta
     if torch.finfo(lp.cs.dtype).eps > torch.finfo(fs.space.dtype).eps:  # value and certificate in the set's dtype
         db_all, theta, mult = _certificate(fs, c, senses, y), theta.to(fs.space.dtype), mult.to(fs.space.dtype)
     dt = theta.dtype
     sp_dt = fs.space.to(dtype=dt)
     c_full = check_objective(fs, c, dt)
-    out = []
+    results = []
     for i, s in enumerate(senses):
-        th, db, mu = theta[i], db_all[i], mult[i]
+        th, db, mu, its = theta[i], db_all[i], mult[i], out.done_at[i]
         if fs.batch_shape == ():
-            th, db, mu = th[0], db[0], mu[0]
-        out.append(BoundResult(
+            th, db, mu, its = th[0], db[0], mu[0], its[0]
+        results.append(BoundResult(
             sense=s,
             value=(sp_dt.pullback(c_full) * th).sum(-1),
             theta=th,
@@ -872,5 +961,6 @@ def _results(lp: _ScaledLP, best: _Candidates, senses: tuple[str, ...], c: Tenso
             iterations=it,
             seconds=seconds,
             dual_bound=db if s == "min" else -db,
+            member_iterations=its,
         ))
-    return tuple(out)
+    return tuple(results)
