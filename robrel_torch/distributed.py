@@ -5,20 +5,26 @@ whole audits, and every partition is solved as one batch (:func:`robrel_torch.io
 on the cluster's workers.  The rest of the bundle (environments, trajectories, demonstrations,
 policy comparisons, application) is read locally and sent to the workers once.  Only this
 module imports dask; the core package never does.
+
+The commands' ``--scheduler`` (``robrel audit``, ``robrel audit-prefs``) use the second half:
+:func:`cluster_client` (a ``LocalCluster`` or a running scheduler), :func:`solve_chunks` (chunks of
+audits as tasks, each finished chunk handed back to the command, which journals it) and the workers'
+tasks :func:`audit_chunk` / :func:`audit_prefs_chunk`.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import torch
 
 from .errors import InputDataError
 
-__all__ = ["audit_bundle_distributed"]
+__all__ = ["audit_bundle_distributed", "cluster_client", "solve_chunks", "audit_chunk", "audit_prefs_chunk"]
 
 
 def _solve_partition(pdf, shared: dict, common: list, method: str, config, certify: bool = False) -> "Any":
@@ -143,3 +149,66 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
                             estimates=bundle.estimates, reward_models=bundle.reward_models)
     result = result.sort_values("first_row")
     return [json.loads(e) for e in result["entry"]]
+
+
+# ---------------------------------------------------------------------------------------- the commands' cluster
+@contextmanager
+def cluster_client(workers: int | None = None, address: str | None = None, timeout: float = 20.0):
+    """A ``dask.distributed.Client``: a ``LocalCluster`` of ``workers`` processes (one thread each), closed on exit,
+    or a connection to the scheduler at ``address``.  A scheduler that cannot be reached is an
+    :class:`~robrel_torch.errors.InputDataError` naming it."""
+    from dask.distributed import Client, LocalCluster
+
+    if address is None:
+        cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    else:
+        cluster = None
+        try:
+            client = Client(address, timeout=timeout)
+        except (OSError, TimeoutError) as exc:
+            raise InputDataError(f"--scheduler {address}: cannot reach the dask scheduler ({exc})") from None
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def solve_chunks(client, chunks: Sequence, task: Callable, job: dict, on_chunk: Callable[[list[dict]], None]) -> None:
+    """Run ``task(chunk, job)`` for every chunk on the cluster, ``job`` sent to the workers once;
+    ``on_chunk(entries)`` in this process as each chunk finishes (in the order they finish)."""
+    from dask.distributed import as_completed
+
+    if not chunks:
+        return
+    shared = client.scatter(job, broadcast=True)
+    futures = [client.submit(task, chunk, shared, pure=False) for chunk in chunks]
+    try:
+        for fut in as_completed(futures):
+            on_chunk(fut.result())
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+
+
+def audit_chunk(part: list, job: dict) -> list[dict]:
+    """A worker's task for ``robrel audit --scheduler``: one chunk of ``(name, feasible set)`` audits through
+    :func:`~robrel_torch.io.named_audits.solve_audits` (``job["reward"]``: :func:`solve_reward_audits`), as
+    the single process solves it."""
+    from .io import named_audits
+
+    torch.set_num_threads(job.get("torch_threads") or 1)
+    if job["reward"]:
+        return named_audits.solve_reward_audits(part, **job["kwargs"])
+    return named_audits.solve_audits(part, job["c"], **job["kwargs"])
+
+
+def audit_prefs_chunk(names: list[str], job: dict) -> list[dict]:
+    """A worker's task for ``robrel audit-prefs --scheduler``: the audits ``names`` of a preference log
+    (:func:`~robrel_torch.io.preference_audit.audit_preferences`, each audit solved alone as in one process)."""
+    from .io.preference_audit import audit_preferences
+
+    torch.set_num_threads(1)
+    return audit_preferences(job["log"], job["samples"], job["features"], names=names, **job["kwargs"])

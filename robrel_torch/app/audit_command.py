@@ -9,7 +9,10 @@ audits and why, whatever the outputs.  ``--relax uniform|total`` audits an empty
 smallest relaxation instead of failing it; ``--threads N`` overrides the thread count chosen
 from the problem's size.  ``--certify`` certifies every audit (``audit(certify=True)``): each JSON
 entry gains ``"certificate"``, the CSV the certificate's columns, the tables a ``certified:`` line,
-and the worst-case losses are the certified ones.
+and the worst-case losses are the certified ones.  ``--scheduler ADDRESS|local[:N]`` solves the same
+chunks as tasks on a dask cluster (:mod:`~robrel_torch.app.scheduler_option`): each finished chunk is
+journaled here as it comes back, the progress counts audits done, and the report is the one a single
+process writes.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import time
 from pathlib import Path
 
 from .common import UsageError, add_debug, bundle_root, failure_line, inside, positive_float, positive_int
+from .scheduler_option import add_scheduler, require_dask
 from .solver_options import DEFAULT_CHUNK, METHODS, SolverPlan, command_plan
 
 __all__ = ["add_parser", "run", "RELAX_CHOICES"]
@@ -57,6 +61,7 @@ def add_parser(subparsers) -> None:
     a.add_argument("--chunk-size", type=positive_int, help="pdsm, pdhg: audits per batched solve, journaled "
                    f"together (default {DEFAULT_CHUNK})")
     a.add_argument("--resume", action="store_true", help="skip audits already in FILE.partial.jsonl (needs --json FILE)")
+    add_scheduler(a)
     add_debug(a)
     a.set_defaults(run=run)
 
@@ -97,6 +102,8 @@ def _check_usage(args: argparse.Namespace) -> None:
         from ..model.device import check_device
 
         check_device(args.device)
+    if args.scheduler is not None:
+        require_dask()
 
 
 def _check_outputs(args: argparse.Namespace, root: Path) -> None:
@@ -143,6 +150,8 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
     from .progress import ProgressBar
 
     todo = [[(n, bundle.audits[n]) for n in ch] for ch in chunks if not all(n in done for n in ch)]
+    if args.scheduler is not None:
+        return _solve_on_cluster(bundle, todo, plan, journal, args)
     if plan.method == "lp" and todo:  # one call; the LP solves (and journals) audit by audit
         todo = [[item for ch in todo for item in ch]]
     n_todo = sum(len(ch) for ch in todo)
@@ -160,6 +169,44 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
                                                      threads=args.threads, certify=args.certify, **common)
             for entry in entries:
                 solved[entry["audit"]] = entry
+    finally:
+        bar.close()
+        if journal is not None:
+            journal.close()
+    return solved
+
+
+def _solve_on_cluster(bundle, todo: list[list[tuple]], plan: SolverPlan, journal, args) -> dict[str, dict]:
+    """``--scheduler``: the chunks ``todo`` as tasks on the cluster (the very chunks one process solves, so the
+    same batches), each chunk's entries journaled as it comes back; the progress counts audits done."""
+    from ..distributed import audit_chunk, cluster_client, solve_chunks
+    from .progress import AuditsDone, ProgressBar
+
+    n_todo = sum(len(ch) for ch in todo)
+    sched = args.scheduler
+    bar = ProgressBar(not args.quiet and sys.stderr.isatty() and bool(n_todo),
+                      f"auditing {n_todo} audit(s) on {sched.text}")
+    kwargs = {"method": plan.method, "config": plan.config, "device": args.device,
+              "reward_models": bundle.reward_models, "chunk_size": plan.chunk_size}
+    if bundle.application == "reward":
+        job = {"reward": True, "kwargs": {**kwargs, "loss": bundle.loss}}
+    else:
+        job = {"reward": False, "c": bundle.c, "kwargs": {**kwargs, "estimates": bundle.estimates, "relax": args.relax,
+                                                          "threads": args.threads, "certify": args.certify}}
+    job["torch_threads"] = args.threads
+    solved: dict[str, dict] = {}
+    count = AuditsDone(n_todo)
+
+    def on_chunk(entries: list[dict]) -> None:
+        for entry in entries:
+            solved[entry["audit"]] = entry
+            if journal is not None:
+                journal.record(entry)
+        bar(count.add(len(entries)))
+
+    try:
+        with cluster_client(workers=sched.workers, address=sched.address) as client:
+            solve_chunks(client, todo, audit_chunk, job, on_chunk)
     finally:
         bar.close()
         if journal is not None:

@@ -4,13 +4,16 @@
 
     robrel audit-prefs PREFS --samples SAMPLES [--policies P1,P2] [--featurizer minilm|table:FILE|callable:MODULE:NAME]
         [--reward box|l2] [--lower L] [--upper U] [--radius R] [--relax none|uniform|drop]
-        [--json FILE|-] [--csv FILE|-] [--quiet]
+        [--json FILE|-] [--csv FILE|-] [--scheduler ADDRESS|local[:N]] [--quiet]
 
 ``PREFS`` and ``SAMPLES`` as :mod:`~robrel_torch.io.preference_log` and :mod:`~robrel_torch.io.policy_samples`
 read them.  Without ``--featurizer``: the files' precomputed embeddings when both have them, else
 ``minilm``.  Embeddings are cached under ``$ROBREL_CACHE_DIR`` (:func:`~robrel_torch.text.cache.default_cache_dir`).
 Exit status as ``robrel audit``: 0 every audit solved, 1 some audit failed (an empty feasible set
 without ``--relax``: the last stderr line names the conflicting rows), 2 bad input (one line).
+``--scheduler`` solves the audits on a dask cluster (:mod:`~robrel_torch.app.scheduler_option`): the log,
+samples and features are sent to the workers once, the audits go in chunks by name, the progress counts
+audits done; every audit is solved alone either way, so the report is the one a single process writes.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import time
 from pathlib import Path
 
 from .common import UsageError, add_debug
+from .scheduler_option import add_scheduler, require_dask
 
 __all__ = ["add_parser", "run"]
 
@@ -45,6 +49,7 @@ def add_parser(subparsers) -> None:
     a.add_argument("--json", metavar="FILE|-", help="write the JSON report to FILE, or '-' for stdout")
     a.add_argument("--csv", metavar="FILE|-", help="write one CSV row per (audit, estimate) to FILE or '-'")
     a.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_scheduler(a)
     add_debug(a)
     a.set_defaults(run=run)
 
@@ -109,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if args.json == "-" and args.csv == "-":
         raise UsageError("--json - and --csv - cannot both write to stdout")
+    if args.scheduler is not None:
+        require_dask()
     reward, policies = _reward_class(args), _policies(args.policies)
     _check_outputs(args)
     log, samples = read_preference_log(args.prefs), read_policy_samples(args.samples)
@@ -120,12 +127,16 @@ def run(args: argparse.Namespace) -> int:
                              progress=None if bar.bar is None else lambda done, total: bar(_Count(done, total)))
     finally:
         bar.close()
-    bar = ProgressBar(show, "solving")
-    try:
-        entries = audit_preferences(log, samples, feats, policies=policies, reward=reward, relax=args.relax,
-                                    callback=bar)
-    finally:
-        bar.close()
+    if args.scheduler is not None:
+        entries = _solve_on_cluster(args, log, samples, feats, {"policies": policies, "reward": reward,
+                                                                "relax": args.relax}, show)
+    else:
+        bar = ProgressBar(show, "solving")
+        try:
+            entries = audit_preferences(log, samples, feats, policies=policies, reward=reward, relax=args.relax,
+                                        callback=bar)
+        finally:
+            bar.close()
     report = build_report(args.prefs, entries, time.perf_counter() - t0)
     report["samples"] = str(args.samples)
     _write_outputs(args, report)
@@ -136,6 +147,37 @@ def run(args: argparse.Namespace) -> int:
         detail = f"conflicting rows: {', '.join(rows)}" if rows else last["message"]
         print(f"robrel: audit {failed[-1]['audit']} failed ({last['type']}): {detail}", file=sys.stderr)
     return 1 if failed else 0
+
+
+#: ``--scheduler``: at most this many audits a task (and about four tasks a worker).
+CLUSTER_CHUNK = 64
+
+
+def _solve_on_cluster(args: argparse.Namespace, log, samples, feats, kwargs: dict, show: bool) -> list[dict]:
+    """``--scheduler``: the log's audits in chunks by name on the cluster; entries in the log's audit order."""
+    from ..distributed import audit_prefs_chunk, cluster_client, solve_chunks
+    from ..io.preference_audit import audit_names
+    from .progress import AuditsDone, ProgressBar
+
+    names = audit_names(log)
+    sched = args.scheduler
+    bar = ProgressBar(show, f"solving {len(names)} audit(s) on {sched.text}")
+    count, solved = AuditsDone(len(names)), {}
+
+    def on_chunk(entries: list[dict]) -> None:
+        solved.update((e["audit"], e) for e in entries)
+        bar(count.add(len(entries)))
+
+    try:
+        with cluster_client(workers=sched.workers, address=sched.address) as client:
+            workers = max(1, len(client.scheduler_info().get("workers", {})))
+            size = max(1, min(CLUSTER_CHUNK, -(-len(names) // (4 * workers))))
+            chunks = [names[i:i + size] for i in range(0, len(names), size)]
+            solve_chunks(client, chunks, audit_prefs_chunk, {"log": log, "samples": samples, "features": feats,
+                                                             "kwargs": kwargs}, on_chunk)
+    finally:
+        bar.close()
+    return [solved[n] for n in names]
 
 
 class _Count:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["ProgressBar"]
+__all__ = ["ProgressBar", "AuditsDone"]
 
 
 class ProgressBar:
@@ -29,3 +29,15 @@ class ProgressBar:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+class AuditsDone:
+    """A progress record of audits done of ``total`` (``--scheduler``: the bar counts audits, not iterations)."""
+
+    def __init__(self, total: int) -> None:
+        self.iteration, self.max_iterations = 0, max(int(total), 1)
+
+    def add(self, n: int) -> "AuditsDone":
+        """Count ``n`` more audits done; returns itself (to pass to :class:`ProgressBar`)."""
+        self.iteration += int(n)
+        return self

@@ -47,7 +47,7 @@ from .policy_samples import PolicySamples, pick_policies
 from .preference_log import PreferenceLog
 from .report_format import audit_entries, error_entry
 
-__all__ = ["RewardClass", "PairFeatures", "log_features", "audit_preferences", "RELAX_MODES", "DEFAULT_AUDIT",
+__all__ = ["RewardClass", "PairFeatures", "log_features", "audit_preferences", "audit_names", "RELAX_MODES", "DEFAULT_AUDIT",
            "HEAD_TOLERANCE"]
 
 #: ``relax=`` values of :func:`audit_preferences` (``--relax``).
@@ -135,7 +135,9 @@ def log_features(log: PreferenceLog, samples: PolicySamples, featurizer: Featuri
     return PairFeatures(*(x.to(torch.float64) for x in (feats.chosen, feats.rejected, feats.samples)), feats.featurizer)
 
 
-def _audit_names(log: PreferenceLog) -> list[str]:
+def audit_names(log: PreferenceLog) -> list[str]:
+    """The log's audits in order of first appearance (rows with an empty ``audit`` belong to every audit;
+    a log without names is the one audit ``default``)."""
     names = [a for a in dict.fromkeys(log.audit) if a != ""]
     return names or [DEFAULT_AUDIT]
 
@@ -251,7 +253,7 @@ def _one_audit(name: str, rows: np.ndarray, log: PreferenceLog, feats: PairFeatu
 def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: PairFeatures, *,
                       policies: tuple[str, str] | None = None, reward: RewardClass = RewardClass(),
                       relax: str = "none", head: Tensor | None = None, method: str = "auto",
-                      callback: ProgressCallback | None = None) -> list[dict]:
+                      callback: ProgressCallback | None = None, names: Sequence[str] | None = None) -> list[dict]:
     """One ``robrel-report/1`` entry per audit of ``log`` (a failing audit is an error entry; the others go on).
 
     Args:
@@ -263,6 +265,8 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
         head: ``theta (k,)`` of a reward model that is a linear head on the same features: whether it lies in
             the feasible set and which preferences it violates (``head``), its verdict ``<c, theta>``.
         method: a solver of :data:`~robrel_torch.solvers.table.METHODS`.
+        names: only these audits of the log (:func:`audit_names`), in this order (a cluster's worker solves a
+            chunk of them; every audit is solved alone, so a chunk's entries are those of the whole run).
 
     Raises:
         InputDataError: bad input (policies, shapes).
@@ -279,7 +283,7 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
             raise InputDataError(f"head: expected theta with {c.shape[0]} entries (the features'), got {head.shape[0]}")
     nodes = _nodes(log)
     entries = []
-    for name in _audit_names(log):
+    for name in audit_names(log) if names is None else names:
         rows = np.array([i for i, a in enumerate(log.audit) if a in ("", name)], dtype=np.int64)
         try:
             entry = _one_audit(name, rows, log, features, c, x, reward, relax, head, method, callback, nodes)

@@ -1,0 +1,61 @@
+"""``--scheduler ADDRESS|local[:N]`` of ``robrel audit`` and ``robrel audit-prefs``: solve on a dask cluster.
+
+``local:N`` starts a ``LocalCluster`` of ``N`` worker processes with one thread each (``local``: one per
+CPU core); anything else is the address of a running scheduler (``tcp://host:8786``, ``host:8786``).
+The option needs the ``dask`` extra; without it the command says how to install it (exit 2).  Building the
+parser imports nothing: dask is imported only when the option is used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from .common import UsageError
+
+__all__ = ["add_scheduler", "scheduler_spec", "require_dask", "INSTALL_HINT", "Scheduler"]
+
+#: What the command says when ``--scheduler`` is given without the dask extra.
+INSTALL_HINT = "--scheduler needs the dask extra: pip install 'robrel_torch[dask]'"
+
+
+class Scheduler:
+    """A parsed ``--scheduler``: ``workers`` (a local cluster's worker count) or ``address``."""
+
+    def __init__(self, text: str, workers: int | None = None, address: str | None = None) -> None:
+        self.text, self.workers, self.address = text, workers, address
+
+    def __repr__(self) -> str:
+        return f"Scheduler({self.text!r})"
+
+
+def scheduler_spec(v: str) -> Scheduler:
+    """An argparse type: ``local``, ``local:N`` (``N >= 1``) or a scheduler address."""
+    text = v.strip()
+    if text == "local":
+        return Scheduler(text, workers=max(1, os.cpu_count() or 1))
+    if text.startswith("local:"):
+        n = text[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise argparse.ArgumentTypeError(f"expected local:N with N a positive integer, got {v!r}")
+        return Scheduler(text, workers=int(n))
+    if not text or any(ch.isspace() for ch in text) or ":" not in text:
+        raise argparse.ArgumentTypeError(f"expected local, local:N or a scheduler address HOST:PORT "
+                                         f"(tcp://host:8786), got {v!r}")
+    return Scheduler(text, address=text)
+
+
+def add_scheduler(parser: argparse.ArgumentParser) -> None:
+    """Register ``--scheduler``."""
+    parser.add_argument("--scheduler", type=scheduler_spec, metavar="ADDRESS|local[:N]",
+                        help="solve on a dask cluster: local:N starts N worker processes (one thread each), an "
+                             "address (tcp://host:8786) connects to a running scheduler; the report is the one "
+                             "a single process writes (needs the dask extra)")
+
+
+def require_dask() -> None:
+    """Raise :class:`UsageError` with :data:`INSTALL_HINT` unless ``dask.distributed`` imports."""
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        raise UsageError(INSTALL_HINT) from None
