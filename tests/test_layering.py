@@ -25,7 +25,7 @@ ALLOWED = {
     "training": {"errors", "model", "solvers", "auditing"},
     "finite_sample": {"errors", "model", "solvers", "auditing", "testing"},
     "text": {"errors", "model", "solvers", "auditing"},
-    "io": {"errors", "model", "solvers", "auditing", "training", "finite_sample", "text"},
+    "io": {"errors", "model", "solvers", "auditing", "training", "finite_sample", "text", "testing"},  # testing: generated_bundle
 }
 FACES = {"__init__", "__main__", "app", "cli", "plots", "distributed"}
 CORE = ("model", "solvers", "auditing")
