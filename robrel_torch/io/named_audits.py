@@ -86,7 +86,8 @@ def solve_audits(
     the call runs the same solver), ``"lp"``, ``"pdsm"`` or ``"pdhg"``; the entries' ``solver.method``
     names the solver that ran.  First-order solvers run one batched solve per chunk of
     ``chunk_size`` audits (default :data:`MAX_BATCH`; each audit of a batch is solved
-    independently, though an adaptive batch stops when all its audits converge); the LP runs
+    independently and stops on its own: a member that meets the stopping rule is frozen and the batch
+    compacted to the others, ``docs/batch-audits.md``); the LP runs
     audit by audit.  ``check_feasibility``: the Slater-slack LP of every audit first
     (``audit(feasibility="check")``), else ``"skip"``.  Returns one report entry per audit, in the
     given order; ``on_entry`` is called with each finished entry (for a journal), chunk by chunk.

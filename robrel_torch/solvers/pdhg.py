@@ -21,7 +21,9 @@ Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"), as a driver
    :func:`_halpern_scheme` (reflected restarted Halpern PDHG, r2HPDHG / cuPDLPx);
 4. every ``check_every`` iterations :class:`_Candidates` keeps, per problem, the best dual bound and
    the primal candidate of best score (weak-duality gap and *exact* violation by backward induction),
-   and freezes problems that met the stopping rule.  Two steps feed it better candidates:
+   and freezes problems that met the stopping rule; an audit whose every sense has is removed from the
+   batch (:meth:`_Run.compact`: per-audit stopping, the others' arithmetic unchanged).  Two steps feed
+   it better candidates:
 
    - the **dual repair** (:meth:`_ScaledLP.flow_repair`, ``dual_repair=True``): each dual candidate's
      Bellman multipliers are replaced by ``yD`` times the occupancy of the policy they imply, which
@@ -67,7 +69,7 @@ class PDHGConfig:
 
     Attributes:
         iterations: maximum number of iterations.
-        tol: stop when, for every problem of the batch, the returned reward's weak-duality
+        tol: a problem of the batch stops when its returned reward's weak-duality
             gap ``|value - dual_bound|`` is below ``tol * H`` ...
         feasibility_tol: ... and its exact maximum constraint violation below ``feasibility_tol * H``.
         check_every: iterations between two checks (stopping rule, restarts).

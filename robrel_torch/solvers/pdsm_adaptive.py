@@ -28,7 +28,8 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.mdp import optimal_return
-from .compaction import Members
+from .pdsm_members import Outcome
+from .pdsm_state import PDSMState
 from .linear_part import LinearPart
 from .result import HistoryRecorder, Status
 from .shared import update_primal_weight
@@ -37,41 +38,6 @@ __all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN"]
 
 #: A cut whose multiplier is zero and whose slack exceeds this many box diameters for 3 checks is dropped.
 PRUNE_MARGIN = 1e-3
-
-
-@dataclass
-class PDSMState:
-    """Warm-start state of the adaptive schedule (mutable solver state, not a result).
-
-    Attributes (``N = P * prod(batch)`` problems, ``k`` parameters, ``C`` cuts, ``nL`` comparisons):
-        theta: ``(N, k)`` primal iterate to restart from.
-        lam: ``(N, C + nL)`` scaled multipliers (cuts first, then comparisons).
-        omega: ``(N, 1)`` primal weight.
-        cuts, cut_t, cut_demo, cut_norm: the collected subgradient cuts (see :class:`LinearPart`).
-        n_tc, n_pc: comparison counts the multipliers refer to (new comparisons are appended).
-        objective: ``(N, k)`` the objective the dual bounds refer to.
-        dual_best: ``(N,)`` best weak-duality bound so far (valid while the objective is the same
-            and constraints are only added).
-        iterations: total iterations run from this state's cold start.
-    """
-
-    theta: Tensor
-    lam: Tensor
-    omega: Tensor
-    cuts: Tensor
-    cut_t: Tensor
-    cut_demo: Tensor
-    cut_norm: Tensor
-    n_tc: int
-    n_pc: int
-    objective: Tensor
-    dual_best: Tensor
-    iterations: int = 0
-
-    def to(self, device: torch.device | str) -> "PDSMState":
-        moved = {f.name: (getattr(self, f.name).to(device) if torch.is_tensor(getattr(self, f.name))
-                          else getattr(self, f.name)) for f in fields(self)}
-        return PDSMState(**moved)
 
 
 def project_dual(lam: Tensor, radius: float) -> Tensor:
@@ -453,72 +419,11 @@ def _multipliers(pb: _Problem, best: _Best) -> Tensor:
     return torch.cat([lam_demo, lam_lin], -1)
 
 
-class _Outcome:
-    """The results of the ``N`` problems of the full batch, filled in as members are frozen.
-
-    ``theta (N, k)``, ``multipliers (N, mD + nL)``, ``dual (N,)``, ``violation (N,)`` (the best
-    candidate's exact violation), ``iterations (N,)`` (int64: when each was frozen), and what the warm
-    start needs: the final iterate's pieces per problem (``omega``, comparison multipliers, and each
-    frozen chunk's cuts, padded to a common number of slots by :meth:`state`).
-    """
-
-    def __init__(self, pb: _Problem) -> None:
-        N, k, dt, dev = pb.N, pb.k, pb.objf.dtype, pb.objf.device
-        self.members = Members(N, dev)
-        self.theta = torch.zeros(N, k, dtype=dt, device=dev)
-        self.multipliers = torch.zeros(N, pb.mD + pb.part.nL, dtype=dt, device=dev)
-        self.dual = torch.full((N,), -math.inf, dtype=dt, device=dev)
-        self.violation = torch.full((N,), math.inf, dtype=dt, device=dev)
-        self.iterations = torch.zeros(N, dtype=torch.int64, device=dev)
-        self.omega = torch.ones(N, 1, dtype=dt, device=dev)
-        self.chunks: list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]] = []
-        self.nL = pb.part.nL
-
-    def write(self, pb: _Problem, st: _Iterate, best: _Best, mask: Tensor, it: int) -> None:
-        """Fix the results of the active problems where ``mask (n,)`` (their final values)."""
-        pos = self.members.positions(mask)
-        if not pos.numel():
-            return
-        part, C = pb.part, pb.part.C
-        self.theta[pos], self.dual[pos], self.violation[pos] = best.theta[mask], best.dual[mask], best.violation[mask]
-        self.multipliers[pos] = _multipliers(pb, best)[mask]
-        self.iterations[pos] = it
-        self.omega[pos] = st.omega[mask]
-        self.chunks.append((pos, best.lam[mask], part.cuts[mask], part.cut_t[mask], part.cut_demo[mask],
-                            part.cut_norm[mask], best.dual[mask]))
-
-    def progress(self, theta: Tensor, vio: Tensor, dual: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Full-batch ``(N, k)``, ``(N,)``, ``(N,)`` from the active problems' values and the frozen ones'."""
-        m = self.members
-        return (m.scatter(self.theta.clone(), theta), m.scatter(self.violation.clone(), vio),
-                m.scatter(self.dual.clone(), dual))
-
-    def state(self, objf: Tensor, n_tc: int, n_pc: int, iterations: int, previous: PDSMState | None) -> PDSMState:
-        """The warm-start state of the full batch: every chunk's cuts padded to the most slots (zero rows)."""
-        N, k = self.theta.shape
-        dt, dev = self.theta.dtype, self.theta.device
-        Cmax = max((c[2].shape[1] for c in self.chunks), default=0)
-        lam = torch.zeros(N, Cmax + self.nL, dtype=dt, device=dev)
-        cuts = torch.zeros(N, Cmax, k, dtype=dt, device=dev)
-        cut_t = torch.zeros(N, Cmax, dtype=dt, device=dev)
-        cut_demo = torch.full((N, Cmax), -1, dtype=torch.int64, device=dev)
-        cut_norm = torch.ones(N, Cmax, dtype=dt, device=dev)
-        dual = torch.full((N,), -math.inf, dtype=dt, device=dev)
-        for pos, lm, ct, tt, dm, nm, db in self.chunks:
-            C = ct.shape[1]
-            lam[pos, :C], lam[pos, Cmax:] = lm[:, :C], lm[:, C:]
-            cuts[pos, :C], cut_t[pos, :C], cut_demo[pos, :C], cut_norm[pos, :C] = ct, tt, dm, nm
-            dual[pos] = db
-        return PDSMState(theta=self.theta.clone(), lam=lam, omega=self.omega.clone(), cuts=cuts, cut_t=cut_t,
-                         cut_demo=cut_demo, cut_norm=cut_norm, n_tc=n_tc, n_pc=n_pc, objective=objf.clone(),
-                         dual_best=dual, iterations=(previous.iterations if previous is not None else 0) + iterations)
-
-
-def _freeze(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate, out: _Outcome, done: Tensor,
+def _freeze(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate, out: Outcome, done: Tensor,
             it: int) -> tuple[_Problem, _Iterate, _Best, _Candidate]:
     """Freeze the problems where ``done (n,)`` (results written to ``out``) and compact the batch to the others:
     every per-problem tensor cut to their rows, the cut slots none of them uses removed."""
-    out.write(pb, st, best, done, it)
+    out.write(pb, st, best, _multipliers(pb, best), done, it)
     local = out.members.keep(~done)
     pb, st, best, cand = pb.select(local), st.select(local), best.select(local), cand.select(local)
     _drop_unused_slots(pb, st, best, cand)
@@ -542,7 +447,7 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     lead, objf = pb.lead, pb.objf
     warm = _fits(pb, state)
     st, best = _warm_start(pb, state) if warm else _cold_start(pb)
-    out = _Outcome(pb)
+    out = Outcome(pb)
     eta = 0.9 if cfg.step_size is None else float(cfg.step_size)
     radius = 1e6 if cfg.radius is None else float(cfg.radius)
     tolerance = cfg.tol * fs.space.shape[0]
@@ -575,7 +480,8 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
         if cfg.restarts:
             _restart(st, cand)
     iterations = it + 1
-    out.write(pb, st, best, torch.ones(pb.N, dtype=torch.bool, device=objf.device), iterations)
+    out.write(pb, st, best, _multipliers(pb, best), torch.ones(pb.N, dtype=torch.bool, device=objf.device),
+              iterations)
     new_state = out.state(objf, fs.n_trajectory_comparisons, fs.n_policy_comparisons, iterations,
                           state if warm else None)
     return (out.theta.reshape(*lead, pb.k), out.multipliers.reshape(*lead, -1), out.dual.reshape(lead), status,

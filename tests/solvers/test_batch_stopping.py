@@ -132,7 +132,7 @@ def test_members_and_select_blocks_against_dense_indexing():
 
 
 def test_take_gives_the_members_constraints(audits):
-    sets, c = audits
+    sets, _ = audits
     batch = FeasibleSet.stack(sets)
     idx = torch.tensor([3, 0, 3])
     sub = batch.take(idx)
