@@ -102,18 +102,20 @@ class _Problem:
         ids = torch.arange(mD, device=theta.device).expand(N, mD)
         return rows, rhs, ids, val
 
-    def add_cuts(self, cuts: list[tuple[Tensor, Tensor, Tensor, Tensor]], only_violated: bool) -> int:
-        """Add the cuts (``demo_cuts`` outputs); with ``only_violated`` only those with a positive value."""
-        added = 0
+    def add_cuts(self, cuts: list[tuple[Tensor, Tensor, Tensor, Tensor]], only_violated: bool) -> tuple[int, Tensor]:
+        """Add the cuts (``demo_cuts`` outputs); with ``only_violated`` only those with a positive value.
+        Returns the number of new slots and which problems gained a cut ``(N,)``."""
+        added, gained = 0, torch.zeros(self.N, dtype=torch.bool, device=self.objf.device)
         for rows, rhs, ids, val in cuts:
             keep = val > 0 if only_violated else torch.ones_like(val, dtype=torch.bool)
-            added += self.part.add_cuts(rows, rhs, ids, keep)[0]
-        return added
+            n, got = self.part.add_cuts(rows, rhs, ids, keep)
+            added, gained = added + n, gained | got
+        return added, gained
 
     def add_cuts_at(self, points: list[Tensor], only_violated: bool) -> int:
         if not self.mD:
             return 0
-        return self.add_cuts([self.demo_cuts(th) for th in points], only_violated)
+        return self.add_cuts([self.demo_cuts(th) for th in points], only_violated)[0]
 
     def assess(self, th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple | None]:
         """Objective, exact max violation and weak-duality bound, all ``(N,)``, at ``(th, lm)``, and the
@@ -342,12 +344,14 @@ def _select_duals(st: _Iterate, best: _Best, cand: _Candidate, fn: Callable[[Ten
         st.g_prev = fn(st.g_prev)
 
 
-def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
+def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Tensor:
     """Drop each problem's cuts idle for 3 checks (zero multiplier and slack by a margin), per problem: a
-    dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go."""
+    dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go.
+    Returns which problems lost a cut ``(N,)``."""
     part = pb.part
+    none = torch.zeros(pb.N, dtype=torch.bool, device=st.theta.device)
     if not part.C:
-        return
+        return none
     Cn = part.C
     zero = (st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)
     slack = ((part.cut_values(cand.theta) < -PRUNE_MARGIN * pb.diam)
@@ -355,13 +359,13 @@ def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> No
     st.idle = torch.where(zero & slack & (part.cut_demo >= 0), st.idle + 1, torch.zeros_like(st.idle))
     drop = st.idle >= 3
     if not bool(drop.any()):
-        return
+        return none
     part.clear_cuts(drop)
     st.idle = st.idle.masked_fill(drop, 0)
     pad = torch.zeros(pb.N, part.nL, dtype=torch.bool, device=drop.device)
     _select_duals(st, best, cand, lambda x: x.masked_fill(torch.cat([drop, pad], 1), 0.0))
     _drop_unused_slots(pb, st, best, cand)
-    st.op = part.operator_norm(st.theta, pb.lead)
+    return drop.any(1)
 
 
 def _drop_unused_slots(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate | None) -> None:
@@ -381,16 +385,32 @@ def _drop_unused_slots(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate
         st.g_prev = st.g_prev[:, sel]
 
 
-def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> None:
-    """Add the cuts the candidates violate (the old dual bounds stay valid: they bound a relaxation)."""
-    added = pb.add_cuts(cand.cuts, only_violated=True) if pb.mD else 0
+def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Tensor:
+    """Add the cuts the candidates violate (the old dual bounds stay valid: they bound a relaxation).
+    Returns which problems gained a cut ``(N,)``."""
+    if not pb.mD:
+        return torch.zeros(pb.N, dtype=torch.bool, device=st.theta.device)
+    added, gained = pb.add_cuts(cand.cuts, only_violated=True)
     if not added:
-        return
+        return gained
     st.idle = torch.cat([st.idle, torch.zeros(pb.N, added, dtype=st.idle.dtype, device=st.idle.device)], 1)
     pad = torch.zeros(pb.N, added, dtype=st.lam.dtype, device=st.lam.device)
     C_old = pb.part.C - added
     _select_duals(st, best, cand, lambda x: torch.cat([x[:, :C_old], pad, x[:, C_old:]], -1))
-    st.op = pb.part.operator_norm(st.theta, pb.lead)
+    return gained
+
+
+def _refresh_norms(pb: _Problem, st: _Iterate, changed: Tensor) -> None:
+    """Re-estimate ``||J||`` of the problems whose rows changed (``changed (N,)``), after the check's prune and
+    add: each from the same start vector, so a problem's estimate is what it gets alone."""
+    idx = changed.nonzero().reshape(-1)
+    if not idx.numel():
+        return
+    if idx.numel() == pb.N:
+        st.op = pb.part.operator_norm(st.theta, pb.lead)
+        return
+    sub = pb.select(idx)
+    st.op = st.op.index_copy(0, idx, sub.part.operator_norm(st.theta[idx], sub.lead))
 
 
 def _restart(st: _Iterate, cand: _Candidate) -> None:
@@ -475,8 +495,8 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
             break
         if bool(done.any()):
             pb, st, best, cand = _freeze(pb, st, best, cand, out, done, it + 1)
-        _prune_cuts(pb, st, best, cand)
-        _add_cuts(pb, st, best, cand)
+        dropped = _prune_cuts(pb, st, best, cand)
+        _refresh_norms(pb, st, dropped | _add_cuts(pb, st, best, cand))
         if cfg.restarts:
             _restart(st, cand)
     iterations = it + 1
