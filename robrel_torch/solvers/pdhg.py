@@ -758,12 +758,27 @@ class _Polisher:
         if not bool(active.any()):
             return
         self.last = torch.where(active, it, self.last)
-        lp0 = dataclasses.replace(lp, cs=torch.zeros_like(lp.cs))
-        ps = _AverageState.start(cand.x_avg, lp.Kt(cand.x_avg), torch.zeros_like(st.y), st.omega, st.eta.clone())
+        cols = active.any(0).nonzero().reshape(-1)  # polish only the audits that need it
+        whole = int(cols.numel()) == active.shape[1]
+        lp_c = lp if whole else lp.select(cols)
+        best_c = best if whole else best.select(cols, lp_c)
+        x0 = cand.x_avg[:, cols]
+        lp0 = dataclasses.replace(lp_c, cs=torch.zeros_like(lp_c.cs))
+        ps = _AverageState.start(x0, lp_c.Kt(x0), torch.zeros_like(st.y[:, cols]), st.omega[:, cols],
+                                 st.eta[:, cols].clone())
+        self._run(lp0, ps, best_c, active[:, cols], cols, it, check_every)
+        if not whole:
+            best.score = best.score.index_copy(1, cols, best_c.score)
+            best.theta = best.theta.index_copy(1, cols, best_c.theta)
+            best.viol = best.viol.index_copy(1, cols, best_c.viol)
+
+    def _run(self, lp0: _ScaledLP, ps: _AverageState, best: _Candidates, active: Tensor, cols: Tensor, it: int,
+             check_every: int) -> None:
+        """The polishing iterations on the audits ``cols`` (``best``, ``active``: theirs)."""
         for k in range(max(1, int(it * POLISH_SHARE) // check_every)):
             _adaptive_steps(lp0, ps, check_every, k * check_every)
             self.total += check_every
-            self.spent += check_every * active
+            self.spent[:, cols] += check_every * active
             best.offer_primal(ps.x, active)
             best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300), active)
             active = active & (best.viol > best.tol_feas) & ~best.done
