@@ -230,10 +230,11 @@ class LinearPart:
         self._G = None
 
     def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> tuple[int, Tensor]:
-        """Append cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
+        """Add cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
 
-        Rows a problem already has (to 1e-12) are dropped; slots padding every problem are not added.
-        Returns the number of new slots and which problems gained a cut ``(N,)``.
+        Rows a problem already has (to 1e-12) are dropped; a problem's new cuts fill its free slots first
+        (:meth:`_place`).  Returns the number of new slots (appended after the others) and which problems
+        gained a cut ``(N,)``.
         """
         norm = torch.linalg.vector_norm(rows, dim=-1)
         keep = keep & (norm > 1e-12)
@@ -241,19 +242,34 @@ class LinearPart:
         t = t / norm.clamp_min(1e-300)
         if self.C:
             keep = keep & ~self._present(rows, t)
-        cols = keep.any(0)
-        if not bool(cols.any()):
+        if not bool(keep.any()):
             return 0, keep.any(1)
-        rows, t, keep, demo, norm = rows[:, cols], t[:, cols], keep[:, cols], demo[:, cols], norm[:, cols]
-        rows = torch.where(keep.unsqueeze(-1), rows, torch.zeros_like(rows))
-        t = torch.where(keep, t, torch.zeros_like(t))
-        demo = torch.where(keep, demo, torch.full_like(demo, -1))
-        self.cuts = torch.cat([self.cuts, rows], 1)
-        self.cut_t = torch.cat([self.cut_t, t], 1)
-        self.cut_demo = torch.cat([self.cut_demo, demo], 1)
-        self.cut_norm = torch.cat([self.cut_norm, torch.where(keep, norm, torch.ones_like(norm))], 1)
+        return self._place(rows, t, demo, norm, keep), keep.any(1)
+
+    def _place(self, rows: Tensor, t: Tensor, demo: Tensor, norm: Tensor, keep: Tensor) -> int:
+        """Put each problem's new cuts (where ``keep (N, q)``) into its free slots (zero rows) in slot order,
+        appending only the slots the problem with the most new cuts lacks; returns how many were appended."""
+        free = self.cut_demo < 0
+        extra = int((keep.sum(1) - free.sum(1)).clamp_min(0).max())
+        if extra:
+            N, dev = self.N, rows.device
+            self.cuts = torch.cat([self.cuts, rows.new_zeros(N, extra, self.k)], 1)
+            self.cut_t = torch.cat([self.cut_t, t.new_zeros(N, extra)], 1)
+            self.cut_demo = torch.cat([self.cut_demo, torch.full((N, extra), -1, dtype=torch.int64, device=dev)], 1)
+            self.cut_norm = torch.cat([self.cut_norm, norm.new_ones(N, extra)], 1)
+            free = torch.cat([free, torch.ones(N, extra, dtype=torch.bool, device=dev)], 1)
+        else:
+            self.cuts, self.cut_t = self.cuts.clone(), self.cut_t.clone()
+            self.cut_demo, self.cut_norm = self.cut_demo.clone(), self.cut_norm.clone()
+        order = torch.argsort((~free).to(torch.int8), dim=1, stable=True)  # each problem's free slots first
+        n_idx, q_idx = keep.nonzero(as_tuple=True)
+        slot = order[n_idx, (keep.cumsum(1) - 1)[n_idx, q_idx]]
+        self.cuts[n_idx, slot] = rows[n_idx, q_idx]
+        self.cut_t[n_idx, slot] = t[n_idx, q_idx]
+        self.cut_demo[n_idx, slot] = demo[n_idx, q_idx]
+        self.cut_norm[n_idx, slot] = norm[n_idx, q_idx]
         self._G = None
-        return int(cols.sum()), keep.any(1)
+        return extra
 
     def _present(self, rows: Tensor, t: Tensor) -> Tensor:
         """``(N, q)``: whether unit row ``q`` (rhs ``t``) equals, to 1e-12 entrywise, a cut its problem has.
