@@ -194,8 +194,11 @@ class LinearPart:
         v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
         v = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
 
+        _, ctx0 = self.forward(theta, lead)
+        reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
+
         def normal(u: Tensor) -> Tensor:
-            _, ctx = self.forward(theta, lead)
+            ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
             return self.transpose(ctx, self.jvp(theta, u, lead))
 
         return power_iteration(normal, v, iters).clamp_min(1e-12)
