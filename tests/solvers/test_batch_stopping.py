@@ -91,6 +91,22 @@ def test_pdsm_compaction_keeps_each_comparison_storage(audits, path, monkeypatch
         assert abs(float(lo.value[b] - a_lo.value)) <= 1e-9 and abs(float(hi.value[b] - a_hi.value)) <= 1e-9
 
 
+@pytest.mark.parametrize("options", [dict(operator="matrix_free"), dict(scheme="halpern"), dict(polish=False)])
+def test_pdhg_compaction_on_each_operator_and_scheme(audits, options):
+    """The matrix-free passes (rebuilt on the members left), the Halpern scheme (its anchors and step cut
+    too), no polishing: each member within the stopping rule's gap of its solve alone, near the LP."""
+    sets, c = audits
+    cfg = PDHGConfig(**options)
+    lo, hi = pdhg_bounds(FeasibleSet.stack(sets), c, cfg)
+    L, U = lp_bounds(FeasibleSet.stack(sets), c)
+    tol = 5e-3 * H
+    assert lo.status == "converged" and int(lo.member_iterations.min()) < lo.iterations
+    for b in (0, len(sets) - 1):
+        a_lo, a_hi = pdhg_bounds(sets[b], c, cfg)
+        assert abs(float(lo.value[b] - a_lo.value)) <= 2 * tol and abs(float(hi.value[b] - a_hi.value)) <= 2 * tol
+    assert float(torch.maximum((lo.value - L.value).abs(), (hi.value - U.value).abs()).max()) <= tol + 0.01 * H
+
+
 def test_pdsm_warm_start_from_a_compacted_batch(audits):
     """The state of a batch whose members stopped at different checks (cuts padded to one slot count)
     warm-starts the next solve: it converges within two checks (a member alone does the same), to the same
