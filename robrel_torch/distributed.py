@@ -72,27 +72,56 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
         from dask.distributed import Client, LocalCluster
     except ImportError as exc:  # pragma: no cover
         raise ImportError("robrel_torch.distributed needs the dask extra: pip install 'robrel_torch[dask]'") from exc
-    from .io.named_audits import solve_audits
     from .io.bundle import PREFERENCES
     from .io.bundle_read import read_bundle
-    from .io.csv_table import Table
-    from .io.preferences import PREFERENCE_COLUMNS, parse_preferences
+    from .io.named_audits import solve_audits
 
     bundle = read_bundle(path, preferences=False)
     if bundle.application == "reward":
         raise InputDataError('audit_bundle_distributed: [application] kind = "reward" is not distributed; '
                              "run robrel audit BUNDLE")
-    root = Path(path)
     shared = {"space": bundle.space, "datasets": bundle.datasets, "demos": bundle.demonstrations,
               "demo_labels": bundle.demonstration_labels, "pcs": bundle.policy_comparisons,
               "pc_labels": bundle.policy_comparison_labels, "trajectory_index": bundle.trajectory_index,
               "c": bundle.c, "estimates": bundle.estimates, "reward_models": bundle.reward_models,
               "temperature": bundle.temperature,
               "linear_feedback": (bundle.linear_feedback, bundle.linear_feedback_labels)}
-    pref = root / PREFERENCES
+    solve = dict(method=method, config=config, certify=certify, estimates=bundle.estimates,
+                 reward_models=bundle.reward_models)
+    pref = Path(path) / PREFERENCES
     if not pref.is_file():
-        return solve_audits(list(bundle.audits.items()), bundle.c, method=method, config=config, certify=certify,
-                            estimates=bundle.estimates, reward_models=bundle.reward_models)
+        return solve_audits(list(bundle.audits.items()), bundle.c, **solve)
+    df = _numbered_preferences(dd, pref, blocksize)
+    common = _common_preferences(df, bundle)
+    named = df[df["audit"] != ""]
+    own_client = client is None
+    cluster = None
+    if own_client:
+        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        result = _solve_partitions(client, named, npartitions, shared, common, method, config, certify)
+    finally:
+        if own_client:
+            client.close()
+            cluster.close()
+    if len(result) == 0:  # only common rows: the one audit "default"
+        from .io.preferences import build_audits
+        audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
+                              bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common,
+                              linear_feedback=shared["linear_feedback"])
+        return solve_audits(list(audits.items()), bundle.c, **solve)
+    result = result.sort_values("first_row")
+    return [json.loads(e) for e in result["entry"]]
+
+
+def _numbered_preferences(dd, pref: Path, blocksize: str | int):
+    """``preferences.csv`` as a dask frame of text cells, its columns checked, with ``audit`` (empty when
+    absent) and ``_row``, the spreadsheet row number (header = row 1; assumes no blank lines or quoted
+    newlines)."""
+    from .io.bundle import PREFERENCES
+    from .io.preferences import PREFERENCE_COLUMNS
+
     df = dd.read_csv(str(pref), dtype=str, keep_default_na=False, encoding="utf-8-sig", blocksize=blocksize,
                      skipinitialspace=True)
     df.columns = [c.strip() for c in df.columns]
@@ -104,7 +133,6 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
         raise InputDataError(f"{PREFERENCES} row 1, column '{extra[0]}': unknown column")
     if "audit" not in df.columns:
         df["audit"] = ""
-    # spreadsheet row numbers (header = row 1; assumes no blank lines or quoted newlines)
     lengths = df.map_partitions(len).compute().tolist()
     offsets = [2 + sum(lengths[:i]) for i in range(len(lengths))]
 
@@ -115,40 +143,34 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
         pdf["audit"] = pdf["audit"].astype(str).str.strip()
         return pdf
 
-    meta = df._meta.assign(_row=0)
-    df = df.map_partitions(number, meta=meta)
+    return df.map_partitions(number, meta=df._meta.assign(_row=0))
+
+
+def _common_preferences(df, bundle):
+    """The parsed rows with an empty ``audit`` (they belong to every audit)."""
+    from .io.bundle import PREFERENCES
+    from .io.csv_table import Table
+    from .io.preferences import parse_preferences
+
     common_pdf = df[df["audit"] == ""].compute()
     cols = tuple(c for c in common_pdf.columns if c != "_row")
     crows = [(int(r), {k: str(v).strip() for k, v in zip(cols, vals)})
              for r, vals in zip(common_pdf["_row"], common_pdf[list(cols)].itertuples(index=False, name=None))]
-    _, common = parse_preferences(Table(PREFERENCES, cols, crows), bundle.trajectory_index, True,
-                                  temperature=bundle.temperature)
-    named = df[df["audit"] != ""]
-    own_client = client is None
-    cluster = None
-    if own_client:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
-        client = Client(cluster)
-    try:
-        parts = named.shuffle(on="audit", npartitions=npartitions or max(1, named.npartitions))
-        import pandas as pd
-        meta_out = pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
-                                 "entry": pd.Series([], dtype=object)})
-        fut = parts.map_partitions(_solve_partition, shared, common, method, config, certify, meta=meta_out)
-        result = client.compute(fut).result()
-    finally:
-        if own_client:
-            client.close()
-            cluster.close()
-    if len(result) == 0:  # only common rows: the one audit "default"
-        from .io.preferences import build_audits
-        audits = build_audits(bundle.space, bundle.datasets, bundle.demonstrations, bundle.demonstration_labels,
-                              bundle.policy_comparisons, bundle.policy_comparison_labels, {}, common,
-                              linear_feedback=shared["linear_feedback"])
-        return solve_audits(list(audits.items()), bundle.c, method=method, config=config, certify=certify,
-                            estimates=bundle.estimates, reward_models=bundle.reward_models)
-    result = result.sort_values("first_row")
-    return [json.loads(e) for e in result["entry"]]
+    return parse_preferences(Table(PREFERENCES, cols, crows), bundle.trajectory_index, True,
+                             temperature=bundle.temperature)[1]
+
+
+def _solve_partitions(client, named, npartitions: int | None, shared: dict, common, method: str, config,
+                      certify: bool):
+    """The named audits' rows shuffled by ``audit`` and solved per partition on ``client``: a pandas frame
+    ``audit, first_row, entry`` (the entry as JSON text)."""
+    import pandas as pd
+
+    parts = named.shuffle(on="audit", npartitions=npartitions or max(1, named.npartitions))
+    meta_out = pd.DataFrame({"audit": pd.Series([], dtype=object), "first_row": pd.Series([], dtype="int64"),
+                             "entry": pd.Series([], dtype=object)})
+    fut = parts.map_partitions(_solve_partition, shared, common, method, config, certify, meta=meta_out)
+    return client.compute(fut).result()
 
 
 # ---------------------------------------------------------------------------------------- the commands' cluster
