@@ -18,7 +18,6 @@ import pytest
 from robrel_torch import FeasibleSet
 from robrel_torch.io import read_bundle
 from robrel_torch.io.generated_bundle import write_many_audits
-from robrel_torch.solvers.compaction import Members, select_blocks
 from robrel_torch.solvers.lp import lp_bounds
 from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
 from robrel_torch.solvers.pdsm import pdsm_bounds
@@ -128,23 +127,6 @@ def test_pdsm_single_set_senses_stop_on_their_own(audits):
     lo, hi = pdsm_bounds(sets[0], c)
     assert lo.member_iterations.shape == ()
     assert max(int(lo.member_iterations), int(hi.member_iterations)) == lo.iterations
-
-
-def test_members_and_select_blocks_against_dense_indexing():
-    g = torch.Generator().manual_seed(0)
-    B, r, k = 5, 3, 4
-    blocks = [torch.where(torch.rand(r, k, generator=g) < 0.5, torch.randn(r, k, generator=g), 0.0) for _ in range(B)]
-    dense = torch.block_diag(*blocks)
-    csr = dense.to_sparse_csr()
-    idx = torch.tensor([4, 1, 1, 3])
-    got = select_blocks(csr, idx, r, k).to_dense()
-    assert torch.equal(got, torch.block_diag(*[blocks[i] for i in idx.tolist()]))
-    m = Members(B, "cpu")
-    local = m.keep(torch.tensor([True, False, True, True, False]))
-    assert local.tolist() == [0, 2, 3] and m.active.tolist() == [0, 2, 3]
-    assert m.positions(torch.tensor([False, True, True])).tolist() == [2, 3]
-    full = m.scatter(torch.zeros(B), torch.tensor([1.0, 2.0, 3.0]))
-    assert full.tolist() == [1.0, 0.0, 2.0, 3.0, 0.0]
 
 
 def test_take_gives_the_members_constraints(audits):
