@@ -7,8 +7,7 @@ import torch
 
 from robrel_torch import FeasibleSet
 from robrel_torch.solvers.lp import lp_bound
-from robrel_torch.solvers.pdhg import LPOperator, PDHGConfig, pdhg_bounds
-from robrel_torch.model.sparse_dynamics import SparseTransitions
+from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
 from robrel_torch.testing import random_problem
 
 CASES = [
@@ -35,21 +34,6 @@ def test_pdhg_matches_lp(case):
     pr = random_problem(seed=2, **case)
     lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
     _check(pr.feasible_set, pr.c, lo, hi, case["H"])
-
-
-def test_operator_dense_equals_sparse_and_is_adjoint():
-    pr = random_problem(S=20, A=3, H=4, seed=1, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2,
-                        successors=2)
-    fs = pr.feasible_set
-    dense = LPOperator(fs, fs.demo_transitions)
-    sparse = LPOperator(fs, SparseTransitions.from_dense(fs.demo_transitions))
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(2, 1, dense.nx, generator=g, dtype=torch.float64)
-    y = torch.randn(2, 1, dense.ny, generator=g, dtype=torch.float64)
-    Kx, KTy = dense.forward(x), dense.transpose(y)
-    assert (Kx - sparse.forward(x)).abs().max() <= 1e-12
-    assert (KTy - sparse.transpose(y)).abs().max() <= 1e-12
-    assert abs(float((Kx * y).sum() - (x * KTy).sum())) <= 1e-10
 
 
 def test_forced_sparse_and_dense_agree_with_lp():
@@ -246,3 +230,25 @@ def test_explicit_operator_equals_matrix_free_on_a_padded_batch():
     for cfg in (PDHGConfig(operator="explicit"), PDHGConfig(operator="matrix_free")):
         lo, hi = pdhg_bounds(fs, pr.c, cfg)
         _check(fs, pr.c, lo, hi, 4)
+
+
+def test_repeat_blocks_and_csr_apply_against_block_diag_of_dense_copies():
+    from robrel_torch.solvers.pdhg import _csr_apply, _repeat_blocks
+
+    g = torch.Generator().manual_seed(0)
+    rows, cols, n = 3, 4, 3
+    block = torch.where(torch.rand(rows, cols, generator=g) < 0.5, torch.randn(rows, cols, generator=g), 0.0)
+    block[1] = 0.0  # an empty row
+    for index_dtype in (torch.int64, torch.int32):
+        base = block.to_sparse_csr()
+        mat = torch.sparse_csr_tensor(base.crow_indices().to(index_dtype), base.col_indices().to(index_dtype),
+                                      base.values(), base.shape)
+        rep = _repeat_blocks(mat, n)
+        assert rep.crow_indices().dtype == index_dtype and rep.shape == (n * rows, n * cols)
+        dense = torch.block_diag(*[block] * n)
+        assert torch.equal(rep.to_dense(), dense)
+        # applied to v (n, B, cols) with B = 1: each copy acts on its own slice, exactly as the dense product
+        v = torch.randn(n, 1, cols, generator=g)
+        got = _csr_apply(rep, v, rows)
+        assert got.shape == (n, 1, rows)
+        assert torch.allclose(got.reshape(-1), dense @ v.reshape(-1), atol=1e-6)  # float32 sums of 4 terms
