@@ -1,0 +1,97 @@
+"""solvers/pdsm_adaptive.py: the dual projection (variational inequality of a Euclidean projection), the exact
+violation, and adaptive_schedule itself (called directly) against the exact LP (scipy HiGHS): values within
+tol * H, valid weak-duality bounds, a warm start after appending a comparison, and a report that stops it."""
+
+import math
+
+import pytest
+import torch
+
+from robrel_torch.model.feedback import TrajectoryComparisons
+from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdsm import PDSMConfig
+from robrel_torch.solvers.pdsm_adaptive import adaptive_schedule, project_dual, violation
+from robrel_torch.solvers.result import HistoryRecorder, Status
+from robrel_torch.testing import random_problem
+
+
+def test_project_dual_is_the_euclidean_projection():
+    g = torch.Generator().manual_seed(0)
+    z = 3 * torch.randn(50, 4, generator=g, dtype=torch.float64)
+    p = project_dual(z, 2.0)
+    assert bool((p >= 0).all()) and bool((p.norm(dim=-1) <= 2.0 + 1e-12).all())
+    # the projection onto a convex set: <z - p, w - p> <= 0 for every w of the set (random points of it here)
+    w = torch.rand(200, 4, generator=g, dtype=torch.float64)
+    w = w * (2.0 * torch.rand(200, 1, generator=g, dtype=torch.float64) / w.norm(dim=-1, keepdim=True))
+    vi = torch.einsum("nk,mnk->mn", z - p, w.unsqueeze(1) - p.unsqueeze(0))
+    assert float(vi.max()) <= 1e-12
+    assert torch.allclose(project_dual(p, 2.0), p, atol=1e-15)  # idempotent
+
+
+def test_violation_is_the_largest_positive_constraint_value():
+    pr = random_problem(4, 2, 3, seed=1, demonstrations=1, trajectory_comparisons=3, policy_comparisons=1)
+    fs = pr.feasible_set
+    th = torch.rand(5, fs.space.dim, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    vals = fs.values(th).detach()
+    assert torch.allclose(violation(fs, th), vals.max(-1).values.clamp_min(0), atol=0)
+    none = random_problem(4, 2, 3, seed=1, demonstrations=0, trajectory_comparisons=0, policy_comparisons=0)
+    assert torch.equal(violation(none.feasible_set, th), torch.zeros(5, dtype=torch.float64))
+
+
+def _run(fs, c, cfg, state=None, stop_at=None):
+    c_theta = fs.space.pullback(c)
+    obj = torch.stack([c_theta, -c_theta])  # min <c, r> and min -<c, r>
+    calls = []
+
+    def report(it, theta, vio, dual):
+        calls.append(it)
+        return stop_at is not None and it >= stop_at
+
+    out = adaptive_schedule(fs, fs.without_demonstrations(), obj, c_theta, cfg, report, HistoryRecorder(), state)
+    return out, calls
+
+
+def _check_against_lp(fs, c, out, tol_h):
+    theta, _, dual, status, _, _, _ = out
+    m, M = float(lp_bound(fs, c, "min").value), float(lp_bound(fs, c, "max").value)
+    c_theta = fs.space.pullback(c)
+    lo, hi = float(theta[0] @ c_theta), float(theta[1] @ c_theta)
+    assert status == Status.CONVERGED
+    # the stopping rule: violation and weak-duality gap below tol * H, hence the value within about that of the LP
+    assert abs(lo - m) <= 2 * tol_h and abs(hi - M) <= 2 * tol_h
+    assert float(dual[0]) <= m + 1e-9 and -float(dual[1]) >= M - 1e-9  # weak duality holds exactly
+    assert float(violation(fs, theta).max()) <= tol_h
+
+
+def test_adaptive_schedule_matches_the_lp_and_warm_starts():
+    pr = random_problem(4, 2, 3, seed=3, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1)
+    fs, c, H = pr.feasible_set, pr.c, 3
+    cfg = PDSMConfig(check_every=32)
+    out, calls = _run(fs, c, cfg)
+    _check_against_lp(fs, c, out, cfg.tol * H)
+    iters, state, per = out[4], out[5], out[6]
+    assert calls and calls[-1] == iters and per.shape == (2,) and int(per.max()) == iters
+    assert state.iterations == iters and state.theta.shape == (2, fs.space.dim)
+    # append one comparison (the target's own trajectories: always satisfiable) and warm start from the state
+    tc = TrajectoryComparisons(torch.zeros(1, H, dtype=torch.int64), torch.zeros(1, H, dtype=torch.int64),
+                               torch.ones(1, H, dtype=torch.int64), torch.ones(1, H, dtype=torch.int64),
+                               torch.tensor([0.5], dtype=torch.float64))
+    more = fs.concat(type(fs)(fs.space, trajectory_comparisons=tc))
+    warm, _ = _run(more, c, cfg, state)
+    _check_against_lp(more, c, warm, cfg.tol * H)
+    assert warm[5].iterations == iters + warm[4]  # counts from the cold start
+
+
+def test_a_report_returning_true_stops_the_schedule():
+    pr = random_problem(4, 2, 3, seed=4, demonstrations=1, trajectory_comparisons=3, policy_comparisons=1)
+    out, calls = _run(pr.feasible_set, pr.c, PDSMConfig(check_every=8, tol=1e-9), stop_at=16)
+    assert out[3] == Status.STOPPED and out[4] == 16 and calls == [8, 16]
+    assert all(math.isfinite(float(v)) for v in out[0].reshape(-1))
+
+
+@pytest.mark.parametrize("K", [5])
+def test_budget_exhausted_gives_max_iterations(K):
+    pr = random_problem(4, 2, 3, seed=5, demonstrations=1, trajectory_comparisons=3, policy_comparisons=1)
+    out, calls = _run(pr.feasible_set, pr.c, PDSMConfig(iterations=K, check_every=100, tol=1e-12))
+    assert out[3] == Status.MAX_ITERATIONS and out[4] == K and calls == [K]
+    assert out[6].tolist() == [K, K]
