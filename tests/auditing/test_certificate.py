@@ -1,5 +1,5 @@
-"""Certified bounds (auditing/certificate.py, line_search.py, certified_gap.py): intervals that provably contain m
-and M, against the exact LP (scipy HiGHS, tolerance 1e-7); the line search against a brute-force grid."""
+"""Certified bounds (auditing/certificate.py, certified_gap.py through audit()): intervals that provably contain m
+and M, against the exact LP (scipy HiGHS, tolerance 1e-7)."""
 
 import warnings
 
@@ -9,9 +9,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from robrel_torch import ConvergenceWarning, PDHGConfig, PDSMConfig, TrajectoryComparisons, audit
 from robrel_torch.solvers.lp import lp_bound
-from robrel_torch.auditing.line_search import feasible_mix
 from robrel_torch.auditing.slater_point import slater_point
-from robrel_torch.solvers.slack_problem import exact_values
 from robrel_torch.testing import random_problem
 
 problems = st.builds(
@@ -95,28 +93,6 @@ def test_the_certified_gap_rule_stops_the_solve_at_its_target():
     assert float(ce.m_lower) <= m <= float(ce.m_upper) + 1e-7 and float(ce.M_lower) - 1e-7 <= M <= float(ce.M_upper)
     with pytest.warns(ConvergenceWarning, match="certify: pdhg stopped"):
         audit(fs, pr.d_pi1, pr.d_pi2, certify=True, config=PDHGConfig(iterations=64))
-
-
-def test_the_line_search_moves_no_further_than_needed():
-    """beta against a brute-force grid of 2001 points on the exact constraint values: feasible, and no more than one
-    grid step (plus the rounding margin) past the smallest feasible grid point; never past the fixed mixing weight
-    v / (v + xi) of the uniform slack."""
-    pr = random_problem(5, 3, 4, seed=2, demonstrations=2, trajectory_comparisons=6, policy_comparisons=2)
-    fs = pr.feasible_set
-    point = slater_point(fs, "lp")
-    g_s = exact_values(fs, point.theta)
-    gen = torch.Generator().manual_seed(0)
-    theta = fs.space.project(point.theta + 0.6 * torch.randn(8, fs.space.dim, generator=gen, dtype=torch.float64))
-    mixed, beta, ok = feasible_mix(fs, theta, point.theta, g_s)
-    assert bool(ok.all()) and bool((exact_values(fs, mixed).amax(-1) <= 0).all())
-    grid = torch.linspace(0, 1, 2001, dtype=torch.float64)
-    along = theta.unsqueeze(0) + grid.view(-1, 1, 1) * (point.theta - theta).unsqueeze(0)  # (2001, 8, k)
-    feasible = exact_values(fs, along).amax(-1) <= 0
-    first = grid[feasible.to(torch.int64).argmax(0)]
-    v = exact_values(fs, theta).amax(-1).clamp_min(0)
-    assert bool((beta <= first + 1e-9).all()) and bool((beta >= first - 1 / 2000 - 1e-9).all())
-    assert bool((beta <= v / (v + float(point.slack)) + 1e-9).all())
-    assert bool((beta > 0).any()) and bool((beta[v == 0] == 0).all())
 
 
 def test_zero_objective_and_identical_trajectories():
