@@ -45,7 +45,8 @@ def write_many_audits(path: str | Path, n_audits: int, *, S: int = 6, A: int = 3
                       demonstrations: int = 2, policy_comparisons: int = 2, comparisons: tuple[int, int] = (4, 10),
                       trajectories: int = 80, slack: float = 0.1, expert_noise: float = 0.2, seed: int = 0,
                       solver: dict | None = None) -> Path:
-    """Write a bundle of ``n_audits`` audits (named :func:`audit_name`) at ``path`` (a folder, created if missing; files of the same names are replaced).
+    """Write a bundle of ``n_audits`` audits (named :func:`audit_name`) at ``path`` (a folder, created if
+    missing; files of the same names are replaced).
 
     ``comparisons = (lo, hi)``: each audit gets ``lo..hi`` trajectory comparisons (uniform).  ``solver``:
     the manifest's ``[solver]`` table.  Deterministic in ``seed``.  Returns the bundle's path.
