@@ -5,28 +5,12 @@ References: numpy forward-pass occupancies, enumeration of deterministic policie
 frequencies.
 """
 
-import itertools
 
 import numpy as np
 import torch
 
 from robrel_torch.finite_sample.synthetic_problem import synthetic_problem
-
-
-def np_occupancy(P, mu, pi):
-    H, S, A, _ = P.shape
-    d = np.zeros((H, S, A))
-    rho = mu.copy()
-    for h in range(H):
-        d[h] = rho[:, None] * pi[h]
-        rho = np.einsum("sa,sat->t", d[h], P[h])
-    return d
-
-
-def brute_optimal_return(P, mu, r):
-    H, S, A, _ = P.shape
-    return max(float((np_occupancy(P, mu, np.eye(A)[np.array(c).reshape(H, S)]) * r).sum())
-               for c in itertools.product(range(A), repeat=H * S))
+from np_reference import brute_optimal_return, np_occupancy
 
 
 def test_theta_star_satisfies_every_constraint_with_the_margin():

@@ -1,6 +1,5 @@
 """robrel_torch.io.read_environments: transitions CSVs and initial laws, against dense numpy tensors built by hand."""
 
-import csv
 import itertools
 
 import numpy as np
@@ -9,15 +8,9 @@ import torch
 
 from robrel_torch.errors import InputDataError
 from robrel_torch.io.read_environments import read_environments, read_initial, read_transitions
+from np_reference import write_csv as _write
 
 H, S, A = 3, 2, 2
-
-
-def _write(path, header, rows):
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
 
 
 def _law(seed):

@@ -1,7 +1,6 @@
 """robrel_torch.io.read_rewards: the [reward] table, features CSVs and reward-model CSVs, against tensors
 written by hand (and a least-squares solve for a tabular model mapped onto features)."""
 
-import csv
 import itertools
 
 import numpy as np
@@ -11,15 +10,9 @@ import torch
 from robrel_torch.errors import InputDataError
 from robrel_torch.io.read_rewards import read_features, read_reward_model, read_reward_space
 from robrel_torch.model.rewards import RewardSpace
+from np_reference import write_csv as _write
 
 H, S, A = 2, 3, 2
-
-
-def _write(path, header, rows):
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
 
 
 def _full_features(path, phi):

@@ -1,7 +1,6 @@
 """robrel_torch.io.read_rollouts: trajectories.csv, policies.csv and occupancies, against hand-built tensors,
 a numpy count and a numpy forward pass."""
 
-import csv
 
 import numpy as np
 import pytest
@@ -10,16 +9,9 @@ import torch
 from robrel_torch.errors import InputDataError
 from robrel_torch.io.read_rollouts import Occupancies, read_policies, read_trajectories
 from robrel_torch.testing import random_mdp
+from np_reference import write_csv as _write
 
 H, S, A = 2, 3, 2
-
-
-def _write(path, header, rows):
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        w.writerows(rows)
-    return path
 
 
 TRAJ = ["dataset", "trajectory", "step", "state", "action"]

@@ -4,7 +4,6 @@ References: a numpy forward pass for occupancies, enumeration of every determini
 optimal return J*, Monte Carlo counts for the sampler, closed forms for the chain.
 """
 
-import itertools
 
 import numpy as np
 import pytest
@@ -12,27 +11,7 @@ import torch
 
 from robrel_torch.testing.random_problems import (chain_mdp, random_mdp, random_policy, random_problem,
                                                   sample_trajectories)
-
-
-def np_occupancy(P, mu, pi):
-    """d[h, s, a] by a forward pass (numpy): P (H, S, A, S), mu (S,), pi (H, S, A)."""
-    H, S, A, _ = P.shape
-    d = np.zeros((H, S, A))
-    rho = mu.copy()
-    for h in range(H):
-        d[h] = rho[:, None] * pi[h]
-        rho = np.einsum("sa,sat->t", d[h], P[h])
-    return d
-
-
-def brute_optimal_return(P, mu, r):
-    """max over all A^(H S) deterministic policies of <d^pi, r> (numpy enumeration)."""
-    H, S, A, _ = P.shape
-    best = -np.inf
-    for choice in itertools.product(range(A), repeat=H * S):
-        pi = np.eye(A)[np.array(choice).reshape(H, S)]
-        best = max(best, float((np_occupancy(P, mu, pi) * r).sum()))
-    return best
+from np_reference import brute_optimal_return, np_occupancy
 
 
 def test_random_mdp_is_a_seeded_valid_mdp():
