@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from robrel_torch import Demonstration, FeasibleSet, PolicyComparison, RewardSpace, TrajectoryComparisons
+from robrel_torch.auditing import pipeline
 from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
 from robrel_torch.model.mdp import TabularMDP
 from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
@@ -15,6 +16,31 @@ def _one_thread():
     # the CI machines have 2 shared cores: oversubscription makes tiny ops slow
     torch.set_num_threads(1)
     yield
+
+
+# the thread-choice tests of auditing/threads and of robrel audit --threads
+@pytest.fixture
+def four_threads(monkeypatch):
+    """The caller runs 4 intra-op threads, OMP_NUM_THREADS unset; restored afterwards."""
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    before = torch.get_num_threads()
+    torch.set_num_threads(4)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
+def record_threads(monkeypatch):
+    """The thread count each solve ran with."""
+    seen = []
+    real = pipeline.solve_bounds
+
+    def solve(*a, **k):
+        seen.append(torch.get_num_threads())
+        return real(*a, **k)
+
+    monkeypatch.setattr(pipeline, "solve_bounds", solve)
+    return seen
 
 
 def empirical(st, ac, S, A):

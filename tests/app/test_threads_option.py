@@ -1,35 +1,9 @@
 """``robrel audit --threads N``; without it the command chooses by size (one thread for small bundles)."""
 
-import pytest
 import torch
 
-from robrel_torch.auditing import pipeline
 
 from app_helpers import run
-
-
-@pytest.fixture
-def four_threads(monkeypatch):
-    """The caller runs 4 intra-op threads, OMP_NUM_THREADS unset; restored afterwards."""
-    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    before = torch.get_num_threads()
-    torch.set_num_threads(4)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture
-def record_threads(monkeypatch):
-    """The thread count each solve ran with."""
-    seen = []
-    real = pipeline.solve_bounds
-
-    def solve(*a, **k):
-        seen.append(torch.get_num_threads())
-        return real(*a, **k)
-
-    monkeypatch.setattr(pipeline, "solve_bounds", solve)
-    return seen
 
 
 def test_the_command_chooses_and_takes_threads(problem, capsys, four_threads, record_threads):

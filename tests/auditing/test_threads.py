@@ -15,30 +15,6 @@ from robrel_torch.model.sparse_dynamics import SparseTransitions
 from robrel_torch.testing import random_problem
 
 
-@pytest.fixture
-def four_threads(monkeypatch):
-    """The caller runs 4 intra-op threads, OMP_NUM_THREADS unset; restored afterwards."""
-    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    before = torch.get_num_threads()
-    torch.set_num_threads(4)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture
-def record_threads(monkeypatch):
-    """The thread count each solve ran with."""
-    seen = []
-    real = pipeline.solve_bounds
-
-    def solve(*a, **k):
-        seen.append(torch.get_num_threads())
-        return real(*a, **k)
-
-    monkeypatch.setattr(pipeline, "solve_bounds", solve)
-    return seen
-
-
 def test_iteration_work_counts_the_tensors_an_iteration_reads():
     pr = random_problem(6, 3, 4, seed=0, demonstrations=2, trajectory_comparisons=5, policy_comparisons=3)
     fs = pr.feasible_set
