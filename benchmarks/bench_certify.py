@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import random
 import subprocess
 import sys
@@ -39,23 +38,17 @@ from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.slater_point import slater_point  # noqa: E402
 from robrel_torch.testing import random_problem  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from bench_scale import machine as scale_machine  # noqa: E402
+
 FAMILY = dict(demonstrations=2, trajectory_comparisons=50, policy_comparisons=10)
 #: Time limit of the exact Slater-slack LP (the former certificate's first step), up to S = 50.
 SLATER_LP_LIMIT = 120
 
 
 def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
-            "threads": torch.get_num_threads(), "date": time.strftime("%Y-%m-%d"),
-            "load_average": os.getloadavg()}
+    """:func:`bench_scale.machine` plus the load average (certified and uncertified runs share the machine)."""
+    return {**scale_machine(), "load_average": os.getloadavg()}
 
 
 LP_CHILD = r"""
