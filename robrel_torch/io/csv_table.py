@@ -76,13 +76,12 @@ class Table:
             raise self.error(row, column, f"expected a non-negative probability, got {v}")
         return x
 
-    # ------------------------------------------------------------------ tables over (h, s, a)
-    def per_step_state_action(self, shape: tuple[int, int, int], column: str, what: str) -> tuple[torch.Tensor, int]:
+    # ------------------------------------------------------------------ indexed tables
+    def per_step_state_action(self, shape: tuple[int, int, int], column: str, what: str,
+                              ) -> tuple[torch.Tensor, set[tuple[int, int, int]]]:
         """Values of ``column`` given by ``step, state, action`` rows: a float64 tensor ``(H, S, A)``
-        (zero where no row gives one) and how many entries the rows cover; a duplicate
+        (zero where no row gives one) and the ``(h, s, a)`` the rows cover; a duplicate
         ``(step, state, action)`` is an error naming both rows."""
-        import torch
-
         H, S, A = shape
         out = torch.zeros(H, S, A, dtype=torch.float64)
         seen: dict[tuple, int] = {}
@@ -94,7 +93,20 @@ class Table:
                 raise self.error(row, None, f"duplicate (step, state, action) {idx}; first given in row {seen[idx]}")
             seen[idx] = row
             out[idx] = self.number(row, cells, column, what=what)
-        return out, len(seen)
+        return out, set(seen)
+
+    def per_feature(self, k: int, column: str, what: str) -> tuple[torch.Tensor, set[int]]:
+        """Values of ``column`` given by ``feature`` rows: a float64 tensor ``(k,)`` (zero where no row
+        gives one) and the features the rows cover; a feature given twice is an error naming both rows."""
+        out = torch.zeros(k, dtype=torch.float64)
+        seen: dict[int, int] = {}
+        for row, cells in self.rows:
+            i = self.integer(row, cells, "feature", upper=k, what="feature index")
+            if i in seen:
+                raise self.error(row, "feature", f"feature {i} given twice (first in row {seen[i]})")
+            seen[i] = row
+            out[i] = self.number(row, cells, column, what=what)
+        return out, set(seen)
 
 
 def _decode(path: Path, name: str) -> str:

@@ -70,15 +70,7 @@ def read_coefficients(root: Path, rel: str, key: str, space: RewardSpace) -> Ten
 
 
 def _per_feature(probe: Table, k: int) -> Tensor:
-    g = torch.zeros(k, dtype=torch.float64)
-    seen: dict[int, int] = {}
-    for row, cells in probe.rows:
-        i = probe.integer(row, cells, "feature", upper=k, what="feature index")
-        if i in seen:
-            raise probe.error(row, "feature", f"feature {i} given twice (first in row {seen[i]})")
-        seen[i] = row
-        g[i] = probe.number(row, cells, "coefficient", what="a finite coefficient")
-    return g
+    return probe.per_feature(k, "coefficient", "a finite coefficient")[0]
 
 
 def _per_entry(probe: Table, shape: tuple[int, int, int]) -> Tensor:

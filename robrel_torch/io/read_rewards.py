@@ -126,14 +126,7 @@ def read_reward_model(root: Path, rel: str, key: str, space: RewardSpace) -> Ten
 
 
 def _theta(probe: Table, rel: str, k: int) -> Tensor:
-    theta = torch.zeros(k, dtype=torch.float64)
-    seen: dict[int, int] = {}
-    for row, cells in probe.rows:
-        i = probe.integer(row, cells, "feature", upper=k, what="feature index")
-        if i in seen:
-            raise probe.error(row, "feature", f"feature {i} given twice (first in row {seen[i]})")
-        seen[i] = row
-        theta[i] = probe.number(row, cells, "weight", what="a finite weight")
+    theta, seen = probe.per_feature(k, "weight", "a finite weight")
     if len(seen) != k:
         miss = next(i for i in range(k) if i not in seen)
         raise InputDataError(f"{rel}: no row for feature {miss}; every feature 0..{k - 1} needs a weight")
@@ -142,10 +135,8 @@ def _theta(probe: Table, rel: str, k: int) -> Tensor:
 
 def _tabular(probe: Table, rel: str, shape: tuple[int, int, int]) -> Tensor:
     H, S, A = shape
-    r, covered = probe.per_step_state_action(shape, "reward", "a finite reward")
-    if covered != H * S * A:
-        seen = {(int(probe.text(row, cells, "step")), int(probe.text(row, cells, "state")),
-                 int(probe.text(row, cells, "action"))) for row, cells in probe.rows}
+    r, seen = probe.per_step_state_action(shape, "reward", "a finite reward")
+    if len(seen) != H * S * A:
         miss = next(i for i in itertools.product(range(H), range(S), range(A)) if i not in seen)
         raise InputDataError(f"{rel}: no row for (step, state, action) {miss}; every one must be covered")
     return r
