@@ -76,6 +76,18 @@ def _estimate_rows(report: "AuditReport", sources: Sequence[str], B: int) -> lis
     return rows
 
 
+def _batch_size(caller: str, what: str, batch: tuple[int, ...], names: Sequence[str],
+                reward_sources: Sequence[str], n_rewards: int) -> int:
+    """``B`` of a result of batch shape ``()`` or ``(B,)``, checked against one name per audit and one
+    source per audited reward."""
+    B = batch[0] if len(batch) == 1 else 1
+    if len(batch) > 1 or len(names) != B:
+        raise InputDataError(f"{caller}: {len(names)} names for a {what} of batch shape {batch}")
+    if len(reward_sources) != n_rewards:
+        raise InputDataError(f"{caller}: {len(reward_sources)} sources for {n_rewards} audited rewards")
+    return B
+
+
 def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpace,
                   reward_sources: Sequence[str] = ()) -> list[dict]:
     """The ``robrel-report/1`` entries of ``report``, one per name (all numbers Python floats).
@@ -87,13 +99,8 @@ def audit_entries(report: "AuditReport", names: Sequence[str], space: RewardSpac
     entry ``"certificate": {"m_lower", "m_upper", "M_lower", "M_upper"}`` (after ``reward_max``), and
     its estimates' ``worst_case_loss`` are the certified ones already.
     """
-    batch = tuple(report.m.shape)
-    B = batch[0] if len(batch) == 1 else 1
-    if len(batch) > 1 or len(names) != B:
-        raise InputDataError(f"audit_entries: {len(names)} names for a report of batch shape {batch}")
-    if len(reward_sources) != len(report.reward_estimates):
-        raise InputDataError(f"audit_entries: {len(reward_sources)} sources for "
-                             f"{len(report.reward_estimates)} audited rewards")
+    B = _batch_size("audit_entries", "report", tuple(report.m.shape), names, reward_sources,
+                    len(report.reward_estimates))
     m, M = _column(report.m, B), _column(report.M, B)
     x_robust, unin = _column(report.x_robust, B), _column(report.uninformativeness, B)
     violation = _column(report.max_violation, B)
@@ -124,13 +131,8 @@ def reward_entries(deployment: "RewardDeployment", names: Sequence[str],
     ``estimates`` (one per reward model: ``source``, ``worst_case_loss``, ``in_feasible_set``) and ``solver``
     (``seconds``: the batch's solve time divided by the number of audits).
     """
-    batch = tuple(deployment.radius.shape)
-    B = batch[0] if len(batch) == 1 else 1
-    if len(batch) > 1 or len(names) != B:
-        raise InputDataError(f"reward_entries: {len(names)} names for a deployment of batch shape {batch}")
-    if len(reward_sources) != len(deployment.reward_estimates):
-        raise InputDataError(f"reward_entries: {len(reward_sources)} sources for "
-                             f"{len(deployment.reward_estimates)} audited rewards")
+    B = _batch_size("reward_entries", "deployment", tuple(deployment.radius.shape), names, reward_sources,
+                    len(deployment.reward_estimates))
     k = deployment.center.shape[-1]
 
     def rows(t: Tensor) -> list:
