@@ -55,3 +55,21 @@ def _tetrahedron_bundle(path):
         preferences=[{"preferred": trajectory_id("probe", 0), "rejected": trajectory_id("probe", 1), "t": -1.0}],
         features=phi.reshape(1, 5, 1, 3), lower=-1.0, upper=1.0, shape=(1, 5, 1),
         reward_models={"models/center.csv": torch.zeros(3), "models/vertex.csv": torch.ones(3)}))
+
+
+def interrupt_after(monkeypatch, n):
+    """``solve_audits`` patched (through ``monkeypatch``) to raise KeyboardInterrupt once ``n`` entries are
+    journaled: a killed run."""
+    import robrel_torch.io.named_audits as batch
+    real = batch.solve_audits
+
+    def fake(*a, on_entry=None, **k):
+        count = [0]
+
+        def wrapped(e):
+            on_entry(e)
+            count[0] += 1
+            if count[0] >= n:
+                raise KeyboardInterrupt
+        return real(*a, on_entry=wrapped, **k)
+    monkeypatch.setattr(batch, "solve_audits", fake)

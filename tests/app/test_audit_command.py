@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from app_helpers import _sub, _tetrahedron_bundle, run
+from app_helpers import _sub, _tetrahedron_bundle, interrupt_after, run
 from conftest import Problem
 
 
@@ -78,22 +78,6 @@ def _snapshot(root: Path):
     return {q.relative_to(root): (q.stat().st_mtime_ns, q.read_bytes() if q.is_file() else None) for q in root.rglob("*")}
 
 
-def _interrupt_after(monkeypatch, n):
-    import robrel_torch.io.named_audits as batch
-    real = batch.solve_audits
-
-    def fake(*a, on_entry=None, **k):
-        count = [0]
-
-        def wrapped(e):
-            on_entry(e)
-            count[0] += 1
-            if count[0] >= n:
-                raise KeyboardInterrupt
-        return real(*a, on_entry=wrapped, **k)
-    monkeypatch.setattr(batch, "solve_audits", fake)
-
-
 def test_resume(tmp_path, capsys, monkeypatch):
     p = Problem(tmp_path / "b", audits=("a", "b", "c"))
     snap = _snapshot(p.path)
@@ -103,7 +87,7 @@ def test_resume(tmp_path, capsys, monkeypatch):
     out.parent.mkdir()
     journal = out.parent / "r.json.partial.jsonl"
     with monkeypatch.context() as m:
-        _interrupt_after(m, 2)
+        interrupt_after(m, 2)
         rc, _, err = run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet")
     assert rc == 130 and not out.exists()
     lines = journal.read_text().splitlines()
@@ -132,7 +116,7 @@ def test_resume_refuses_changes(tmp_path, capsys, monkeypatch):
     p = Problem(tmp_path / "b", audits=("a", "b", "c"))
     out = tmp_path / "r.json"
     with monkeypatch.context() as m:
-        _interrupt_after(m, 1)
+        interrupt_after(m, 1)
         assert run(capsys, "audit", p.path, "--method", "lp", "--json", out, "--quiet")[0] == 130
     rc, _, err = run(capsys, "audit", p.path, "--method", "pdsm", "--json", out, "--quiet", "--resume")
     assert rc == 2 and "settings changed" in err.strip().splitlines()[-1]
@@ -254,19 +238,12 @@ def test_settings_file_option_not_taken(problem, capsys, tmp_path):
 
 def test_journal_settings_name_the_method_that_runs(problem, capsys, monkeypatch):
     """--resume across --method auto and the method auto picks is the same computation: allowed."""
-    out = problem.path.parent / "r.json"
     import robrel_torch.io.named_audits as batch
 
+    out = problem.path.parent / "r.json"
     real = batch.solve_audits
-
-    def interrupted(audits, *a, on_entry=None, **k):
-        def stop(entry):
-            on_entry(entry)
-            raise KeyboardInterrupt
-        return real(audits, *a, on_entry=stop, **k)
-
     with monkeypatch.context() as m:
-        m.setattr(batch, "solve_audits", interrupted)
+        interrupt_after(m, 1)
         assert run(capsys, "audit", problem.path, "--quiet", "--json", out, "--method", "lp")[0] == 130
     header = json.loads(out.with_name("r.json.partial.jsonl").read_text().splitlines()[0])
     assert header["settings"] == {"method": "lp", "solver": "auto", "time_limit": None}

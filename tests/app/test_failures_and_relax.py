@@ -14,7 +14,7 @@ from robrel_torch.io import read_bundle
 from robrel_torch.io.report_format import RELAX_MODES
 from robrel_torch.solvers.lp import minimum_total_violation, slater_slack
 
-from app_helpers import run
+from app_helpers import interrupt_after, run
 from conftest import Problem
 
 
@@ -112,19 +112,9 @@ def test_relax_with_a_batched_method_and_the_csv(bad, capsys):
 
 def test_relax_is_part_of_the_journal_settings(bad, tmp_path, capsys, monkeypatch):
     """A run with --relax and one without are different computations: --resume refuses to mix them."""
-    import robrel_torch.io.named_audits as batch
-
     out = tmp_path / "r.json"
-    real = batch.solve_audits
-
-    def interrupted(audits, *a, on_entry=None, **k):
-        def stop(entry):
-            on_entry(entry)
-            raise KeyboardInterrupt
-        return real(audits, *a, on_entry=stop, **k)
-
     with monkeypatch.context() as m:
-        m.setattr(batch, "solve_audits", interrupted)
+        interrupt_after(m, 1)
         rc = run(capsys, "audit", bad.path, "--quiet", "--json", out, "--method", "lp", "--relax", "uniform")[0]
         assert rc == 130
     header = json.loads(out.with_name("r.json.partial.jsonl").read_text().splitlines()[0])
