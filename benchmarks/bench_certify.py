@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import random
-import subprocess
 import sys
 import time
 import warnings
@@ -39,7 +38,7 @@ from robrel_torch.auditing.slater_point import slater_point  # noqa: E402
 from robrel_torch.testing import random_problem  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from bench_scale import machine as scale_machine  # noqa: E402
+from bench_scale import machine as scale_machine, run_code  # noqa: E402
 
 FAMILY = dict(demonstrations=2, trajectory_comparisons=50, policy_comparisons=10)
 #: Time limit of the exact Slater-slack LP (the former certificate's first step), up to S = 50.
@@ -71,14 +70,7 @@ print(json.dumps(out))
 
 
 def run_lp(S, A, H, limit, what="bounds"):
-    code = LP_CHILD.format(root=str(ROOT), S=S, A=A, H=H, family=FAMILY, what=what)
-    try:
-        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=limit)
-    except subprocess.TimeoutExpired:
-        return None
-    if out.returncode != 0:
-        return {"error": out.stderr[-500:]}
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return run_code(LP_CHILD.format(root=str(ROOT), S=S, A=A, H=H, family=FAMILY, what=what), limit)
 
 
 # ---------------------------------------------------------------------- 1. the test families

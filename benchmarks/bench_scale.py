@@ -84,7 +84,12 @@ print(json.dumps({{"seconds": time.perf_counter() - t, "m": m, "M": M}}))
 
 
 def run_lp(S, A, H, succ, limit, seed=0):
-    code = LP_CHILD.format(root=str(ROOT), S=S, A=A, H=H, seed=seed, succ=succ, family=FAMILY)
+    return run_code(LP_CHILD.format(root=str(ROOT), S=S, A=A, H=H, seed=seed, succ=succ, family=FAMILY), limit)
+
+
+def run_code(code: str, limit: float) -> dict | None:
+    """Run ``code`` in a fresh interpreter; its last stdout line as JSON, ``None`` past ``limit`` seconds,
+    ``{"error": ...}`` when it fails."""
     try:
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=limit)
     except subprocess.TimeoutExpired:
