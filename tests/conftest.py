@@ -145,6 +145,15 @@ def _imitation():
     return rollout, make_vec_env
 
 
+def random_fragments(trajectories, length: int, pairs: int, seed: int, log):
+    """imitation's ``RandomFragmenter`` (seeded, logging to ``log``): ``pairs`` fragment pairs of ``length``."""
+    pytest.importorskip("imitation", reason="the optional 'imitation' extra is not installed")
+    from imitation.algorithms.preference_comparisons import RandomFragmenter
+
+    return RandomFragmenter(rng=np.random.default_rng(seed), warning_threshold=0, custom_logger=log)(
+        trajectories, length, pairs)
+
+
 @pytest.fixture(scope="session")
 def frozen_lake():
     """Deterministic FrozenLake-v1 with a TimeLimit of H = 8: the reference model and reward (17 states, the last

@@ -24,14 +24,10 @@ from robrel_torch.training.imitation_data import (
 from robrel_torch.training.interop import comparisons_from_imitation
 from robrel_torch.training.observations import ObservationEncoding
 
+from conftest import random_fragments
+
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
-
-def _fragments(trajectories, length, pairs, seed, log):
-    """imitation's RandomFragmenter, seeded, with a quiet logger."""
-    return pc.RandomFragmenter(rng=np.random.default_rng(seed), warning_threshold=0, custom_logger=log)(
-        trajectories, length, pairs)
-
 
 
 def _dataset(pairs, gatherer):
@@ -61,7 +57,7 @@ def test_ties_are_equalities_that_shrink_the_interval_and_keep_the_true_reward(f
     """SyntheticGatherer(temperature=0) labels equal returns 0.5: each is the two-sided G1 = G2 (not dropped); the
     true reward satisfies every row, and the exact bounds with the ties lie inside those without them."""
     fl = frozen_lake
-    pairs = _fragments(fl.trajectories, 4, 120, 3, quiet)
+    pairs = random_fragments(fl.trajectories, 4, 120, 3, quiet)
     ds = _dataset(pairs, pc.SyntheticGatherer(temperature=0, sample=False, custom_logger=quiet))
     g1, g2 = _returns(ds)
     with pytest.warns(SlaterWarning, match=f"{int((g1 == g2).sum())} BTL comparison"):
@@ -85,7 +81,7 @@ def test_a_tiny_temperature_gives_hard_labels_on_both_sides(frozen_lake, quiet):
     """temperature 1e-3: imitation's labels are 1.0 or ~2e-22 (its clipping) for unequal returns: both are hard
     (the cut-off is symmetric), each row prefers the fragment of the larger return; equal returns are 0.5."""
     fl = frozen_lake
-    pairs = _fragments(fl.trajectories, 4, 150, 5, quiet)
+    pairs = random_fragments(fl.trajectories, 4, 150, 5, quiet)
     ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1e-3, sample=False, custom_logger=quiet))
     g1, g2 = _returns(ds)
     q = ds.preferences
@@ -108,7 +104,7 @@ def test_start_steps_are_recovered_from_the_trajectories(frozen_lake, fragmenter
     """RandomFragmenter's fragments are slices of the episodes: their start steps come back exactly (compared with
     the fragmenter's own draws, replayed), and each row's value is the return difference at those steps."""
     fl = frozen_lake
-    pairs = _fragments(fl.trajectories, 3, 60, 7, quiet)
+    pairs = random_fragments(fl.trajectories, 3, 60, 7, quiet)
     ref = fragmenter_draws(fl.trajectories, 3, 60, seed=7)
     frags = [f for p in pairs for f in p]
     np.testing.assert_array_equal(fragment_starts(frags, fl.trajectories), ref)
@@ -138,7 +134,7 @@ def test_start_steps_are_recovered_from_the_trajectories(frozen_lake, fragmenter
 
 def test_copied_fragments_of_unique_content_are_found(seals_random, fragmenter_draws, quiet):
     sr = seals_random
-    pairs = _fragments(sr.trajectories, 10, 20, 2, quiet)
+    pairs = random_fragments(sr.trajectories, 10, 20, 2, quiet)
     copies = [pc.TrajectoryWithRew(obs=f.obs.copy(), acts=f.acts.copy(), infos=None, terminal=f.terminal,
                                    rews=f.rews.copy()) for p in pairs for f in p]
     ref = fragmenter_draws(sr.trajectories, 10, 20, seed=2)
@@ -153,7 +149,7 @@ def test_short_episodes_and_terminal_flags_are_counted(frozen_lake, fragmenter_d
     FrozenLake's map: an episode that ends elsewhere than in a hole or the goal was truncated)."""
     fl = frozen_lake
     L, n = 4, 80
-    pairs = _fragments(fl.trajectories, L, n, 11, quiet)
+    pairs = random_fragments(fl.trajectories, L, n, 11, quiet)
     ds = _dataset(pairs, pc.SyntheticGatherer(temperature=1.0, sample=False, custom_logger=quiet))
     lens = np.array([len(t) for t in fl.trajectories])
     with pytest.warns(DataWarning, match=f"{int((lens < L).sum())} of {len(lens)} episodes are shorter than the "

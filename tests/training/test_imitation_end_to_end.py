@@ -24,6 +24,8 @@ from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.observations import ObservationEncoding
 from robrel_torch.training.reward_nets import tabulate_ensemble, tabulate_reward_net
 
+from conftest import random_fragments
+
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
 rn = pytest.importorskip("imitation.rewards.reward_nets")
@@ -51,8 +53,7 @@ def _train(net, ds, log, trainer=None, epochs=3):
 def test_frozen_lake_run(frozen_lake, fragmenter_draws, quiet):
     fl = frozen_lake
     H, S, A, L, n = fl.H, fl.S, fl.A, 4, 120
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(21), warning_threshold=0, custom_logger=quiet)(
-        fl.trajectories, L, n)
+    pairs = random_fragments(fl.trajectories, L, n, 21, quiet)
     ds = pc.PreferenceDataset()
     ds.push(pairs, pc.SyntheticGatherer(temperature=0, sample=False, custom_logger=quiet)(pairs).astype(np.float32))
     torch.manual_seed(0)
@@ -106,8 +107,7 @@ def test_frozen_lake_run(frozen_lake, fragmenter_draws, quiet):
 def test_seals_random_run(seals_random, quiet):
     sr = seals_random
     H, S, A, beta, tol = sr.H, sr.S, sr.A, 5.0, 1e-3
-    pairs = pc.RandomFragmenter(rng=np.random.default_rng(22), warning_threshold=0, custom_logger=quiet)(
-        sr.trajectories, 5, 100)
+    pairs = random_fragments(sr.trajectories, 5, 100, 22, quiet)
     ds = pc.PreferenceDataset()
     ds.push(pairs, pc.SyntheticGatherer(temperature=beta, sample=False, custom_logger=quiet)(pairs).astype(np.float32))
     assert 0 < ds.preferences.min() and ds.preferences.max() < 1  # soft labels: BTL bands

@@ -23,14 +23,10 @@ from robrel_torch.training.sampled_labels import (
     sampled_label_threshold,
 )
 
+from conftest import random_fragments
+
 pc = pytest.importorskip("imitation.algorithms.preference_comparisons",
                          reason="the optional 'imitation' extra is not installed")
-
-def _fragments(trajectories, length, pairs, seed, log):
-    """imitation's RandomFragmenter, seeded, with a quiet logger."""
-    return pc.RandomFragmenter(rng=np.random.default_rng(seed), warning_threshold=0, custom_logger=log)(
-        trajectories, length, pairs)
-
 
 
 def _frag(states, actions, rews=None):
@@ -117,7 +113,7 @@ def test_sampled_labels_of_seals_random(seals_random, quiet):
     the threshold the judge's reward is feasible and nothing conflicts."""
     sr = seals_random
     H, S, A = sr.H, sr.S, sr.A
-    pairs = _fragments(sr.trajectories, 5, 150, 12, quiet)
+    pairs = random_fragments(sr.trajectories, 5, 150, 12, quiet)
     gatherer = pc.SyntheticGatherer(temperature=1.0, sample=True, rng=np.random.default_rng(2), custom_logger=quiet)
     ds = pc.PreferenceDataset()
     ds.push(pairs, gatherer(pairs).astype(np.float32))
@@ -151,7 +147,7 @@ def test_sampled_labels_of_frozen_lake_tie_in_cycles(frozen_lake, quiet):
     """FrozenLake's returns are mostly 0: imitation samples ties 50/50, and the same fragments come back with
     opposite labels.  These cycles are named; the judge's reward ties on them, so it is still feasible."""
     fl = frozen_lake
-    pairs = _fragments(fl.trajectories, 4, 100, 8, quiet)
+    pairs = random_fragments(fl.trajectories, 4, 100, 8, quiet)
     ds = pc.PreferenceDataset()
     gatherer = pc.SyntheticGatherer(temperature=0.2, sample=True, rng=np.random.default_rng(9), custom_logger=quiet)
     ds.push(pairs, gatherer(pairs).astype(np.float32))
