@@ -11,7 +11,7 @@ Part 2, the command: ``robrel audit BUNDLE`` on 1,000 generated audits in one pr
 and the largest difference of m, M between the two reports.
 
 Usage: python benchmarks/bench_batch_scale.py [--sizes 64 256] [--methods pdsm pdhg] [--audits 1000]
-       [--command-methods pdsm lp]
+       [--command-methods pdsm lp] [--repeats 3]
 One intra-op thread (torch.set_num_threads(1)); the machine's load is what it is: compare ratios, not seconds.
 """
 
@@ -41,26 +41,35 @@ from robrel_torch.solvers.lp import lp_bounds  # noqa: E402
 from robrel_torch.solvers.table import solve_bounds  # noqa: E402
 
 
-def solver_times(work: Path, n: int, method: str) -> dict:
-    """Batched vs one by one, to convergence, on ``n`` generated audits; errors against each other and the LP."""
+def solver_times(work: Path, n: int, method: str, repeats: int) -> dict:
+    """Batched vs one by one, to convergence, on ``n`` generated audits; errors against each other and the LP.
+
+    The two are timed in turn ``repeats`` times (batch, loop, batch, loop, ...): the ratio reported is the
+    median of the repeats' ratios, so a burst of load on this shared machine moves one repeat, not the figure."""
     bundle = read_bundle(write_many_audits(work / f"solve{n}", n, seed=0))
     sets = list(bundle.audits.values())
     solve_bounds(sets[0], bundle.c, method=method)  # warm-up
-    t0 = time.perf_counter()
-    lo, hi = solve_bounds(FeasibleSet.stack(sets), bundle.c, method=method)
-    t_batch = time.perf_counter() - t0
-    t0, alone, its = time.perf_counter(), [], []
-    for fs in sets:
-        a, b = solve_bounds(fs, bundle.c, method=method)
-        alone.append((float(a.value), float(b.value)))
-        its.append(int(a.member_iterations) + int(b.member_iterations))
-    t_loop = time.perf_counter() - t0
+    t_batch, t_loop = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        lo, hi = solve_bounds(FeasibleSet.stack(sets), bundle.c, method=method)
+        t_batch.append(time.perf_counter() - t0)
+        t0, alone, its = time.perf_counter(), [], []
+        for fs in sets:
+            a, b = solve_bounds(fs, bundle.c, method=method)
+            alone.append((float(a.value), float(b.value)))
+            its.append(int(a.member_iterations) + int(b.member_iterations))
+        t_loop.append(time.perf_counter() - t0)
+    ratios = sorted(b / a for b, a in zip(t_batch, t_loop))
     L, U = lp_bounds(FeasibleSet.stack(sets), bundle.c)
     diff = max(max(abs(x - float(lo.value[i])), abs(y - float(hi.value[i]))) for i, (x, y) in enumerate(alone))
     lp_err = float(torch.maximum((lo.value - L.value).abs(), (hi.value - U.value).abs()).max())
     batched_its = int(lo.member_iterations.sum() + hi.member_iterations.sum())
-    return {"audits": n, "method": method, "batched_seconds": t_batch, "one_by_one_seconds": t_loop,
-            "ratio": t_batch / t_loop, "speedup": t_loop / t_batch, "batch_iterations": lo.iterations,
+    ratio = ratios[len(ratios) // 2]
+    return {"audits": n, "method": method, "repeats": repeats, "batched_seconds": min(t_batch),
+            "one_by_one_seconds": min(t_loop), "batched_seconds_all": t_batch, "one_by_one_seconds_all": t_loop,
+            "ratio": ratio, "ratio_range": [ratios[0], ratios[-1]], "speedup": 1 / ratio,
+            "batch_iterations": lo.iterations,
             "member_iterations_batched": batched_its, "member_iterations_one_by_one": sum(its),
             "max_abs_diff_batched_vs_alone": diff, "max_abs_error_vs_lp": lp_err, "status": str(lo.status)}
 
@@ -92,6 +101,7 @@ def main() -> None:
     ap.add_argument("--methods", nargs="*", default=["pdsm", "pdhg"])
     ap.add_argument("--audits", type=int, default=1000)
     ap.add_argument("--command-methods", nargs="*", default=["pdsm", "lp"])
+    ap.add_argument("--repeats", type=int, default=3, help="batch / one-by-one timings taken in turn (median ratio)")
     ap.add_argument("--scheduler", default="local:2")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_batch_scale.json"))
     args = ap.parse_args()
@@ -99,16 +109,18 @@ def main() -> None:
     warnings.simplefilter("ignore")
     work = Path(tempfile.mkdtemp(prefix="bench_batch_scale_"))
     try:
-        solves = [solver_times(work, n, m) for m in args.methods for n in args.sizes]
+        solves = [solver_times(work, n, m, args.repeats) for m in args.methods for n in args.sizes]
         commands = [command_times(work, args.audits, m, args.scheduler) for m in args.command_methods]
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print("to convergence, S=6 A=3 H=5, 2 shared demonstrations + 2 policy comparisons, 4-10 comparisons/audit")
-    print(f"{'method':>6} {'audits':>6} {'batched s':>10} {'one-by-one s':>13} {'ratio':>7} {'speedup':>8} "
-          f"{'member its b/1':>15} {'|b-1|':>9} {'|b-LP|':>9}")
+    print(f"batched and one by one timed in turn {args.repeats} times; ratio: the median, [min, max]; seconds: the min")
+    print(f"{'method':>6} {'audits':>6} {'batched s':>10} {'one-by-one s':>13} {'ratio':>7} {'range':>13} "
+          f"{'speedup':>8} {'member its b/1':>15} {'|b-1|':>9} {'|b-LP|':>9}")
     for r in solves:
+        lo_r, hi_r = r["ratio_range"]
         print(f"{r['method']:>6} {r['audits']:>6} {r['batched_seconds']:>10.2f} {r['one_by_one_seconds']:>13.2f} "
-              f"{r['ratio']:>7.3f} {r['speedup']:>8.1f} "
+              f"{r['ratio']:>7.3f} {f'[{lo_r:.3f}, {hi_r:.3f}]':>13} {r['speedup']:>8.1f} "
               f"{r['member_iterations_batched'] / r['member_iterations_one_by_one']:>15.3f} "
               f"{r['max_abs_diff_batched_vs_alone']:>9.1e} {r['max_abs_error_vs_lp']:>9.1e}")
     print(f"robrel audit, {args.audits} generated audits: one process vs --scheduler {args.scheduler} (wall, whole command)")

@@ -230,7 +230,7 @@ class RewardSpace:
         if self.radius is not None:
             norm = torch.linalg.vector_norm(theta, dim=-1, keepdim=True)
             return theta * (self.radius / norm.clamp_min(self.radius))
-        return torch.maximum(torch.minimum(theta, self.upper), self.lower)
+        return torch.clamp(theta, self.lower, self.upper)
 
     def contains(self, theta: Tensor, tol: float = 1e-6) -> Tensor:
         """``(*B,)`` bool: ``theta`` lies in the box (ball) up to ``tol``."""

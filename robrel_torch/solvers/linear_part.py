@@ -18,15 +18,28 @@ from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
 from .compaction import select_blocks
-from .shared import power_iteration
+from .shared import top_singular_pair
 
-__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW"]
+__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "rows_times"]
 
 
 #: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
 DENSE_LIMIT = 4_000_000
 #: Rows with a smaller fraction of non-zeros are stored as a sparse CSR matrix.
 SPARSE_BELOW = 0.1
+#: From this many entries of materialised rows (all problems together: a batch of audits, not one audit), the
+#: iteration's two products read a float32 copy of the rows: they are bound by memory, and float32 halves it.
+#: The checks (exact violation, weak-duality bound, stopping rule) stay in the rows' own precision.
+FLOAT32_FROM = 1 << 17
+
+
+def rows_times(rows: Tensor, v: Tensor) -> Tensor:
+    """``(N, R)``: each problem's rows ``rows (N, R, k)`` times its vector ``v (N, k)``.
+
+    Computed as the row vector ``v^T`` times ``rows^T`` (a strided view, no copy): on CPU this batched
+    product runs about twice as fast as ``rows @ v`` for the small blocks of a batch of audits
+    (``benchmarks/bench_batch_scale.py``)."""
+    return torch.bmm(v.unsqueeze(1), rows.transpose(1, 2)).squeeze(1)
 
 
 class LinearPart:
@@ -80,6 +93,7 @@ class LinearPart:
                     self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
                 self.sparse_t = rhs
         self._G: Tensor | None = None
+        self._G32: tuple[Tensor, Tensor] | None = None
         self._t: Tensor | None = None
 
     def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
@@ -137,9 +151,29 @@ class LinearPart:
                 self._G, self._t = self.cuts, self.cut_t
         return self._G, self._t  # type: ignore[return-value]
 
+    def _float32_rows(self) -> Tensor | None:
+        """The fused rows in float32 when the iteration should use them (float64 rows, at least
+        :data:`FLOAT32_FROM` entries), else ``None``; the copy is made again only when the rows changed."""
+        if self.sparse is not None or (self.dense is None and self.nL):
+            return None
+        G, _ = self._fused()
+        if G.dtype != torch.float64 or G.numel() < FLOAT32_FROM:
+            return None
+        if self._G32 is None or self._G32[0] is not G:
+            self._G32 = (G, G.to(torch.float32))
+        return self._G32[1]
+
+    def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
+        """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` (and the context of
+        :meth:`transpose`), the product in float32 on large materialised rows (:data:`FLOAT32_FROM`)."""
+        rows = self._float32_rows()
+        if rows is None:
+            return self.forward(theta, lead)
+        return rows_times(rows, theta.to(rows.dtype)).to(theta.dtype) - self._fused()[1], ("float32",)
+
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
-        return torch.bmm(self.cuts, theta.unsqueeze(-1)).squeeze(-1) - self.cut_t
+        return rows_times(self.cuts, theta) - self.cut_t
 
     def _sparse_values(self, theta: Tensor) -> Tensor:
         out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]
@@ -151,7 +185,7 @@ class LinearPart:
             return torch.cat([self.cut_values(theta), self._sparse_values(theta) - self.sparse_t], -1), ("sparse",)
         if self.dense is not None or not self.nL:
             G, t = self._fused()
-            return torch.bmm(G, theta.unsqueeze(-1)).squeeze(-1) - t, ()
+            return rows_times(G, theta) - t, ()
         th_req = theta.detach().requires_grad_(True)
         g_lin = self.lin.values(th_req.reshape(*lead, -1)).reshape(theta.shape[0], -1) / self.lscale
         return torch.cat([self.cut_values(theta), g_lin.detach()], -1), (th_req, g_lin)
@@ -161,6 +195,9 @@ class LinearPart:
         if not ctx:
             G, _ = self._fused()
             return torch.bmm(lam.unsqueeze(1), G).squeeze(1)
+        if ctx[0] == "float32":  # from step_forward: the same float32 rows
+            rows = self._G32[1]  # type: ignore[index]
+            return torch.bmm(lam.to(rows.dtype).unsqueeze(1), rows).squeeze(1).to(lam.dtype)
         if ctx[0] == "sparse":
             lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
             return torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1) + lin
@@ -178,21 +215,26 @@ class LinearPart:
 
     def jvp(self, theta: Tensor, v: Tensor, lead: tuple[int, ...]) -> Tensor:
         if self.sparse is not None:
-            return torch.cat([torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1), self._sparse_values(v)], -1)
+            return torch.cat([rows_times(self.cuts, v), self._sparse_values(v)], -1)
         if self.dense is not None or not self.nL:
             G, _ = self._fused()
-            return torch.bmm(G, v.unsqueeze(-1)).squeeze(-1)
-        parts = [torch.bmm(self.cuts, v.unsqueeze(-1)).squeeze(-1)]
+            return rows_times(G, v)
+        parts = [rows_times(self.cuts, v)]
         parts.append(self.lin.jvp(theta.reshape(*lead, -1), v.reshape(*lead, -1)).reshape(v.shape[0], -1)
                      / self.lscale)
         return torch.cat(parts, -1)
 
-    def operator_norm(self, theta: Tensor, lead: tuple[int, ...], iters: int = 40) -> Tensor:
-        """Largest singular value ``(N, 1)`` of the scaled Jacobian (power iteration on ``J^T J``, every
-        problem from the same start vector, so a problem's estimate does not depend on its batch)."""
-        gen = torch.Generator(device="cpu").manual_seed(0)
-        v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
-        v = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
+    def operator_norm(self, theta: Tensor, lead: tuple[int, ...], iters: int = 40,
+                      start: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Largest singular value ``(N, 1)`` of the scaled Jacobian and its right singular vector ``(N, k)``.
+
+        Power iteration on ``J^T J``: ``iters`` products from ``start (N, k)`` (a unit vector per problem: the
+        vector an earlier estimate returned) or, without one, every problem from the same fixed vector, so a
+        problem's estimate never depends on its batch."""
+        if start is None:
+            gen = torch.Generator(device="cpu").manual_seed(0)
+            v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
+            start = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
 
         _, ctx0 = self.forward(theta, lead)
         reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
@@ -201,7 +243,8 @@ class LinearPart:
             ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
             return self.transpose(ctx, self.jvp(theta, u, lead))
 
-        return power_iteration(normal, v, iters).clamp_min(1e-12)
+        sigma, vec = top_singular_pair(normal, start, iters)
+        return sigma.clamp_min(1e-12), vec
 
     def select(self, idx: Tensor, lin: FeasibleSet) -> "LinearPart":
         """The linear part of problems ``idx (n,)`` only (``lin``: their comparisons, a batch ``(n,)`` or a single set)."""
@@ -216,6 +259,7 @@ class LinearPart:
             out.sparse_T = select_blocks(self.sparse_T, idx, self.k, self.nL)  # type: ignore[arg-type]
             out.sparse_t = self.sparse_t[idx]  # type: ignore[index]
         out._G = out._t = None
+        out._G32 = None
         return out
 
     def clear_cuts(self, drop: Tensor) -> None:

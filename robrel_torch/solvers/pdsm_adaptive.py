@@ -34,7 +34,11 @@ from .linear_part import LinearPart
 from .result import HistoryRecorder, Status
 from .shared import update_primal_weight
 
-__all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN"]
+__all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN", "REFRESH_ITERATIONS"]
+
+#: Power iterations that re-estimate ``||J||`` after a check changed a problem's cuts, warm started from
+#: its previous singular vector (the first estimate takes 40 from a fixed vector).
+REFRESH_ITERATIONS = 10
 
 #: A cut whose multiplier is zero and whose slack exceeds this many box diameters for 3 checks is dropped.
 PRUNE_MARGIN = 1e-3
@@ -42,9 +46,14 @@ PRUNE_MARGIN = 1e-3
 
 def project_dual(lam: Tensor, radius: float) -> Tensor:
     """Projection onto ``D+ = {lambda >= 0, ||lambda||_2 <= radius}`` (last axis)."""
-    lam = lam.clamp_min(0)
+    return project_dual_(lam.clone(), radius)
+
+
+def project_dual_(lam: Tensor, radius: float) -> Tensor:
+    """:func:`project_dual` in place (``lam`` is overwritten and returned): four kernels, for the step's loop."""
+    lam = lam.clamp_min_(0)
     norm = torch.linalg.vector_norm(lam, dim=-1, keepdim=True)
-    return lam * torch.clamp(radius / norm.clamp_min(1e-300), max=1.0)
+    return lam.mul_(radius / norm.clamp_min_(radius))
 
 
 def violation(fs: FeasibleSet, theta: Tensor) -> Tensor:
@@ -183,7 +192,8 @@ class _Iterate:
     """The primal-dual iterate and what the steps and restarts need.
 
     ``theta (N, k)``, ``lam (N, C + nL)`` (cuts first), ``omega (N, 1)`` the primal weight, ``op (N, 1)``
-    the scaled Jacobian's norm, ``idle (N, C)`` checks each problem's cut has been idle, running sums and count of
+    the scaled Jacobian's norm and ``op_vector (N, k)`` its right singular vector (the warm start of the next
+    estimate), ``idle (N, C)`` checks each problem's cut has been idle, running sums and count of
     the average since the last restart, the anchor (last restart point), the previous constraint value.
     """
 
@@ -191,6 +201,7 @@ class _Iterate:
     lam: Tensor
     omega: Tensor
     op: Tensor
+    op_vector: Tensor
     idle: Tensor
     sum_theta: Tensor
     sum_lam: Tensor
@@ -198,13 +209,27 @@ class _Iterate:
     anchor_theta: Tensor
     anchor_lam: Tensor
     g_prev: Tensor | None = None
+    _steps: tuple | None = None
+
+    def step_sizes(self, eta: float) -> tuple[Tensor, Tensor]:
+        """The dual and primal steps ``sigma = eta omega / ||J||`` and ``tau = eta / (omega ||J||)``, both
+        ``(N, 1)``; computed again only when ``omega`` or ``op`` is a new tensor (a restart, a new estimate,
+        a compaction)."""
+        s = self._steps
+        if s is None or s[0] is not self.omega or s[1] is not self.op or s[2] != eta:
+            self._steps = s = (self.omega, self.op, eta, eta * self.omega / self.op, eta / (self.omega * self.op))
+        return s[3], s[4]
 
     @classmethod
     def start(cls, pb: _Problem, theta: Tensor, lam: Tensor, omega: Tensor) -> "_Iterate":
-        op = pb.part.operator_norm(theta, pb.lead) if lam.shape[-1] else torch.ones_like(omega)
+        if lam.shape[-1]:
+            op, op_vector = pb.part.operator_norm(theta, pb.lead)
+        else:
+            op, op_vector = torch.ones_like(omega), torch.zeros_like(theta)
         idle = torch.zeros(pb.N, pb.part.C, dtype=torch.int64, device=theta.device)
-        return cls(theta=theta, lam=lam, omega=omega, op=op, idle=idle, sum_theta=theta.clone(),
-                   sum_lam=lam.clone(), count=1, anchor_theta=theta.clone(), anchor_lam=lam.clone())
+        return cls(theta=theta, lam=lam, omega=omega, op=op, op_vector=op_vector, idle=idle,
+                   sum_theta=theta.clone(), sum_lam=lam.clone(), count=1, anchor_theta=theta.clone(),
+                   anchor_lam=lam.clone())
 
     def select(self, local: Tensor) -> "_Iterate":
         """The rows ``local (n,)`` of every per-problem tensor (``count`` is common: every problem restarts
@@ -285,13 +310,17 @@ def _warm_start(pb: _Problem, state: PDSMState) -> tuple[_Iterate, _Best]:
 
 # ---------------------------------------------------------------------------------------- steps and checks
 def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
-    """One step: dual ascent on the extrapolated constraint value ``2 g_k - g_{k-1}``, then the primal step."""
-    g, ctx = pb.part.forward(st.theta, pb.lead)
-    ext = g if st.g_prev is None else 2 * g - st.g_prev
+    """One step: dual ascent on the extrapolated constraint value ``2 g_k - g_{k-1}``, then the primal step.
+
+    Fused and in place where the old value is not kept (a batch of small audits is bound by the number of
+    kernels, not their size); the dual and primal step sizes are :meth:`_Iterate.step_sizes`."""
+    g, ctx = pb.part.step_forward(st.theta, pb.lead)
+    ext = g if st.g_prev is None else torch.sub(g, st.g_prev).add_(g)
     st.g_prev = g
-    st.lam = project_dual(st.lam + (eta * st.omega / st.op) * ext, radius)
-    jt = pb.part.transpose(ctx, st.lam)
-    st.theta = pb.fs.space.project(st.theta - (eta / (st.omega * st.op)) * (pb.obj_s + jt))
+    sigma, tau = st.step_sizes(eta)
+    st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
+    grad = pb.part.transpose(ctx, st.lam).add_(pb.obj_s)
+    st.theta = pb.fs.space.project(st.theta.addcmul(tau, grad, value=-1.0))
     st.sum_theta += st.theta
     st.sum_lam += st.lam
     st.count += 1
@@ -402,15 +431,17 @@ def _add_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Tens
 
 def _refresh_norms(pb: _Problem, st: _Iterate, changed: Tensor) -> None:
     """Re-estimate ``||J||`` of the problems whose rows changed (``changed (N,)``), after the check's prune and
-    add: each from the same start vector, so a problem's estimate is what it gets alone."""
+    add: :data:`REFRESH_ITERATIONS` power iterations from each problem's previous singular vector (a few cuts
+    move it little), so a problem's estimate is what it gets alone."""
     idx = changed.nonzero().reshape(-1)
     if not idx.numel():
         return
     if idx.numel() == pb.N:
-        st.op = pb.part.operator_norm(st.theta, pb.lead)
+        st.op, st.op_vector = pb.part.operator_norm(st.theta, pb.lead, REFRESH_ITERATIONS, st.op_vector)
         return
     sub = pb.select(idx)
-    st.op = st.op.index_copy(0, idx, sub.part.operator_norm(st.theta[idx], sub.lead))
+    op, vector = sub.part.operator_norm(st.theta[idx], sub.lead, REFRESH_ITERATIONS, st.op_vector[idx])
+    st.op, st.op_vector = st.op.index_copy(0, idx, op), st.op_vector.index_copy(0, idx, vector)
 
 
 def _restart(st: _Iterate, cand: _Candidate) -> None:

@@ -14,7 +14,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 
-__all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration",
+__all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration", "top_singular_pair",
            "update_primal_weight", "restart_due", "RESTART_SUFFICIENT", "RESTART_NECESSARY", "RESTART_ARTIFICIAL"]
 
 SENSES = ("min", "max")
@@ -70,13 +70,19 @@ def power_iteration(normal: Callable[[Tensor], Tensor], v: Tensor, iterations: i
     Each problem of the leading shape ``*L`` is normalised on its own (after each product, so a
     caller that wants a unit start passes one).
     """
+    return top_singular_pair(normal, v, iterations)[0]
+
+
+def top_singular_pair(normal: Callable[[Tensor], Tensor], v: Tensor, iterations: int) -> tuple[Tensor, Tensor]:
+    """:func:`power_iteration` that also returns its last unit vector ``(*L, n)`` (the estimate of the top right
+    singular vector), for a later warm start after the operator changed a little."""
     sigma = torch.ones(*v.shape[:-1], 1, dtype=v.dtype, device=v.device)
     for _ in range(iterations):
         w = normal(v)
         nrm = torch.linalg.vector_norm(w, dim=-1, keepdim=True)
         sigma = nrm.sqrt()
         v = w / nrm.clamp_min(1e-300)
-    return sigma
+    return sigma, v
 
 
 def update_primal_weight(omega: Tensor, d_primal: Tensor, d_dual: Tensor, mask: Tensor | None = None,

@@ -90,6 +90,28 @@ def test_pdsm_compaction_keeps_each_comparison_storage(audits, path, monkeypatch
         assert abs(float(lo.value[b] - a_lo.value)) <= 1e-9 and abs(float(hi.value[b] - a_hi.value)) <= 1e-9
 
 
+def test_pdsm_float32_steps_keep_the_certificate_and_the_bounds(audits, monkeypatch):
+    """A batch large enough for float32 products in the iteration (forced here: the threshold set to 0) ends
+    within the stopping rule of each member alone (float64 throughout at that size): both are within
+    ``tol H`` of their own dual bounds, so at most ``2 tol H`` apart; the checks stay in float64, so the dual
+    bounds still bound the LP optimum (to 1e-7, HiGHS' own tolerance) and the values are near it."""
+    import robrel_torch.solvers.linear_part as linear_part
+
+    sets, c = audits
+    alone = [pdsm_bounds(fs, c) for fs in sets]
+    monkeypatch.setattr(linear_part, "FLOAT32_FROM", 0)
+    batch = FeasibleSet.stack(sets)
+    lo, hi = pdsm_bounds(batch, c)
+    L, U = lp_bounds(batch, c)
+    tol = 2e-3 * H
+    assert lo.status == hi.status == "converged" and lo.value.dtype == torch.float64
+    for b, (a_lo, a_hi) in enumerate(alone):
+        assert abs(float(lo.value[b] - a_lo.value)) <= 2 * tol and abs(float(hi.value[b] - a_hi.value)) <= 2 * tol
+    assert bool((lo.dual_bound <= L.value + 1e-7).all()) and bool((hi.dual_bound >= U.value - 1e-7).all())
+    assert float(torch.maximum((lo.value - L.value).abs(), (hi.value - U.value).abs()).max()) <= tol + 0.01 * H
+    assert float(torch.cat([lo.max_violation, hi.max_violation]).max()) <= tol
+
+
 @pytest.mark.parametrize("options", [dict(operator="matrix_free"), dict(scheme="halpern"), dict(polish=False)])
 def test_pdhg_compaction_on_each_operator_and_scheme(audits, options):
     """The matrix-free passes (rebuilt on the members left), the Halpern scheme (its anchors and step cut

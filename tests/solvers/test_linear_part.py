@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from robrel_torch import FeasibleSet
-from robrel_torch.solvers.linear_part import LinearPart
+from robrel_torch.solvers.linear_part import FLOAT32_FROM, LinearPart, rows_times
 from robrel_torch.testing import random_problem
 
 
@@ -32,3 +32,44 @@ def test_linear_part_tabular_rows_match_the_dense_rows(S, trajectory_comparisons
     lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
     ref_t = torch.einsum("pbi,bik->pbk", (lam / lscale).reshape(P, B, nL), rows).reshape(N, k)
     assert (part.transpose(ctx, lam) - ref_t).abs().max() <= 1e-12
+
+
+def test_rows_times_is_each_problems_matrix_vector_product():
+    g = torch.Generator().manual_seed(2)
+    rows = torch.randn(5, 7, 11, generator=g, dtype=torch.float64)
+    v = torch.randn(5, 11, generator=g, dtype=torch.float64)
+    ref = torch.stack([rows[n] @ v[n] for n in range(5)])
+    # float64 sums of 11 products
+    assert rows_times(rows, v).shape == (5, 7) and torch.allclose(rows_times(rows, v), ref, atol=1e-13, rtol=0)
+
+
+def _dense_part(B: int):
+    from robrel_torch.solvers.pdsm import _without_demonstrations
+
+    sets = [random_problem(4, 2, 3, seed=s, demonstrations=0, trajectory_comparisons=6,
+                           policy_comparisons=2).feasible_set for s in range(B)]
+    fs = _without_demonstrations(FeasibleSet.stack(sets))
+    N, k, nL = 2 * B, fs.space.dim, fs.n_constraints
+    lscale = torch.ones(N, nL, dtype=torch.float64)
+    return LinearPart(fs, lscale, N, k, torch.float64, torch.device("cpu"), 2), N, k, nL
+
+
+def test_step_products_switch_to_float32_on_large_batches_only():
+    """A batch with at least FLOAT32_FROM row entries steps with float32 products: the same values as the
+    float64 products to float32's relative precision (|g| <= sum of |rows| |theta| <= 2 H here; 24-bit
+    mantissa, sums of 24 terms: 1e-5 absolute is ample); one audit keeps float64 (bit-identical)."""
+    B = FLOAT32_FROM // (2 * 24 * 8) + 1  # 8 rows of 24 entries per problem
+    part, N, k, nL = _dense_part(B)
+    assert part.dense is not None and part.dense.numel() >= FLOAT32_FROM
+    g = torch.Generator().manual_seed(3)
+    theta = torch.rand(N, k, generator=g, dtype=torch.float64)
+    lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
+    g64, ctx64 = part.forward(theta, (2, B))
+    g32, ctx32 = part.step_forward(theta, (2, B))
+    assert ctx32 == ("float32",) and g32.dtype == torch.float64
+    assert 0 < float((g32 - g64).abs().max()) <= 1e-5
+    t32, t64 = part.transpose(ctx32, lam), part.transpose(ctx64, lam)
+    assert t32.dtype == torch.float64 and float((t32 - t64).abs().max()) <= 1e-5
+    small, N1, _, _ = _dense_part(1)
+    th1 = theta[:N1]
+    assert torch.equal(small.step_forward(th1, (2, 1))[0], small.forward(th1, (2, 1))[0])

@@ -10,7 +10,7 @@ import torch
 from robrel_torch.model.feedback import TrajectoryComparisons
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdsm import PDSMConfig
-from robrel_torch.solvers.pdsm_adaptive import adaptive_schedule, project_dual, violation
+from robrel_torch.solvers.pdsm_adaptive import _Iterate, adaptive_schedule, project_dual, project_dual_, violation
 from robrel_torch.solvers.result import HistoryRecorder, Status
 from robrel_torch.testing import random_problem
 
@@ -26,6 +26,30 @@ def test_project_dual_is_the_euclidean_projection():
     vi = torch.einsum("nk,mnk->mn", z - p, w.unsqueeze(1) - p.unsqueeze(0))
     assert float(vi.max()) <= 1e-12
     assert torch.allclose(project_dual(p, 2.0), p, atol=1e-15)  # idempotent
+
+
+def test_project_dual_keeps_its_input_and_the_in_place_one_overwrites_it():
+    z = torch.tensor([[3.0, -1.0, 4.0], [0.1, 0.2, -0.3]], dtype=torch.float64)
+    ref = torch.tensor([[0.6, 0.0, 0.8], [0.1, 0.2, 0.0]], dtype=torch.float64)  # radius 1: (3, 0, 4) / 5
+    z0 = z.clone()
+    assert torch.allclose(project_dual(z, 1.0), ref, atol=1e-15) and torch.equal(z, z0)
+    out = project_dual_(z, 1.0)
+    assert out is z and torch.allclose(z, ref, atol=1e-15)
+
+
+def test_step_sizes_follow_the_primal_weight_and_the_norm():
+    """``sigma = eta omega / ||J||``, ``tau = eta / (omega ||J||)``, recomputed when either tensor is replaced."""
+    t = torch.zeros(2, 3, dtype=torch.float64)
+    st = _Iterate(theta=t, lam=t, omega=torch.tensor([[2.0], [0.5]], dtype=torch.float64),
+                  op=torch.tensor([[4.0], [1.0]], dtype=torch.float64), op_vector=t, idle=t, sum_theta=t, sum_lam=t,
+                  count=1, anchor_theta=t, anchor_lam=t)
+    sigma, tau = st.step_sizes(0.9)
+    assert torch.allclose(sigma[:, 0], torch.tensor([0.45, 0.45], dtype=torch.float64))
+    assert torch.allclose(tau[:, 0], torch.tensor([0.1125, 1.8], dtype=torch.float64))
+    st.omega = torch.tensor([[1.0], [1.0]], dtype=torch.float64)
+    sigma, tau = st.step_sizes(0.9)
+    assert torch.allclose(sigma[:, 0], torch.tensor([0.225, 0.9], dtype=torch.float64))
+    assert torch.allclose(st.step_sizes(0.5)[1][:, 0], torch.tensor([0.125, 0.5], dtype=torch.float64))
 
 
 def test_violation_is_the_largest_positive_constraint_value():

@@ -10,7 +10,7 @@ import torch
 from robrel_torch.errors import InputDataError
 from robrel_torch.solvers.shared import (RESTART_ARTIFICIAL, RESTART_NECESSARY, RESTART_SUFFICIENT, box_min,
                                          check_objective, check_senses, power_iteration, restart_due, sense_signs,
-                                         update_primal_weight)
+                                         top_singular_pair, update_primal_weight)
 from robrel_torch import FeasibleSet
 from robrel_torch.testing import random_problem
 
@@ -69,6 +69,20 @@ def test_power_iteration_gives_the_largest_singular_value_per_problem():
     ref = torch.linalg.svdvals(K)[:, 0]
     # 300 iterations on a generic 4x4 K^T K: the gap ratio^300 is far below 1e-8
     assert sigma.shape == (3, 1) and torch.allclose(sigma[:, 0], ref, rtol=1e-8)
+
+
+def test_top_singular_pair_warm_started_from_its_vector_needs_one_product():
+    """The returned unit vector is the top right singular vector: one more product from it gives the same
+    singular value (to 1e-10, what 300 iterations reached), and ``||K v|| = sigma``."""
+    g = torch.Generator().manual_seed(4)
+    K = torch.randn(3, 6, 4, generator=g, dtype=torch.float64)
+    normal = lambda x: torch.einsum("lij,lik,lk->lj", K, K, x)  # noqa: E731
+    v0 = torch.randn(3, 4, generator=g, dtype=torch.float64)
+    sigma, v = top_singular_pair(normal, v0 / v0.norm(dim=-1, keepdim=True), 300)
+    again, _ = top_singular_pair(normal, v, 1)
+    assert torch.allclose(again, sigma, rtol=1e-10)
+    assert torch.allclose(torch.einsum("lij,lj->li", K, v).norm(dim=-1), sigma[:, 0], rtol=1e-10)
+    assert torch.allclose(v.norm(dim=-1), torch.ones(3, dtype=torch.float64), rtol=1e-12)
 
 
 def test_update_primal_weight_is_pdlp_smoothed_geometric_mean():
