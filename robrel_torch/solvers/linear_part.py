@@ -165,11 +165,12 @@ class LinearPart:
 
     def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
         """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` (and the context of
-        :meth:`transpose`), the product in float32 on large materialised rows (:data:`FLOAT32_FROM`)."""
+        :meth:`transpose`), the product in float32 on large materialised rows (:data:`FLOAT32_FROM`); then
+        :meth:`transpose` returns ``J^T lam`` in float32 too, which the step adds to its float64 objective."""
         rows = self._float32_rows()
         if rows is None:
             return self.forward(theta, lead)
-        return rows_times(rows, theta.to(rows.dtype)).to(theta.dtype) - self._fused()[1], ("float32",)
+        return rows_times(rows, theta.to(rows.dtype)) - self._fused()[1], ("float32",)  # promoted to float64
 
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
@@ -195,9 +196,9 @@ class LinearPart:
         if not ctx:
             G, _ = self._fused()
             return torch.bmm(lam.unsqueeze(1), G).squeeze(1)
-        if ctx[0] == "float32":  # from step_forward: the same float32 rows
+        if ctx[0] == "float32":  # from step_forward: the same float32 rows, a float32 result (the caller adds to it)
             rows = self._G32[1]  # type: ignore[index]
-            return torch.bmm(lam.to(rows.dtype).unsqueeze(1), rows).squeeze(1).to(lam.dtype)
+            return torch.bmm(lam.to(rows.dtype).unsqueeze(1), rows).squeeze(1)
         if ctx[0] == "sparse":
             lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
             return torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1) + lin
@@ -236,12 +237,17 @@ class LinearPart:
             v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
             start = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
 
-        _, ctx0 = self.forward(theta, lead)
-        reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
+        rows = self._float32_rows()
+        if rows is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
+            def normal(u: Tensor) -> Tensor:
+                return torch.bmm(rows_times(rows, u.to(rows.dtype)).unsqueeze(1), rows).squeeze(1).to(u.dtype)
+        else:
+            _, ctx0 = self.forward(theta, lead)
+            reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
 
-        def normal(u: Tensor) -> Tensor:
-            ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
-            return self.transpose(ctx, self.jvp(theta, u, lead))
+            def normal(u: Tensor) -> Tensor:
+                ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
+                return self.transpose(ctx, self.jvp(theta, u, lead))
 
         sigma, vec = top_singular_pair(normal, start, iters)
         return sigma.clamp_min(1e-12), vec

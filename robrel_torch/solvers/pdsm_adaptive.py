@@ -319,7 +319,7 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
     st.g_prev = g
     sigma, tau = st.step_sizes(eta)
     st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
-    grad = pb.part.transpose(ctx, st.lam).add_(pb.obj_s)
+    grad = torch.add(pb.part.transpose(ctx, st.lam), pb.obj_s)  # float64 (the float32 products promoted)
     st.theta = pb.fs.space.project(st.theta.addcmul(tau, grad, value=-1.0))
     st.sum_theta += st.theta
     st.sum_lam += st.lam

@@ -69,7 +69,7 @@ def test_step_products_switch_to_float32_on_large_batches_only():
     assert ctx32 == ("float32",) and g32.dtype == torch.float64
     assert 0 < float((g32 - g64).abs().max()) <= 1e-5
     t32, t64 = part.transpose(ctx32, lam), part.transpose(ctx64, lam)
-    assert t32.dtype == torch.float64 and float((t32 - t64).abs().max()) <= 1e-5
+    assert t32.dtype == torch.float32 and float((t32.double() - t64).abs().max()) <= 1e-5
     small, N1, _, _ = _dense_part(1)
     th1 = theta[:N1]
     assert torch.equal(small.step_forward(th1, (2, 1))[0], small.forward(th1, (2, 1))[0])
