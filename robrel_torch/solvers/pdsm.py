@@ -37,7 +37,8 @@ Two schedules:
        divided by their gradient norms; steps ``tau = eta / (omega ||J||)`` and
        ``sigma = eta omega / ||J||`` (``||J||`` by power iteration, ``omega`` a primal
        weight started at ``1 / diameter(box)``); the dual step uses the extrapolated
-       constraint value ``2 g_k - g_{k-1}`` (Chambolle-Pock); at every check the
+       constraint value ``2 g_k - g_{k-1}`` (Chambolle-Pock; a large batch runs the two products of
+       an iteration on float32 rows, see :data:`~robrel_torch.solvers.linear_part.FLOAT32_FROM`); at every check the
        method restarts from the better of the current and averaged iterates and
        re-balances ``omega`` (as PDLP does).
     3. *A stopping rule*: stop when the returned reward's exact constraint violation and
