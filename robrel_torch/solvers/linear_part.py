@@ -231,11 +231,15 @@ class LinearPart:
 
         Power iteration on ``J^T J``: ``iters`` products from ``start (N, k)`` (a unit vector per problem: the
         vector an earlier estimate returned) or, without one, every problem from the same fixed vector, so a
-        problem's estimate never depends on its batch."""
+        problem's estimate never depends on its batch.  A problem whose ``start`` is zero (its rows were all
+        zero at the earlier estimate) starts from the fixed vector too."""
+        gen = torch.Generator(device="cpu").manual_seed(0)
+        v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
+        fixed = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
         if start is None:
-            gen = torch.Generator(device="cpu").manual_seed(0)
-            v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
-            start = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
+            start = fixed
+        else:
+            start = torch.where(torch.linalg.vector_norm(start, dim=-1, keepdim=True) > 0.5, start, fixed)
 
         rows = self._float32_rows()
         if rows is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)

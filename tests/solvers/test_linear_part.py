@@ -73,3 +73,18 @@ def test_step_products_switch_to_float32_on_large_batches_only():
     small, N1, _, _ = _dense_part(1)
     th1 = theta[:N1]
     assert torch.equal(small.step_forward(th1, (2, 1))[0], small.forward(th1, (2, 1))[0])
+
+
+def test_operator_norm_warm_start_and_a_zero_start():
+    """Warm started from its own singular vector, 10 products give the 200-product estimate (to 1e-9: the
+    vector is already converged); a zero start (rows that were all zero) falls back to the fixed vector:
+    the same estimate as a cold start, never the zero it would otherwise stay at."""
+    part, N, k, _ = _dense_part(2)
+    theta = torch.zeros(N, k, dtype=torch.float64)
+    cold, vec = part.operator_norm(theta, (2, 2), 200)
+    ref = torch.linalg.matrix_norm(part.dense, ord=2).unsqueeze(-1)
+    assert torch.allclose(cold, ref, rtol=1e-9)
+    warm, _ = part.operator_norm(theta, (2, 2), 10, start=vec)
+    assert torch.allclose(warm, ref, rtol=1e-9)
+    zero_start, _ = part.operator_norm(theta, (2, 2), 40, start=torch.zeros(N, k, dtype=torch.float64))
+    assert torch.equal(zero_start, part.operator_norm(theta, (2, 2), 40)[0])
