@@ -508,7 +508,7 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
         _step(pb, st, eta, radius)
         if (it + 1) % cfg.record_every == 0 or it == 0:
             th_now = out.members.scatter(out.theta.clone(), st.theta).reshape(*lead, pb.k)
-            trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now)
+            trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now, fresh=True)
         if (it + 1) % cfg.check_every != 0 and it + 1 != K:
             continue
         cand = _check(pb, st, best, it + 1)

@@ -92,22 +92,33 @@ class HistoryRecorder:
         self.objective: list[Tensor] = []
         self.violation: list[Tensor] = []
         self.theta: list[Tensor] = []
+        self._stacked: tuple[Tensor, Tensor, Tensor, Tensor] | None = None
 
-    def record(self, it: int, objective: Tensor, violation: Tensor, theta: Tensor) -> None:
+    def record(self, it: int, objective: Tensor, violation: Tensor, theta: Tensor, *, fresh: bool = False) -> None:
+        """Append a record; ``fresh``: the caller never changes these tensors afterwards (made for the record, or
+        constant), so they are kept as they are instead of copied."""
+        keep = (lambda t: t.detach()) if fresh else (lambda t: t.detach().clone())
         self.iteration.append(it)
-        self.objective.append(objective.detach().clone())
-        self.violation.append(violation.detach().clone())
-        self.theta.append(theta.detach().clone())
+        self.objective.append(keep(objective))
+        self.violation.append(keep(violation))
+        self.theta.append(keep(theta))
+        self._stacked = None
 
     def set_violation(self, it: int, violation: Tensor) -> None:
         """Fill in the violation of the record of iteration ``it``, if there is one (it is last)."""
         if self.iteration and self.iteration[-1] == it:
             self.violation[-1] = violation.detach().clone()
+            self._stacked = None
 
     def history(self, index: int | None = None) -> SolverHistory:
-        """The history, or that of problem ``index`` of the leading axis of every record."""
-        it = torch.tensor(self.iteration)
-        obj, vio, th = torch.stack(self.objective), torch.stack(self.violation), torch.stack(self.theta)
+        """The history, or that of problem ``index`` of the leading axis of every record.
+
+        The records are stacked once and every ``index`` is a view of them: a solver's results (one per
+        sense) share one copy of the trace, which for a large batch is the largest tensor of the solve."""
+        if self._stacked is None:
+            self._stacked = (torch.tensor(self.iteration), torch.stack(self.objective), torch.stack(self.violation),
+                             torch.stack(self.theta))
+        it, obj, vio, th = self._stacked
         if index is not None:
             obj, vio, th = obj[:, index], vio[:, index], th[:, index]
         return SolverHistory(it, obj, vio, th)

@@ -53,6 +53,21 @@ def test_history_recorder_stacks_copies_and_indexes_problems():
     assert torch.equal(one.theta, torch.stack([t[1] for t in ths])) and one.violation.shape == (3, 3)
 
 
+def test_history_is_stacked_once_and_fresh_records_are_not_copied():
+    """Both senses' histories are views of one stacked trace; a record after a history call is in the next
+    one; a ``fresh`` record keeps the caller's tensor (the adaptive PDSM builds its records for the trace)."""
+    rec = HistoryRecorder()
+    th = torch.arange(24.0).reshape(2, 3, 4)
+    rec.record(10, torch.zeros(2, 3), torch.zeros(2, 3), th, fresh=True)
+    assert rec.theta[0].data_ptr() == th.data_ptr()  # the same storage: no copy
+    lo, hi = rec.history(0), rec.history(1)
+    assert lo.theta.data_ptr() == rec.history().theta.data_ptr() and torch.equal(hi.theta[0], th[1])
+    rec.record(20, torch.ones(2, 3), torch.ones(2, 3), th + 1)
+    assert rec.history(0).iteration.tolist() == [10, 20] and torch.equal(rec.history(0).theta[1], th[0] + 1)
+    rec.set_violation(20, torch.full((2, 3), 5.0))
+    assert float(rec.history(1).violation[1, 0]) == 5.0
+
+
 def test_set_violation_on_an_empty_recorder_is_a_no_op():
     rec = HistoryRecorder()
     rec.set_violation(1, torch.zeros(1))
