@@ -108,9 +108,11 @@ class LPOperator:
         if self.csr is not None:  # one block-diagonal CSR product over every demonstration and stage
             out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T.contiguous()  # (mD*Hm*S*A, Lf)
             return out.T.reshape(*L, mD, Hm, S, A)
-        Vt = Vn.reshape(Lf, mD * Hm, S).permute(1, 2, 0)
-        out = torch.bmm(self.P.reshape(mD * Hm, S * A, S), Vt)  # (mD*Hm, S*A, Lf)
-        return out.permute(2, 0, 1).reshape(*L, mD, Hm, S, A)
+        # as row vectors times P^T (a strided view): one pass over P at its reading speed, where P @ V with
+        # the few columns of V ran 2.2x slower at (200, 5, 20) dense (benchmarks/bench_scale.py, section 2)
+        Vt = Vn.reshape(Lf, mD * Hm, S).transpose(0, 1).contiguous()  # (mD*Hm, Lf, S)
+        out = torch.bmm(Vt, self.P.reshape(mD * Hm, S * A, S).transpose(1, 2))  # (mD*Hm, Lf, S*A)
+        return out.transpose(0, 1).reshape(*L, mD, Hm, S, A)
 
     def _flow(self, yB: Tensor) -> Tensor:
         """``(*L, mD, H-1, S, A)`` multipliers -> ``(*L, mD, H-1, S)`` mass at the next stage."""
@@ -120,9 +122,9 @@ class LPOperator:
         if self.csr is not None:
             out = self.csr[1] @ yB.reshape(Lf, mD * Hm * S * A).T.contiguous()  # (mD*Hm*S, Lf)
             return out.T.reshape(*L, mD, Hm, S)
-        yt = yB.reshape(Lf, mD * Hm, S * A).permute(1, 0, 2)
+        yt = yB.reshape(Lf, mD * Hm, S * A).transpose(0, 1).contiguous()  # contiguous rows: 1.2x faster
         out = torch.bmm(yt, self.P.reshape(mD * Hm, S * A, S))  # (mD*Hm, Lf, S)
-        return out.permute(1, 0, 2).reshape(*L, mD, Hm, S)
+        return out.transpose(0, 1).reshape(*L, mD, Hm, S)
 
     def _tc_forward(self, r: Tensor) -> Tensor:
         n = r.shape[0]
