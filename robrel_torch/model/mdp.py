@@ -16,6 +16,7 @@ Stages are 0-based here (``h = 0 .. H-1``); the paper writes them 1-based.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -212,12 +213,34 @@ class PolicyEvaluation:
     value: Tensor
 
 
+def _shared_rows(p_shape: tuple[int, ...], v_shape: tuple[int, ...]) -> tuple[tuple[int, ...], int, int] | None:
+    """Where the vectors' batch ``v_shape`` only adds leading dimensions to the transitions' ``p_shape`` (many rewards
+    or policies over the same MDPs): the broadcast batch, the product of the added dimensions and of ``p_shape``;
+    else ``None``."""
+    batch = tuple(broadcast_shapes(p_shape, v_shape))
+    lead = len(batch) - len(p_shape)
+    if batch[lead:] != tuple(p_shape):
+        return None
+    return batch, math.prod(batch[:lead]), math.prod(p_shape)
+
+
 def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
-    """``sum_s' p_h(s'|s,a) v(s')``: p_h ``(*B, S, A, S)``, v_next ``(*B, S)`` -> ``(*B, S, A)``."""
+    """``sum_s' p_h(s'|s,a) v(s')``: p_h ``(*B, S, A, S)``, v_next ``(*B, S)`` -> ``(*B, S, A)``.
+
+    When ``v_next`` only adds leading batch dimensions (the common case: rewards of several problems over the
+    demonstrations' MDPs) they become the rows of one product per MDP, ``V^T P^T`` with ``P^T`` a strided view:
+    ``P`` is read once for all of them, at its reading speed (``torch.matmul`` would copy ``P`` once per added
+    element to broadcast it, and ``P @ v`` runs at about half that speed on the CPU)."""
     S, A = p_h.shape[-3], p_h.shape[-2]
     flat = p_h.reshape(*p_h.shape[:-3], S * A, S)
-    out = torch.matmul(flat, v_next.unsqueeze(-1)).squeeze(-1)
-    return out.reshape(*out.shape[:-1], S, A)
+    shared = _shared_rows(flat.shape[:-2], v_next.shape[:-1])
+    if shared is None:
+        out = torch.matmul(flat, v_next.unsqueeze(-1)).squeeze(-1)
+        return out.reshape(*out.shape[:-1], S, A)
+    batch, n, m = shared
+    v = v_next.expand(batch + (S,)).reshape(n, m, S).transpose(0, 1).contiguous()  # (m, n, S)
+    out = torch.bmm(v, flat.reshape(m, S * A, S).transpose(1, 2))  # (m, n, S A)
+    return out.transpose(0, 1).reshape(batch + (S, A))
 
 
 def _stage_continuation(transitions: "Tensor | SparseTransitions", h: int, v_next: Tensor) -> Tensor:
@@ -233,7 +256,12 @@ def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Ten
         return transitions.propagate(h, d_h)
     S, A = d_h.shape[-2:]
     p_h = transitions[..., h, :, :, :].reshape(*transitions.shape[:-4], S * A, S)
-    return torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
+    shared = _shared_rows(p_h.shape[:-2], d_h.shape[:-2])
+    if shared is None:
+        return torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
+    batch, n, m = shared  # as in _continuation: the added dimensions as rows, P read once
+    d = d_h.expand(batch + (S, A)).reshape(n, m, S * A).transpose(0, 1).contiguous()  # (m, n, S A)
+    return torch.bmm(d, p_h.reshape(m, S * A, S)).transpose(0, 1).reshape(batch + (S,))
 
 
 def backward_induction(transitions: Tensor, initial: Tensor, reward: Tensor) -> OptimalSolution:

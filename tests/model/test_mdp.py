@@ -162,3 +162,22 @@ def test_tie_break_on_many_ties_dense_and_sparse():
         first = (sol.Q == sol.Q.max(-1, keepdim=True).values).to(torch.int64).argmax(-1)
         assert (sol.Q == sol.Q.max(-1, keepdim=True).values).sum(-1).max() > 1  # ties do occur
         assert torch.equal(sol.policy, first)
+
+
+@pytest.mark.parametrize("p_batch,v_batch", [((2,), (5, 2)), ((), (4,)), ((3, 2), (2,)), ((1,), (4, 3)), ((2,), (2,)),
+                                             ((), ())])
+def test_continuation_and_propagation_match_einsum_for_every_broadcast(p_batch, v_batch):
+    """The stage products against ``einsum`` (float64 sums of S terms: 1e-12): the shared-rows path (the
+    vectors only add leading dimensions) and the broadcasting fallback give the same values and shapes."""
+    from robrel_torch.model.mdp import _continuation, _stage_propagate
+
+    g = torch.Generator().manual_seed(7)
+    S, A, H = 4, 3, 2
+    P = torch.rand(*p_batch, H, S, A, S, generator=g, dtype=torch.float64)
+    v = torch.rand(*v_batch, S, generator=g, dtype=torch.float64)
+    d = torch.rand(*v_batch, S, A, generator=g, dtype=torch.float64)
+    ref_q = torch.einsum("...sat,...t->...sa", P[..., 1, :, :, :], v)
+    ref_d = torch.einsum("...sat,...sa->...t", P[..., 1, :, :, :], d)
+    got_q, got_d = _continuation(P[..., 1, :, :, :], v), _stage_propagate(P, 1, d)
+    assert got_q.shape == ref_q.shape and torch.allclose(got_q, ref_q, atol=1e-12, rtol=0)
+    assert got_d.shape == ref_d.shape and torch.allclose(got_d, ref_d, atol=1e-12, rtol=0)
