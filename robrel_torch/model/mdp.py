@@ -213,10 +213,21 @@ class PolicyEvaluation:
     value: Tensor
 
 
-def _shared_rows(p_shape: tuple[int, ...], v_shape: tuple[int, ...]) -> tuple[tuple[int, ...], int, int] | None:
+#: From this many entries of one stage's transitions ``S A S``, the stage products read ``P`` once for all the
+#: rewards that share it (:func:`_shared_rows`).  Below it each reward gets its own matrix-vector product: a
+#: copy of a small ``P`` is cheap, and a reward's result then does not depend on how many others are in the
+#: batch (a batched solve's member ends exactly as it does alone; one product over many rows rounds
+#: differently with their number).
+SHARED_ROWS_FROM = 1 << 16
+
+
+def _shared_rows(p_shape: tuple[int, ...], v_shape: tuple[int, ...],
+                 stage_entries: int) -> tuple[tuple[int, ...], int, int] | None:
     """Where the vectors' batch ``v_shape`` only adds leading dimensions to the transitions' ``p_shape`` (many rewards
-    or policies over the same MDPs): the broadcast batch, the product of the added dimensions and of ``p_shape``;
-    else ``None``."""
+    or policies over the same MDPs) and a stage's transitions have at least :data:`SHARED_ROWS_FROM` entries: the
+    broadcast batch, the product of the added dimensions and of ``p_shape``; else ``None``."""
+    if stage_entries < SHARED_ROWS_FROM:
+        return None
     batch = tuple(broadcast_shapes(p_shape, v_shape))
     lead = len(batch) - len(p_shape)
     if batch[lead:] != tuple(p_shape):
@@ -233,7 +244,7 @@ def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
     element to broadcast it, and ``P @ v`` runs at about half that speed on the CPU)."""
     S, A = p_h.shape[-3], p_h.shape[-2]
     flat = p_h.reshape(*p_h.shape[:-3], S * A, S)
-    shared = _shared_rows(flat.shape[:-2], v_next.shape[:-1])
+    shared = _shared_rows(flat.shape[:-2], v_next.shape[:-1], S * A * S)
     if shared is None:
         out = torch.matmul(flat, v_next.unsqueeze(-1)).squeeze(-1)
         return out.reshape(*out.shape[:-1], S, A)
@@ -256,7 +267,7 @@ def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Ten
         return transitions.propagate(h, d_h)
     S, A = d_h.shape[-2:]
     p_h = transitions[..., h, :, :, :].reshape(*transitions.shape[:-4], S * A, S)
-    shared = _shared_rows(p_h.shape[:-2], d_h.shape[:-2])
+    shared = _shared_rows(p_h.shape[:-2], d_h.shape[:-2], S * A * S)
     if shared is None:
         return torch.matmul(d_h.reshape(*d_h.shape[:-2], 1, S * A), p_h).squeeze(-2)
     batch, n, m = shared  # as in _continuation: the added dimensions as rows, P read once

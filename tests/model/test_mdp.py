@@ -166,10 +166,15 @@ def test_tie_break_on_many_ties_dense_and_sparse():
 
 @pytest.mark.parametrize("p_batch,v_batch", [((2,), (5, 2)), ((), (4,)), ((3, 2), (2,)), ((1,), (4, 3)), ((2,), (2,)),
                                              ((), ())])
-def test_continuation_and_propagation_match_einsum_for_every_broadcast(p_batch, v_batch):
+@pytest.mark.parametrize("shared_from", [0, 1 << 40])
+def test_continuation_and_propagation_match_einsum_for_every_broadcast(p_batch, v_batch, shared_from, monkeypatch):
     """The stage products against ``einsum`` (float64 sums of S terms: 1e-12): the shared-rows path (the
-    vectors only add leading dimensions) and the broadcasting fallback give the same values and shapes."""
+    vectors only add leading dimensions; forced on here by a zero threshold) and the per-reward products
+    give the same values and shapes."""
+    import robrel_torch.model.mdp as mdp
     from robrel_torch.model.mdp import _continuation, _stage_propagate
+
+    monkeypatch.setattr(mdp, "SHARED_ROWS_FROM", shared_from)
 
     g = torch.Generator().manual_seed(7)
     S, A, H = 4, 3, 2
