@@ -20,7 +20,7 @@ from ..model.feasible_set import FeasibleSet
 from .compaction import select_blocks
 from .shared import top_singular_pair
 
-__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "rows_times"]
+__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "rows_times", "times_rows"]
 
 
 #: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
@@ -40,6 +40,11 @@ def rows_times(rows: Tensor, v: Tensor) -> Tensor:
     product runs about twice as fast as ``rows @ v`` for the small blocks of a batch of audits
     (``benchmarks/bench_batch_scale.py``)."""
     return torch.bmm(v.unsqueeze(1), rows.transpose(1, 2)).squeeze(1)
+
+
+def times_rows(lam: Tensor, rows: Tensor) -> Tensor:
+    """``(N, k)``: each problem's row vector ``lam (N, R)`` times its rows ``rows (N, R, k)`` (``rows^T lam``)."""
+    return torch.bmm(lam.unsqueeze(1), rows).squeeze(1)
 
 
 class LinearPart:
@@ -195,15 +200,15 @@ class LinearPart:
         """``J^T lam (N, k)``: the gradient in theta of ``<lam, g(theta)>`` (autograd on the gather path)."""
         if not ctx:
             G, _ = self._fused()
-            return torch.bmm(lam.unsqueeze(1), G).squeeze(1)
+            return times_rows(lam, G)
         if ctx[0] == "float32":  # from step_forward: the same float32 rows, a float32 result (the caller adds to it)
             rows = self._G32[1]  # type: ignore[index]
-            return torch.bmm(lam.to(rows.dtype).unsqueeze(1), rows).squeeze(1)
+            return times_rows(lam.to(rows.dtype), rows)
         if ctx[0] == "sparse":
             lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
-            return torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1) + lin
+            return times_rows(lam[:, : self.C], self.cuts) + lin
         th_req, g_lin = ctx
-        out = torch.bmm(lam[:, : self.C].unsqueeze(1), self.cuts).squeeze(1)
+        out = times_rows(lam[:, : self.C], self.cuts)
         (jt,) = torch.autograd.grad(g_lin, th_req, lam[:, self.C:])
         return out + jt
 
@@ -244,7 +249,7 @@ class LinearPart:
         rows = self._float32_rows()
         if rows is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
             def normal(u: Tensor) -> Tensor:
-                return torch.bmm(rows_times(rows, u.to(rows.dtype)).unsqueeze(1), rows).squeeze(1).to(u.dtype)
+                return times_rows(rows_times(rows, u.to(rows.dtype)), rows).to(u.dtype)
         else:
             _, ctx0 = self.forward(theta, lead)
             reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta

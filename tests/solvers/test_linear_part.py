@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from robrel_torch import FeasibleSet
-from robrel_torch.solvers.linear_part import FLOAT32_FROM, LinearPart, rows_times
+from robrel_torch.solvers.linear_part import FLOAT32_FROM, LinearPart, rows_times, times_rows
 from robrel_torch.testing import random_problem
 
 
@@ -39,8 +39,11 @@ def test_rows_times_is_each_problems_matrix_vector_product():
     rows = torch.randn(5, 7, 11, generator=g, dtype=torch.float64)
     v = torch.randn(5, 11, generator=g, dtype=torch.float64)
     ref = torch.stack([rows[n] @ v[n] for n in range(5)])
-    # float64 sums of 11 products
+    # float64 sums of 11 (7) products
     assert rows_times(rows, v).shape == (5, 7) and torch.allclose(rows_times(rows, v), ref, atol=1e-13, rtol=0)
+    lam = torch.randn(5, 7, generator=g, dtype=torch.float64)
+    ref_t = torch.stack([rows[n].T @ lam[n] for n in range(5)])
+    assert times_rows(lam, rows).shape == (5, 11) and torch.allclose(times_rows(lam, rows), ref_t, atol=1e-13, rtol=0)
 
 
 def _dense_part(B: int):
