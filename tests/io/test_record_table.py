@@ -107,22 +107,19 @@ def test_file_level_errors(tmp_path):
     bad.write_text('{"a": 1}\n{"a": \n')
     with pytest.raises(InputDataError, match=rf"^{bad} line 2: not valid JSON"):
         read_records(bad, ("a",))
-    arr = tmp_path / "arr.jsonl"
-    arr.write_text('[1, 2]\n')
-    with pytest.raises(InputDataError, match="line 1: expected a JSON object per line, got list"):
-        read_records(arr, ("a",))
-    enc = tmp_path / "enc.csv"
-    enc.write_bytes(b"a\nok\n\xff\n")
-    with pytest.raises(InputDataError, match=r"enc\.csv row 3: not UTF-8 text \(invalid byte 0xff\)"):
-        read_records(enc, ("a",))
-    empty = tmp_path / "e.jsonl"
-    empty.write_text("\n\n")
-    with pytest.raises(InputDataError, match="no data rows, expected columns a"):
-        read_records(empty, ("a",))
-    pq = tmp_path / "x.parquet"
-    pq.write_bytes(b"not parquet")
-    with pytest.raises(InputDataError, match="not a readable Parquet file"):
-        read_records(pq, ("a",))
+
+
+@pytest.mark.parametrize("name,content,match", [
+    ("arr.jsonl", b"[1, 2]\n", "line 1: expected a JSON object per line, got list"),
+    ("enc.csv", b"a\nok\n\xff\n", r"enc\.csv row 3: not UTF-8 text \(invalid byte 0xff\)"),
+    ("e.jsonl", b"\n\n", "no data rows, expected columns a"),
+    ("x.parquet", b"not parquet", "not a readable Parquet file"),
+])
+def test_unreadable_contents(tmp_path, name, content, match):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(InputDataError, match=match):
+        read_records(path, ("a",))
 
 
 def test_missing_columns_and_keys(tmp_path):
