@@ -179,13 +179,10 @@ def _solve(bundle, chunks: list[list[str]], done: dict, plan: SolverPlan, journa
 def _solve_on_cluster(bundle, todo: list[list[tuple]], plan: SolverPlan, journal, args) -> dict[str, dict]:
     """``--scheduler``: the chunks ``todo`` as tasks on the cluster (the very chunks one process solves, so the
     same batches), each chunk's entries journaled as it comes back; the progress counts audits done."""
-    from ..distributed import audit_chunk, cluster_client, solve_chunks
-    from .progress import AuditsDone, ProgressBar
+    from ..distributed import audit_chunk
+    from .scheduler_option import solve_on_cluster
 
     n_todo = sum(len(ch) for ch in todo)
-    sched = args.scheduler
-    bar = ProgressBar(not args.quiet and sys.stderr.isatty() and bool(n_todo),
-                      f"auditing {n_todo} audit(s) on {sched.text}")
     kwargs = {"method": plan.method, "config": plan.config, "device": args.device,
               "reward_models": bundle.reward_models, "chunk_size": plan.chunk_size}
     if bundle.application == "reward":
@@ -195,20 +192,17 @@ def _solve_on_cluster(bundle, todo: list[list[tuple]], plan: SolverPlan, journal
                                                           "threads": args.threads, "certify": args.certify}}
     job["torch_threads"] = args.threads
     solved: dict[str, dict] = {}
-    count = AuditsDone(n_todo)
 
-    def on_chunk(entries: list[dict]) -> None:
+    def on_entries(entries: list[dict]) -> None:
         for entry in entries:
             solved[entry["audit"]] = entry
             if journal is not None:
                 journal.record(entry)
-        bar(count.add(len(entries)))
 
     try:
-        with cluster_client(workers=sched.workers, address=sched.address) as client:
-            solve_chunks(client, todo, audit_chunk, job, on_chunk)
+        solve_on_cluster(args.scheduler, lambda workers: todo, audit_chunk, job, on_entries, n_todo,
+                         f"auditing {n_todo} audit(s)", not args.quiet and sys.stderr.isatty() and bool(n_todo))
     finally:
-        bar.close()
         if journal is not None:
             journal.close()
     return solved

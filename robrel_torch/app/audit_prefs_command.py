@@ -155,29 +155,23 @@ CLUSTER_CHUNK = 64
 
 
 def _solve_on_cluster(args: argparse.Namespace, log, samples, feats, kwargs: dict, show: bool) -> list[dict]:
-    """``--scheduler``: the log's audits in chunks by name on the cluster; entries in the log's audit order."""
-    from ..distributed import audit_prefs_chunk, cluster_client, solve_chunks
+    """``--scheduler``: the log's audits in chunks by name on the cluster (at most :data:`CLUSTER_CHUNK` a task,
+    about four tasks a worker); entries in the log's audit order."""
+    from ..distributed import audit_prefs_chunk
     from ..io.preference_audit import audit_names
-    from .progress import AuditsDone, ProgressBar
+    from .scheduler_option import solve_on_cluster
 
     names = audit_names(log)
-    sched = args.scheduler
-    bar = ProgressBar(show, f"solving {len(names)} audit(s) on {sched.text}")
-    count, solved = AuditsDone(len(names)), {}
+    solved: dict[str, dict] = {}
 
-    def on_chunk(entries: list[dict]) -> None:
-        solved.update((e["audit"], e) for e in entries)
-        bar(count.add(len(entries)))
+    def chunks(workers: int) -> list[list[str]]:
+        size = max(1, min(CLUSTER_CHUNK, -(-len(names) // (4 * workers))))
+        return [names[i:i + size] for i in range(0, len(names), size)]
 
-    try:
-        with cluster_client(workers=sched.workers, address=sched.address) as client:
-            workers = max(1, len(client.scheduler_info().get("workers", {})))
-            size = max(1, min(CLUSTER_CHUNK, -(-len(names) // (4 * workers))))
-            chunks = [names[i:i + size] for i in range(0, len(names), size)]
-            solve_chunks(client, chunks, audit_prefs_chunk, {"log": log, "samples": samples, "features": feats,
-                                                             "kwargs": kwargs}, on_chunk)
-    finally:
-        bar.close()
+    solve_on_cluster(args.scheduler, chunks, audit_prefs_chunk,
+                     {"log": log, "samples": samples, "features": feats, "kwargs": kwargs},
+                     lambda entries: solved.update((e["audit"], e) for e in entries), len(names),
+                     f"solving {len(names)} audit(s)", show)
     return [solved[n] for n in names]
 
 

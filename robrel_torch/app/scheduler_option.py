@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 import os
+from typing import Callable, Sequence
 
 from .common import UsageError
 
-__all__ = ["add_scheduler", "scheduler_spec", "require_dask", "INSTALL_HINT", "Scheduler"]
+__all__ = ["add_scheduler", "scheduler_spec", "require_dask", "solve_on_cluster", "INSTALL_HINT", "Scheduler"]
 
 #: What the command says when ``--scheduler`` is given without the dask extra.
 INSTALL_HINT = "--scheduler needs the dask extra: pip install 'robrel_torch[dask]'"
@@ -59,3 +60,25 @@ def require_dask() -> None:
         import dask.distributed  # noqa: F401
     except ImportError:
         raise UsageError(INSTALL_HINT) from None
+
+
+def solve_on_cluster(sched: Scheduler, chunks: Callable[[int], Sequence], task: Callable, job: dict,
+                     on_entries: Callable[[list[dict]], None], total: int, label: str, show: bool) -> None:
+    """The one cluster run of both commands: ``task(chunk, job)`` for every chunk of ``chunks(workers)`` (the
+    cluster's worker count given) on ``sched``, ``on_entries(entries)`` here as each chunk comes back, and a
+    progress bar ``label`` (shown when ``show``) counting audits done of ``total``."""
+    from ..distributed import cluster_client, solve_chunks
+    from .progress import AuditsDone, ProgressBar
+
+    bar, count = ProgressBar(show, f"{label} on {sched.text}"), AuditsDone(total)
+
+    def on_chunk(entries: list[dict]) -> None:
+        on_entries(entries)
+        bar(count.add(len(entries)))
+
+    try:
+        with cluster_client(workers=sched.workers, address=sched.address) as client:
+            workers = max(1, len(client.scheduler_info().get("workers", {})))
+            solve_chunks(client, chunks(workers), task, job, on_chunk)
+    finally:
+        bar.close()
