@@ -5,8 +5,10 @@ For every family of :data:`robrel_torch.testing.FAMILIES` and every size, in thi
 - the exact LP (HiGHS interior point, ``LPConfig(solver="auto")``, both bounds), in a child process;
 - OR-Tools PDLP (one thread, relative tolerance 1e-4, both bounds) on the same LP, in a child
   process (a benchmark-only dependency);
-- PDHG with its defaults (``PDHGConfig()``), per requested dtype, and the default solver
-  (``method="auto"``: when it is the LP its time is the LP's, when it is PDHG the PDHG float64 run);
+- PDHG with its defaults (``PDHGConfig()``), per requested dtype (``auto``: the default's
+  ``dtype=None``, float32 iterations on large problems with a float64 answer and certificate), and
+  the default solver (``method="auto"``: when it is the LP its time is the LP's, when it is PDHG the
+  run of the first dtype);
 
 each with its iterations, seconds, error ``max(|m^ - m|, |M^ - M|) / H`` against the LP and the
 ratio ``LP seconds / solver seconds``; then per size the median and the worst family.  Time
@@ -16,7 +18,7 @@ limit is reported as such and its ratio as a bound (``">x"``).
 Usage::
 
     python benchmarks/bench_families.py [--sizes "50,4,10;100,5,20"] [--families optimal,tight]
-        [--lp-limit 600] [--pdlp-limit 600] [--pdhg-limit 600] [--device cuda] [--dtypes float64,float32]
+        [--lp-limit 600] [--pdlp-limit 600] [--pdhg-limit 600] [--device cuda] [--dtypes auto,float64,float32]
         [--no-pdlp] [--out benchmarks/results/families.json]
 
 The rows are written to the JSON file after each one, so an interrupted run keeps what it measured.
@@ -47,7 +49,9 @@ from robrel_torch.testing import FAMILIES, family_problem  # noqa: E402
 SIZES = [(50, 4, 10), (100, 5, 20), (200, 5, 20), (500, 4, 30)]
 #: Families skipped at a size, with the reason (the issue's largest size is sparse).
 SKIP = {("dense_random", (500, 4, 30)): "dense (500, 4, 30): 6e7 transition non-zeros; the issue's size is sparse"}
-DTYPES = {"float64": torch.float64, "float32": torch.float32}
+#: ``--dtypes`` names: ``auto`` is ``PDHGConfig(dtype=None)`` (float32 iterations from
+#: :data:`~robrel_torch.solvers.pdhg_precision.FLOAT32_FROM` Bellman rows, float64 below), the default's.
+DTYPES = {"auto": None, "float64": torch.float64, "float32": torch.float32}
 
 
 # ---------------------------------------------------------------------- child processes: LP and PDLP
@@ -225,7 +229,8 @@ def main() -> None:
     ap.add_argument("--pdhg-limit", type=float, default=600.0)
     ap.add_argument("--no-pdlp", action="store_true")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--dtypes", default="float64", help="PDHG dtypes, e.g. float64,float32 (the first is the default's)")
+    ap.add_argument("--dtypes", default="auto,float64",
+                    help="PDHG dtypes among auto,float64,float32 (the first is the default's; auto: PDHGConfig(dtype=None))")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "families.json"))
     ap.add_argument("--child", choices=("lp", "pdlp"), default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()

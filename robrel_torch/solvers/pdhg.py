@@ -57,6 +57,7 @@ from ..model.sparse_dynamics import SPARSE_MIN_STATES, SparseTransitions
 from .compaction import select_blocks
 from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
+from .pdhg_precision import iteration_dtype, meets_tolerances
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
 
@@ -104,10 +105,14 @@ class PDHGConfig:
             so far, once per doubling); its iterates are offered as primal candidates and counted in
             ``iterations``.
         time_limit: stop at the first check after this many seconds (``status="time_limit"``); ``None``: no limit.
-        dtype: computation dtype (default: the feasible set's, float64 by default).  A lower precision
-            than the set's (``torch.float32``) still reports in the set's dtype: ``value`` from the
-            returned ``theta``, and ``dual_bound`` re-evaluated from the best dual point in that dtype
-            (one ``K^T y`` product), so the certificate keeps the set's precision.
+        dtype: the iterations' dtype; ``None`` (default): float32 for a float64 set with at least
+            :data:`~robrel_torch.solvers.pdhg_precision.FLOAT32_FROM` Bellman rows, the set's dtype
+            below (:func:`~robrel_torch.solvers.pdhg_precision.iteration_dtype`).  A lower precision
+            than the set's still reports in the set's dtype: ``value`` from the returned ``theta``,
+            ``max_violation`` exact, and ``dual_bound`` re-evaluated from the best dual point in that
+            dtype (one ``K^T y`` product), so the certificate keeps the set's precision; with
+            ``dtype=None`` a converged run whose re-evaluated figures miss a tolerance is solved again in
+            the set's dtype (its iterations and seconds then count both runs).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
 
@@ -956,6 +961,26 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
                              "use method='lp' or 'pdsm'")
     cfg = config or PDHGConfig()
     senses = check_senses(senses)
+    dt = iteration_dtype(fs, cfg.dtype)
+    results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=dt), callback)
+    own = fs.space.dtype
+    if dt != own and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
+        first = results  # float32's answer missed a tolerance in float64's figures: solve again in float64
+        results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=own), callback)
+        results = tuple(_after(r, f) for r, f in zip(results, first))
+    return results
+
+
+def _after(res: BoundResult, first: BoundResult) -> BoundResult:
+    """``res`` with the iterations and seconds of the run ``first`` that came before it added."""
+    members = None if res.member_iterations is None else res.member_iterations + first.member_iterations
+    return dataclasses.replace(res, iterations=res.iterations + first.iterations,
+                               seconds=res.seconds + first.seconds, member_iterations=members)
+
+
+def _solve(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig,
+           callback: ProgressCallback | None) -> tuple[BoundResult, ...]:
+    """:func:`pdhg_bounds` in the precision ``cfg.dtype`` (the set's where ``None``)."""
     t0 = time.perf_counter()
     lp = _build(fs, c, senses, cfg)
     eta = _step_size(lp)

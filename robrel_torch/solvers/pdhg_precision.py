@@ -1,0 +1,60 @@
+"""Which precision PDHG iterates in, and the float64 check that decides whether its answer stands.
+
+On the CPU an iteration of PDHG is a few passes over the constraint matrix and the iterates, so it is
+bound by memory traffic: float32 halves the bytes of every vector and cuts the explicit CSR matrix
+from 12 to 8 bytes a non-zero.  The tolerances are ``2e-3 H`` (violation) and ``5e-3 H`` (gap), some
+four orders of magnitude above float32's rounding on values of order ``H``, so float32 iterations
+reach them.  What must not be float32 is the answer: :func:`~robrel_torch.solvers.pdhg.pdhg_bounds`
+re-evaluates the returned reward's value and exact violation and the dual point's weak-duality bound
+in the feasible set's dtype, and :func:`meets_tolerances` checks those float64 figures against the
+stopping rule; a converged float32 run that fails it is solved again in float64.
+
+Measured (``benchmarks/bench_families.py``, one thread, this 2-core machine), float32 vs float64
+iterations, time to the tolerances: (100, 5, 20) 1.10-1.90x faster on each of the seven families,
+(200, 5, 20) 1.24x (optimal experts) to 4x (dense dynamics); at (50, 4, 10) float32 was slower on one
+family (dense dynamics, 0.83 -> 0.90 s), so small problems keep the set's dtype.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from ..model.feasible_set import FeasibleSet
+from .result import BoundResult, Status
+
+__all__ = ["FLOAT32_FROM", "iteration_dtype", "meets_tolerances"]
+
+#: ``dtype=None``: float32 iterations from this many Bellman rows per problem (demonstrations x H x S x A;
+#: (100, 5, 20) with two demonstrations has 20,000), the feasible set's dtype below.  The rows are the
+#: same for every member of a batch, so a member iterates in the same precision alone and in a batch.
+FLOAT32_FROM = 1 << 14
+
+
+def iteration_dtype(fs: FeasibleSet, dtype: torch.dtype | None) -> torch.dtype:
+    """The dtype PDHG iterates in: ``dtype`` where given, else float32 for a float64 set with at least
+    :data:`FLOAT32_FROM` Bellman rows, else the set's dtype."""
+    if dtype is not None:
+        return dtype
+    own = fs.space.dtype
+    H, S, A = fs.space.shape
+    if own == torch.float64 and fs.n_demonstrations * H * S * A >= FLOAT32_FROM:
+        return torch.float32
+    return own
+
+
+def meets_tolerances(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> bool:
+    """Whether every converged bound's float64 figures meet the stopping rule: weak-duality gap
+    ``|value - dual_bound| <= tol H`` and exact violation ``<= feasibility_tol H`` (every member of a batch).
+
+    A bound that did not converge (iteration or time limit) passes: solving it again would not change
+    the limit it stopped at.
+    """
+    for res in results:
+        if res.status != Status.CONVERGED:
+            continue
+        gap = (res.value - res.dual_bound).abs()
+        if bool((gap > tol * H).any()) or bool((res.max_violation > feasibility_tol * H).any()):
+            return False
+    return True
