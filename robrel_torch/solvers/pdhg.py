@@ -34,6 +34,10 @@ Algorithm (Applegate et al. 2021, "PDLP"; Lu & Yang 2023, "cuPDLP"), as a driver
      averaged iterate (feature rewards: 1,024 -> 128 iterations at (50, 4, 10), 3,392 -> 1,344 at
      (100, 5, 20)).
 
+The precision (:mod:`~robrel_torch.solvers.pdhg_precision`): large float64 problems iterate in float32
+by default, and their answer and certificate are re-evaluated and checked in float64 (a miss is solved
+again in float64).
+
 Everything is batched along ``(n_senses, B)`` and device-agnostic; on an accelerator it synchronises with the
 host only at checks (on the CPU also once a step, to skip the masked updates when every step was accepted).
 """

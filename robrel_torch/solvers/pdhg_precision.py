@@ -9,10 +9,11 @@ re-evaluates the returned reward's value and exact violation and the dual point'
 in the feasible set's dtype, and :func:`meets_tolerances` checks those float64 figures against the
 stopping rule; a converged float32 run that fails it is solved again in float64.
 
-Measured (``benchmarks/bench_families.py``, one thread, this 2-core machine), float32 vs float64
-iterations, time to the tolerances: (100, 5, 20) 1.10-1.90x faster on each of the seven families,
-(200, 5, 20) 1.24x (optimal experts) to 4x (dense dynamics); at (50, 4, 10) float32 was slower on one
-family (dense dynamics, 0.83 -> 0.90 s), so small problems keep the set's dtype.
+Measured (one thread, this 2-core machine, loaded), float32 vs float64 iterations, time to the
+tolerances: (50, 4, 10), six families x three seeds, float32 faster in 17 of 18 (median 1.2x, 0.93x
+to 1.79x); (100, 5, 20) 1.10-1.90x faster on each of the seven families; (200, 5, 20) 1.24x
+(optimal experts) to 4x (dense dynamics).  At (25, 4, 10) the two were within noise of each other
+(0.6x to 3.3x over 12 solves), so from there down the set's dtype is kept.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ from .result import BoundResult, Status
 __all__ = ["FLOAT32_FROM", "iteration_dtype", "meets_tolerances"]
 
 #: ``dtype=None``: float32 iterations from this many Bellman rows per problem (demonstrations x H x S x A;
-#: (100, 5, 20) with two demonstrations has 20,000), the feasible set's dtype below.  The rows are the
+#: (50, 4, 10) with two demonstrations has 4,000, (25, 4, 10) 2,000), the feasible set's dtype below.  The rows are the
 #: same for every member of a batch, so a member iterates in the same precision alone and in a batch.
-FLOAT32_FROM = 1 << 14
+FLOAT32_FROM = 1 << 11
 
 
 def iteration_dtype(fs: FeasibleSet, dtype: torch.dtype | None) -> torch.dtype:
