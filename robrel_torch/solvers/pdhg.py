@@ -968,11 +968,18 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     dt = iteration_dtype(fs, cfg.dtype)
     results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=dt), callback)
     own = fs.space.dtype
-    if dt != own and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
+    if cfg.dtype is None and dt != own and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
         first = results  # float32's answer missed a tolerance in float64's figures: solve again in float64
-        results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=own), callback)
+        results = _solve(fs, c, senses, _remaining(cfg, first[0], own), callback)
         results = tuple(_after(r, f) for r, f in zip(results, first))
     return results
+
+
+def _remaining(cfg: PDHGConfig, first: BoundResult, dtype: torch.dtype) -> PDHGConfig:
+    """``cfg`` in ``dtype`` with the iteration budget and time limit that the run ``first`` left."""
+    limit = None if cfg.time_limit is None else max(cfg.time_limit - first.seconds, 1e-3)
+    return dataclasses.replace(cfg, dtype=dtype, iterations=max(cfg.iterations - first.iterations, 1),
+                               time_limit=limit)
 
 
 def _after(res: BoundResult, first: BoundResult) -> BoundResult:

@@ -53,6 +53,8 @@ def test_a_float32_answer_that_misses_in_float64_is_solved_again(problem, monkey
     lo32, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
     lo64, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float64))
     monkeypatch.setattr(pdhg_module, "meets_tolerances", lambda *args: False)
+    again, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
+    assert torch.equal(again.theta, lo32.theta) and again.iterations == lo32.iterations  # asked for: kept
     lo, _ = pdhg_bounds(fs, c)
     assert torch.equal(lo.theta, lo64.theta)
     assert lo.iterations == lo32.iterations + lo64.iterations
@@ -70,3 +72,17 @@ def test_meets_tolerances_reads_gap_violation_and_status(problem):
     assert not meets_tolerances((worse,), H, cfg.tol, cfg.feasibility_tol)
     stopped = dataclasses.replace(worse, status=Status.MAX_ITERATIONS)  # a limit: solving again would not help
     assert meets_tolerances((stopped,), H, cfg.tol, cfg.feasibility_tol)
+
+
+def test_the_second_run_gets_what_the_first_left_of_the_budgets(problem, monkeypatch):
+    """Iterations and time limit are budgets of the whole call: the float64 run gets what float32 left."""
+    fs, c = problem.feasible_set, problem.c
+    monkeypatch.setattr(pdhg_precision, "FLOAT32_FROM", 1)
+    monkeypatch.setattr(pdhg_module, "meets_tolerances", lambda *args: False)
+    lo32, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))  # an explicit dtype is never solved again
+    budget = lo32.iterations + 64  # one check's worth left for float64
+    lo, _ = pdhg_bounds(fs, c, PDHGConfig(iterations=budget, warn=False))
+    assert lo.iterations == budget and lo.status == Status.MAX_ITERATIONS
+    cfg = pdhg_module._remaining(PDHGConfig(time_limit=10.0, iterations=1000), lo32, torch.float64)
+    assert cfg.dtype == torch.float64 and cfg.iterations == max(1000 - lo32.iterations, 1)
+    assert cfg.time_limit == pytest.approx(10.0 - lo32.seconds)
