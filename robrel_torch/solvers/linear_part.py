@@ -98,7 +98,7 @@ class LinearPart:
                     self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
                 self.sparse_t = rhs
         self._G: Tensor | None = None
-        self._G32: tuple[Tensor, Tensor] | None = None
+        self._G32: tuple[Tensor, Tensor, Tensor] | None = None
         self._t: Tensor | None = None
 
     def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
@@ -156,26 +156,33 @@ class LinearPart:
                 self._G, self._t = self.cuts, self.cut_t
         return self._G, self._t  # type: ignore[return-value]
 
-    def _float32_rows(self) -> Tensor | None:
-        """The fused rows in float32 when the iteration should use them (float64 rows, at least
-        :data:`FLOAT32_FROM` entries), else ``None``; the copy is made again only when the rows changed."""
+    def _float32_rows(self) -> tuple[Tensor, Tensor] | None:
+        """The fused rows and right-hand sides in float32 when the iteration should use them (float64 rows,
+        at least :data:`FLOAT32_FROM` entries), else ``None``; the copy is made again only when the rows changed."""
         if self.sparse is not None or (self.dense is None and self.nL):
             return None
-        G, _ = self._fused()
+        G, t = self._fused()
         if G.dtype != torch.float64 or G.numel() < FLOAT32_FROM:
             return None
         if self._G32 is None or self._G32[0] is not G:
-            self._G32 = (G, G.to(torch.float32))
-        return self._G32[1]
+            self._G32 = (G, G.to(torch.float32), t.to(torch.float32))
+        return self._G32[1], self._G32[2]
+
+    def step_dtype(self) -> torch.dtype:
+        """The precision of the iteration's steps: float32 on large materialised rows (:data:`FLOAT32_FROM`),
+        else the rows' own."""
+        return torch.float32 if self._float32_rows() is not None else self.cuts.dtype
 
     def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
         """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` (and the context of
-        :meth:`transpose`), the product in float32 on large materialised rows (:data:`FLOAT32_FROM`); then
-        :meth:`transpose` returns ``J^T lam`` in float32 too, which the step adds to its float64 objective."""
-        rows = self._float32_rows()
-        if rows is None:
+        :meth:`transpose`), in float32 on large materialised rows (:data:`FLOAT32_FROM`), where the step
+        passes a float32 ``theta`` (:meth:`step_dtype`); then :meth:`transpose` returns ``J^T lam`` in
+        float32 too."""
+        f32 = self._float32_rows()
+        if f32 is None:
             return self.forward(theta, lead)
-        return rows_times(rows, theta.to(rows.dtype)) - self._fused()[1], ("float32",)  # promoted to float64
+        rows, t = f32
+        return rows_times(rows, theta.to(rows.dtype)).sub_(t), ("float32",)
 
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
@@ -246,8 +253,10 @@ class LinearPart:
         else:
             start = torch.where(torch.linalg.vector_norm(start, dim=-1, keepdim=True) > 0.5, start, fixed)
 
-        rows = self._float32_rows()
-        if rows is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
+        f32 = self._float32_rows()
+        if f32 is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
+            rows = f32[0]
+
             def normal(u: Tensor) -> Tensor:
                 return times_rows(rows_times(rows, u.to(rows.dtype)), rows).to(u.dtype)
         else:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Callable
 
 import torch
@@ -84,9 +84,32 @@ class _Problem:
     diam: Tensor
     center: Tensor
 
+    #: ``obj_s`` and the box in a step dtype other than the solve's (:meth:`step_objective`, :meth:`project`)
+    _cast: dict = field(default_factory=dict, init=False, repr=False)
+
     @property
     def N(self) -> int:
         return int(self.objf.shape[0])
+
+    def step_objective(self, dtype: torch.dtype) -> Tensor:
+        """``obj_s (N, k)`` in the steps' ``dtype`` (cast once)."""
+        if dtype == self.obj_s.dtype:
+            return self.obj_s
+        if ("obj", dtype) not in self._cast:
+            self._cast[("obj", dtype)] = self.obj_s.to(dtype)
+        return self._cast[("obj", dtype)]
+
+    def project(self, theta: Tensor) -> Tensor:
+        """The reward space's projection of ``theta (N, k)``, in ``theta``'s dtype (a float32 step's box is
+        cast once)."""
+        space = self.fs.space
+        if space.radius is not None or theta.dtype == space.dtype:
+            return space.project(theta)
+        key = ("box", theta.dtype)
+        if key not in self._cast:
+            self._cast[key] = (space.lower.to(theta.dtype), space.upper.to(theta.dtype))
+        lo, hi = self._cast[key]
+        return torch.clamp(theta, lo, hi)
 
     @property
     def k(self) -> int:
@@ -213,12 +236,23 @@ class _Iterate:
 
     def step_sizes(self, eta: float) -> tuple[Tensor, Tensor]:
         """The dual and primal steps ``sigma = eta omega / ||J||`` and ``tau = eta / (omega ||J||)``, both
-        ``(N, 1)``; computed again only when ``omega`` or ``op`` is a new tensor (a restart, a new estimate,
-        a compaction)."""
-        s = self._steps
-        if s is None or s[0] is not self.omega or s[1] is not self.op or s[2] != eta:
-            self._steps = s = (self.omega, self.op, eta, eta * self.omega / self.op, eta / (self.omega * self.op))
+        ``(N, 1)`` in the iterate's dtype; computed again only when ``omega`` or ``op`` is a new tensor (a
+        restart, a new estimate, a compaction) or the iterate's dtype changed."""
+        s, dt = self._steps, self.theta.dtype
+        if s is None or s[0] is not self.omega or s[1] is not self.op or s[2] != eta or s[3].dtype != dt:
+            sigma, tau = eta * self.omega / self.op, eta / (self.omega * self.op)
+            self._steps = s = (self.omega, self.op, eta, sigma.to(dt), tau.to(dt))
         return s[3], s[4]
+
+    def to_dtype(self, dtype: torch.dtype) -> None:
+        """The iterate (``theta``, ``lam``, the previous constraint value) in ``dtype``: the steps' precision
+        between two checks (:meth:`LinearPart.step_dtype`), the solve's own for the checks.  The running sums
+        stay in the solve's dtype."""
+        if self.theta.dtype == dtype:
+            return
+        self.theta, self.lam = self.theta.to(dtype), self.lam.to(dtype)
+        if self.g_prev is not None:
+            self.g_prev = self.g_prev.to(dtype)
 
     @classmethod
     def start(cls, pb: _Problem, theta: Tensor, lam: Tensor, omega: Tensor) -> "_Iterate":
@@ -314,14 +348,15 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
 
     Fused and in place where the old value is not kept (a batch of small audits is bound by the number of
     kernels, not their size); the dual and primal step sizes are :meth:`_Iterate.step_sizes`."""
+    st.to_dtype(pb.part.step_dtype())  # float32 on a large batch's rows, until the next check
     g, ctx = pb.part.step_forward(st.theta, pb.lead)
     ext = g if st.g_prev is None else torch.sub(g, st.g_prev).add_(g)
     st.g_prev = g
     sigma, tau = st.step_sizes(eta)
     st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
-    grad = torch.add(pb.part.transpose(ctx, st.lam), pb.obj_s)  # float64 (the float32 products promoted)
-    st.theta = pb.fs.space.project(st.theta.addcmul(tau, grad, value=-1.0))
-    st.sum_theta += st.theta
+    grad = torch.add(pb.part.transpose(ctx, st.lam), pb.step_objective(st.theta.dtype))
+    st.theta = pb.project(st.theta.addcmul(tau, grad, value=-1.0))
+    st.sum_theta += st.theta  # the sums in the solve's dtype
     st.sum_lam += st.lam
     st.count += 1
 
@@ -507,10 +542,11 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     for it in range(K):
         _step(pb, st, eta, radius)
         if (it + 1) % cfg.record_every == 0 or it == 0:
-            th_now = out.members.scatter(out.theta.clone(), st.theta).reshape(*lead, pb.k)
+            th_now = out.members.scatter(out.theta.clone(), st.theta.to(objf.dtype)).reshape(*lead, pb.k)
             trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now, fresh=True)
         if (it + 1) % cfg.check_every != 0 and it + 1 != K:
             continue
+        st.to_dtype(objf.dtype)  # the checks in the solve's precision
         cand = _check(pb, st, best, it + 1)
         trace.set_violation(it + 1, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
         done = best.score <= tolerance
@@ -531,6 +567,7 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
         if cfg.restarts:
             _restart(st, cand)
     iterations = it + 1
+    st.to_dtype(objf.dtype)
     out.write(pb, st, best, _multipliers(pb, best), torch.ones(pb.N, dtype=torch.bool, device=objf.device),
               iterations)
     new_state = out.state(objf, fs.n_trajectory_comparisons, fs.n_policy_comparisons, iterations,

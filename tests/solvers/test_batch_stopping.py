@@ -91,17 +91,25 @@ def test_pdsm_compaction_keeps_each_comparison_storage(audits, path, monkeypatch
 
 
 def test_pdsm_float32_steps_keep_the_certificate_and_the_bounds(audits, monkeypatch):
-    """A batch large enough for float32 products in the iteration (forced here: the threshold set to 0) ends
+    """A batch large enough for float32 steps (forced here: the threshold set to 0) ends
     within the stopping rule of each member alone (float64 throughout at that size): both are within
     ``tol H`` of their own dual bounds, so at most ``2 tol H`` apart; the checks stay in float64, so the dual
     bounds still bound the LP optimum (to 1e-7, HiGHS' own tolerance) and the values are near it."""
     import robrel_torch.solvers.linear_part as linear_part
+    import robrel_torch.solvers.pdsm_adaptive as adaptive
 
     sets, c = audits
     alone = [pdsm_bounds(fs, c) for fs in sets]
     monkeypatch.setattr(linear_part, "FLOAT32_FROM", 0)
+    seen, step = set(), adaptive._step
+
+    def spy(pb, st, eta, radius):  # the iterate's dtype after each step
+        step(pb, st, eta, radius)
+        seen.add((st.theta.dtype, st.lam.dtype, st.sum_theta.dtype))
+    monkeypatch.setattr(adaptive, "_step", spy)
     batch = FeasibleSet.stack(sets)
     lo, hi = pdsm_bounds(batch, c)
+    assert seen == {(torch.float32, torch.float32, torch.float64)}  # float32 steps, float64 sums
     L, U = lp_bounds(batch, c)
     tol = 2e-3 * H
     assert lo.status == hi.status == "converged" and lo.value.dtype == torch.float64

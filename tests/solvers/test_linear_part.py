@@ -58,8 +58,8 @@ def _dense_part(B: int):
 
 
 def test_step_products_switch_to_float32_on_large_batches_only():
-    """A batch with at least FLOAT32_FROM row entries steps with float32 products: the same values as the
-    float64 products to float32's relative precision (|g| <= sum of |rows| |theta| <= 2 H here; 24-bit
+    """A batch with at least FLOAT32_FROM row entries steps in float32 (``step_dtype``): the same values as
+    the float64 products to float32's relative precision (|g| <= sum of |rows| |theta| <= 2 H here; 24-bit
     mantissa, sums of 24 terms: 1e-5 absolute is ample); one audit keeps float64 (bit-identical)."""
     B = FLOAT32_FROM // (2 * 24 * 8) + 1  # 8 rows of 24 entries per problem
     part, N, k, nL = _dense_part(B)
@@ -68,12 +68,14 @@ def test_step_products_switch_to_float32_on_large_batches_only():
     theta = torch.rand(N, k, generator=g, dtype=torch.float64)
     lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
     g64, ctx64 = part.forward(theta, (2, B))
-    g32, ctx32 = part.step_forward(theta, (2, B))
-    assert ctx32 == ("float32",) and g32.dtype == torch.float64
-    assert 0 < float((g32 - g64).abs().max()) <= 1e-5
+    assert part.step_dtype() == torch.float32
+    g32, ctx32 = part.step_forward(theta.float(), (2, B))
+    assert ctx32 == ("float32",) and g32.dtype == torch.float32
+    assert 0 < float((g32.double() - g64).abs().max()) <= 1e-5
     t32, t64 = part.transpose(ctx32, lam), part.transpose(ctx64, lam)
     assert t32.dtype == torch.float32 and float((t32.double() - t64).abs().max()) <= 1e-5
     small, N1, _, _ = _dense_part(1)
+    assert small.step_dtype() == torch.float64
     th1 = theta[:N1]
     assert torch.equal(small.step_forward(th1, (2, 1))[0], small.forward(th1, (2, 1))[0])
 
