@@ -28,8 +28,9 @@ DENSE_LIMIT = 4_000_000
 #: Rows with a smaller fraction of non-zeros are stored as a sparse CSR matrix.
 SPARSE_BELOW = 0.1
 #: From this many entries of materialised rows (all problems together: a batch of audits, not one audit), the
-#: iteration's two products read a float32 copy of the rows: they are bound by memory, and float32 halves it.
-#: The checks (exact violation, weak-duality bound, stopping rule) stay in the rows' own precision.
+#: steps run in float32 (:meth:`LinearPart.step_dtype`) on a float32 copy of the rows: they are bound by
+#: memory, and float32 halves it.  The checks (exact violation, weak-duality bound, stopping rule) stay in
+#: the rows' own precision.
 FLOAT32_FROM = 1 << 17
 
 
