@@ -968,7 +968,8 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     dt = iteration_dtype(fs, cfg.dtype)
     results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=dt), callback)
     own = fs.space.dtype
-    if cfg.dtype is None and dt != own and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
+    checked = cfg.dtype is None and dt != own  # the default's float32: its float64 figures must meet the rule
+    if checked and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
         first = results  # float32's answer missed a tolerance in float64's figures: solve again in float64
         results = _solve(fs, c, senses, _remaining(cfg, first[0], own), callback)
         results = tuple(_after(r, f) for r, f in zip(results, first))
