@@ -116,7 +116,7 @@ class PDHGConfig:
             ``max_violation`` exact, and ``dual_bound`` re-evaluated from the best dual point in that
             dtype (one ``K^T y`` product), so the certificate keeps the set's precision; with
             ``dtype=None`` a converged run whose re-evaluated figures miss a tolerance is solved again in
-            the set's dtype (its iterations and seconds then count both runs).
+            the set's dtype (its iterations and seconds then count both runs, and ``callback`` sees both).
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met.
     """
 
