@@ -9,11 +9,14 @@ re-evaluates the returned reward's value and exact violation and the dual point'
 in the feasible set's dtype, and :func:`meets_tolerances` checks those float64 figures against the
 stopping rule; a converged float32 run that fails it is solved again in float64.
 
-Measured (one thread, this 2-core machine, loaded), float32 vs float64 iterations, time to the
-tolerances: (50, 4, 10), six families x three seeds, float32 faster in 17 of 18 (median 1.2x, 0.93x
-to 1.79x); (100, 5, 20) 1.10-1.90x faster on each of the seven families; (200, 5, 20) 1.24x
-(optimal experts) to 4x (dense dynamics).  At (25, 4, 10) the two were within noise of each other
-(0.6x to 3.3x over 12 solves), so from there down the set's dtype is kept.
+Measured (``benchmarks/bench_families.py --dtypes auto,float64``: both in the same run, one thread,
+this 2-core machine, loaded; ``families_50_auto.json``, ``families_auto.json``): over the seven families
+at (50, 4, 10), (100, 5, 20) and (200, 5, 20), float32 iterations reached the tolerances faster in 19 of
+21 solves (median 1.26x, 0.82x to 2.86x; dense dynamics gain most).  The two slower ones, ``near_optimal``
+and ``tight`` at (100, 5, 20), took 30% more iterations: rounding changes the iterates' path, not
+whether they get there.  Every dual bound stayed valid and every error within 4.8e-3 H.  At (25, 4, 10)
+the two were within noise of each other (0.6x to 3.3x over 12 solves), so from there down the set's
+dtype is kept.
 """
 
 from __future__ import annotations
