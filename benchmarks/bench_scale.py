@@ -105,7 +105,8 @@ PREVIOUS_PDHG_MAX_S = 100
 
 def bench_vs_lp(sizes, limit, dev, dtypes=()):
     """Default solver (``method="auto"``) and PDHG vs the exact LP (HiGHS, interior point above 2,000 variables);
-    PDHG also in each of ``dtypes`` (e.g. ``torch.float32``; float64 is the default run)."""
+    PDHG also in each of ``dtypes`` (e.g. ``torch.float64``; the default run is ``dtype=None``: float32
+    iterations on large problems, a float64 answer and certificate)."""
     from robrel_torch.solvers.table import choose_method, solve_bounds
 
     rows = []
@@ -205,9 +206,12 @@ def per_iteration(fn, n1=40, n2=120, reps=3):
     return sorted(vals)[len(vals) // 2]
 
 
-def pdhg_runner(fs, c, sparse, dev):
+def pdhg_runner(fs, c, sparse, dev, dtype=torch.float64):
+    """PDHG for ``n`` iterations in ``dtype`` (float64 by default: the floor below counts 8-byte entries;
+    the default ``dtype=None`` would iterate large problems in float32)."""
     def run(n):
-        pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10 ** 6, warn=False, sparse=sparse, ruiz_iterations=2))
+        pdhg_bounds(fs, c, PDHGConfig(iterations=n, check_every=10 ** 6, warn=False, sparse=sparse, ruiz_iterations=2,
+                                      dtype=dtype))
         sync(dev)
     return run
 
@@ -253,6 +257,8 @@ def bench_floor(dev, large):
     fs, c = pr.feasible_set.to(dev), pr.c.to(dev)
     t_d = per_iteration(pdhg_runner(fs, c, False, dev), 10, 30)
     t_s = per_iteration(pdhg_runner(fs, c, True, dev), 20, 220)  # cheap iterations: a long window over the set-up noise
+    t_d32 = per_iteration(pdhg_runner(fs, c, False, dev, torch.float32), 10, 30)  # the default's precision there
+    t_s32 = per_iteration(pdhg_runner(fs, c, True, dev, torch.float32), 20, 220)
     m_d = per_iteration(pdsm_runner(fs.with_dynamics(False), c, dev), 2, 8)
     m_s = per_iteration(pdsm_runner(fs.with_dynamics(True), c, dev), 4, 24)
     P = fs.demo_transitions
@@ -268,12 +274,14 @@ def bench_floor(dev, large):
     b_d = per_iteration(bi(P), 2, 6)
     b_s = per_iteration(bi(spP), 4, 24)
     out[f"sparse_{S}_{A}_{H}"] = {"pdhg_dense_seconds_per_iteration": t_d, "pdhg_sparse_seconds_per_iteration": t_s,
-                                  "pdhg_speedup": t_d / t_s, "backward_induction_dense_seconds": b_d,
+                                  "pdhg_speedup": t_d / t_s, "pdhg_float32_dense_seconds_per_iteration": t_d32,
+                                  "pdhg_float32_sparse_seconds_per_iteration": t_s32,
+                                  "pdhg_float32_speedup": t_d32 / t_s32, "backward_induction_dense_seconds": b_d,
                                   "backward_induction_sparse_seconds": b_s, "backward_induction_speedup": b_d / b_s,
                                   "pdsm_paper_dense_seconds_per_iteration": m_d,
                                   "pdsm_paper_sparse_seconds_per_iteration": m_s, "pdsm_paper_speedup": m_d / m_s}
     print(f"  [2] ({S},{A},{H}) 5 successors: PDHG iteration dense {t_d * 1e3:.1f} ms, sparse {t_s * 1e3:.2f} ms "
-          f"({t_d / t_s:.1f}x); PDSM(paper) iteration {m_d * 1e3:.1f} vs {m_s * 1e3:.2f} ms ({m_d / m_s:.1f}x); "
+          f"({t_d / t_s:.1f}x), float32 {t_d32 * 1e3:.1f} vs {t_s32 * 1e3:.2f} ms ({t_d32 / t_s32:.1f}x); PDSM(paper) iteration {m_d * 1e3:.1f} vs {m_s * 1e3:.2f} ms ({m_d / m_s:.1f}x); "
           f"backward induction {b_d * 1e3:.1f} vs {b_s * 1e3:.2f} ms ({b_d / b_s:.1f}x)", flush=True)
     return out
 
@@ -463,7 +471,7 @@ def main() -> None:
     ap.add_argument("--large", action="store_true", help="add (500, 4, 30) to section 1 and use it in section 2")
     ap.add_argument("--lp-limit", type=float, default=None)
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--dtypes", default="float64", help="section 1 PDHG dtypes, e.g. float64,float32 (float64 always runs)")
+    ap.add_argument("--dtypes", default="float64", help="section 1 extra PDHG dtypes, e.g. float64,float32 (the default dtype=None always runs)")
     ap.add_argument("--sections", default="123456")
     ap.add_argument("--comparisons", default="1000,10000,100000", help="section 4 sizes")
     ap.add_argument("--sizes", default=None, help='section 1 sizes, e.g. "12,3,5;50,4,10" (default: the issue\'s)')
@@ -485,7 +493,7 @@ def main() -> None:
     res = {"machine": machine(), "device": str(dev), "quick": args.quick, "lp_limit": limit}
     print(f"machine: {res['machine']}")
     if "1" in args.sections:
-        extra = [getattr(torch, d) for d in args.dtypes.split(",") if d != "float64"]
+        extra = [getattr(torch, d) for d in args.dtypes.split(",") if d]
         res["vs_lp"] = guarded(lambda: bench_vs_lp(sizes, limit, dev, extra))
     if "2" in args.sections:
         res["iteration_floor"] = guarded(lambda: bench_floor(dev, args.large))
