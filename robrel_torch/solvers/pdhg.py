@@ -237,13 +237,14 @@ class _ScaledLP:
         return xs[..., :k] * self.D2[..., :k]
 
     def value(self, theta: Tensor) -> Tensor:
-        """``(n, B)`` objective of the minimisation, ``<sign * c_theta, theta>``."""
-        return (self.cvec[..., : self.op.k] * theta).sum(-1)
+        """``(n', B)`` objective of the minimisation, ``<sign * c_theta, theta>``, at ``theta (n', B, k)``."""
+        return (_tile(self.cvec[..., : self.op.k], theta.shape[0]) * theta).sum(-1)
 
     def exact_violation(self, theta: Tensor) -> Tensor:
-        """``(n, B)`` exact maximum violation of ``theta (n, B, k)`` (backward induction for demonstrations)."""
+        """``(n', B)`` exact maximum violation of ``theta (n', B, k)`` (backward induction for demonstrations);
+        ``n'`` may be a multiple of ``n`` (several points of each problem stacked)."""
         op, fs = self.op, self.fs
-        n, B = self.shape
+        n, B = theta.shape[:2]
         H, S, A = fs.space.shape
         r = op.reward(theta)
         viol = theta.new_zeros(theta.shape[:-1])
@@ -259,19 +260,23 @@ class _ScaledLP:
         return viol.clamp_min(0)
 
     def dual_bound(self, ys: Tensor, KTy: Tensor) -> Tensor:
-        """``(n, B)`` weak-duality bound of a scaled dual point (its value equals the original one)."""
-        return -(self.qs * ys).sum(-1) + box_min(self.cs + KTy, self.lo_s, self.hi_s)
+        """``(n', B)`` weak-duality bound of a scaled dual point ``ys (n', B, ny)`` (its value equals the original
+        one)."""
+        m = ys.shape[0]
+        return (-(_tile(self.qs, m) * ys).sum(-1)
+                + box_min(_tile(self.cs, m) + KTy, _tile(self.lo_s, m), _tile(self.hi_s, m)))
 
     def flow_repair(self, ys: Tensor) -> Tensor:
         """A dual point ``(n, B, ny)`` whose Bellman multipliers conserve flow: ``yD_d`` times the occupancy,
         in demonstration ``d``'s MDP, of the policy ``pi_h(a|s) ~ yB_h(s, a)`` (uniform where ``yB_h(s, .) = 0``).
 
         Its ``V`` reduced costs are zero, so its dual bound pays nothing for the width of the value box.
+        ``ys`` may stack several points of each problem (``(n', B, ny)``, ``n'`` a multiple of ``n``).
         """
         op = self.op
         if not op.mD:
             return ys
-        n, B = self.shape
+        n, B = ys.shape[:2]
         H, S, A = op.H, op.S, op.A
         y = ys * self.D1
         yB = y[..., : op.nB].reshape(n, B, op.mD, H, S, A)
@@ -294,18 +299,23 @@ class _ScaledLP:
              sigma: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One PDHG step: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
 
-        Returns ``(x+, K x+, y+, K x+ - K x)``.  Fused to few passes over the vectors: ``q`` is
-        zero on the Bellman rows, so only the feedback rows subtract it.
+        Returns ``(x+, K x+, y+, K x+ - K x)``.  Fused to few operations, each one pass over a vector (on a
+        small problem every operation costs its dispatch more than its arithmetic): ``q`` is subtracted over
+        the whole vector, as it is zero on the Bellman rows.
         """
-        g = self.KTt(y)
-        g += self.cs
+        g = self.KTt(y).add_(self.cs)
         x_new = torch.addcmul(x, g, tau, value=-1.0).clamp_(min=self.lo_s, max=self.hi_s)
         Kx_new = self.Kt(x_new)
         dK = Kx_new - Kx
-        e = Kx_new + dK
-        nB = self.op.nB
-        e[..., nB:] -= self.qs[..., nB:]
+        e = torch.add(Kx_new, dK).sub_(self.qs)
         return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
+
+
+def _tile(t: Tensor, m: int) -> Tensor:
+    """``t (n, ...)`` repeated along its leading dimension to ``m`` rows (``m`` a multiple of ``n``; ``n = 1``
+    broadcasts as it is): the per-problem tensors of points stacked ``m / n`` deep."""
+    n = int(t.shape[0])
+    return t if n in (1, m) else t.repeat(m // n, *([1] * (t.dim() - 1)))
 
 
 def _csr_apply(mat: Tensor, v: Tensor, rows: int) -> Tensor:
@@ -524,22 +534,29 @@ class _Candidates:
         self.db = torch.where(better, db, self.db)
         self.y = torch.where(better.unsqueeze(-1), ys, self.y)
 
-    def offer_repaired(self, ys: Tensor) -> None:
-        """Offer the flow-conserving repair of ``ys`` (:meth:`_ScaledLP.flow_repair`), a valid dual point too."""
-        yr = self.lp.flow_repair(ys)
-        self.offer_dual(self.lp.dual_bound(yr, self.lp.KTt(yr)), yr)
+    def offer_repaired(self, *ys: Tensor) -> None:
+        """Offer the flow-conserving repair of each scaled dual point ``ys (n, B, ny)`` in turn
+        (:meth:`_ScaledLP.flow_repair`, a valid dual point too); the repairs are computed together."""
+        yr = self.lp.flow_repair(torch.cat(ys))
+        db = self.lp.dual_bound(yr, self.lp.KTt(yr))
+        for d, y in zip(db.chunk(len(ys)), yr.chunk(len(ys))):
+            self.offer_dual(d, y)
 
-    def offer_primal(self, xs: Tensor, mask: Tensor | None = None) -> None:
-        """Keep the scaled primal iterate ``xs`` where its score (gap and exact violation) is best (and ``mask``)."""
-        theta = self.lp.theta(xs)
+    def offer_primal(self, *xs: Tensor, mask: Tensor | None = None) -> None:
+        """Offer each scaled primal iterate ``xs (n, B, nx)`` in turn: keep it where its score (gap and exact
+        violation) is the best so far (and ``mask``).  The violations are computed together (one backward
+        induction for all)."""
+        theta = self.lp.theta(torch.cat(xs))
         viol = self.lp.exact_violation(theta)
-        score = torch.maximum((self.lp.value(theta) - self.db).abs() / self.tol_gap, viol / self.tol_feas)
-        take = (score < self.score) & ~self.done
-        if mask is not None:
-            take = take & mask
-        self.score = torch.where(take, score, self.score)
-        self.theta = torch.where(take.unsqueeze(-1), theta, self.theta)
-        self.viol = torch.where(take, viol, self.viol)
+        score = torch.maximum((self.lp.value(theta) - self.db.repeat(len(xs), 1)).abs() / self.tol_gap,
+                              viol / self.tol_feas)
+        for th, v, sc in zip(theta.chunk(len(xs)), viol.chunk(len(xs)), score.chunk(len(xs))):
+            take = (sc < self.score) & ~self.done
+            if mask is not None:
+                take = take & mask
+            self.score = torch.where(take, sc, self.score)
+            self.theta = torch.where(take.unsqueeze(-1), th, self.theta)
+            self.viol = torch.where(take, v, self.viol)
 
     def freeze_converged(self, done_at: Tensor) -> bool:
         """Freeze the problems that met the stopping rule (``done_at (n, B)``: the iterations each has run,
@@ -668,19 +685,18 @@ def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> No
     on an accelerator the masks always run, so the iteration never waits for the host).
     """
     on_host = st.x.device.type == "cpu"
+    half_w, half_inv_w = 0.5 * st.omega.squeeze(-1), 0.5 / st.omega.squeeze(-1)  # omega moves only at restarts
     for j in range(steps):
         x_new, Kx_new, y_new, dK = lp.step(st.x, st.Kx, st.y, st.eta / st.omega, st.eta * st.omega)
         dx, dy = x_new - st.x, y_new - st.y
-        num = (st.omega * torch.linalg.vector_norm(dx, dim=-1, keepdim=True).square()
-               + torch.linalg.vector_norm(dy, dim=-1, keepdim=True).square() / st.omega)
-        den = 2 * torch.linalg.vecdot(dK, dy, dim=-1).unsqueeze(-1).abs()
-        limit = torch.where(den > 0, num / den.clamp_min(1e-300), torch.full_like(num, math.inf))
+        limit = _step_limit(dx, dy, dK, half_w, half_inv_w)
         kth = it + j + 1
         acc = st.eta <= limit
-        w = st.eta * acc  # the step weighs the average (0 for a rejected step)
         if on_host and bool(acc.all()):
             st.x, st.Kx, st.y = x_new, Kx_new, y_new
+            w = st.eta
         else:
+            w = st.eta * acc  # the step weighs the average (0 for a rejected step)
             st.x = torch.where(acc, x_new, st.x)
             st.Kx = torch.where(acc, Kx_new, st.Kx)
             st.y = torch.where(acc, y_new, st.y)
@@ -688,6 +704,15 @@ def _adaptive_steps(lp: _ScaledLP, st: _AverageState, steps: int, it: int) -> No
         st.y_sum.addcmul_(w, st.y)
         st.cnt += w
         st.eta = torch.minimum((1 - (kth + 1) ** -0.3) * limit, (1 + (kth + 1) ** -0.6) * st.eta)
+
+
+def _step_limit(dx: Tensor, dy: Tensor, dK: Tensor, half_w: Tensor, half_inv_w: Tensor) -> Tensor:
+    """``(n, B, 1)``: the largest accepted step ``||dz||^2_omega / (2 |dy^T K dx|)``, ``inf`` where ``dy^T K dx = 0``,
+    from ``half_w = omega / 2`` and ``half_inv_w = 1 / (2 omega)``, each ``(n, B)`` (``0 / 0`` too: the step
+    moved nothing, and any step is accepted)."""
+    num = torch.addcmul(half_w * torch.linalg.vecdot(dx, dx), half_inv_w, torch.linalg.vecdot(dy, dy))
+    limit = num.div_(torch.linalg.vecdot(dK, dy).abs_())
+    return limit.nan_to_num_(nan=math.inf, posinf=math.inf).unsqueeze(-1)
 
 
 def _constant_steps(lp: _ScaledLP, st: _AverageState, steps: int) -> None:
@@ -724,10 +749,8 @@ def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _Aver
     best.offer_dual(db_c, st.y)
     best.offer_dual(db_a, y_avg)
     if best.dual_repair:
-        best.offer_repaired(st.y)
-        best.offer_repaired(y_avg)
-    best.offer_primal(st.x)
-    best.offer_primal(x_avg)
+        best.offer_repaired(st.y, y_avg)
+    best.offer_primal(st.x, x_avg)
     return _AverageCandidates(x_avg, y_avg, kkt_c, kkt_a, pres_c, pres_a, gap_c, gap_a)
 
 
@@ -817,8 +840,7 @@ class _Polisher:
             _adaptive_steps(lp0, ps, check_every, k * check_every)
             self.total += check_every
             self.spent[:, cols] += check_every * active
-            best.offer_primal(ps.x, active)
-            best.offer_primal(ps.x_sum / ps.cnt.clamp_min(1e-300), active)
+            best.offer_primal(ps.x, ps.x_sum / ps.cnt.clamp_min(1e-300), mask=active)
             active = active & (best.viol > best.tol_feas) & ~best.done
             if not bool(active.any()):
                 return
