@@ -252,3 +252,49 @@ def test_repeat_blocks_and_csr_apply_against_block_diag_of_dense_copies():
         got = _csr_apply(rep, v, rows)
         assert got.shape == (n, 1, rows)
         assert torch.allclose(got.reshape(-1), dense @ v.reshape(-1), atol=1e-6)  # float32 sums of 4 terms
+
+
+def test_step_limit_against_the_closed_form_and_its_zero_cases():
+    """PDLP's largest accepted step ``(omega ||dx||^2 + ||dy||^2 / omega) / (2 |dy^T dK|)``, from norms, per
+    problem; ``inf`` where ``dy^T dK = 0`` (also when nothing moved: ``0 / 0``)."""
+    import math
+
+    from robrel_torch.solvers.pdhg import _step_limit
+
+    g = torch.Generator().manual_seed(0)
+    dx = torch.randn(3, 2, 7, generator=g, dtype=torch.float64)
+    dy = torch.randn(3, 2, 5, generator=g, dtype=torch.float64)
+    dK = torch.randn(3, 2, 5, generator=g, dtype=torch.float64)
+    omega = torch.rand(3, 2, 1, generator=g, dtype=torch.float64) + 0.5
+    dK[1, 0] = 0.0  # dy^T dK = 0 with motion
+    dx[2, 1], dy[2, 1], dK[2, 1] = 0.0, 0.0, 0.0  # nothing moved
+    got = _step_limit(dx, dy, dK, 0.5 * omega.squeeze(-1), 0.5 / omega.squeeze(-1))
+    assert got.shape == (3, 2, 1)
+    for i in range(3):
+        for j in range(2):
+            num = float(omega[i, j]) * float(dx[i, j].norm()) ** 2 + float(dy[i, j].norm()) ** 2 / float(omega[i, j])
+            den = 2 * abs(float(dy[i, j] @ dK[i, j]))
+            want = num / den if den > 0 else math.inf
+            assert float(got[i, j, 0]) == pytest.approx(want, rel=1e-12)
+
+
+def test_candidates_offered_together_equal_offered_in_turn():
+    """Two primal and two dual points offered in one call keep what offering them one after the other keeps
+    (the scores, thetas, violations and bounds), on a two-bound problem whose points differ per bound."""
+    from robrel_torch.solvers.pdhg import _build, _Candidates
+
+    pr = random_problem(S=6, A=3, H=4, seed=3, demonstrations=2, trajectory_comparisons=4, policy_comparisons=2)
+    lp = _build(pr.feasible_set, pr.c, ("min", "max"), PDHGConfig())
+    g = torch.Generator().manual_seed(1)
+    xs = [lp.proj(torch.randn(2, 1, lp.op.nx, generator=g, dtype=torch.float64)) for _ in range(2)]
+    ys = [torch.rand(2, 1, lp.op.ny, generator=g, dtype=torch.float64) for _ in range(2)]
+    together, in_turn = (_Candidates(lp, xs[0], PDHGConfig()) for _ in range(2))
+    together.offer_repaired(*ys)
+    together.offer_primal(*xs)
+    for y in ys:
+        in_turn.offer_repaired(y)
+    for x in xs:
+        in_turn.offer_primal(x)
+    for name in ("db", "y", "score", "theta", "viol"):
+        assert torch.allclose(getattr(together, name), getattr(in_turn, name), rtol=1e-12, atol=1e-12), name
+    assert bool(torch.isfinite(together.score).all())
