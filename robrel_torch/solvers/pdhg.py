@@ -51,6 +51,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -188,6 +189,8 @@ class _ScaledLP:
     hi_s: Tensor
     comp_t: Tensor
     mat: tuple[Tensor, Tensor] | None = None
+    #: the policy comparisons' rows of ``K~`` ``(B, mP, k)``, dense, taken out of ``mat`` (:func:`_dense_comparisons`)
+    pc: Tensor | None = None
     #: ``mat`` repeated once per leading index ``n`` (:func:`_repeat_blocks`), built on first use
     _repeated: dict = field(default_factory=dict, init=False, repr=False)
 
@@ -197,15 +200,21 @@ class _ScaledLP:
 
     def Kt(self, xs: Tensor) -> Tensor:
         """Scaled ``K~ x~``: ``(n, B, nx) -> (n, B, ny)`` (one CSR product where ``mat`` holds ``K~``)."""
-        if self.mat is not None:
-            return _csr_apply(self._operator(0, xs.shape[0]), xs, self.op.ny)
-        return self.D1 * self.op.forward(self.D2 * xs)
+        if self.mat is None:
+            return self.D1 * self.op.forward(self.D2 * xs)
+        out = _csr_apply(self._operator(0, xs.shape[0]), xs, self.op.ny)
+        if self.pc is not None:  # the dense rows: one (mP, k) x (k, n) product per audit
+            out[..., self.op.ny - self.op.mP:] += torch.einsum("bpk,nbk->nbp", self.pc, xs[..., : self.op.k])
+        return out
 
     def KTt(self, ys: Tensor) -> Tensor:
         """Scaled ``K~^T y~``: ``(n, B, ny) -> (n, B, nx)``."""
-        if self.mat is not None:
-            return _csr_apply(self._operator(1, ys.shape[0]), ys, self.op.nx)
-        return self.D2 * self.op.transpose(self.D1 * ys)
+        if self.mat is None:
+            return self.D2 * self.op.transpose(self.D1 * ys)
+        out = _csr_apply(self._operator(1, ys.shape[0]), ys, self.op.nx)
+        if self.pc is not None:
+            out[..., : self.op.k] += torch.einsum("bpk,nbp->nbk", self.pc, ys[..., self.op.ny - self.op.mP:])
+        return out
 
     def _operator(self, which: int, n: int) -> Tensor:
         """``K~`` (``which = 0``) or its transpose (1), block-diagonal over ``(n, B)``: ``n`` copies of ``mat``."""
@@ -229,7 +238,7 @@ class _ScaledLP:
         return dataclasses.replace(self, fs=fs, op=op, D1=self.D1[:, local], D2=self.D2[:, local],
                                    cvec=self.cvec[:, local], cs=self.cs[:, local], qs=self.qs[:, local],
                                    lo_s=self.lo_s[:, local], hi_s=self.hi_s[:, local], comp_t=self.comp_t[local],
-                                   mat=mat)
+                                   mat=mat, pc=None if self.pc is None else self.pc[local])
 
     def theta(self, xs: Tensor) -> Tensor:
         """Reward parameters ``(n, B, k)`` (original space) of a scaled primal point."""
@@ -342,28 +351,27 @@ def _repeat_blocks(mat: Tensor, n: int) -> Tensor:
                                        check_invariants=False)
 
 
-def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor) -> tuple[Tensor, Tensor]:
-    """``K~ = D1 K D2`` and its transpose as block-diagonal CSR matrices over the batch (int32 indices).
+def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
+                       dense_pc: bool = False) -> tuple[tuple[Tensor, Tensor], Tensor | None]:
+    """``K~ = D1 K D2`` and its transpose as block-diagonal CSR matrices over the batch (int32 indices), and,
+    with ``dense_pc``, the policy comparisons' rows ``(B, mP, k)`` apart (dense, their entries left out of
+    the CSR matrices: :func:`_dense_comparisons`).
 
     ``K`` is the exact LP's constraint matrix (built by :mod:`robrel_torch.solvers.lp`, with the same
     rows and columns as :class:`LPOperator`), once, on the CPU.
     """
-    import numpy as np
     import scipy.sparse as sps
 
-    from .lp import _build as lp_matrix
-
     B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
-    d1, d2 = D1.reshape(B, -1).cpu().double().numpy(), D2.reshape(B, -1).cpu().double().numpy()
-    blocks = []
-    for b in range(B):
-        one = fs if fs.batch_shape == () else fs[b]
-        A = lp_matrix(one).A.tocoo()
-        # an element of a batch has no padding rows: its policy comparisons move past the padded trajectory ones
-        first_pc = ny - one.n_policy_comparisons - (fs.n_policy_comparisons - one.n_policy_comparisons)
-        row = np.where(A.row >= A.shape[0] - one.n_policy_comparisons,
-                       A.row - (A.shape[0] - one.n_policy_comparisons) + first_pc, A.row)
-        blocks.append(sps.csr_matrix((A.data * d1[b][row] * d2[b][A.col], (row, A.col)), shape=(ny, nx)))
+    blocks = [_scaled_block(fs, b, D1, D2) for b in range(B)]
+    pc = None
+    if dense_pc:
+        mP, k = fs.n_policy_comparisons, fs.space.dim
+        pc = torch.from_numpy(np.stack([blk[ny - mP:, :k].toarray() for blk in blocks])).to(D1.device, D1.dtype)
+        keep = sps.diags((np.arange(ny) < ny - mP).astype(np.float64))
+        blocks = [(keep @ blk).tocsr() for blk in blocks]
+        for blk in blocks:
+            blk.eliminate_zeros()
     K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
 
     def to_torch(m) -> Tensor:
@@ -373,7 +381,35 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor) -> tuple[Tensor,
                                            torch.from_numpy(m.indices.astype(np.int32)),
                                            torch.from_numpy(m.data).to(D1.dtype), m.shape,
                                            device=D1.device, check_invariants=False)
-    return to_torch(K), to_torch(K.T.tocsr())
+    return (to_torch(K), to_torch(K.T.tocsr())), pc
+
+
+def _scaled_block(fs: FeasibleSet, b: int, D1: Tensor, D2: Tensor):
+    """Audit ``b``'s scaled LP matrix ``D1 K D2`` ``(ny, nx)`` (scipy CSR) in the batch's row layout."""
+    import scipy.sparse as sps
+
+    from .lp import _build as lp_matrix
+
+    ny, nx = D1.shape[-1], D2.shape[-1]
+    d1, d2 = D1[0, b].cpu().double().numpy(), D2[0, b].cpu().double().numpy()
+    one = fs if fs.batch_shape == () else fs[b]
+    A = lp_matrix(one).A.tocoo()
+    # an element of a batch has no padding rows: its policy comparisons move past the padded trajectory ones
+    first_pc = ny - one.n_policy_comparisons - (fs.n_policy_comparisons - one.n_policy_comparisons)
+    row = np.where(A.row >= A.shape[0] - one.n_policy_comparisons,
+                   A.row - (A.shape[0] - one.n_policy_comparisons) + first_pc, A.row)
+    return sps.csr_matrix((A.data * d1[row] * d2[A.col], (row, A.col)), shape=(ny, nx))
+
+
+#: The policy comparisons' rows leave the explicit operator for a dense block (:func:`_explicit_operator`) from
+#: this many entries (audits x comparisons x reward parameters): their rows are dense (occupancy differences),
+#: read as 8-byte entries by a dense product instead of CSR's 12 (value and column index).
+DENSE_COMPARISONS_FROM = 1 << 19
+
+
+def _dense_comparisons(fs: FeasibleSet) -> bool:
+    B = fs.batch_shape[0] if fs.batch_shape else 1
+    return fs.n_policy_comparisons > 0 and B * fs.n_policy_comparisons * fs.space.dim >= DENSE_COMPARISONS_FROM
 
 
 def _kkt_error(pres: Tensor, gap: Tensor, omega: Tensor) -> Tensor:
@@ -437,10 +473,10 @@ def _build(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig)
     op, cvec, q, xlo, xhi = _unscaled(fs, c, senses, dyn, dt)
     D1, D2 = _precondition(fs, dyn, dt, cfg.ruiz_iterations)
     comp_t = torch.cat([fs.tc_t.to(dt).reshape(B, -1), fs.pc_t.to(dt).reshape(B, -1)], -1)
-    explicit = _use_explicit(fs, dyn, cfg.operator)
+    mat, pc = _explicit_operator(fs, D1, D2, _dense_comparisons(fs)) if _use_explicit(fs, dyn, cfg.operator) \
+        else (None, None)
     return _ScaledLP(fs=fs, op=op, dyn=dyn, D1=D1, D2=D2, cvec=cvec, cs=cvec * D2, qs=q * D1,
-                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t,
-                     mat=_explicit_operator(fs, D1, D2) if explicit else None)
+                     lo_s=xlo / D2, hi_s=xhi / D2, comp_t=comp_t, mat=mat, pc=pc)
 
 
 #: ``operator="auto"``: the explicit scaled CSR ``K~`` up to this many non-zeros over the batch (two

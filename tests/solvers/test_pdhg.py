@@ -204,12 +204,17 @@ def test_repair_and_polish_each_off_still_match_lp(family):
         _check(fs, c, lo, hi, 5)
 
 
-def test_explicit_operator_equals_matrix_free_on_a_padded_batch():
+@pytest.mark.parametrize("dense_pc", [False, True])
+def test_explicit_operator_equals_matrix_free_on_a_padded_batch(dense_pc, monkeypatch):
     """The explicit scaled CSR K~ (operator="explicit") applies the same map as the matrix-free passes,
-    on a batch whose elements have different comparison counts (padding rows), and solves to the LP."""
+    on a batch whose elements have different comparison counts (padding rows), and solves to the LP; also
+    with the policy comparisons' rows apart in a dense block (``dense_pc``, forced on this small problem)."""
+    import robrel_torch.solvers.pdhg as P
     from robrel_torch.model.feedback import PolicyComparison
     from robrel_torch.solvers.pdhg import _build
     from robrel_torch.testing import family_problem
+
+    monkeypatch.setattr(P, "DENSE_COMPARISONS_FROM", 0 if dense_pc else 1 << 62)
 
     pr = family_problem("optimal", S=8, A=3, H=4, seed=5)
     fs = pr.feasible_set
@@ -222,6 +227,12 @@ def test_explicit_operator_equals_matrix_free_on_a_padded_batch():
     a = _build(batch, c, ("min", "max"), PDHGConfig(operator="explicit"))
     b = _build(batch, c, ("min", "max"), PDHGConfig(operator="matrix_free"))
     assert a.mat is not None and b.mat is None
+    assert (a.pc is not None) == dense_pc
+    if dense_pc:  # the dense rows left the CSR matrices: their entries are in the block only
+        ny, mP = a.op.ny, batch.n_policy_comparisons
+        assert a.pc.shape == (2, mP, batch.space.dim) and float(a.pc.abs().sum()) > 0
+        dense = a.mat[0].to_dense().reshape(2, ny, 2, a.op.nx)
+        assert float(dense[:, ny - mP:].abs().max()) == 0.0 and float(dense[:, : ny - mP].abs().max()) > 0
     g = torch.Generator().manual_seed(0)
     x = torch.randn(2, 2, a.op.nx, generator=g, dtype=torch.float64)
     y = torch.randn(2, 2, a.op.ny, generator=g, dtype=torch.float64)
