@@ -62,7 +62,7 @@ from ..model.sparse_dynamics import SPARSE_MIN_STATES, SparseTransitions
 from .compaction import select_blocks
 from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
-from .pdhg_precision import iteration_dtype, meets_tolerances
+from .pdhg_precision import iteration_dtype, missing_members
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
 
@@ -362,7 +362,7 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
     """
     import scipy.sparse as sps
 
-    B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
+    B, ny = D1.shape[1], D1.shape[-1]
     blocks = [_scaled_block(fs, b, D1, D2) for b in range(B)]
     pc = None
     if dense_pc:
@@ -1027,11 +1027,19 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     results = _solve(fs, c, senses, dataclasses.replace(cfg, dtype=dt), callback)
     own = fs.space.dtype
     checked = cfg.dtype is None and dt != own  # the default's float32: its float64 figures must meet the rule
-    if checked and not meets_tolerances(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol):
-        first = results  # float32's answer missed a tolerance in float64's figures: solve again in float64
-        results = _solve(fs, c, senses, _remaining(cfg, first[0], own), callback)
-        results = tuple(_after(r, f) for r, f in zip(results, first))
-    return results
+    if not checked:
+        return results
+    miss = missing_members(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol)
+    if not bool(miss.any()):
+        return results
+    # float32's answer missed a tolerance in float64's figures: solve those members again in float64
+    if fs.batch_shape == () or bool(miss.all()):
+        again = _solve(fs, c, senses, _remaining(cfg, results[0], own), callback)
+        return tuple(_after(r, f) for r, f in zip(again, results))
+    idx = miss.nonzero().reshape(-1)
+    sub_c = c if c.dim() == 3 else c[idx]
+    again = _solve(fs.take(idx), sub_c, senses, _remaining(cfg, results[0], own), callback)
+    return tuple(_spliced(f, r, idx) for f, r in zip(results, again))
 
 
 def _remaining(cfg: PDHGConfig, first: BoundResult, dtype: torch.dtype) -> PDHGConfig:
@@ -1046,6 +1054,26 @@ def _after(res: BoundResult, first: BoundResult) -> BoundResult:
     members = None if res.member_iterations is None else res.member_iterations + first.member_iterations
     return dataclasses.replace(res, iterations=res.iterations + first.iterations,
                                seconds=res.seconds + first.seconds, member_iterations=members)
+
+
+def _spliced(first: BoundResult, again: BoundResult, idx: Tensor) -> BoundResult:
+    """``first`` (a batch) with its members ``idx (b,)`` replaced by ``again`` (their float64 re-solve, a batch of
+    ``b``): values, rewards, multipliers and certificates from ``again``; their iterations count both runs."""
+    def put(a: Tensor, b: Tensor) -> Tensor:
+        return a.index_copy(0, idx.to(a.device), b.to(a.dtype))
+
+    members = None
+    if first.member_iterations is not None and again.member_iterations is not None:
+        members = first.member_iterations.index_add(0, idx.to(first.member_iterations.device),
+                                                    again.member_iterations)
+    status = first.status if again.status == Status.CONVERGED else again.status
+    return dataclasses.replace(first, value=put(first.value, again.value), theta=put(first.theta, again.theta),
+                               reward=put(first.reward, again.reward),
+                               multipliers=put(first.multipliers, again.multipliers),
+                               max_violation=put(first.max_violation, again.max_violation),
+                               dual_bound=put(first.dual_bound, again.dual_bound), status=status,
+                               iterations=first.iterations + again.iterations,
+                               seconds=first.seconds + again.seconds, member_iterations=members)
 
 
 def _solve(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], cfg: PDHGConfig,

@@ -7,7 +7,8 @@ four orders of magnitude above float32's rounding on values of order ``H``, so f
 reach them.  What must not be float32 is the answer: :func:`~robrel_torch.solvers.pdhg.pdhg_bounds`
 re-evaluates the returned reward's value and exact violation and the dual point's weak-duality bound
 in the feasible set's dtype, and :func:`meets_tolerances` checks those float64 figures against the
-stopping rule; a converged float32 run that fails it is solved again in float64.
+stopping rule; the members of a converged float32 run that fail it are solved again in float64 (only
+those: the others keep their float32 answer).
 
 Measured (``benchmarks/bench_families.py --dtypes auto,float64``: both in the same run, one thread,
 this 2-core machine, loaded; ``families_50_auto.json``, ``families_auto.json``): over the seven families
@@ -28,7 +29,7 @@ import torch
 from ..model.feasible_set import FeasibleSet
 from .result import BoundResult, Status
 
-__all__ = ["FLOAT32_FROM", "iteration_dtype", "meets_tolerances"]
+__all__ = ["FLOAT32_FROM", "iteration_dtype", "meets_tolerances", "missing_members"]
 
 #: ``dtype=None``: float32 iterations from this many Bellman rows per problem (demonstrations x H x S x A;
 #: (50, 4, 10) with two demonstrations has 4,000, (25, 4, 10) 2,000), the feasible set's dtype below.  The rows are the
@@ -48,17 +49,23 @@ def iteration_dtype(fs: FeasibleSet, dtype: torch.dtype | None) -> torch.dtype:
     return own
 
 
-def meets_tolerances(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> bool:
-    """Whether every converged bound's float64 figures meet the stopping rule: weak-duality gap
-    ``|value - dual_bound| <= tol H`` and exact violation ``<= feasibility_tol H`` (every member of a batch).
+def missing_members(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> torch.Tensor:
+    """``(*batch,)`` bool: the members where some converged bound's float64 figures miss the stopping rule,
+    weak-duality gap ``|value - dual_bound| <= tol H`` or exact violation ``<= feasibility_tol H``.
 
-    A bound that did not converge (iteration or time limit) passes: solving it again would not change
-    the limit it stopped at.
+    A bound that did not converge (iteration or time limit) is not missing: solving it again would not
+    change the limit it stopped at.
     """
+    miss = torch.zeros(results[0].value.shape, dtype=torch.bool, device=results[0].value.device)
     for res in results:
         if res.status != Status.CONVERGED:
             continue
         gap = (res.value - res.dual_bound).abs()
-        if bool((gap > tol * H).any()) or bool((res.max_violation > feasibility_tol * H).any()):
-            return False
-    return True
+        miss = miss | (gap > tol * H) | (res.max_violation > feasibility_tol * H)
+    return miss
+
+
+def meets_tolerances(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> bool:
+    """Whether every converged bound's float64 figures meet the stopping rule on every member of a batch
+    (:func:`missing_members` finds none)."""
+    return not bool(missing_members(results, H, tol, feasibility_tol).any())

@@ -52,7 +52,8 @@ def test_a_float32_answer_that_misses_in_float64_is_solved_again(problem, monkey
     monkeypatch.setattr(pdhg_precision, "FLOAT32_FROM", 1)
     lo32, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
     lo64, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float64))
-    monkeypatch.setattr(pdhg_module, "meets_tolerances", lambda *args: False)
+    monkeypatch.setattr(pdhg_module, "missing_members", lambda results, *args: torch.ones_like(results[0].value,
+                                                                                               dtype=torch.bool))
     again, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
     assert torch.equal(again.theta, lo32.theta) and again.iterations == lo32.iterations  # asked for: kept
     lo, _ = pdhg_bounds(fs, c)
@@ -78,7 +79,8 @@ def test_the_second_run_gets_what_the_first_left_of_the_budgets(problem, monkeyp
     """Iterations and time limit are budgets of the whole call: the float64 run gets what float32 left."""
     fs, c = problem.feasible_set, problem.c
     monkeypatch.setattr(pdhg_precision, "FLOAT32_FROM", 1)
-    monkeypatch.setattr(pdhg_module, "meets_tolerances", lambda *args: False)
+    monkeypatch.setattr(pdhg_module, "missing_members", lambda results, *args: torch.ones_like(results[0].value,
+                                                                                               dtype=torch.bool))
     lo32, _ = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))  # an explicit dtype is never solved again
     budget = lo32.iterations + 64  # one check's worth left for float64
     lo, _ = pdhg_bounds(fs, c, PDHGConfig(iterations=budget, warn=False))
@@ -86,3 +88,60 @@ def test_the_second_run_gets_what_the_first_left_of_the_budgets(problem, monkeyp
     cfg = pdhg_module._remaining(PDHGConfig(time_limit=10.0, iterations=1000), lo32, torch.float64)
     assert cfg.dtype == torch.float64 and cfg.iterations == max(1000 - lo32.iterations, 1)
     assert cfg.time_limit == pytest.approx(10.0 - lo32.seconds)
+
+
+def test_only_the_members_that_miss_are_solved_again(monkeypatch):
+    """In a batch, the float64 re-solve takes only the members whose float64 figures missed: the others keep
+    their float32 answer and iterations; a re-solved member gets what it gets alone in float64 (in the batch's
+    padded layout: ``fs.take``), its iterations counting both runs."""
+    from robrel_torch import FeasibleSet
+
+    base = family_problem("optimal", S=20, A=3, H=H, seed=1)
+    n = base.feasible_set.n_constraints
+    keeps = [torch.ones(n, dtype=torch.bool), torch.arange(n) % 3 != 1, torch.arange(n) % 4 != 2]
+    keeps[1][:2] = keeps[2][:2] = True  # the demonstrations are shared by the batch
+    probs = [dataclasses.replace(base, feasible_set=base.feasible_set.select(k)) for k in keeps]
+    fs = FeasibleSet.stack([p.feasible_set for p in probs])
+    c = torch.stack([p.c for p in probs])
+    monkeypatch.setattr(pdhg_precision, "FLOAT32_FROM", 1)
+    first = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
+    one = torch.tensor([1])
+    alone = pdhg_bounds(fs.take(one), c[one], PDHGConfig(dtype=torch.float64))  # member 1 alone, padding kept
+    calls = []
+    real = pdhg_module._solve
+
+    def spy(fs_, *args, **kwargs):
+        calls.append(fs_.batch_shape)
+        return real(fs_, *args, **kwargs)
+
+    monkeypatch.setattr(pdhg_module, "_solve", spy)
+    monkeypatch.setattr(pdhg_module, "missing_members",
+                        lambda results, *args: torch.tensor([False, True, False]))
+    got = pdhg_bounds(fs, c)
+    assert calls == [(3,), (1,)]  # the batch in float32, then member 1 alone in float64
+    for g, f, a in zip(got, first, alone):
+        for b in (0, 2):
+            assert torch.equal(g.theta[b], f.theta[b]) and int(g.member_iterations[b]) == int(f.member_iterations[b])
+        assert torch.equal(g.theta[1], a.theta[0]) and torch.equal(g.multipliers[1], a.multipliers[0])
+        assert torch.equal(g.dual_bound[1], a.dual_bound[0]) and torch.equal(g.value[1], a.value[0])
+        assert int(g.member_iterations[1]) == int(f.member_iterations[1]) + int(a.member_iterations[0])
+        assert g.iterations == f.iterations + a.iterations
+    for b, p in enumerate(probs):  # and every member is within the stopping rule of the exact LP
+        m, M = float(lp_bound(p.feasible_set, p.c, "min").value), float(lp_bound(p.feasible_set, p.c, "max").value)
+        assert abs(float(got[0].value[b]) - m) <= 0.01 * H and abs(float(got[1].value[b]) - M) <= 0.01 * H
+        assert float(got[0].dual_bound[b]) <= m + 1e-9 and float(got[1].dual_bound[b]) >= M - 1e-9
+
+
+def test_missing_members_reads_each_member(problem):
+    from robrel_torch import FeasibleSet
+
+    fs = FeasibleSet.stack([problem.feasible_set, problem.feasible_set])
+    c = torch.stack([problem.c, problem.c])
+    lo, hi = pdhg_bounds(fs, c)
+    cfg = PDHGConfig()
+    assert not bool(pdhg_precision.missing_members((lo, hi), H, cfg.tol, cfg.feasibility_tol).any())
+    bad = lo.max_violation.clone()
+    bad[1] = 2 * cfg.feasibility_tol * H
+    worse = dataclasses.replace(lo, max_violation=bad)
+    got = pdhg_precision.missing_members((worse, hi), H, cfg.tol, cfg.feasibility_tol)
+    assert got.tolist() == [False, True]
