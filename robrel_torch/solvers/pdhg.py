@@ -358,21 +358,26 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
     the CSR matrices: :func:`_dense_comparisons`).
 
     ``K`` is the exact LP's constraint matrix (built by :mod:`robrel_torch.solvers.lp`, with the same
-    rows and columns as :class:`LPOperator`), once, on the CPU.
+    rows and columns as :class:`LPOperator`), once, on the CPU: for a single set directly; for a batch
+    the rows its audits share (Bellman and demonstration rows) from the first audit's and the comparison
+    rows of all of them at once (:func:`_batch_operator`).
     """
     import scipy.sparse as sps
 
     B, ny = D1.shape[1], D1.shape[-1]
-    blocks = [_scaled_block(fs, b, D1, D2) for b in range(B)]
-    pc = None
-    if dense_pc:
-        mP, k = fs.n_policy_comparisons, fs.space.dim
-        pc = torch.from_numpy(np.stack([blk[ny - mP:, :k].toarray() for blk in blocks])).to(D1.device, D1.dtype)
-        keep = sps.diags((np.arange(ny) < ny - mP).astype(np.float64))
-        blocks = [(keep @ blk).tocsr() for blk in blocks]
-        for blk in blocks:
-            blk.eliminate_zeros()
-    K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
+    if B > 1 and B * fs.n_constraints * fs.space.dim <= BATCH_BUILD_ENTRIES:
+        K, pc = _batch_operator(fs, D1, D2, dense_pc)
+    else:
+        blocks = [_scaled_block(fs, b, D1, D2) for b in range(B)]
+        pc = None
+        if dense_pc:
+            mP, k = fs.n_policy_comparisons, fs.space.dim
+            pc = torch.from_numpy(np.stack([blk[ny - mP:, :k].toarray() for blk in blocks])).to(D1.device, D1.dtype)
+            keep = sps.diags((np.arange(ny) < ny - mP).astype(np.float64))
+            blocks = [(keep @ blk).tocsr() for blk in blocks]
+            for blk in blocks:
+                blk.eliminate_zeros()
+        K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
 
     def to_torch(m) -> Tensor:
         with warnings.catch_warnings():
@@ -382,6 +387,43 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
                                            torch.from_numpy(m.data).to(D1.dtype), m.shape,
                                            device=D1.device, check_invariants=False)
     return (to_torch(K), to_torch(K.T.tocsr())), pc
+
+
+#: A batch's explicit operator is built at once (:func:`_batch_operator`) while its dense comparison rows
+#: (audits x constraints x reward parameters) stay below this many entries; above, audit by audit.
+BATCH_BUILD_ENTRIES = 1 << 22
+
+
+def _batch_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor, dense_pc: bool):
+    """The scaled block-diagonal ``K~`` of a batch (scipy CSR) and, with ``dense_pc``, its policy comparisons'
+    rows ``(B, mP, k)``.  The audits of a batch share their demonstrations, so the Bellman and demonstration
+    rows are the first audit's LP rows (scaled per audit); the comparison rows of every audit come from
+    :meth:`FeasibleSet.comparison_rows` in the batch's padded layout (a padding row is zero)."""
+    import scipy.sparse as sps
+
+    from .lp import _build as lp_matrix
+
+    B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
+    d1, d2 = D1[0].cpu().double().numpy(), D2[0].cpu().double().numpy()  # (B, ny), (B, nx)
+    mP, nL = fs.n_policy_comparisons, fs.n_trajectory_comparisons + fs.n_policy_comparisons
+    shared = ny - nL  # Bellman and demonstration rows
+    A = lp_matrix(fs[0]).A.tocoo()
+    keep = A.row < shared
+    r0, c0, v0 = A.row[keep], A.col[keep], A.data[keep]
+    rows = fs.comparison_rows()[0].cpu().double().numpy()  # (B, nL, k)
+    pc = None
+    if dense_pc:
+        pc = rows[:, nL - mP:] * d1[:, ny - mP:, None] * d2[:, None, : rows.shape[-1]]
+        pc = torch.from_numpy(pc).to(D1.device, D1.dtype)
+        rows = rows[:, : nL - mP]
+    b1, j, col = np.nonzero(rows)
+    b0 = np.repeat(np.arange(B), r0.size)
+    r_all = np.concatenate([np.tile(r0, B), shared + j])
+    c_all = np.concatenate([np.tile(c0, B), col])
+    b_all = np.concatenate([b0, b1])
+    v_all = np.concatenate([np.tile(v0, B), rows[b1, j, col]]) * d1[b_all, r_all] * d2[b_all, c_all]
+    K = sps.csr_matrix((v_all, (b_all * ny + r_all, b_all * nx + c_all)), shape=(B * ny, B * nx))
+    return K, pc
 
 
 def _scaled_block(fs: FeasibleSet, b: int, D1: Tensor, D2: Tensor):

@@ -309,3 +309,30 @@ def test_candidates_offered_together_equal_offered_in_turn():
     for name in ("db", "y", "score", "theta", "viol"):
         assert torch.allclose(getattr(together, name), getattr(in_turn, name), rtol=1e-12, atol=1e-12), name
     assert bool(torch.isfinite(together.score).all())
+
+
+@pytest.mark.parametrize("features", [False, True])
+@pytest.mark.parametrize("dense_pc", [False, True])
+def test_batch_operator_built_at_once_equals_audit_by_audit(features, dense_pc, monkeypatch):
+    """The batch's explicit operator from the shared rows plus every audit's comparison rows at once equals
+    the block-diagonal matrix of each audit's own LP matrix (scaled, in the padded layout), with different
+    comparison counts per audit, tabular and feature rewards, policy comparisons in the CSR or apart."""
+    import robrel_torch.solvers.pdhg as P
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem("features" if features else "optimal", S=8, A=3, H=4, seed=5)
+    fs = pr.feasible_set
+    n = fs.n_constraints
+    keeps = [torch.ones(n, dtype=torch.bool), torch.arange(n) % 3 != 1, torch.arange(n) % 5 != 3]
+    for k in keeps:
+        k[: fs.n_demonstrations] = True
+    batch = FeasibleSet.stack([fs.select(k) for k in keeps])
+    c = pr.c.expand(3, *pr.c.shape).contiguous()
+    lp = P._build(batch, c, ("min", "max"), PDHGConfig(operator="explicit"))
+    got, got_pc = P._batch_operator(batch, lp.D1, lp.D2, dense_pc)
+    monkeypatch.setattr(P, "BATCH_BUILD_ENTRIES", 0)  # audit by audit
+    (ref, _), ref_pc = P._explicit_operator(batch, lp.D1, lp.D2, dense_pc)
+    assert torch.allclose(torch.from_numpy(got.toarray()), ref.to_dense(), rtol=1e-13, atol=1e-15)
+    assert (got_pc is None) == (ref_pc is None) == (not dense_pc)
+    if dense_pc:
+        assert torch.allclose(got_pc, ref_pc, rtol=1e-13, atol=1e-15) and float(got_pc.abs().sum()) > 0
