@@ -30,6 +30,22 @@ def four_threads(monkeypatch):
 
 
 @pytest.fixture
+def spy(monkeypatch):
+    """``spy(module, name, what)``: ``module.name`` wrapped so that each call first appends
+    ``what(*args, **kwargs)`` to the returned list, then runs the real function."""
+    def install(module, name, what):
+        seen, real = [], getattr(module, name)
+
+        def wrapper(*a, **k):
+            seen.append(what(*a, **k))
+            return real(*a, **k)
+
+        monkeypatch.setattr(module, name, wrapper)
+        return seen
+    return install
+
+
+@pytest.fixture
 def record_threads(monkeypatch):
     """The thread count each solve ran with."""
     seen = []

@@ -47,18 +47,11 @@ def test_auto_is_the_exact_lp_on_small_sets_and_first_order_above():
     assert float(fo.slack) == float(exact_slack(big.feasible_set, fo.theta))
 
 
-def test_one_point_per_distinct_element_of_a_batch(monkeypatch):
+def test_one_point_per_distinct_element_of_a_batch(spy):
     """Identical elements (the same feedback audited twice) are solved once, in one batched solve."""
     a, b = _problem(0).feasible_set, _problem(0, trajectory_comparisons=3).feasible_set  # same demonstrations
     batch = FeasibleSet.stack([a, b, a, a])
-    seen = []
-    real = sp_module.slater_solve
-
-    def counting(fs, *args, **kw):
-        seen.append(fs.batch_shape)
-        return real(fs, *args, **kw)
-
-    monkeypatch.setattr(sp_module, "slater_solve", counting)
+    seen = spy(sp_module, "slater_solve", lambda fs, *args, **kw: fs.batch_shape)
     point = slater_point(batch, "pdsm")
     assert seen == [(2,)]  # one solve, of the two distinct elements
     assert torch.equal(point.theta[0], point.theta[2]) and torch.equal(point.theta[0], point.theta[3])
@@ -66,12 +59,10 @@ def test_one_point_per_distinct_element_of_a_batch(monkeypatch):
         assert float(point.slack[e]) == float(exact_slack(one, point.theta[e])) > 0
 
 
-def test_reuse_re_verifies_and_recomputes_only_where_the_new_feedback_cuts(monkeypatch):
+def test_reuse_re_verifies_and_recomputes_only_where_the_new_feedback_cuts(spy):
     a = _problem(2).feasible_set
     first = slater_point(a, "pdsm")
-    calls = []
-    real = sp_module.slater_solve
-    monkeypatch.setattr(sp_module, "slater_solve", lambda fs, *x, **k: calls.append(fs.batch_shape) or real(fs, *x, **k))
+    calls = spy(sp_module, "slater_solve", lambda fs, *x, **k: fs.batch_shape)
     # the same set: re-verified, nothing solved
     again = slater_point(a, "pdsm", previous=first)
     assert again.method == "reused" and calls == [] and torch.equal(again.theta, first.theta)

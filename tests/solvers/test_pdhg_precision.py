@@ -90,7 +90,7 @@ def test_the_second_run_gets_what_the_first_left_of_the_budgets(problem, monkeyp
     assert cfg.time_limit == pytest.approx(10.0 - lo32.seconds)
 
 
-def test_only_the_members_that_miss_are_solved_again(monkeypatch):
+def test_only_the_members_that_miss_are_solved_again(monkeypatch, spy):
     """In a batch, the float64 re-solve takes only the members whose float64 figures missed: the others keep
     their float32 answer and iterations; a re-solved member gets what it gets alone in float64 (in the batch's
     padded layout: ``fs.take``), its iterations counting both runs."""
@@ -107,14 +107,7 @@ def test_only_the_members_that_miss_are_solved_again(monkeypatch):
     first = pdhg_bounds(fs, c, PDHGConfig(dtype=torch.float32))
     one = torch.tensor([1])
     alone = pdhg_bounds(fs.take(one), c[one], PDHGConfig(dtype=torch.float64))  # member 1 alone, padding kept
-    calls = []
-    real = pdhg_module._solve
-
-    def spy(fs_, *args, **kwargs):
-        calls.append(fs_.batch_shape)
-        return real(fs_, *args, **kwargs)
-
-    monkeypatch.setattr(pdhg_module, "_solve", spy)
+    calls = spy(pdhg_module, "_solve", lambda fs_, *args, **kwargs: fs_.batch_shape)
     monkeypatch.setattr(pdhg_module, "missing_members",
                         lambda results, *args: torch.tensor([False, True, False]))
     got = pdhg_bounds(fs, c)
