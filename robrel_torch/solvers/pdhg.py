@@ -364,20 +364,16 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
     """
     import scipy.sparse as sps
 
-    B, ny = D1.shape[1], D1.shape[-1]
+    B = D1.shape[1]
     if B > 1 and B * fs.n_constraints * fs.space.dim <= BATCH_BUILD_ENTRIES:
-        K, pc = _batch_operator(fs, D1, D2, dense_pc)
+        K = _batch_operator(fs, D1, D2)
     else:
         blocks = [_scaled_block(fs, b, D1, D2) for b in range(B)]
-        pc = None
-        if dense_pc:
-            mP, k = fs.n_policy_comparisons, fs.space.dim
-            pc = torch.from_numpy(np.stack([blk[ny - mP:, :k].toarray() for blk in blocks])).to(D1.device, D1.dtype)
-            keep = sps.diags((np.arange(ny) < ny - mP).astype(np.float64))
-            blocks = [(keep @ blk).tocsr() for blk in blocks]
-            for blk in blocks:
-                blk.eliminate_zeros()
         K = sps.block_diag(blocks, format="csr") if B > 1 else blocks[0]
+    pc = None
+    if dense_pc:
+        K, pc = _split_comparisons(K, B, D1.shape[-1], D2.shape[-1], fs.n_policy_comparisons, fs.space.dim)
+        pc = torch.from_numpy(pc).to(D1.device, D1.dtype)
 
     def to_torch(m) -> Tensor:
         with warnings.catch_warnings():
@@ -394,36 +390,44 @@ def _explicit_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor,
 BATCH_BUILD_ENTRIES = 1 << 22
 
 
-def _batch_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor, dense_pc: bool):
-    """The scaled block-diagonal ``K~`` of a batch (scipy CSR) and, with ``dense_pc``, its policy comparisons'
-    rows ``(B, mP, k)``.  The audits of a batch share their demonstrations, so the Bellman and demonstration
-    rows are the first audit's LP rows (scaled per audit); the comparison rows of every audit come from
-    :meth:`FeasibleSet.comparison_rows` in the batch's padded layout (a padding row is zero)."""
+def _batch_operator(fs: FeasibleSet, D1: Tensor, D2: Tensor):
+    """The scaled block-diagonal ``K~`` of a batch (scipy CSR).  The audits of a batch share their
+    demonstrations, so the Bellman and demonstration rows are the first audit's LP rows (scaled per audit);
+    the comparison rows of every audit come from :meth:`FeasibleSet.comparison_rows` in the batch's padded
+    layout (a padding row is zero)."""
     import scipy.sparse as sps
 
     from .lp import _build as lp_matrix
 
     B, ny, nx = D1.shape[1], D1.shape[-1], D2.shape[-1]
     d1, d2 = D1[0].cpu().double().numpy(), D2[0].cpu().double().numpy()  # (B, ny), (B, nx)
-    mP, nL = fs.n_policy_comparisons, fs.n_trajectory_comparisons + fs.n_policy_comparisons
-    shared = ny - nL  # Bellman and demonstration rows
+    shared = ny - fs.n_trajectory_comparisons - fs.n_policy_comparisons  # Bellman and demonstration rows
     A = lp_matrix(fs[0]).A.tocoo()
     keep = A.row < shared
     r0, c0, v0 = A.row[keep], A.col[keep], A.data[keep]
     rows = fs.comparison_rows()[0].cpu().double().numpy()  # (B, nL, k)
-    pc = None
-    if dense_pc:
-        pc = rows[:, nL - mP:] * d1[:, ny - mP:, None] * d2[:, None, : rows.shape[-1]]
-        pc = torch.from_numpy(pc).to(D1.device, D1.dtype)
-        rows = rows[:, : nL - mP]
     b1, j, col = np.nonzero(rows)
     b0 = np.repeat(np.arange(B), r0.size)
     r_all = np.concatenate([np.tile(r0, B), shared + j])
     c_all = np.concatenate([np.tile(c0, B), col])
     b_all = np.concatenate([b0, b1])
     v_all = np.concatenate([np.tile(v0, B), rows[b1, j, col]]) * d1[b_all, r_all] * d2[b_all, c_all]
-    K = sps.csr_matrix((v_all, (b_all * ny + r_all, b_all * nx + c_all)), shape=(B * ny, B * nx))
-    return K, pc
+    return sps.csr_matrix((v_all, (b_all * ny + r_all, b_all * nx + c_all)), shape=(B * ny, B * nx))
+
+
+def _split_comparisons(K, B: int, ny: int, nx: int, mP: int, k: int):
+    """``K`` (scipy CSR, ``B`` blocks of ``ny x nx``) without the entries of each block's last ``mP`` rows (the
+    policy comparisons, over the ``k`` reward columns), and those rows as a dense ``(B, mP, k)`` array."""
+    import scipy.sparse as sps
+
+    coo = K.tocoo()
+    local = coo.row % ny
+    out = local >= ny - mP
+    b = coo.row[out] // ny
+    pc = np.zeros((B, mP, k))
+    pc[b, local[out] - (ny - mP), coo.col[out] - b * nx] = coo.data[out]
+    rest = sps.csr_matrix((coo.data[~out], (coo.row[~out], coo.col[~out])), shape=K.shape)
+    return rest, pc
 
 
 def _scaled_block(fs: FeasibleSet, b: int, D1: Tensor, D2: Tensor):

@@ -329,10 +329,11 @@ def test_batch_operator_built_at_once_equals_audit_by_audit(features, dense_pc, 
     batch = FeasibleSet.stack([fs.select(k) for k in keeps])
     c = pr.c.expand(3, *pr.c.shape).contiguous()
     lp = P._build(batch, c, ("min", "max"), PDHGConfig(operator="explicit"))
-    got, got_pc = P._batch_operator(batch, lp.D1, lp.D2, dense_pc)
+    assert batch.batch_shape[0] * batch.n_constraints * batch.space.dim <= P.BATCH_BUILD_ENTRIES  # built at once
+    (got, _), got_pc = P._explicit_operator(batch, lp.D1, lp.D2, dense_pc)
     monkeypatch.setattr(P, "BATCH_BUILD_ENTRIES", 0)  # audit by audit
     (ref, _), ref_pc = P._explicit_operator(batch, lp.D1, lp.D2, dense_pc)
-    assert torch.allclose(torch.from_numpy(got.toarray()), ref.to_dense(), rtol=1e-13, atol=1e-15)
+    assert torch.allclose(got.to_dense(), ref.to_dense(), rtol=1e-13, atol=1e-15)
     assert (got_pc is None) == (ref_pc is None) == (not dense_pc)
     if dense_pc:
         assert torch.allclose(got_pc, ref_pc, rtol=1e-13, atol=1e-15) and float(got_pc.abs().sum()) > 0
