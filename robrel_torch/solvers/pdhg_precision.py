@@ -6,7 +6,7 @@ from 12 to 8 bytes a non-zero.  The tolerances are ``2e-3 H`` (violation) and ``
 four orders of magnitude above float32's rounding on values of order ``H``, so float32 iterations
 reach them.  What must not be float32 is the answer: :func:`~robrel_torch.solvers.pdhg.pdhg_bounds`
 re-evaluates the returned reward's value and exact violation and the dual point's weak-duality bound
-in the feasible set's dtype, and :func:`meets_tolerances` checks those float64 figures against the
+in the feasible set's dtype, and :func:`missing_members` checks those float64 figures against the
 stopping rule; the members of a converged float32 run that fail it are solved again in float64 (only
 those: the others keep their float32 answer).
 
@@ -29,7 +29,7 @@ import torch
 from ..model.feasible_set import FeasibleSet
 from .result import BoundResult, Status
 
-__all__ = ["FLOAT32_FROM", "iteration_dtype", "meets_tolerances", "missing_members"]
+__all__ = ["FLOAT32_FROM", "iteration_dtype", "missing_members"]
 
 #: ``dtype=None``: float32 iterations from this many Bellman rows per problem (demonstrations x H x S x A;
 #: (50, 4, 10) with two demonstrations has 4,000, (25, 4, 10) 2,000), the feasible set's dtype below.  The rows are the
@@ -64,8 +64,3 @@ def missing_members(results: Sequence[BoundResult], H: int, tol: float, feasibil
         miss = miss | (gap > tol * H) | (res.max_violation > feasibility_tol * H)
     return miss
 
-
-def meets_tolerances(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> bool:
-    """Whether every converged bound's float64 figures meet the stopping rule on every member of a batch
-    (:func:`missing_members` finds none)."""
-    return not bool(missing_members(results, H, tol, feasibility_tol).any())

@@ -9,7 +9,7 @@ from robrel_torch.solvers import pdhg as pdhg_module
 from robrel_torch.solvers import pdhg_precision
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
-from robrel_torch.solvers.pdhg_precision import iteration_dtype, meets_tolerances
+from robrel_torch.solvers.pdhg_precision import iteration_dtype, missing_members
 from robrel_torch.solvers.result import Status
 from robrel_torch.testing import family_problem
 
@@ -43,7 +43,7 @@ def test_large_problem_iterates_in_float32_and_reports_float64(problem, monkeypa
     assert lo.value.dtype == torch.float64 and lo.status == Status.CONVERGED
     assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
     assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
-    assert meets_tolerances((lo, hi), H, PDHGConfig().tol, PDHGConfig().feasibility_tol)
+    assert not missing_members((lo, hi), H, PDHGConfig().tol, PDHGConfig().feasibility_tol).any()
 
 
 def test_a_float32_answer_that_misses_in_float64_is_solved_again(problem, monkeypatch):
@@ -62,17 +62,17 @@ def test_a_float32_answer_that_misses_in_float64_is_solved_again(problem, monkey
     assert torch.equal(lo.member_iterations, lo32.member_iterations + lo64.member_iterations)
 
 
-def test_meets_tolerances_reads_gap_violation_and_status(problem):
+def test_missing_members_reads_gap_violation_and_status(problem):
     fs, c = problem.feasible_set, problem.c
     lo, hi = pdhg_bounds(fs, c)
     cfg = PDHGConfig()
     gap = float((lo.value - lo.dual_bound).abs())
-    assert meets_tolerances((lo, hi), H, cfg.tol, cfg.feasibility_tol)
-    assert not meets_tolerances((lo,), H, 0.5 * gap / H, cfg.feasibility_tol)
+    assert not missing_members((lo, hi), H, cfg.tol, cfg.feasibility_tol).any()
+    assert missing_members((lo,), H, 0.5 * gap / H, cfg.feasibility_tol).all()
     worse = dataclasses.replace(lo, max_violation=torch.tensor(2 * cfg.feasibility_tol * H, dtype=torch.float64))
-    assert not meets_tolerances((worse,), H, cfg.tol, cfg.feasibility_tol)
+    assert missing_members((worse,), H, cfg.tol, cfg.feasibility_tol).all()
     stopped = dataclasses.replace(worse, status=Status.MAX_ITERATIONS)  # a limit: solving again would not help
-    assert meets_tolerances((stopped,), H, cfg.tol, cfg.feasibility_tol)
+    assert not missing_members((stopped,), H, cfg.tol, cfg.feasibility_tol).any()
 
 
 def test_the_second_run_gets_what_the_first_left_of_the_budgets(problem, monkeypatch):
@@ -132,9 +132,9 @@ def test_missing_members_reads_each_member(problem):
     c = torch.stack([problem.c, problem.c])
     lo, hi = pdhg_bounds(fs, c)
     cfg = PDHGConfig()
-    assert not bool(pdhg_precision.missing_members((lo, hi), H, cfg.tol, cfg.feasibility_tol).any())
+    assert not bool(missing_members((lo, hi), H, cfg.tol, cfg.feasibility_tol).any())
     bad = lo.max_violation.clone()
     bad[1] = 2 * cfg.feasibility_tol * H
     worse = dataclasses.replace(lo, max_violation=bad)
-    got = pdhg_precision.missing_members((worse, hi), H, cfg.tol, cfg.feasibility_tol)
+    got = missing_members((worse, hi), H, cfg.tol, cfg.feasibility_tol)
     assert got.tolist() == [False, True]
