@@ -50,10 +50,15 @@ def project_dual(lam: Tensor, radius: float) -> Tensor:
 
 
 def project_dual_(lam: Tensor, radius: float) -> Tensor:
-    """:func:`project_dual` in place (``lam`` is overwritten and returned): four kernels, for the step's loop."""
+    """:func:`project_dual` in place (``lam`` is overwritten and returned), for the step's loop.
+
+    On the CPU the ball's scaling is skipped when every norm is within the radius (one host check): it would
+    multiply by ``radius / radius``, exactly 1.  On an accelerator it always runs (no wait for the host)."""
     lam = lam.clamp_min_(0)
-    norm = torch.linalg.vector_norm(lam, dim=-1, keepdim=True)
-    return lam.mul_(radius / norm.clamp_min_(radius))
+    norm = torch.linalg.vector_norm(lam, dim=-1)
+    if lam.device.type == "cpu" and float(norm.max()) <= radius:  # NaN fails the test: scaled, as always
+        return lam
+    return lam.mul_(radius / norm.unsqueeze(-1).clamp_min_(radius))
 
 
 def violation(fs: FeasibleSet, theta: Tensor) -> Tensor:
@@ -119,19 +124,29 @@ class _Problem:
     def mD(self) -> int:
         return self.fs.n_demonstrations
 
+    def _stacked_lead(self, n: int) -> tuple[int, ...]:
+        """The lead of ``n`` points, ``n`` a multiple of ``N`` (points of every problem stacked ``n / N`` deep)."""
+        return (n // self.N * self.lead[0], *self.lead[1:])
+
+    def _tile(self, t: Tensor, n: int) -> Tensor:
+        """A per-problem tensor ``t (N, ...)`` repeated to ``n`` rows (``n`` a multiple of ``N``)."""
+        return t if n == self.N else t.repeat(n // self.N, *([1] * (t.dim() - 1)))
+
     def demo_cuts(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Cut rows ``(N, mD, k)``, rhs ``(N, mD)``, demo ids and the exact demo values at ``theta (N, k)``."""
-        fs, space, N, mD = self.fs, self.fs.space, self.N, self.mD
+        """Cut rows ``(n, mD, k)``, rhs ``(n, mD)``, demo ids and the exact demo values at ``theta (n, k)``;
+        ``n`` is ``N`` or a multiple (several points of each problem stacked: one backward induction for all)."""
+        fs, space, n, mD = self.fs, self.fs.space, int(theta.shape[0]), self.mD
         H, S, A = space.shape
+        lead = self._stacked_lead(n)
         with torch.no_grad():
-            r = space.reward(theta.reshape(*self.lead, self.k))
-            r = r.reshape(N, 1, H, S, A) if not fs.batch_shape else r.reshape(*self.lead, 1, H, S, A)
+            r = space.reward(theta.reshape(*lead, self.k))
+            r = r.reshape(n, 1, H, S, A) if not fs.batch_shape else r.reshape(*lead, 1, H, S, A)
             sign = fs.demo_sign.view(mD, 1, 1, 1)  # bad demonstrations: the cut of J*(-r) - <d^E, -r>
             _, occ = optimal_return(r * sign, fs.demo_dynamics, fs.demo_initial)
-            rows = space.pullback((occ.reshape(N, mD, H, S, A) - fs.demo_expert.unsqueeze(0)) * sign)  # (N, mD, k)
-            rhs = fs.demo_t.expand(N, mD)
+            rows = space.pullback((occ.reshape(n, mD, H, S, A) - fs.demo_expert.unsqueeze(0)) * sign)  # (n, mD, k)
+            rhs = fs.demo_t.expand(n, mD)
             val = torch.einsum("ndk,nk->nd", rows, theta) - rhs
-        ids = torch.arange(mD, device=theta.device).expand(N, mD)
+        ids = torch.arange(mD, device=theta.device).expand(n, mD)
         return rows, rhs, ids, val
 
     def add_cuts(self, cuts: list[tuple[Tensor, Tensor, Tensor, Tensor]], only_violated: bool) -> tuple[int, Tensor]:
@@ -150,23 +165,30 @@ class _Problem:
         return self.add_cuts([self.demo_cuts(th) for th in points], only_violated)[0]
 
     def assess(self, th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple | None]:
-        """Objective, exact max violation and weak-duality bound, all ``(N,)``, at ``(th, lm)``, and the
-        demonstrations' cuts at ``th`` (one backward induction serves the violation and the cuts)."""
-        space = self.fs.space
-        th_ = th.detach().requires_grad_(True)
-        g = self.part.values(th_, self.lead)
-        lag = (self.obj_s * th_).sum(-1) + (lm * g).sum(-1)
-        (grad,) = torch.autograd.grad(lag.sum(), th_)
+        """Objective, exact max violation and weak-duality bound, all ``(n,)``, at ``(th (n, k), lm (n, C + nL))``,
+        and the demonstrations' cuts at ``th``; ``n`` is ``N`` or a multiple (points of each problem stacked).
+
+        The cut Lagrangian is linear: its gradient ``obj_s + J^T lm`` comes from the linear part's own
+        transpose product (no autograd graph on materialised rows), one point-set of ``N`` at a time; one
+        backward induction serves every point's violation and cuts."""
+        space, N, n = self.fs.space, self.N, int(th.shape[0])
         th = th.detach()
-        lb = (lag.detach() + space.min_linear(grad) - (grad * th).sum(-1)) * self.cscale.squeeze(-1)
-        vio = torch.zeros(self.N, dtype=th.dtype, device=th.device)
+        lag, grad = [], []
+        for j in range(0, n, N):
+            g, ctx = self.part.forward(th[j:j + N], self.lead)
+            grad.append(self.part.transpose(ctx, lm[j:j + N]) + self.obj_s)
+            lag.append((self.obj_s * th[j:j + N]).sum(-1) + (lm[j:j + N] * g).sum(-1))
+        lag, grad = torch.cat(lag), torch.cat(grad)
+        lb = (lag + space.min_linear(grad) - (grad * th).sum(-1)) * self._tile(self.cscale, n).squeeze(-1)
+        vio = torch.zeros(n, dtype=th.dtype, device=th.device)
         cuts = None
         if self.mD:
             cuts = self.demo_cuts(th)
             vio = cuts[3].max(-1).values.clamp_min(0)
         if self.lin.n_constraints:
-            vio = torch.maximum(vio, violation(self.lin, th.reshape(*self.lead, self.k)).reshape(self.N))
-        return (self.objf * th).sum(-1), vio, lb, cuts
+            lin_vio = violation(self.lin, th.reshape(*self._stacked_lead(n), self.k)).reshape(n)
+            vio = torch.maximum(vio, lin_vio)
+        return (self._tile(self.objf, n) * th).sum(-1), vio, lb.detach(), cuts
 
     def select(self, local: Tensor) -> "_Problem":
         """The problems ``local (n,)`` (int64 indices into the ``N`` current ones) alone, as a batch ``(1, n)``
@@ -245,12 +267,18 @@ class _Iterate:
         return s[3], s[4]
 
     def to_dtype(self, dtype: torch.dtype) -> None:
-        """The iterate (``theta``, ``lam``, the previous constraint value) in ``dtype``: the steps' precision
-        between two checks (:meth:`LinearPart.step_dtype`), the solve's own for the checks.  The running sums
-        stay in the solve's dtype."""
+        """The iterate (``theta``, ``lam``, the previous constraint value, the running sums) in ``dtype``: the
+        steps' precision between two checks (:meth:`LinearPart.step_dtype`), the solve's own for the checks.
+
+        The sums follow the steps: adding a float32 iterate to a float64 sum casts it at every step, which
+        costs a batch of audits as much as the step's other vector updates together; between two checks
+        (a restart resets the sums) a float32 sum of at most ``check_every`` iterates is within ``1e-5``
+        relative of the float64 one, and the average is only a candidate (its violation and bound are
+        computed exactly, in the solve's precision)."""
         if self.theta.dtype == dtype:
             return
         self.theta, self.lam = self.theta.to(dtype), self.lam.to(dtype)
+        self.sum_theta, self.sum_lam = self.sum_theta.to(dtype), self.sum_lam.to(dtype)
         if self.g_prev is not None:
             self.g_prev = self.g_prev.to(dtype)
 
@@ -356,7 +384,7 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
     st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
     grad = torch.add(pb.part.transpose(ctx, st.lam), pb.step_objective(st.theta.dtype))
     st.theta = pb.project(st.theta.addcmul(tau, grad, value=-1.0))
-    st.sum_theta += st.theta  # the sums in the solve's dtype
+    st.sum_theta += st.theta  # the sums in the steps' dtype (:meth:`_Iterate.to_dtype`)
     st.sum_lam += st.lam
     st.count += 1
 
@@ -382,8 +410,9 @@ def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
     if not (torch.isfinite(st.theta).all() and torch.isfinite(st.lam).all()):
         raise InputDataError(f"PDSM: non-finite iterate at iteration {it} (check the inputs for inf/NaN)")
     avg_theta, avg_lam = st.sum_theta / st.count, st.sum_lam / st.count
-    o_a, v_a, lb_a, cuts_a = pb.assess(avg_theta, avg_lam)
-    o_c, v_c, lb_c, cuts_c = pb.assess(st.theta, st.lam)
+    o, v, lb, cuts = pb.assess(torch.cat([avg_theta, st.theta]), torch.cat([avg_lam, st.lam]))
+    (o_a, o_c), (v_a, v_c), (lb_a, lb_c) = o.chunk(2), v.chunk(2), lb.chunk(2)
+    cuts_a, cuts_c = (None, None) if cuts is None else (tuple(x[:pb.N] for x in cuts), tuple(x[pb.N:] for x in cuts))
     best.dual = torch.maximum(best.dual, torch.maximum(lb_a, lb_c))
     score_a = torch.maximum(v_a, o_a - best.dual)
     score_c = torch.maximum(v_c, o_c - best.dual)

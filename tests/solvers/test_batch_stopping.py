@@ -101,15 +101,21 @@ def test_pdsm_float32_steps_keep_the_certificate_and_the_bounds(audits, monkeypa
     sets, c = audits
     alone = [pdsm_bounds(fs, c) for fs in sets]
     monkeypatch.setattr(linear_part, "FLOAT32_FROM", 0)
-    seen, step = set(), adaptive._step
+    seen, checked, step, check = set(), set(), adaptive._step, adaptive._check
 
     def spy(pb, st, eta, radius):  # the iterate's dtype after each step
         step(pb, st, eta, radius)
-        seen.add((st.theta.dtype, st.lam.dtype, st.sum_theta.dtype))
+        seen.add((st.theta.dtype, st.lam.dtype, st.sum_theta.dtype, st.sum_lam.dtype))
+
+    def check_spy(pb, st, best, it):  # and at each check
+        checked.add((st.theta.dtype, st.lam.dtype, st.sum_theta.dtype, st.sum_lam.dtype))
+        return check(pb, st, best, it)
     monkeypatch.setattr(adaptive, "_step", spy)
+    monkeypatch.setattr(adaptive, "_check", check_spy)
     batch = FeasibleSet.stack(sets)
     lo, hi = pdsm_bounds(batch, c)
-    assert seen == {(torch.float32, torch.float32, torch.float64)}  # float32 steps, float64 sums
+    assert seen == {(torch.float32,) * 4}  # float32 steps and running sums between two checks
+    assert checked == {(torch.float64,) * 4}  # the checks in float64
     L, U = lp_bounds(batch, c)
     tol = 2e-3 * H
     assert lo.status == hi.status == "converged" and lo.value.dtype == torch.float64

@@ -10,8 +10,14 @@ import torch
 from robrel_torch.model.feedback import TrajectoryComparisons
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdsm import PDSMConfig
-from robrel_torch.solvers.pdsm_adaptive import _Iterate, adaptive_schedule, project_dual, project_dual_, violation
+import robrel_torch.solvers.linear_part as linear_part
+from robrel_torch.io import read_bundle
+from robrel_torch.io.generated_bundle import write_many_audits
+from robrel_torch.model.feasible_set import FeasibleSet
+from robrel_torch.solvers.pdsm_adaptive import (_Iterate, _setup, adaptive_schedule, project_dual, project_dual_,
+                                               violation)
 from robrel_torch.solvers.result import HistoryRecorder, Status
+from robrel_torch.solvers.shared import check_objective
 from robrel_torch.testing import random_problem
 
 
@@ -35,6 +41,73 @@ def test_project_dual_keeps_its_input_and_the_in_place_one_overwrites_it():
     assert torch.allclose(project_dual(z, 1.0), ref, atol=1e-15) and torch.equal(z, z0)
     out = project_dual_(z, 1.0)
     assert out is z and torch.allclose(z, ref, atol=1e-15)
+
+
+def test_project_dual_in_place_skips_only_a_scaling_by_one():
+    """The in-place projection skips the ball's scaling when every norm is within the radius: bit for bit the
+    scaling by ``radius / max(norm, radius)`` it replaces, also with a row above the radius and a NaN row."""
+    def always(z, radius):
+        z = z.clamp_min(0)
+        return z * (radius / torch.linalg.vector_norm(z, dim=-1, keepdim=True).clamp_min(radius))
+
+    g = torch.Generator().manual_seed(1)
+    inside = torch.randn(30, 7, generator=g, dtype=torch.float64)
+    above = inside.clone()
+    above[3] *= 100.0
+    near = inside.abs()
+    near[4] *= 6.0 / float(near[4].norm())  # just above the radius
+    nan = inside.clone()
+    nan[5, 2] = math.nan
+    assert float(inside.clamp_min(0).norm(dim=-1).max()) < 5.0
+    for z in (inside, above, near, nan, inside.to(torch.float32)):
+        got, ref = project_dual_(z.clone(), 5.0), always(z, 5.0)
+        assert torch.equal(torch.nan_to_num(got, nan=-1.0), torch.nan_to_num(ref, nan=-1.0))
+    assert float(project_dual_(above.clone(), 5.0)[3].norm()) == pytest.approx(5.0, rel=1e-12)
+
+
+def _assess_by_autograd(pb, th, lm):
+    """The weak-duality bound of the cut Lagrangian as the solver computed it before: autograd through the
+    linear part's values (an independent route to ``obj_s + J^T lm``)."""
+    th_ = th.detach().requires_grad_(True)
+    g = pb.part.values(th_, pb.lead)
+    lag = (pb.obj_s * th_).sum(-1) + (lm * g).sum(-1)
+    (grad,) = torch.autograd.grad(lag.sum(), th_)
+    return (lag.detach() + pb.fs.space.min_linear(grad) - (grad * th).sum(-1)) * pb.cscale.squeeze(-1)
+
+
+@pytest.mark.parametrize("rows", ["dense", "sparse", "gathers"])
+@pytest.mark.parametrize("batched", [False, True])
+def test_assess_of_stacked_points_equals_each_point_alone(rows, batched, monkeypatch, tmp_path):
+    """``assess`` of two point sets stacked (one backward induction for both) gives, per point, what it gives
+    each set alone, and the bound equals the autograd route's; the three ways of holding the comparison rows."""
+    if rows == "sparse":
+        monkeypatch.setattr(linear_part, "SPARSE_BELOW", 1.0)
+    if rows == "gathers":
+        monkeypatch.setattr(linear_part, "DENSE_LIMIT", 0)
+    if batched:  # audits of one bundle: their own comparisons, shared demonstrations
+        bundle = read_bundle(write_many_audits(tmp_path / "bundle", 3, seed=0))
+        fs, c = FeasibleSet.stack(list(bundle.audits.values())), bundle.c
+    else:
+        pr = random_problem(4, 2, 3, seed=6, demonstrations=2, trajectory_comparisons=3, policy_comparisons=1)
+        fs, c = pr.feasible_set, pr.c
+    c_theta = fs.space.pullback(check_objective(fs, c))  # (*batch, k)
+    pb = _setup(fs, fs.without_demonstrations(), torch.stack([c_theta, -c_theta]))
+    assert (pb.part.sparse is not None) == (rows == "sparse")
+    assert (pb.part.dense is None and pb.part.sparse is None) == (rows == "gathers")
+    g = torch.Generator().manual_seed(8)
+    a, b = (torch.rand(pb.N, pb.k, generator=g, dtype=torch.float64) for _ in range(2))
+    pb.add_cuts_at([a, b], only_violated=False)
+    la, lb_ = (torch.rand(pb.N, pb.part.C + pb.part.nL, generator=g, dtype=torch.float64) for _ in range(2))
+    both = pb.assess(torch.cat([a, b]), torch.cat([la, lb_]))
+    for j, (th, lm) in enumerate(((a, la), (b, lb_))):
+        alone = pb.assess(th, lm)
+        part = slice(j * pb.N, (j + 1) * pb.N)
+        for x, y in zip(both[:3], alone[:3]):
+            assert torch.allclose(x[part], y, rtol=1e-13, atol=1e-13)
+        for x, y in zip(both[3], alone[3]):
+            assert torch.equal(x[part], y)
+        assert torch.allclose(alone[2], _assess_by_autograd(pb, th, lm), rtol=1e-12, atol=1e-12)
+        assert bool((alone[1] > 0).any())  # random points violate something: the comparison is not vacuous
 
 
 def test_step_sizes_follow_the_primal_weight_and_the_norm():
