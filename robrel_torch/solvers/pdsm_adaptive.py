@@ -267,18 +267,13 @@ class _Iterate:
         return s[3], s[4]
 
     def to_dtype(self, dtype: torch.dtype) -> None:
-        """The iterate (``theta``, ``lam``, the previous constraint value, the running sums) in ``dtype``: the
-        steps' precision between two checks (:meth:`LinearPart.step_dtype`), the solve's own for the checks.
-
-        The sums follow the steps: adding a float32 iterate to a float64 sum casts it at every step, which
-        costs a batch of audits as much as the step's other vector updates together; between two checks
-        (a restart resets the sums) a float32 sum of at most ``check_every`` iterates is within ``1e-5``
-        relative of the float64 one, and the average is only a candidate (its violation and bound are
-        computed exactly, in the solve's precision)."""
+        """The iterate (``theta``, ``lam``, the previous constraint value) in ``dtype``: the steps' precision
+        between two checks (:meth:`LinearPart.step_dtype`), the solve's own for the checks.  The running sums
+        stay in the solve's dtype (float32 sums were tried: no measurable gain, and a batch's members then
+        drifted from their solves alone by up to 6e-3 with 0.7% more iterations, against 3e-7 and none)."""
         if self.theta.dtype == dtype:
             return
         self.theta, self.lam = self.theta.to(dtype), self.lam.to(dtype)
-        self.sum_theta, self.sum_lam = self.sum_theta.to(dtype), self.sum_lam.to(dtype)
         if self.g_prev is not None:
             self.g_prev = self.g_prev.to(dtype)
 
@@ -384,7 +379,7 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
     st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
     grad = torch.add(pb.part.transpose(ctx, st.lam), pb.step_objective(st.theta.dtype))
     st.theta = pb.project(st.theta.addcmul(tau, grad, value=-1.0))
-    st.sum_theta += st.theta  # the sums in the steps' dtype (:meth:`_Iterate.to_dtype`)
+    st.sum_theta += st.theta  # the sums in the solve's dtype
     st.sum_lam += st.lam
     st.count += 1
 

@@ -114,7 +114,7 @@ def test_pdsm_float32_steps_keep_the_certificate_and_the_bounds(audits, monkeypa
     monkeypatch.setattr(adaptive, "_check", check_spy)
     batch = FeasibleSet.stack(sets)
     lo, hi = pdsm_bounds(batch, c)
-    assert seen == {(torch.float32,) * 4}  # float32 steps and running sums between two checks
+    assert seen == {(torch.float32, torch.float32, torch.float64, torch.float64)}  # float32 steps, float64 sums
     assert checked == {(torch.float64,) * 4}  # the checks in float64
     L, U = lp_bounds(batch, c)
     tol = 2e-3 * H
