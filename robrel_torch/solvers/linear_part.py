@@ -101,6 +101,7 @@ class LinearPart:
         self._G: Tensor | None = None
         self._G32: tuple[Tensor, Tensor, Tensor] | None = None
         self._t: Tensor | None = None
+        self._step: tuple[Tensor, Tensor, Tensor] | None = None
 
     def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
         """Comparison rows of a tabular space straight from their supports (never an ``(N, nL, k)`` tensor
@@ -174,16 +175,36 @@ class LinearPart:
         else the rows' own."""
         return torch.float32 if self._float32_rows() is not None else self.cuts.dtype
 
-    def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
-        """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` (and the context of
-        :meth:`transpose`), in float32 on large materialised rows (:data:`FLOAT32_FROM`), where the step
-        passes a float32 ``theta`` (:meth:`step_dtype`); then :meth:`transpose` returns ``J^T lam`` in
-        float32 too."""
+    def _step_rows(self) -> tuple[Tensor, Tensor, Tensor] | None:
+        """The step's materialised rows ``(N, R, k)`` (float32 from :data:`FLOAT32_FROM`), their transposed view
+        and the negated right-hand sides ``(N, 1, R)``, made again only when the rows changed; ``None`` on the
+        sparse and gather paths."""
+        if self.sparse is not None or (self.dense is None and self.nL):
+            return None
         f32 = self._float32_rows()
-        if f32 is None:
+        rows, t = f32 if f32 is not None else self._fused()
+        if self._step is None or self._step[0] is not rows:
+            self._step = (rows, rows.transpose(1, 2), t.neg().unsqueeze(1))
+        return self._step
+
+    def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
+        """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` and the context of
+        :meth:`step_gradient`.  On materialised rows it is one ``baddbmm`` (``J theta - t``: the product and
+        the right-hand side in one call; a batch of small audits is bound by the number of calls), in float32
+        on large materialised rows (:data:`FLOAT32_FROM`), where the step passes a float32 ``theta``
+        (:meth:`step_dtype`); then :meth:`step_gradient` is float32 too."""
+        rows = self._step_rows()
+        if rows is None:
             return self.forward(theta, lead)
-        rows, t = f32
-        return rows_times(rows, theta.to(rows.dtype)).sub_(t), ("float32",)
+        G, GT, neg_t = rows
+        return torch.baddbmm(neg_t, theta.unsqueeze(1), GT).squeeze(1), ("rows", G)
+
+    def step_gradient(self, ctx: tuple, lam: Tensor, objective: Tensor) -> Tensor:
+        """``objective + J^T lam (N, k)`` for the step, from :meth:`step_forward`'s context (one ``baddbmm`` on
+        materialised rows)."""
+        if ctx and ctx[0] == "rows":
+            return torch.baddbmm(objective.unsqueeze(1), lam.unsqueeze(1), ctx[1]).squeeze(1)
+        return torch.add(self.transpose(ctx, lam), objective)
 
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
@@ -209,9 +230,6 @@ class LinearPart:
         if not ctx:
             G, _ = self._fused()
             return times_rows(lam, G)
-        if ctx[0] == "float32":  # from step_forward: the same float32 rows, a float32 result (the caller adds to it)
-            rows = self._G32[1]  # type: ignore[index]
-            return times_rows(lam.to(rows.dtype), rows)
         if ctx[0] == "sparse":
             lin = torch.sparse.mm(self.sparse_T, lam[:, self.C:].reshape(-1, 1)).reshape(self.N, self.k)  # type: ignore[arg-type]
             return times_rows(lam[:, : self.C], self.cuts) + lin
@@ -284,7 +302,7 @@ class LinearPart:
             out.sparse_T = select_blocks(self.sparse_T, idx, self.k, self.nL)  # type: ignore[arg-type]
             out.sparse_t = self.sparse_t[idx]  # type: ignore[index]
         out._G = out._t = None
-        out._G32 = None
+        out._G32 = out._step = None
         return out
 
     def clear_cuts(self, drop: Tensor) -> None:

@@ -373,11 +373,14 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
     kernels, not their size); the dual and primal step sizes are :meth:`_Iterate.step_sizes`."""
     st.to_dtype(pb.part.step_dtype())  # float32 on a large batch's rows, until the next check
     g, ctx = pb.part.step_forward(st.theta, pb.lead)
-    ext = g if st.g_prev is None else torch.sub(g, st.g_prev).add_(g)
-    st.g_prev = g
     sigma, tau = st.step_sizes(eta)
-    st.lam = project_dual_(st.lam.addcmul(sigma, ext), radius)
-    grad = torch.add(pb.part.transpose(ctx, st.lam), pb.step_objective(st.theta.dtype))
+    if st.g_prev is None:
+        lam = st.lam.addcmul(sigma, g)
+    else:  # lam + sigma (2 g - g_prev), as two fused updates
+        lam = st.lam.addcmul(sigma, g, value=2.0).addcmul_(sigma, st.g_prev, value=-1.0)
+    st.g_prev = g
+    st.lam = project_dual_(lam, radius)
+    grad = pb.part.step_gradient(ctx, st.lam, pb.step_objective(st.theta.dtype))
     st.theta = pb.project(st.theta.addcmul(tau, grad, value=-1.0))
     st.sum_theta += st.theta  # the sums in the solve's dtype
     st.sum_lam += st.lam

@@ -70,14 +70,39 @@ def test_step_products_switch_to_float32_on_large_batches_only():
     g64, ctx64 = part.forward(theta, (2, B))
     assert part.step_dtype() == torch.float32
     g32, ctx32 = part.step_forward(theta.float(), (2, B))
-    assert ctx32 == ("float32",) and g32.dtype == torch.float32
+    assert ctx32[0] == "rows" and ctx32[1].dtype == g32.dtype == torch.float32
     assert 0 < float((g32.double() - g64).abs().max()) <= 1e-5
-    t32, t64 = part.transpose(ctx32, lam), part.transpose(ctx64, lam)
+    obj = torch.rand(N, k, generator=g, dtype=torch.float64)
+    t32, t64 = part.step_gradient(ctx32, lam.float(), obj.float()), part.transpose(ctx64, lam) + obj
     assert t32.dtype == torch.float32 and float((t32.double() - t64).abs().max()) <= 1e-5
     small, N1, _, _ = _dense_part(1)
     assert small.step_dtype() == torch.float64
-    th1 = theta[:N1]
-    assert torch.equal(small.step_forward(th1, (2, 1))[0], small.forward(th1, (2, 1))[0])
+    th1, lam1, obj1 = theta[:N1], lam[:N1], obj[:N1]
+    g1, ctx1 = small.step_forward(th1, (2, 1))
+    ref1, ref_ctx = small.forward(th1, (2, 1))
+    assert g1.dtype == torch.float64 and torch.allclose(g1, ref1, rtol=0, atol=1e-14)
+    assert torch.allclose(small.step_gradient(ctx1, lam1, obj1), small.transpose(ref_ctx, lam1) + obj1,
+                          rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("path", ["sparse", "gathers"])
+def test_step_products_on_the_other_paths_are_forward_and_transpose(path, monkeypatch):
+    """Without materialised rows (sparse CSR, index gathers) the step's products are :meth:`forward` and
+    :meth:`transpose` plus the objective; the dense rows' ``baddbmm`` route gives the same numbers."""
+    import robrel_torch.solvers.linear_part as lp_mod
+
+    dense, N, k, nL = _dense_part(2)
+    monkeypatch.setattr(lp_mod, "SPARSE_BELOW" if path == "sparse" else "DENSE_LIMIT", 1.0 if path == "sparse" else 0)
+    part, _, _, _ = _dense_part(2)
+    assert (part.sparse is not None) == (path == "sparse") and part.dense is None
+    g = torch.Generator().manual_seed(4)
+    theta, obj = (torch.rand(N, k, generator=g, dtype=torch.float64) for _ in range(2))
+    lam = torch.rand(N, nL, generator=g, dtype=torch.float64)
+    got, ctx = part.step_forward(theta, (2, 2))
+    ref, ref_ctx = dense.step_forward(theta, (2, 2))
+    assert ctx[0] != "rows" and torch.allclose(got, ref, rtol=0, atol=1e-13)
+    assert torch.allclose(part.step_gradient(ctx, lam, obj), dense.step_gradient(ref_ctx, lam, obj), rtol=0,
+                          atol=1e-13)
 
 
 def test_operator_norm_warm_start_and_a_zero_start():
