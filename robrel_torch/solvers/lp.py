@@ -196,13 +196,16 @@ def lp_bounds(fs: FeasibleSet, c: Tensor, config: LPConfig | None = None, *,
     c = check_objective(fs, c)
     t0 = time.perf_counter()
     if fs.batch_shape == ():
-        results = [[_solve_one(fs, c, s, cfg)] for s in senses]
+        data = _timed_build(fs)  # one LP matrix serves every sense
+        results = [[_solve_one(fs, c, s, cfg, data, i == 0)] for i, s in enumerate(senses)]
     else:
         results = [[] for _ in senses]
         B = fs.batch_shape[0]
         for b in range(B):
+            fs_b = fs[b]
+            data = _timed_build(fs_b)
             for i, s in enumerate(senses):
-                results[i].append(_solve_one(fs[b], c[b], s, cfg))
+                results[i].append(_solve_one(fs_b, c[b], s, cfg, data, i == 0))
             if callback is not None:
                 callback(_progress(senses, results, b + 1, B, t0))
         results = [[_stack(r)] for r in results]
@@ -243,12 +246,20 @@ def _stack(results: Sequence[BoundResult]) -> BoundResult:
     )
 
 
-def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig) -> BoundResult:
-    """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set, ``c (H, S, A)``."""
+def _timed_build(fs: FeasibleSet) -> tuple[_LPData, float]:
+    t0 = time.perf_counter()
+    return _build(fs), time.perf_counter() - t0
+
+
+def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig, built: tuple[_LPData, float],
+               first: bool) -> BoundResult:
+    """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set, ``c (H, S, A)``, from its LP ``built``
+    once for every sense (:func:`_timed_build`: the data and the seconds it took, counted in the
+    ``first`` sense's ``seconds``)."""
     from scipy.optimize import linprog
 
-    t0 = time.perf_counter()
-    data = _build(fs)
+    data, build_seconds = built
+    t0 = time.perf_counter() - (build_seconds if first else 0.0)
     ctheta = fs.space.pullback(c.to(fs.space.device, fs.space.dtype)).cpu().numpy()
     sign = 1.0 if sense == "min" else -1.0
     obj = np.zeros(data.n_vars)

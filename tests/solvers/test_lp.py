@@ -135,3 +135,25 @@ def test_lp_with_linear_feedback_and_a_demonstration_matches_grid(seed, k):
     assert gmin - float(lo.value) <= res and float(hi.value) - gmax <= res
     assert float(lo.max_violation) < 1e-7 and float(hi.max_violation) < 1e-7
     assert lo.multipliers.shape == (fs.n_constraints,)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_lp_bounds_build_each_lp_once_for_both_senses(batched, spy, tmp_path):
+    """Both senses of a set share one built LP: one ``_build`` per set (not per sense), and the bounds equal,
+    bit for bit, those of one-sense solves (each building its own)."""
+    import robrel_torch.solvers.lp as lp
+    from robrel_torch.io import read_bundle
+    from robrel_torch.io.generated_bundle import write_many_audits
+
+    bundle = read_bundle(write_many_audits(tmp_path / "bundle", 2, seed=0))  # shared demonstrations
+    sets, c = list(bundle.audits.values()), bundle.c
+    fs = FeasibleSet.stack(sets) if batched else sets[0]
+    calls = spy(lp, "_build", lambda f: f.batch_shape)
+    lo, hi = lp.lp_bounds(fs, c)
+    assert calls == [()] * (2 if batched else 1)
+    for b, one in enumerate(sets if batched else sets[:1]):
+        ref_lo, ref_hi = lp_bound(one, c, "min"), lp_bound(one, c, "max")
+        got_lo, got_hi = (lo.value[b], hi.value[b]) if batched else (lo.value, hi.value)
+        assert torch.equal(got_lo, ref_lo.value) and torch.equal(got_hi, ref_hi.value)
+        assert float(ref_lo.value) < float(ref_hi.value)
+    assert float(lo.seconds) > 0 and float(hi.seconds) > 0
