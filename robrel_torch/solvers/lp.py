@@ -196,16 +196,16 @@ def lp_bounds(fs: FeasibleSet, c: Tensor, config: LPConfig | None = None, *,
     c = check_objective(fs, c)
     t0 = time.perf_counter()
     if fs.batch_shape == ():
-        data = _timed_build(fs)  # one LP matrix serves every sense
-        results = [[_solve_one(fs, c, s, cfg, data, i == 0)] for i, s in enumerate(senses)]
+        built = _timed_build(fs)  # one LP matrix serves every sense
+        results = [[_solve_one(fs, c, s, cfg, built, i == 0)] for i, s in enumerate(senses)]
     else:
         results = [[] for _ in senses]
         B = fs.batch_shape[0]
         for b in range(B):
             fs_b = fs[b]
-            data = _timed_build(fs_b)
+            built = _timed_build(fs_b)
             for i, s in enumerate(senses):
-                results[i].append(_solve_one(fs_b, c[b], s, cfg, data, i == 0))
+                results[i].append(_solve_one(fs_b, c[b], s, cfg, built, i == 0))
             if callback is not None:
                 callback(_progress(senses, results, b + 1, B, t0))
         results = [[_stack(r)] for r in results]
@@ -247,6 +247,7 @@ def _stack(results: Sequence[BoundResult]) -> BoundResult:
 
 
 def _timed_build(fs: FeasibleSet) -> tuple[_LPData, float]:
+    """:func:`_build` and the seconds it took."""
     t0 = time.perf_counter()
     return _build(fs), time.perf_counter() - t0
 
