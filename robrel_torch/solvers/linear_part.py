@@ -146,6 +146,12 @@ class LinearPart:
                 self.sparse_t = rhs
 
     @property
+    def materialised(self) -> bool:
+        """Whether the constraint rows are one dense tensor (cuts and dense comparisons, or cuts alone): not
+        the sparse CSR comparisons, not the index gathers."""
+        return self.sparse is None and (self.dense is not None or not self.nL)
+
+    @property
     def C(self) -> int:
         return int(self.cuts.shape[1])
 
@@ -161,7 +167,7 @@ class LinearPart:
     def _float32_rows(self) -> tuple[Tensor, Tensor] | None:
         """The fused rows and right-hand sides in float32 when the iteration should use them (float64 rows,
         at least :data:`FLOAT32_FROM` entries), else ``None``; the copy is made again only when the rows changed."""
-        if self.sparse is not None or (self.dense is None and self.nL):
+        if not self.materialised:
             return None
         G, t = self._fused()
         if G.dtype != torch.float64 or G.numel() < FLOAT32_FROM:
@@ -179,7 +185,7 @@ class LinearPart:
         """The step's materialised rows ``(N, R, k)`` (float32 from :data:`FLOAT32_FROM`), their transposed view
         and the negated right-hand sides ``(N, 1, R)``, made again only when the rows changed; ``None`` on the
         sparse and gather paths."""
-        if self.sparse is not None or (self.dense is None and self.nL):
+        if not self.materialised:
             return None
         f32 = self._float32_rows()
         rows, t = f32 if f32 is not None else self._fused()

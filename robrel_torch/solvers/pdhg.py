@@ -64,7 +64,8 @@ from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
 from .pdhg_precision import iteration_dtype, missing_members
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
-from .shared import box_min, check_objective, check_senses, power_iteration, restart_due, update_primal_weight
+from .shared import (box_min, check_objective, check_senses, power_iteration, restart_due, tile_leading,
+                     update_primal_weight)
 
 __all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
 
@@ -247,7 +248,7 @@ class _ScaledLP:
 
     def value(self, theta: Tensor) -> Tensor:
         """``(n', B)`` objective of the minimisation, ``<sign * c_theta, theta>``, at ``theta (n', B, k)``."""
-        return (_tile(self.cvec[..., : self.op.k], theta.shape[0]) * theta).sum(-1)
+        return (tile_leading(self.cvec[..., : self.op.k], theta.shape[0]) * theta).sum(-1)
 
     def exact_violation(self, theta: Tensor) -> Tensor:
         """``(n', B)`` exact maximum violation of ``theta (n', B, k)`` (backward induction for demonstrations);
@@ -272,8 +273,8 @@ class _ScaledLP:
         """``(n', B)`` weak-duality bound of a scaled dual point ``ys (n', B, ny)`` (its value equals the original
         one)."""
         m = ys.shape[0]
-        return (-(_tile(self.qs, m) * ys).sum(-1)
-                + box_min(_tile(self.cs, m) + KTy, _tile(self.lo_s, m), _tile(self.hi_s, m)))
+        return (-(tile_leading(self.qs, m) * ys).sum(-1)
+                + box_min(tile_leading(self.cs, m) + KTy, tile_leading(self.lo_s, m), tile_leading(self.hi_s, m)))
 
     def flow_repair(self, ys: Tensor) -> Tensor:
         """A dual point ``(n, B, ny)`` whose Bellman multipliers conserve flow: ``yD_d`` times the occupancy,
@@ -318,13 +319,6 @@ class _ScaledLP:
         dK = Kx_new - Kx
         e = torch.add(Kx_new, dK).sub_(self.qs)
         return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
-
-
-def _tile(t: Tensor, m: int) -> Tensor:
-    """``t (n, ...)`` repeated along its leading dimension to ``m`` rows (``m`` a multiple of ``n``; ``n = 1``
-    broadcasts as it is): the per-problem tensors of points stacked ``m / n`` deep."""
-    n = int(t.shape[0])
-    return t if n in (1, m) else t.repeat(m // n, *([1] * (t.dim() - 1)))
 
 
 def _csr_apply(mat: Tensor, v: Tensor, rows: int) -> Tensor:

@@ -32,7 +32,7 @@ from .pdsm_members import Outcome
 from .pdsm_state import PDSMState
 from .linear_part import LinearPart
 from .result import HistoryRecorder, Status
-from .shared import update_primal_weight
+from .shared import tile_leading, update_primal_weight
 
 __all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN", "REFRESH_ITERATIONS"]
 
@@ -128,10 +128,6 @@ class _Problem:
         """The lead of ``n`` points, ``n`` a multiple of ``N`` (points of every problem stacked ``n / N`` deep)."""
         return (n // self.N * self.lead[0], *self.lead[1:])
 
-    def _tile(self, t: Tensor, n: int) -> Tensor:
-        """A per-problem tensor ``t (N, ...)`` repeated to ``n`` rows (``n`` a multiple of ``N``)."""
-        return t if n == self.N else t.repeat(n // self.N, *([1] * (t.dim() - 1)))
-
     def demo_cuts(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Cut rows ``(n, mD, k)``, rhs ``(n, mD)``, demo ids and the exact demo values at ``theta (n, k)``;
         ``n`` is ``N`` or a multiple (several points of each problem stacked: one backward induction for all)."""
@@ -179,7 +175,7 @@ class _Problem:
             grad.append(self.part.transpose(ctx, lm[j:j + N]) + self.obj_s)
             lag.append((self.obj_s * th[j:j + N]).sum(-1) + (lm[j:j + N] * g).sum(-1))
         lag, grad = torch.cat(lag), torch.cat(grad)
-        lb = (lag + space.min_linear(grad) - (grad * th).sum(-1)) * self._tile(self.cscale, n).squeeze(-1)
+        lb = (lag + space.min_linear(grad) - (grad * th).sum(-1)) * tile_leading(self.cscale, n).squeeze(-1)
         vio = torch.zeros(n, dtype=th.dtype, device=th.device)
         cuts = None
         if self.mD:
@@ -188,7 +184,7 @@ class _Problem:
         if self.lin.n_constraints:
             lin_vio = violation(self.lin, th.reshape(*self._stacked_lead(n), self.k)).reshape(n)
             vio = torch.maximum(vio, lin_vio)
-        return (self._tile(self.objf, n) * th).sum(-1), vio, lb.detach(), cuts
+        return (tile_leading(self.objf, n) * th).sum(-1), vio, lb.detach(), cuts
 
     def select(self, local: Tensor) -> "_Problem":
         """The problems ``local (n,)`` (int64 indices into the ``N`` current ones) alone, as a batch ``(1, n)``

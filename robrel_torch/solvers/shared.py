@@ -15,7 +15,8 @@ from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 
 __all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration", "top_singular_pair",
-           "update_primal_weight", "restart_due", "RESTART_SUFFICIENT", "RESTART_NECESSARY", "RESTART_ARTIFICIAL"]
+           "update_primal_weight", "restart_due", "tile_leading", "RESTART_SUFFICIENT", "RESTART_NECESSARY",
+           "RESTART_ARTIFICIAL"]
 
 SENSES = ("min", "max")
 #: cuPDLP's adaptive-restart criteria (Lu & Yang 2023): restart when the candidate's error is below
@@ -57,6 +58,13 @@ def check_objective(fs: FeasibleSet, c: object, dtype: torch.dtype | None = None
     if not bool(torch.isfinite(c).all()):
         raise InputDataError("c: the application's occupancy difference has non-finite entries")
     return c.expand(full)
+
+
+def tile_leading(t: Tensor, m: int) -> Tensor:
+    """``t (n, ...)`` repeated along its leading dimension to ``m`` rows (``m`` a multiple of ``n``; ``n = 1``
+    broadcasts as it is): the per-problem tensors of points stacked ``m / n`` deep."""
+    n = int(t.shape[0])
+    return t if n in (1, m) else t.repeat(m // n, *([1] * (t.dim() - 1)))
 
 
 def box_min(g: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
