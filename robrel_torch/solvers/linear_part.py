@@ -11,7 +11,9 @@ products for ``N = P * B`` problems at once.  Small problems materialise the com
 from __future__ import annotations
 
 import copy
+import math
 import warnings
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -20,7 +22,8 @@ from ..model.feasible_set import FeasibleSet
 from .compaction import select_blocks
 from .shared import top_singular_pair
 
-__all__ = ["LinearPart", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "rows_times", "times_rows"]
+__all__ = ["LinearPart", "StepRows", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "BLOCK_BYTES", "BLOCK_FROM_BYTES",
+           "rows_times", "times_rows"]
 
 
 #: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
@@ -32,6 +35,15 @@ SPARSE_BELOW = 0.1
 #: memory, and float32 halves it.  The checks (exact violation, weak-duality bound, stopping rule) stay in
 #: the rows' own precision.
 FLOAT32_FROM = 1 << 17
+#: On the CPU, step rows of more than this many bytes (all problems together) are stepped in contiguous blocks of
+#: problems of about :data:`BLOCK_BYTES` each, every block through all the steps between two checks before the
+#: next (:meth:`StepRows.blocks`): a block's rows then stay in the core's L2 cache (2 MB on the machine this was
+#: measured on) for both products of every step, instead of streaming the whole batch's rows from L3 twice a
+#: step.  Problems are independent between checks, so the arithmetic is that of the whole batch, bit for bit.
+#: Tuned on 64 and 256 generated audits (``docs/benchmarks.md``): 1.5 MiB / 1 MiB beat 2 / 1.25, 2 / 1.5,
+#: 1.5 / 0.75 and 1 / 0.5 MiB (the last slower than one pass: too many small calls).
+BLOCK_FROM_BYTES = 3 << 19  # 1.5 MiB
+BLOCK_BYTES = 1 << 20
 
 
 def rows_times(rows: Tensor, v: Tensor) -> Tensor:
@@ -43,9 +55,54 @@ def rows_times(rows: Tensor, v: Tensor) -> Tensor:
     return torch.bmm(v.unsqueeze(1), rows.transpose(1, 2)).squeeze(1)
 
 
+def gradient_on_rows(rows: Tensor, lam: Tensor, objective: Tensor) -> Tensor:
+    """``objective + rows^T lam (N, k)`` for ``rows (N, R, k)``, ``lam (N, R)``, ``objective (N, k)``: one ``baddbmm``."""
+    return torch.baddbmm(objective.unsqueeze(1), lam.unsqueeze(1), rows).squeeze(1)
+
+
 def times_rows(lam: Tensor, rows: Tensor) -> Tensor:
     """``(N, k)``: each problem's row vector ``lam (N, R)`` times its rows ``rows (N, R, k)`` (``rows^T lam``)."""
     return torch.bmm(lam.unsqueeze(1), rows).squeeze(1)
+
+
+@dataclass(frozen=True, eq=False)
+class StepRows:
+    """The step's materialised rows of ``N`` problems, what :meth:`LinearPart.step_forward` and
+    :meth:`LinearPart.step_gradient` use on the rows path: ``rows (N, R, k)`` in the step's dtype, ``rows_t``
+    their transposed view ``(N, k, R)`` and the negated right-hand sides ``neg_t (N, 1, R)``.
+
+    It is also the step operator of a block of problems (:meth:`block`): ``step_dtype``, ``step_forward`` and
+    ``step_gradient`` as :class:`LinearPart` has them, on views of the rows."""
+
+    rows: Tensor
+    rows_t: Tensor
+    neg_t: Tensor
+
+    def step_dtype(self) -> torch.dtype:
+        return self.rows.dtype
+
+    def step_forward(self, theta: Tensor, lead: tuple[int, ...] = ()) -> tuple[Tensor, tuple]:
+        """``J theta - t (N, R)`` for ``theta (N, k)``: one ``baddbmm``; the context of :meth:`step_gradient`."""
+        return torch.baddbmm(self.neg_t, theta.unsqueeze(1), self.rows_t).squeeze(1), ("rows", self.rows)
+
+    def step_gradient(self, ctx: tuple, lam: Tensor, objective: Tensor) -> Tensor:
+        """``objective + J^T lam (N, k)`` for ``lam (N, R)``: one ``baddbmm``."""
+        return gradient_on_rows(ctx[1], lam, objective)
+
+    def blocks(self) -> list[slice] | None:
+        """Contiguous blocks of problems of about :data:`BLOCK_BYTES` of rows each, on the CPU when the rows
+        exceed :data:`BLOCK_FROM_BYTES`; ``None``: one pass over the whole batch (small rows, an accelerator)."""
+        N = int(self.rows.shape[0])
+        size = self.rows.numel() * self.rows.element_size()
+        if self.rows.device.type != "cpu" or size <= BLOCK_FROM_BYTES or N < 2:
+            return None
+        n_blocks = min(N, math.ceil(size / BLOCK_BYTES))
+        per = math.ceil(N / n_blocks)
+        return [slice(j, min(j + per, N)) for j in range(0, N, per)]
+
+    def block(self, sl: slice) -> "StepRows":
+        """The step rows of the problems ``sl`` (views)."""
+        return StepRows(self.rows[sl], self.rows_t[sl], self.neg_t[sl])
 
 
 class LinearPart:
@@ -101,7 +158,7 @@ class LinearPart:
         self._G: Tensor | None = None
         self._G32: tuple[Tensor, Tensor, Tensor] | None = None
         self._t: Tensor | None = None
-        self._step: tuple[Tensor, Tensor, Tensor] | None = None
+        self._step: StepRows | None = None
 
     def _tabular_rows(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, P: int) -> None:
         """Comparison rows of a tabular space straight from their supports (never an ``(N, nL, k)`` tensor
@@ -181,7 +238,7 @@ class LinearPart:
         else the rows' own."""
         return torch.float32 if self._float32_rows() is not None else self.cuts.dtype
 
-    def _step_rows(self) -> tuple[Tensor, Tensor, Tensor] | None:
+    def step_rows(self) -> StepRows | None:
         """The step's materialised rows ``(N, R, k)`` (float32 from :data:`FLOAT32_FROM`), their transposed view
         and the negated right-hand sides ``(N, 1, R)``, made again only when the rows changed; ``None`` on the
         sparse and gather paths."""
@@ -189,27 +246,26 @@ class LinearPart:
             return None
         f32 = self._float32_rows()
         rows, t = f32 if f32 is not None else self._fused()
-        if self._step is None or self._step[0] is not rows:
-            self._step = (rows, rows.transpose(1, 2), t.neg().unsqueeze(1))
+        if self._step is None or self._step.rows is not rows:
+            self._step = StepRows(rows, rows.transpose(1, 2), t.neg().unsqueeze(1))
         return self._step
 
     def step_forward(self, theta: Tensor, lead: tuple[int, ...]) -> tuple[Tensor, tuple]:
         """:meth:`forward` for the iteration's step: the same values ``g (N, C + nL)`` and the context of
-        :meth:`step_gradient`.  On materialised rows it is one ``baddbmm`` (``J theta - t``: the product and
-        the right-hand side in one call; a batch of small audits is bound by the number of calls), in float32
-        on large materialised rows (:data:`FLOAT32_FROM`), where the step passes a float32 ``theta``
-        (:meth:`step_dtype`); then :meth:`step_gradient` is float32 too."""
-        rows = self._step_rows()
+        :meth:`step_gradient`.  On materialised rows it is one ``baddbmm`` (:meth:`StepRows.step_forward`:
+        ``J theta - t``, the product and the right-hand side in one call; a batch of small audits is bound by the
+        number of calls), in float32 on large materialised rows (:data:`FLOAT32_FROM`), where the step passes a
+        float32 ``theta`` (:meth:`step_dtype`); then :meth:`step_gradient` is float32 too."""
+        rows = self.step_rows()
         if rows is None:
             return self.forward(theta, lead)
-        G, GT, neg_t = rows
-        return torch.baddbmm(neg_t, theta.unsqueeze(1), GT).squeeze(1), ("rows", G)
+        return rows.step_forward(theta)
 
     def step_gradient(self, ctx: tuple, lam: Tensor, objective: Tensor) -> Tensor:
         """``objective + J^T lam (N, k)`` for the step, from :meth:`step_forward`'s context (one ``baddbmm`` on
         materialised rows)."""
         if ctx and ctx[0] == "rows":
-            return torch.baddbmm(objective.unsqueeze(1), lam.unsqueeze(1), ctx[1]).squeeze(1)
+            return gradient_on_rows(ctx[1], lam, objective)
         return torch.add(self.transpose(ctx, lam), objective)
 
     def cut_values(self, theta: Tensor) -> Tensor:

@@ -6,7 +6,9 @@ A driver (:func:`adaptive_schedule`) over named steps:
   (:class:`~robrel_torch.solvers.linear_part.LinearPart`: comparisons and subgradient cuts);
 - :func:`_cold_start` / :func:`_warm_start` — the first iterate (``theta_0 = 0`` projected onto the
   box, ``lambda_0 = 0``; or a :class:`PDSMState` of an earlier solve);
-- :func:`_step` — one Chambolle-Pock step on the cut Lagrangian (extrapolated constraint value);
+- :func:`_steps` — the steps between two checks: :func:`_step`, one Chambolle-Pock step on the cut Lagrangian
+  (extrapolated constraint value), for every problem; large rows on the CPU go in blocks of problems
+  (:meth:`~robrel_torch.solvers.linear_part.StepRows.blocks`), each block through all the steps in turn;
 - :func:`_check` — every ``check_every`` iterations: the exact violation (backward induction) and
   the weak-duality bound of the current and averaged iterates, the best candidate (:class:`_Best`);
 - :func:`_prune_cuts`, :func:`_add_cuts` — drop idle cuts, add the cuts the candidates violate;
@@ -30,7 +32,7 @@ from ..model.feasible_set import FeasibleSet
 from ..model.mdp import optimal_return
 from .pdsm_members import Outcome
 from .pdsm_state import PDSMState
-from .linear_part import LinearPart
+from .linear_part import LinearPart, StepRows
 from .result import HistoryRecorder, Status
 from .shared import tile_leading, update_primal_weight
 
@@ -289,6 +291,11 @@ class _Iterate:
         at every check)."""
         return _rows(self, local)
 
+    def block(self, rows: slice) -> "_Iterate":
+        """The problems ``rows`` (contiguous) as an iterate of their own for :func:`_step`: views of every
+        per-problem tensor, so the running sums, updated in place, are the whole iterate's."""
+        return _rows(self, rows)
+
 
 @dataclass(eq=False)
 class _Best:
@@ -306,8 +313,9 @@ class _Best:
         return _rows(self, local)
 
 
-def _rows(obj, local: Tensor):
-    """A dataclass of per-problem tensors (leading axis ``N``) cut to the rows ``local (n,)``; other fields kept."""
+def _rows(obj, local: Tensor | slice):
+    """A dataclass of per-problem tensors (leading axis ``N``) cut to the rows ``local`` (``(n,)`` indices: copies;
+    a slice: views); other fields kept."""
     return dataclasses.replace(obj, **{f.name: getattr(obj, f.name)[local] for f in fields(obj)
                                        if torch.is_tensor(getattr(obj, f.name))})
 
@@ -362,7 +370,7 @@ def _warm_start(pb: _Problem, state: PDSMState) -> tuple[_Iterate, _Best]:
 
 
 # ---------------------------------------------------------------------------------------- steps and checks
-def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
+def _step(pb: "_Problem | _Block", st: _Iterate, eta: float, radius: float) -> None:
     """One step: dual ascent on the extrapolated constraint value ``2 g_k - g_{k-1}``, then the primal step.
 
     Fused and in place where the old value is not kept (a batch of small audits is bound by the number of
@@ -381,6 +389,60 @@ def _step(pb: _Problem, st: _Iterate, eta: float, radius: float) -> None:
     st.sum_theta += st.theta  # the sums in the solve's dtype
     st.sum_lam += st.lam
     st.count += 1
+
+
+@dataclass(eq=False)
+class _Block:
+    """What :func:`_step` reads of a problem, for a contiguous block of a :class:`_Problem`'s problems: the
+    block's step rows (``part``, views), its objective rows in the step dtype and the shared box."""
+
+    parent: _Problem
+    part: StepRows
+    objective: Tensor
+    lead: tuple[int, ...]
+
+    def step_objective(self, dtype: torch.dtype) -> Tensor:
+        return self.objective  # made in the step dtype (:func:`_steps`)
+
+    def project(self, theta: Tensor) -> Tensor:
+        return self.parent.project(theta)
+
+
+def _steps(pb: _Problem, st: _Iterate, eta: float, radius: float, n: int, record: list[int]) -> list[Tensor]:
+    """``n`` steps (:func:`_step`) of every problem; ``theta (N, k)`` after each step number in ``record``
+    (1 to ``n``), in the steps' dtype.
+
+    Problems do not interact between two checks, so on large materialised rows on the CPU
+    (:meth:`StepRows.blocks`) each block of problems goes through the ``n`` steps before the next: its rows
+    stay in cache for both products of every step.  The arithmetic is that of one pass, bit for bit."""
+    rows = pb.part.step_rows()
+    blocks = None if rows is None else rows.blocks()
+    if blocks is None:
+        return _steps_of(pb, st, eta, radius, n, record)
+    dtype = rows.step_dtype()
+    st.to_dtype(dtype)
+    objective = pb.step_objective(dtype)
+    parts, shots = [], []
+    for sl in blocks:
+        sub = st.block(sl)
+        shots.append(_steps_of(_Block(pb, rows.block(sl), objective[sl], (sl.stop - sl.start,)), sub, eta, radius,
+                               n, record))
+        parts.append(sub)
+    st.theta, st.lam = torch.cat([b.theta for b in parts]), torch.cat([b.lam for b in parts])
+    st.g_prev = torch.cat([b.g_prev for b in parts])  # type: ignore[misc]
+    st.count += n
+    return [torch.cat(shot) for shot in zip(*shots)]
+
+
+def _steps_of(pb: "_Problem | _Block", st: _Iterate, eta: float, radius: float, n: int,
+              record: list[int]) -> list[Tensor]:
+    """:func:`_steps` on one pass over the problems of ``pb``."""
+    shots, wanted = [], set(record)
+    for j in range(1, n + 1):
+        _step(pb, st, eta, radius)
+        if j in wanted:
+            shots.append(st.theta)
+    return shots
 
 
 @dataclass(eq=False)
@@ -562,21 +624,21 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     tolerance = cfg.tol * fs.space.shape[0]
     nan = torch.full(lead, math.nan, dtype=obj.dtype, device=obj.device)
     status, K, it = Status.MAX_ITERATIONS, cfg.iterations, 0
-    for it in range(K):
-        _step(pb, st, eta, radius)
-        if (it + 1) % cfg.record_every == 0 or it == 0:
-            th_now = out.members.scatter(out.theta.clone(), st.theta.to(objf.dtype)).reshape(*lead, pb.k)
-            trace.record(it + 1, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now, fresh=True)
-        if (it + 1) % cfg.check_every != 0 and it + 1 != K:
-            continue
+    while it < K:
+        end = min((it // cfg.check_every + 1) * cfg.check_every, K)  # the next check
+        record = [j - it for j in range(it + 1, end + 1) if j % cfg.record_every == 0 or j == 1]
+        for j, theta in zip(record, _steps(pb, st, eta, radius, end - it, record)):
+            th_now = out.members.scatter(out.theta.clone(), theta.to(objf.dtype)).reshape(*lead, pb.k)
+            trace.record(it + j, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now, fresh=True)
+        it = end
         st.to_dtype(objf.dtype)  # the checks in the solve's precision
-        cand = _check(pb, st, best, it + 1)
-        trace.set_violation(it + 1, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
+        cand = _check(pb, st, best, it)
+        trace.set_violation(it, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
         done = best.score <= tolerance
         shown_theta = torch.where(done.unsqueeze(-1), best.theta, cand.theta)  # a frozen problem shows its result
         th_all, vio_all, dual_all = out.progress(shown_theta, torch.where(done, best.violation, cand.violation),
                                                  best.dual)
-        stop = report(it + 1, th_all.reshape(*lead, pb.k), vio_all.reshape(lead), dual_all.reshape(lead))
+        stop = report(it, th_all.reshape(*lead, pb.k), vio_all.reshape(lead), dual_all.reshape(lead))
         if bool(done.all()):
             status = Status.CONVERGED
             break
@@ -584,12 +646,12 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
             status = Status.STOPPED
             break
         if bool(done.any()):
-            pb, st, best, cand = _freeze(pb, st, best, cand, out, done, it + 1)
+            pb, st, best, cand = _freeze(pb, st, best, cand, out, done, it)
         dropped = _prune_cuts(pb, st, best, cand)
         _refresh_norms(pb, st, dropped | _add_cuts(pb, st, best, cand))
         if cfg.restarts:
             _restart(st, cand)
-    iterations = it + 1
+    iterations = it
     st.to_dtype(objf.dtype)
     out.write(pb, st, best, _multipliers(pb, best), torch.ones(pb.N, dtype=torch.bool, device=objf.device),
               iterations)
