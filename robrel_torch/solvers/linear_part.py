@@ -89,6 +89,12 @@ class StepRows:
         """``objective + J^T lam (N, k)`` for ``lam (N, R)``: one ``baddbmm``."""
         return gradient_on_rows(ctx[1], lam, objective)
 
+    def value_bound(self, theta_norm: float) -> Tensor:
+        """``(N, 1)``: a bound on ``||J theta - t||_2`` over ``||theta||_2 <= theta_norm``, ``||J||_F theta_norm +
+        ||t||`` (the Frobenius norm bounds the spectral one), in the rows' dtype."""
+        fro = torch.linalg.vector_norm(self.rows.flatten(1), dim=1, keepdim=True)
+        return fro * theta_norm + torch.linalg.vector_norm(self.neg_t.flatten(1), dim=1, keepdim=True)
+
     def blocks(self) -> list[slice] | None:
         """Contiguous blocks of problems of about :data:`BLOCK_BYTES` of rows each, on the CPU when the rows
         exceed :data:`BLOCK_FROM_BYTES`; ``None``: one pass over the whole batch (small rows, an accelerator)."""

@@ -54,9 +54,13 @@ def project_dual(lam: Tensor, radius: float) -> Tensor:
 def project_dual_(lam: Tensor, radius: float) -> Tensor:
     """:func:`project_dual` in place (``lam`` is overwritten and returned), for the step's loop.
 
-    On the CPU the ball's scaling is skipped when every norm is within the radius (one host check): it would
-    multiply by ``radius / radius``, exactly 1.  On an accelerator it always runs (no wait for the host)."""
+    ``radius = inf``: the clamp alone (the steps pass it where the ball provably cannot bind:
+    :func:`_segment_radius`).  On the CPU the ball's scaling is skipped when every norm is within the radius (one
+    host check): it would multiply by ``radius / radius``, exactly 1.  On an accelerator it always runs (no wait
+    for the host)."""
     lam = lam.clamp_min_(0)
+    if radius == math.inf:
+        return lam
     norm = torch.linalg.vector_norm(lam, dim=-1)
     if lam.device.type == "cpu" and float(norm.max()) <= radius:  # NaN fails the test: scaled, as always
         return lam
@@ -121,6 +125,14 @@ class _Problem:
     @property
     def k(self) -> int:
         return int(self.objf.shape[1])
+
+    def theta_norm_bound(self) -> float:
+        """The largest ``||theta||_2`` in the reward space: the ball's radius, or the norm of the box's farthest
+        corner ``max(|lower|, |upper|)``."""
+        space = self.fs.space
+        if space.radius is not None:
+            return float(space.radius)
+        return float(torch.linalg.vector_norm(torch.maximum(space.lower.abs(), space.upper.abs())))
 
     @property
     def mD(self) -> int:
@@ -408,6 +420,36 @@ class _Block:
         return self.parent.project(theta)
 
 
+#: Margin on :func:`_segment_bound`, for the rounding of float32 steps (relative errors of 1e-4 at most).
+SEGMENT_MARGIN = 1.01
+
+
+def _segment_bound(pb: _Problem, st: _Iterate, eta: float, n: int) -> Tensor | None:
+    """``(N, 1)``: a bound on ``||lambda||`` over the next ``n`` steps of each problem, or ``None`` (rows not
+    materialised).
+
+    A step adds ``sigma (2 g_k - g_{k-1})`` to ``lambda`` and the clamp only shortens it; over the reward space
+    ``||g|| = ||J theta - t|| <= ||J||_F max ||theta|| + ||t||`` (:meth:`StepRows.value_bound`).  So
+    ``||lambda_0|| + 3 n sigma (||J||_F max ||theta|| + ||t||)``, times :data:`SEGMENT_MARGIN`."""
+    rows = pb.part.step_rows()
+    if rows is None:
+        return None
+    sigma, _ = st.step_sizes(eta)
+    g_max = rows.value_bound(pb.theta_norm_bound()).to(sigma.dtype)
+    lam_norm = torch.linalg.vector_norm(st.lam, dim=-1, keepdim=True).to(sigma.dtype)
+    return (lam_norm + 3 * n * sigma * g_max) * SEGMENT_MARGIN
+
+
+def _segment_radius(pb: _Problem, st: _Iterate, eta: float, radius: float, n: int) -> float:
+    """``inf`` when the dual ball ``||lambda|| <= radius`` cannot bind in the next ``n`` steps of any problem
+    (:func:`_segment_bound`; then each step's projection is the clamp alone: no norm, no wait for the host),
+    else ``radius`` (each step tests the norms itself)."""
+    bound = None if radius == math.inf else _segment_bound(pb, st, eta, n)
+    if bound is None:
+        return radius
+    return math.inf if float(bound.max()) <= radius else radius  # NaN fails the test: the per-step projection
+
+
 def _steps(pb: _Problem, st: _Iterate, eta: float, radius: float, n: int, record: list[int]) -> list[Tensor]:
     """``n`` steps (:func:`_step`) of every problem; ``theta (N, k)`` after each step number in ``record``
     (1 to ``n``), in the steps' dtype.
@@ -627,7 +669,8 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     while it < K:
         end = min((it // cfg.check_every + 1) * cfg.check_every, K)  # the next check
         record = [j - it for j in range(it + 1, end + 1) if j % cfg.record_every == 0 or j == 1]
-        for j, theta in zip(record, _steps(pb, st, eta, radius, end - it, record)):
+        seg_radius = _segment_radius(pb, st, eta, radius, end - it)
+        for j, theta in zip(record, _steps(pb, st, eta, seg_radius, end - it, record)):
             th_now = out.members.scatter(out.theta.clone(), theta.to(objf.dtype)).reshape(*lead, pb.k)
             trace.record(it + j, (c_theta.unsqueeze(0) * th_now).sum(-1), nan, th_now, fresh=True)
         it = end

@@ -1,19 +1,30 @@
-"""The adaptive PDSM's steps in blocks of problems (issue 19): each block of a batch goes through all the steps
-between two checks before the next, so its rows stay in cache.
+"""The adaptive PDSM's steps between two checks (issue 19): in blocks of problems, and without the dual ball's
+norms where it provably cannot bind.
 
-Reference: the same solve in one pass over the whole batch (blocking switched off).  Problems do not interact
-between two checks and every operation of a step is per problem (batched products, elementwise updates), so the
-two must agree bit for bit: values, iterates, dual bounds, multipliers, member iterations, the history and the
-warm-start state.  The thresholds are forced low so that a small batch splits into several, uneven blocks.
+Blocks: each block of a batch goes through all the steps between two checks before the next, so its rows stay in
+cache.  Reference: the same solve in one pass over the whole batch (blocking switched off).  Problems do not
+interact between two checks and every operation of a step is per problem (batched products, elementwise
+updates), so the two must agree bit for bit: values, iterates, dual bounds, multipliers, member iterations, the
+history and the warm-start state.  The thresholds are forced low so that a small batch splits into several,
+uneven blocks.
+
+The ball: a segment whose bound on ``||lambda||`` is within the radius steps with the clamp alone.  References:
+every norm the steps reach (the bound must hold), and the solve with the per-step projection (bit for bit: the
+projection multiplies by exactly 1 where the ball does not bind), with the default radius (the clamp alone) and a
+radius that binds (the per-step projection kept).
 """
 
 import pytest
 import torch
 
 from robrel_torch import FeasibleSet
+from robrel_torch.errors import ConvergenceWarning
 from robrel_torch.io import read_bundle
 from robrel_torch.io.generated_bundle import write_many_audits
+import math
+
 from robrel_torch.solvers import linear_part
+from robrel_torch.solvers import pdsm_adaptive as adaptive
 from robrel_torch.solvers.linear_part import StepRows
 from robrel_torch.solvers.pdsm import PDSMConfig, pdsm_solve
 
@@ -86,3 +97,48 @@ def test_blocks_cover_the_batch_in_order():
         assert single.blocks() is None
     finally:
         linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES = old
+
+
+def test_segment_bound_holds_at_every_step(batch, monkeypatch):
+    fs, c = batch
+    step, bound_of = adaptive._step, adaptive._segment_bound
+    current, worst = {}, []  # the segment's bound, and max over problems of (norm reached / bound)
+
+    def bound_spy(pb, st, eta, n):
+        current["b"] = bound_of(pb, st, eta, n)
+        return current["b"]
+
+    def step_spy(pb, st, eta, radius):
+        step(pb, st, eta, radius)
+        norm = torch.linalg.vector_norm(st.lam.double(), dim=-1, keepdim=True)
+        worst.append(float((norm / current["b"]).max()))
+    monkeypatch.setattr(adaptive, "_segment_bound", bound_spy)
+    monkeypatch.setattr(adaptive, "_step", step_spy)
+    with pytest.warns(ConvergenceWarning):  # 400 iterations do not reach the tolerance here
+        pdsm_solve(fs, c, PDSMConfig(restarts=False, iterations=400))  # no restarts: lambda grows the most
+    assert len(worst) == 400 and max(worst) <= 1.0
+    assert max(worst) > 1e-5  # loose (the Frobenius norm, the box corner: about 600x here), compared with 1e6
+
+
+@pytest.mark.filterwarnings("ignore::robrel_torch.errors.ConvergenceWarning")
+@pytest.mark.parametrize("radius,clamp_only", [(None, True), (0.05, False)])
+def test_clamp_only_segments_equal_the_per_step_projection(batch, monkeypatch, radius, clamp_only):
+    fs, c = batch
+    cfg = PDSMConfig(radius=radius, iterations=600)
+    decide, seen = adaptive._segment_radius, []
+
+    def spy(pb, st, eta, r, n):
+        out = decide(pb, st, eta, r, n)
+        seen.append(out)
+        return out
+    monkeypatch.setattr(adaptive, "_segment_radius", spy)
+    new, _ = pdsm_solve(fs, c, cfg)
+    assert (math.inf in seen) == clamp_only and (not clamp_only) == all(r == 0.05 for r in seen)
+    monkeypatch.setattr(adaptive, "_segment_radius", lambda pb, st, eta, r, n: r)  # every step projects
+    old, _ = pdsm_solve(fs, c, cfg)
+    for a, b in zip(old, new):
+        for name in ("value", "theta", "dual_bound", "multipliers", "member_iterations"):
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+    if not clamp_only:  # the ball did bind: the solve differs from one with the default radius
+        free, _ = pdsm_solve(fs, c, PDSMConfig(iterations=600))
+        assert not torch.equal(free[0].theta, old[0].theta)
