@@ -65,6 +65,11 @@ def times_rows(lam: Tensor, rows: Tensor) -> Tensor:
     return torch.bmm(lam.unsqueeze(1), rows).squeeze(1)
 
 
+def _normal_of(rows: Tensor):
+    """``u (N, k) -> rows^T rows u``: the normal operator of each problem's rows ``(N, R, k)``."""
+    return lambda u: times_rows(rows_times(rows, u), rows)
+
+
 @dataclass(frozen=True, eq=False)
 class StepRows:
     """The step's materialised rows of ``N`` problems, what :meth:`LinearPart.step_forward` and
@@ -105,6 +110,16 @@ class StepRows:
         n_blocks = min(N, math.ceil(size / BLOCK_BYTES))
         per = math.ceil(N / n_blocks)
         return [slice(j, min(j + per, N)) for j in range(0, N, per)]
+
+    def singular_pair(self, start: Tensor, iters: int) -> tuple[Tensor, Tensor]:
+        """:func:`~robrel_torch.solvers.shared.top_singular_pair` of each problem's rows from ``start (N, k)``, in
+        the rows' dtype and in :meth:`blocks` (each block's rows in cache for all ``iters`` products); ``(N, 1)``
+        and ``(N, k)`` in ``start``'s dtype."""
+        u = start.to(self.rows.dtype)
+        blocks = self.blocks() or [slice(0, int(self.rows.shape[0]))]
+        pairs = [top_singular_pair(_normal_of(self.rows[sl]), u[sl], iters) for sl in blocks]
+        sigma, vec = (torch.cat(x) if len(blocks) > 1 else x[0] for x in zip(*pairs))
+        return sigma.to(start.dtype), vec.to(start.dtype)
 
     def block(self, sl: slice) -> "StepRows":
         """The step rows of the problems ``sl`` (views)."""
@@ -340,19 +355,15 @@ class LinearPart:
         else:
             start = torch.where(torch.linalg.vector_norm(start, dim=-1, keepdim=True) > 0.5, start, fixed)
 
-        f32 = self._float32_rows()
-        if f32 is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
-            rows = f32[0]
+        if self._float32_rows() is not None:  # the step's float32 rows (a relative error of 1e-7 on the estimate)
+            sigma, vec = self.step_rows().singular_pair(start, iters)  # type: ignore[union-attr]
+            return sigma.clamp_min(1e-12), vec
+        _, ctx0 = self.forward(theta, lead)
+        reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
 
-            def normal(u: Tensor) -> Tensor:
-                return times_rows(rows_times(rows, u.to(rows.dtype)), rows).to(u.dtype)
-        else:
-            _, ctx0 = self.forward(theta, lead)
-            reusable = not ctx0 or ctx0[0] == "sparse"  # materialised rows: the context does not depend on theta
-
-            def normal(u: Tensor) -> Tensor:
-                ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
-                return self.transpose(ctx, self.jvp(theta, u, lead))
+        def normal(u: Tensor) -> Tensor:
+            ctx = ctx0 if reusable else self.forward(theta, lead)[1]  # the gather path: a fresh autograd graph
+            return self.transpose(ctx, self.jvp(theta, u, lead))
 
         sigma, vec = top_singular_pair(normal, start, iters)
         return sigma.clamp_min(1e-12), vec

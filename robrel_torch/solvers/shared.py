@@ -89,7 +89,7 @@ def top_singular_pair(normal: Callable[[Tensor], Tensor], v: Tensor, iterations:
         w = normal(v)
         nrm = torch.linalg.vector_norm(w, dim=-1, keepdim=True)
         sigma = nrm.sqrt()
-        v = w / nrm.clamp_min(1e-300)
+        v = w / nrm.clamp_min(torch.finfo(w.dtype).tiny)  # a zero operator: v = 0
     return sigma, v
 
 
