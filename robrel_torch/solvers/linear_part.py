@@ -290,8 +290,23 @@ class LinearPart:
         return torch.add(self.transpose(ctx, lam), objective)
 
     def cut_values(self, theta: Tensor) -> Tensor:
-        """Scaled cut values ``(N, C)`` at ``theta (N, k)``."""
+        """Scaled cut values ``(N, C)`` at ``theta (N, k)``, or ``(N, q, C)`` at ``q`` points ``(N, q, k)`` of each
+        problem (one product: one read of the cuts)."""
+        if theta.dim() == 3:
+            return torch.bmm(theta, self.cuts.transpose(1, 2)) - self.cut_t.unsqueeze(1)
         return rows_times(self.cuts, theta) - self.cut_t
+
+    def stacked_products(self, theta: Tensor, lam: Tensor) -> tuple[Tensor, Tensor]:
+        """Materialised rows only: the values ``J theta - t`` and ``J^T lam`` at ``q`` point sets stacked,
+        ``theta (q N, k)`` and ``lam (q N, C + nL)`` (set ``j`` in rows ``j N .. (j + 1) N``): one product each way
+        for all ``q`` (one read of the rows, where :meth:`forward` and :meth:`transpose` read them once a set).
+        Returns ``(q N, C + nL)`` and ``(q N, k)``."""
+        G, t = self._fused()
+        N, k = self.N, self.k
+        q, R = int(theta.shape[0]) // N, int(G.shape[1])
+        g = torch.bmm(theta.reshape(q, N, k).transpose(0, 1), G.transpose(1, 2)) - t.unsqueeze(1)  # (N, q, R)
+        jt = torch.bmm(lam.reshape(q, N, R).transpose(0, 1), G)  # (N, q, k)
+        return g.transpose(0, 1).reshape(q * N, R), jt.transpose(0, 1).reshape(q * N, k)
 
     def _sparse_values(self, theta: Tensor) -> Tensor:
         out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]

@@ -179,16 +179,22 @@ class _Problem:
         and the demonstrations' cuts at ``th``; ``n`` is ``N`` or a multiple (points of each problem stacked).
 
         The cut Lagrangian is linear: its gradient ``obj_s + J^T lm`` comes from the linear part's own
-        transpose product (no autograd graph on materialised rows), one point-set of ``N`` at a time; one
+        transpose product (no autograd graph on materialised rows): on materialised rows one product each way for
+        all the point sets (:meth:`LinearPart.stacked_products`), elsewhere one point set of ``N`` at a time; one
         backward induction serves every point's violation and cuts."""
         space, N, n = self.fs.space, self.N, int(th.shape[0])
         th = th.detach()
-        lag, grad = [], []
-        for j in range(0, n, N):
-            g, ctx = self.part.forward(th[j:j + N], self.lead)
-            grad.append(self.part.transpose(ctx, lm[j:j + N]) + self.obj_s)
-            lag.append((self.obj_s * th[j:j + N]).sum(-1) + (lm[j:j + N] * g).sum(-1))
-        lag, grad = torch.cat(lag), torch.cat(grad)
+        if self.part.materialised:  # every point set in one product each way
+            g, jt = self.part.stacked_products(th, lm)
+            obj = tile_leading(self.obj_s, n)
+            grad, lag = jt + obj, (obj * th).sum(-1) + (lm * g).sum(-1)
+        else:
+            lag, grad = [], []
+            for j in range(0, n, N):
+                g, ctx = self.part.forward(th[j:j + N], self.lead)
+                grad.append(self.part.transpose(ctx, lm[j:j + N]) + self.obj_s)
+                lag.append((self.obj_s * th[j:j + N]).sum(-1) + (lm[j:j + N] * g).sum(-1))
+            lag, grad = torch.cat(lag), torch.cat(grad)
         lb = (lag + space.min_linear(grad) - (grad * th).sum(-1)) * tile_leading(self.cscale, n).squeeze(-1)
         vio = torch.zeros(n, dtype=th.dtype, device=th.device)
         cuts = None
@@ -545,8 +551,7 @@ def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Te
         return none
     Cn = part.C
     zero = (st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)
-    slack = ((part.cut_values(cand.theta) < -PRUNE_MARGIN * pb.diam)
-             & (part.cut_values(best.theta) < -PRUNE_MARGIN * pb.diam))
+    slack = (part.cut_values(torch.stack([cand.theta, best.theta], 1)) < -PRUNE_MARGIN * pb.diam).all(1)
     st.idle = torch.where(zero & slack & (part.cut_demo >= 0), st.idle + 1, torch.zeros_like(st.idle))
     drop = st.idle >= 3
     if not bool(drop.any()):
