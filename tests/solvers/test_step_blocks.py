@@ -77,6 +77,22 @@ def test_blocked_steps_equal_one_pass_bit_for_bit(batch, monkeypatch, cfg, float
     assert its == [j for j in range(1, one[0].iterations + 1) if j == 1 or j % cfg.record_every == 0]
 
 
+@pytest.mark.parametrize("family", ["features", "tight"])
+def test_blocked_steps_of_one_set_split_its_two_bounds(monkeypatch, family):
+    """One feasible set: its two bounds are the problems, one a block (feature rewards: comparison rows in theta
+    space; tabular: the dense rows of comparisons that fill a tenth of them or more)."""
+    from robrel_torch.testing import family_problem
+
+    pr = family_problem(family, 6, 3, 4, seed=2)
+    cfg = PDSMConfig()
+    one, _, _ = _solve(pr.feasible_set, pr.c, monkeypatch, False, cfg, float32=True)
+    blk, _, seen = _solve(pr.feasible_set, pr.c, monkeypatch, True, cfg, float32=True)
+    assert max(seen) == 2
+    for a, b in zip(one, blk):
+        for name in ("value", "theta", "dual_bound", "multipliers", "member_iterations"):
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+
+
 def test_blocks_cover_the_batch_in_order():
     rows = torch.zeros(10, 6, 8)  # 192 bytes a problem (float32)
     neg_t = torch.zeros(10, 1, 6)
