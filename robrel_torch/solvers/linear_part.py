@@ -137,6 +137,10 @@ class LinearPart:
     ``lscale (N, nL)``, are either materialised as dense theta-space rows (small problems:
     one batched matrix product each way) or evaluated by index gathers with autograd
     (``O(m H)`` memory for many trajectory comparisons).
+
+    The cut tensors are this part's own (made here, or copies: :meth:`select`, a warm start, the stored
+    results take copies), so clearing and placing cuts writes into them in place; every tensor made from
+    the rows (fused, float32, step rows) is then forgotten (:meth:`rows_changed`).
     """
 
     def __init__(self, lin: FeasibleSet, lscale: Tensor, N: int, k: int, dtype, device, P: int) -> None:
@@ -177,7 +181,7 @@ class LinearPart:
                     self.sparse_T = coo.transpose(0, 1).coalesce().to_sparse_csr()
                 self.sparse_t = rhs
         self._G: Tensor | None = None
-        self._G32: tuple[Tensor, Tensor, Tensor] | None = None
+        self._G32: tuple[Tensor, Tensor] | None = None
         self._t: Tensor | None = None
         self._step: StepRows | None = None
 
@@ -234,7 +238,9 @@ class LinearPart:
         return int(self.cuts.shape[1])
 
     def _fused(self) -> tuple[Tensor, Tensor]:
-        if self._G is None or self._G.shape[1] != self.C + self.nL:
+        """Cuts and dense comparisons as one tensor of rows ``(N, C + nL, k)`` and right-hand sides (the cuts
+        themselves without dense comparisons), made again only when the rows changed (:meth:`rows_changed`)."""
+        if self._G is None:
             if self.dense is not None:
                 self._G = torch.cat([self.cuts, self.dense], 1)
                 self._t = torch.cat([self.cut_t, self.dense_t], 1)  # type: ignore[list-item]
@@ -242,17 +248,30 @@ class LinearPart:
                 self._G, self._t = self.cuts, self.cut_t
         return self._G, self._t  # type: ignore[return-value]
 
+    def rows_changed(self) -> None:
+        """Forget every tensor made from the rows (after the cuts changed, in place or not)."""
+        self._G = self._t = None
+        self._G32 = self._step = None
+
     def _float32_rows(self) -> tuple[Tensor, Tensor] | None:
-        """The fused rows and right-hand sides in float32 when the iteration should use them (float64 rows,
-        at least :data:`FLOAT32_FROM` entries), else ``None``; the copy is made again only when the rows changed."""
-        if not self.materialised:
+        """The rows (cuts, then dense comparisons) and right-hand sides in float32 when the iteration should use
+        them (float64 rows, at least :data:`FLOAT32_FROM` entries), else ``None``; made straight from the cuts and
+        comparisons (no float64 copy of the fused rows on the way), again only when the rows changed."""
+        if not self.materialised or self.cuts.dtype != torch.float64:
             return None
-        G, t = self._fused()
-        if G.dtype != torch.float64 or G.numel() < FLOAT32_FROM:
+        C, R = self.C, self.C + self.nL
+        if self.N * R * self.k < FLOAT32_FROM:
             return None
-        if self._G32 is None or self._G32[0] is not G:
-            self._G32 = (G, G.to(torch.float32), t.to(torch.float32))
-        return self._G32[1], self._G32[2]
+        if self._G32 is None:
+            G = torch.empty(self.N, R, self.k, dtype=torch.float32, device=self.cuts.device)
+            t = torch.empty(self.N, R, dtype=torch.float32, device=self.cuts.device)
+            G[:, :C].copy_(self.cuts)
+            t[:, :C].copy_(self.cut_t)
+            if self.dense is not None:
+                G[:, C:].copy_(self.dense)
+                t[:, C:].copy_(self.dense_t)  # type: ignore[arg-type]
+            self._G32 = (G, t)
+        return self._G32
 
     def step_dtype(self) -> torch.dtype:
         """The precision of the iteration's steps: float32 on large materialised rows (:data:`FLOAT32_FROM`),
@@ -299,14 +318,18 @@ class LinearPart:
     def stacked_products(self, theta: Tensor, lam: Tensor) -> tuple[Tensor, Tensor]:
         """Materialised rows only: the values ``J theta - t`` and ``J^T lam`` at ``q`` point sets stacked,
         ``theta (q N, k)`` and ``lam (q N, C + nL)`` (set ``j`` in rows ``j N .. (j + 1) N``): one product each way
-        for all ``q`` (one read of the rows, where :meth:`forward` and :meth:`transpose` read them once a set).
-        Returns ``(q N, C + nL)`` and ``(q N, k)``."""
-        G, t = self._fused()
-        N, k = self.N, self.k
-        q, R = int(theta.shape[0]) // N, int(G.shape[1])
-        g = torch.bmm(theta.reshape(q, N, k).transpose(0, 1), G.transpose(1, 2)) - t.unsqueeze(1)  # (N, q, R)
-        jt = torch.bmm(lam.reshape(q, N, R).transpose(0, 1), G)  # (N, q, k)
-        return g.transpose(0, 1).reshape(q * N, R), jt.transpose(0, 1).reshape(q * N, k)
+        and block of rows (cuts, dense comparisons) for all ``q`` (one read of the rows, where :meth:`forward` and
+        :meth:`transpose` read them once a set).  Returns ``(q N, C + nL)`` and ``(q N, k)``."""
+        N, k, C = self.N, self.k, self.C
+        q = int(theta.shape[0]) // N
+        th = theta.reshape(q, N, k).transpose(0, 1)  # (N, q, k)
+        lm = lam.reshape(q, N, -1).transpose(0, 1)  # (N, q, C + nL)
+        g = torch.bmm(th, self.cuts.transpose(1, 2)) - self.cut_t.unsqueeze(1)
+        jt = torch.bmm(lm[..., :C], self.cuts)
+        if self.dense is not None:
+            dense_g = torch.bmm(th, self.dense.transpose(1, 2)) - self.dense_t.unsqueeze(1)  # type: ignore[union-attr]
+            g, jt = torch.cat([g, dense_g], -1), jt.baddbmm_(lm[..., C:], self.dense)
+        return g.transpose(0, 1).reshape(q * N, -1), jt.transpose(0, 1).reshape(q * N, k)
 
     def _sparse_values(self, theta: Tensor) -> Tensor:
         out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]
@@ -395,23 +418,22 @@ class LinearPart:
             out.sparse = select_blocks(self.sparse, idx, self.nL, self.k)
             out.sparse_T = select_blocks(self.sparse_T, idx, self.k, self.nL)  # type: ignore[arg-type]
             out.sparse_t = self.sparse_t[idx]  # type: ignore[index]
-        out._G = out._t = None
-        out._G32 = out._step = None
+        out.rows_changed()
         return out
 
     def clear_cuts(self, drop: Tensor) -> None:
         """Drop the cuts where ``drop (N, C)``: each becomes a zero row of its problem (``cut_demo = -1``)."""
-        self.cuts = self.cuts.masked_fill(drop.unsqueeze(-1), 0.0)
-        self.cut_t = self.cut_t.masked_fill(drop, 0.0)
-        self.cut_demo = self.cut_demo.masked_fill(drop, -1)
-        self.cut_norm = self.cut_norm.masked_fill(drop, 1.0)
-        self._G = None
+        self.cuts.masked_fill_(drop.unsqueeze(-1), 0.0)  # in place: the cut tensors are this part's own
+        self.cut_t.masked_fill_(drop, 0.0)
+        self.cut_demo.masked_fill_(drop, -1)
+        self.cut_norm.masked_fill_(drop, 1.0)
+        self.rows_changed()
 
     def keep_cuts(self, keep: Tensor) -> None:
         """Keep only the cut slots where ``keep (C,)``."""
         self.cuts, self.cut_t = self.cuts[:, keep], self.cut_t[:, keep]
         self.cut_demo, self.cut_norm = self.cut_demo[:, keep], self.cut_norm[:, keep]
-        self._G = None
+        self.rows_changed()
 
     def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> tuple[int, Tensor]:
         """Add cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
@@ -442,17 +464,14 @@ class LinearPart:
             self.cut_demo = torch.cat([self.cut_demo, torch.full((N, extra), -1, dtype=torch.int64, device=dev)], 1)
             self.cut_norm = torch.cat([self.cut_norm, norm.new_ones(N, extra)], 1)
             free = torch.cat([free, torch.ones(N, extra, dtype=torch.bool, device=dev)], 1)
-        else:
-            self.cuts, self.cut_t = self.cuts.clone(), self.cut_t.clone()
-            self.cut_demo, self.cut_norm = self.cut_demo.clone(), self.cut_norm.clone()
         order = torch.argsort((~free).to(torch.int8), dim=1, stable=True)  # each problem's free slots first
         n_idx, q_idx = keep.nonzero(as_tuple=True)
         slot = order[n_idx, (keep.cumsum(1) - 1)[n_idx, q_idx]]
         self.cuts[n_idx, slot] = rows[n_idx, q_idx]
         self.cut_t[n_idx, slot] = t[n_idx, q_idx]
         self.cut_demo[n_idx, slot] = demo[n_idx, q_idx]
-        self.cut_norm[n_idx, slot] = norm[n_idx, q_idx]
-        self._G = None
+        self.cut_norm[n_idx, slot] = norm[n_idx, q_idx]  # in place where no slot was appended: this part's own
+        self.rows_changed()
         return extra
 
     def _present(self, rows: Tensor, t: Tensor) -> Tensor:

@@ -371,6 +371,7 @@ def _warm_start(pb: _Problem, state: PDSMState) -> tuple[_Iterate, _Best]:
     theta = state.theta.to(dev, dt).clone()
     part.cuts, part.cut_t = state.cuts.clone(), state.cut_t.clone()
     part.cut_demo, part.cut_norm = state.cut_demo.clone(), state.cut_norm.clone()
+    part.rows_changed()
     C0, old = part.C, state.lam
 
     def zeros(q: int) -> Tensor:

@@ -118,3 +118,36 @@ def test_operator_norm_warm_start_and_a_zero_start():
     assert torch.allclose(warm, ref, rtol=1e-9)
     zero_start, _ = part.operator_norm(theta, (2, 2), 40, start=torch.zeros(N, k, dtype=torch.float64))
     assert torch.equal(zero_start, part.operator_norm(theta, (2, 2), 40)[0])
+
+
+@pytest.mark.parametrize("B", [1, 64])  # float64 rows; float32 step rows (64 x 2 problems)
+def test_cut_changes_in_place_refresh_every_row_tensor_and_touch_no_copy(B):
+    """Cuts are cleared and placed in place: the fused and float32 rows, the step rows and the products then
+    follow the new cuts, and a part selected before (its own copies) and a copy taken before keep the old ones."""
+    part, N, k, nL = _dense_part(B)
+    g = torch.Generator().manual_seed(3)
+    rows = torch.randn(N, 3, k, generator=g, dtype=torch.float64)
+    part.add_cuts(rows, torch.rand(N, 3, generator=g, dtype=torch.float64), torch.zeros(N, 3, dtype=torch.int64),
+                  torch.ones(N, 3, dtype=torch.bool))
+    theta = torch.rand(N, k, generator=g, dtype=torch.float64)
+    before = part.step_forward(theta.to(part.step_dtype()), (N,))[0].clone()
+    kept, sub = part.cuts[torch.arange(N)], part.select(torch.arange(N), part.lin)
+    drop = torch.zeros(N, part.C, dtype=torch.bool)
+    drop[:, 1] = True
+    part.clear_cuts(drop)  # no slot freed everywhere: no copy of the storage, in place
+    mid = part.step_forward(theta.to(part.step_dtype()), (N,))[0]
+    assert bool((mid[:, 1] == 0).all()) and (mid[:, 0] - before[:, 0]).abs().max() == 0  # a zero row, 0 <= 0
+    again = torch.randn(N, 1, k, generator=g, dtype=torch.float64)  # refills each problem's free slot 1
+    assert part.add_cuts(again, torch.zeros(N, 1, dtype=torch.float64), torch.zeros(N, 1, dtype=torch.int64),
+                         torch.ones(N, 1, dtype=torch.bool))[0] == 0
+    after = part.step_forward(theta.to(part.step_dtype()), (N,))[0]
+    unit = again[:, 0] / torch.linalg.vector_norm(again[:, 0], dim=-1, keepdim=True)
+    ref = torch.cat([part.cut_values(theta), (torch.einsum("nik,nk->ni", part.dense, theta) - part.dense_t)], -1)
+    tol = 1e-5 if part.step_dtype() == torch.float32 else 1e-12
+    assert torch.allclose(part.cuts[:, 1], unit, atol=1e-15) and (after.double() - ref).abs().max() <= tol
+    assert (after[:, 1] - before[:, 1]).abs().max() > 1e-3  # the step rows did change
+    assert torch.equal(sub.cuts, kept) and torch.equal(kept[:, 0], part.cuts[:, 0])  # copies untouched
+    assert not torch.equal(kept[:, 1], part.cuts[:, 1])
+    g2, jt = part.stacked_products(torch.cat([theta, theta]), torch.ones(2 * N, part.C + nL, dtype=torch.float64))
+    assert (g2[:N] - ref).abs().max() <= 1e-12 and torch.equal(g2[:N], g2[N:])
+    assert (jt[:N] - (torch.einsum("nrk->nk", part.cuts) + torch.einsum("nrk->nk", part.dense))).abs().max() <= 1e-12
