@@ -324,7 +324,7 @@ class LinearPart:
         q = int(theta.shape[0]) // N
         th = theta.reshape(q, N, k).transpose(0, 1)  # (N, q, k)
         lm = lam.reshape(q, N, -1).transpose(0, 1)  # (N, q, C + nL)
-        g = torch.bmm(th, self.cuts.transpose(1, 2)) - self.cut_t.unsqueeze(1)
+        g = self.cut_values(th)  # (N, q, C)
         jt = torch.bmm(lm[..., :C], self.cuts)
         if self.dense is not None:
             dense_g = torch.bmm(th, self.dense.transpose(1, 2)) - self.dense_t.unsqueeze(1)  # type: ignore[union-attr]
