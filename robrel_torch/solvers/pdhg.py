@@ -214,7 +214,8 @@ class _ScaledLP:
             return self.D2 * self.op.transpose(self.D1 * ys)
         out = _csr_apply(self._operator(1, ys.shape[0]), ys, self.op.nx)
         if self.pc is not None:
-            out[..., : self.op.k] += torch.einsum("bpk,nbp->nbk", self.pc, ys[..., self.op.ny - self.op.mP:])
+            # into the output's columns in place: no product temporary (0.29 against 0.41 ms at (500, 4, 30))
+            out[..., : self.op.k].transpose(0, 1).baddbmm_(ys[..., self.op.ny - self.op.mP:].transpose(0, 1), self.pc)
         return out
 
     def _operator(self, which: int, n: int) -> Tensor:
@@ -310,14 +311,23 @@ class _ScaledLP:
         """One PDHG step: ``x+ = proj(x - tau (c + K^T y))``, ``y+ = max(0, y + sigma (2 K x+ - K x - q))``.
 
         Returns ``(x+, K x+, y+, K x+ - K x)``.  Fused to few operations, each one pass over a vector (on a
-        small problem every operation costs its dispatch more than its arithmetic): ``q`` is subtracted over
-        the whole vector, as it is zero on the Bellman rows.
+        small problem every operation costs its dispatch more than its arithmetic).  The objective is zero on
+        the value variables and ``q`` on the Bellman rows: on long vectors (:data:`LONG_ROWS`) each is
+        applied to its non-zero part alone (the same values; on short ones the whole vector, one operation).
         """
-        g = self.KTt(y).add_(self.cs)
+        g = self.KTt(y)
+        if int(g.shape[-1]) >= LONG_ROWS:
+            g[..., : self.op.k] += self.cs[..., : self.op.k]
+        else:
+            g.add_(self.cs)
         x_new = torch.addcmul(x, g, tau, value=-1.0).clamp_(min=self.lo_s, max=self.hi_s)
         Kx_new = self.Kt(x_new)
         dK = Kx_new - Kx
-        e = torch.add(Kx_new, dK).sub_(self.qs)
+        e = torch.add(Kx_new, dK)
+        if int(e.shape[-1]) >= LONG_ROWS:
+            e[..., self.op.nB:] -= self.qs[..., self.op.nB:]
+        else:
+            e.sub_(self.qs)
         return x_new, Kx_new, torch.addcmul(y, e, sigma).clamp_(min=0), dK
 
 
@@ -440,6 +450,12 @@ def _scaled_block(fs: FeasibleSet, b: int, D1: Tensor, D2: Tensor):
                    A.row - (A.shape[0] - one.n_policy_comparisons) + first_pc, A.row)
     return sps.csr_matrix((A.data * d1[row] * d2[A.col], (row, A.col)), shape=(ny, nx))
 
+
+#: Rows (primal or dual vectors of one problem) from this many entries are long: they leave the core's cache,
+#: so every pass over them is memory traffic and :meth:`_ScaledLP.step`, :func:`_square_norm` and :func:`_row_dot`
+#: trade an extra operation for a shorter pass (9% of the sparse (500, 4, 30) iteration in float64); on short
+#: rows the operation's dispatch costs more than the pass (12% of the (30, 4, 8) iteration).
+LONG_ROWS = 1 << 15
 
 #: The policy comparisons' rows leave the explicit operator for a dense block (:func:`_explicit_operator`) from
 #: this many entries (audits x comparisons x reward parameters): their rows are dense (occupancy differences),
@@ -786,9 +802,33 @@ def _step_limit(dx: Tensor, dy: Tensor, dK: Tensor, half_w: Tensor, half_inv_w: 
     """``(n, B, 1)``: the largest accepted step ``||dz||^2_omega / (2 |dy^T K dx|)``, ``inf`` where ``dy^T K dx = 0``,
     from ``half_w = omega / 2`` and ``half_inv_w = 1 / (2 omega)``, each ``(n, B)`` (``0 / 0`` too: the step
     moved nothing, and any step is accepted)."""
-    num = torch.addcmul(half_w * torch.linalg.vecdot(dx, dx), half_inv_w, torch.linalg.vecdot(dy, dy))
-    limit = num.div_(torch.linalg.vecdot(dK, dy).abs_())
+    num = torch.addcmul(half_w * _square_norm(dx), half_inv_w, _square_norm(dy))
+    limit = num.div_(_row_dot(dK, dy).abs_())
     return limit.nan_to_num_(nan=math.inf, posinf=math.inf).unsqueeze(-1)
+
+
+#: At most this many rows for :func:`_row_dot`'s one BLAS ``dot`` a row (a batch of many problems keeps one
+#: ``vecdot``).
+ROW_DOT_ROWS = 8
+
+
+def _square_norm(v: Tensor) -> Tensor:
+    """``(*L,)`` squared 2-norms of the rows of ``v (*L, N)``: on long rows (:data:`LONG_ROWS`) one reduction
+    with no temporary (``vecdot`` writes the products and reads them back: 0.06 against 0.23 ms on two rows of
+    1.4e5 float64 entries, the sparse (500, 4, 30) dual vectors), on short ones ``vecdot`` (one operation)."""
+    if int(v.shape[-1]) < LONG_ROWS:
+        return torch.linalg.vecdot(v, v)
+    return torch.linalg.vector_norm(v, dim=-1).square()
+
+
+def _row_dot(a: Tensor, b: Tensor) -> Tensor:
+    """``(*L,)`` dot products of the rows of ``a`` and ``b``, each ``(*L, N)``: on long rows of a few problems on
+    the CPU one BLAS ``dot`` a row, each vector read once (0.19 against 0.35 ms for ``vecdot`` there)."""
+    lead, N = a.shape[:-1], int(a.shape[-1])
+    if N < LONG_ROWS or math.prod(lead) > ROW_DOT_ROWS or a.device.type != "cpu":
+        return torch.linalg.vecdot(a, b)
+    rows = zip(a.reshape(-1, N), b.reshape(-1, N))
+    return torch.stack([torch.dot(x, y) for x, y in rows]).reshape(lead)
 
 
 def _constant_steps(lp: _ScaledLP, st: _AverageState, steps: int) -> None:

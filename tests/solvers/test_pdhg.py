@@ -289,6 +289,52 @@ def test_step_limit_against_the_closed_form_and_its_zero_cases():
             assert float(got[i, j, 0]) == pytest.approx(want, rel=1e-12)
 
 
+@pytest.mark.parametrize("lead", [(1, 2), (3, 4)])
+def test_row_dot_and_square_norm_on_long_and_short_rows(lead, monkeypatch):
+    """The step limit's reductions (one BLAS dot a row / a norm on long rows, ``vecdot`` on short rows or many
+    problems) against float64 sums, both sides of :data:`LONG_ROWS`; ``_step_limit`` gives the same limit on both."""
+    import robrel_torch.solvers.pdhg as P
+
+    g = torch.Generator().manual_seed(1)
+    a = torch.randn(*lead, 300, generator=g, dtype=torch.float64)
+    b = torch.randn(*lead, 300, generator=g, dtype=torch.float64)
+    want_dot, want_sq = (a * b).sum(-1), (a * a).sum(-1)
+    got = {}
+    for long_rows in (1, 1 << 30):  # every row long / every row short
+        monkeypatch.setattr(P, "LONG_ROWS", long_rows)
+        dot, sq = P._row_dot(a, b), P._square_norm(a)
+        assert dot.shape == lead and sq.shape == lead
+        assert torch.allclose(dot, want_dot, rtol=1e-12, atol=1e-12)
+        assert torch.allclose(sq, want_sq, rtol=1e-12, atol=0)
+        half = torch.full(lead, 0.5, dtype=torch.float64)
+        got[long_rows] = P._step_limit(a, b, a.flip(-1), half, half)
+    assert torch.allclose(got[1], got[1 << 30], rtol=1e-12)
+
+
+@pytest.mark.parametrize("operator", ["explicit", "matrix_free"])
+def test_step_on_long_rows_equals_the_whole_vector_step(operator, monkeypatch):
+    """On long rows the step adds the objective to the reward entries alone and subtracts ``q`` from the rows
+    after the Bellman ones (both zero elsewhere): the same iterate, ``K x`` and ``y`` as the whole-vector step."""
+    import robrel_torch.solvers.pdhg as P
+    from robrel_torch.testing import family_problem
+
+    monkeypatch.setattr(P, "DENSE_COMPARISONS_FROM", 0)  # the dense policy-comparison block too (explicit)
+    pr = family_problem("optimal", S=8, A=3, H=4, seed=5)
+    lp = P._build(pr.feasible_set, pr.c, ("min", "max"), PDHGConfig(operator=operator))
+    assert float(lp.cs[..., lp.op.k:].abs().max()) == 0.0 and float(lp.qs[..., : lp.op.nB].abs().max()) == 0.0
+    g = torch.Generator().manual_seed(0)
+    x = lp.proj(torch.randn(2, 1, lp.op.nx, generator=g, dtype=torch.float64))
+    y = torch.rand(2, 1, lp.op.ny, generator=g, dtype=torch.float64)
+    Kx = lp.Kt(x)
+    tau = torch.full((2, 1, 1), 0.3, dtype=torch.float64)
+    out = {}
+    for long_rows in (1, 1 << 30):
+        monkeypatch.setattr(P, "LONG_ROWS", long_rows)
+        out[long_rows] = lp.step(x, Kx, y, tau, tau)
+    for a, b in zip(out[1], out[1 << 30]):
+        assert torch.equal(a, b)
+
+
 def test_candidates_offered_together_equal_offered_in_turn():
     """Two primal and two dual points offered in one call keep what offering them one after the other keeps
     (the scores, thetas, violations and bounds), on a two-bound problem whose points differ per bound."""
