@@ -17,6 +17,7 @@ the report format).
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -27,6 +28,7 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .report_format import RELAX_MODES, audit_entries, error_entry, relaxation_entry, reward_entries
 from ..model.feasible_set import FeasibleSet
+from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
 from ..auditing.diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
@@ -110,7 +112,8 @@ def solve_audits(
         raise InputDataError("relax: needs the feasibility check (check_feasibility=True) to find the empty sets")
     if not audits:
         return []
-    run = _Run(c=c, method=_resolve_method(audits, method, config), config=config, device=device,
+    solver = _resolve_method(audits, method, config)
+    run = _Run(c=c, method=solver, config=_without_history(solver, config), device=device,
                estimates=tuple(float(x) for x in estimates), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
                feasibility="check" if check_feasibility else "skip", relax=relax, threads=threads,
@@ -138,7 +141,8 @@ def solve_reward_audits(
     chunk = _chunk(chunk_size)
     if not audits:
         return []
-    run = _Run(c=torch.zeros(0), method=_resolve_method(audits, method, config), config=config, device=device,
+    solver = _resolve_method(audits, method, config)
+    run = _Run(c=torch.zeros(0), method=solver, config=_without_history(solver, config), device=device,
                estimates=(), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
                feasibility="check" if check_feasibility else "skip", loss=loss)
@@ -177,6 +181,14 @@ def _resolve_method(audits: Sequence[tuple[str, FeasibleSet]], method: str, conf
         raise InputDataError(f"config: method {method!r} takes {entry.config_type.__name__}, "
                              f"got {type(config).__name__}")
     return method
+
+
+def _without_history(method: str, config: SolverConfig | None) -> SolverConfig | None:
+    """The entries carry no solver trace, so PDSM keeps none (``history=False``: for a chunk of many audits the
+    trace is the solve's largest tensor, and recording it costs 5-10% of a 256-audit batch)."""
+    if method != "pdsm":
+        return config
+    return PDSMConfig(history=False) if config is None else dataclasses.replace(config, history=False)
 
 
 def _solve_chunk(part: list[tuple[str, FeasibleSet]], run: _Run) -> list[dict]:

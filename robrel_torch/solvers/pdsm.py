@@ -90,6 +90,10 @@ class PDSMConfig:
             paper's (no stopping rule) warns when either is above it.
         check_every: iterations between two checks (stopping rule, new cuts, restarts).
         record_every: iterations between two history records.
+        history: keep the trace (:class:`~robrel_torch.solvers.result.SolverHistory`: ``(T, *batch, k)``
+            iterates, for a batch of many audits the largest tensor of the solve, 85 MB for 256 audits of
+            ``(6, 3, 5)`` to convergence); ``False``: no records, each result's ``history`` is ``None`` (the
+            batch audits of :func:`~robrel_torch.io.named_audits.solve_audits`, which do not read it).
         restarts: adaptive only: restart from the better of current and average at every check.
         warn: emit :class:`ConvergenceWarning` when the tolerances are not met (both schedules).
     """
@@ -101,6 +105,7 @@ class PDSMConfig:
     tol: float = 2e-3
     check_every: int = 100
     record_every: int = 10
+    history: bool = True
     restarts: bool = True
     warn: bool = True
 
@@ -117,6 +122,8 @@ class PDSMConfig:
             raise InputDataError(f"tol must be positive, got {self.tol!r}")
         if self.check_every < 1 or self.record_every < 1:
             raise InputDataError("check_every and record_every must be >= 1")
+        if not isinstance(self.history, bool):
+            raise InputDataError(f"history must be true or false, got {self.history!r}")
 
     @classmethod
     def from_dict(cls, options: dict) -> "PDSMConfig":
@@ -225,7 +232,7 @@ def pdsm_solve(
     c_theta = space.pullback(c)  # (*batch, k)
     obj = sign.view(-1, *([1] * len(fs.batch_shape)), 1) * c_theta.unsqueeze(0)  # (P, *batch, k): min <obj, theta>
     report = _Reporter(callback, senses, obj, cfg.iterations, t0)
-    trace = HistoryRecorder()
+    trace = HistoryRecorder() if cfg.history else None
     if cfg.schedule == "paper":
         theta, lam, dual, status, iterations = _paper(fs, obj, c_theta, cfg, report, trace)
         new_state, per_problem = None, None
@@ -247,7 +254,7 @@ def pdsm_solve(
     results = tuple(BoundResult(
         sense=sense, value=value[p], theta=theta[p], reward=space.reward(theta[p]), multipliers=lam[p],
         max_violation=vio[p], status=status, method="pdsm", iterations=iterations, seconds=seconds,
-        dual_bound=sign[p] * dual[p], history=trace.history(p),
+        dual_bound=sign[p] * dual[p], history=None if trace is None else trace.history(p),
         member_iterations=None if per_problem is None else per_problem[p]) for p, sense in enumerate(senses))
     return results, new_state
 
@@ -277,7 +284,7 @@ class _Reporter:
 
 
 def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, report: "_Reporter",
-           trace: HistoryRecorder) -> tuple[Tensor, Tensor, Tensor, Status, int]:
+           trace: HistoryRecorder | None) -> tuple[Tensor, Tensor, Tensor, Status, int]:
     """PDSM-MIN (Algorithm 2) / PDSM-MAX (Algorithm 3): fixed step, plain average of ``r_0 .. r_K``."""
     space = fs.space
     n = fs.n_constraints
@@ -302,7 +309,7 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
             raise InputDataError(f"PDSM: non-finite value at iteration {it} (check the inputs for inf/NaN)")
         theta = space.project(theta - alpha * grad)
         lam = project_dual(lam + alpha * g, radius)
-        if (it + 1) % cfg.record_every == 0 or it == 0:
+        if trace is not None and ((it + 1) % cfg.record_every == 0 or it == 0):
             avg = sum_theta / (it + 1)
             trace.record(it + 1, (c_theta.unsqueeze(0) * avg).sum(-1), violation(fs, avg), theta)
         if (it + 1) % cfg.check_every == 0 and report.callback is not None:
@@ -320,7 +327,7 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     lag = (obj * th).sum(-1) + (avg_lam * g).sum(-1)
     (grad,) = torch.autograd.grad(lag.sum(), th)
     dual = lag.detach() + space.min_linear(grad) - (grad * avg_theta).sum(-1)
-    if not trace.iteration:
+    if trace is not None and not trace.iteration:
         trace.record(0, (c_theta.unsqueeze(0) * avg_theta).sum(-1), violation(fs, avg_theta), theta)
     return avg_theta, avg_lam, dual, status, K
 

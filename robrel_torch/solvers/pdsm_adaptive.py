@@ -650,10 +650,10 @@ def _freeze(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate, out: Outc
 
 
 def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg, report,
-                      trace: HistoryRecorder, state: PDSMState | None):
+                      trace: HistoryRecorder | None, state: PDSMState | None):
     """The adaptive schedule for ``obj (P, *batch, k)`` (``min <obj, theta>``); ``lin`` is ``fs`` without
     demonstrations, ``c_theta (*batch, k)`` the application (the trace records ``<c_theta, theta>``),
-    ``report(it, theta, violation, dual)`` the progress reporter.
+    ``report(it, theta, violation, dual)`` the progress reporter, ``trace`` the history (``None``: none kept).
 
     Each of the ``N = P * prod(batch)`` problems stops on its own: at the first check where it meets the
     stopping rule it is frozen and the batch compacted (:func:`_freeze`), so it ends exactly where it would
@@ -674,7 +674,8 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     status, K, it = Status.MAX_ITERATIONS, cfg.iterations, 0
     while it < K:
         end = min((it // cfg.check_every + 1) * cfg.check_every, K)  # the next check
-        record = [j - it for j in range(it + 1, end + 1) if j % cfg.record_every == 0 or j == 1]
+        record = [] if trace is None else \
+            [j - it for j in range(it + 1, end + 1) if j % cfg.record_every == 0 or j == 1]
         seg_radius = _segment_radius(pb, st, eta, radius, end - it)
         for j, theta in zip(record, _steps(pb, st, eta, seg_radius, end - it, record)):
             th_now = out.members.scatter(out.theta.clone(), theta.to(objf.dtype)).reshape(*lead, pb.k)
@@ -682,7 +683,8 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
         it = end
         st.to_dtype(objf.dtype)  # the checks in the solve's precision
         cand = _check(pb, st, best, it)
-        trace.set_violation(it, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
+        if trace is not None:
+            trace.set_violation(it, out.members.scatter(out.violation.clone(), cand.current_violation).reshape(lead))
         done = best.score <= tolerance
         shown_theta = torch.where(done.unsqueeze(-1), best.theta, cand.theta)  # a frozen problem shows its result
         th_all, vio_all, dual_all = out.progress(shown_theta, torch.where(done, best.violation, cand.violation),

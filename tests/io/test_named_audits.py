@@ -129,6 +129,32 @@ def test_chunks_are_batched_solves_of_the_pipeline(tmp_path):
     assert torch.is_tensor(first.slater_slack) and first.slater_slack.shape == (2,)
 
 
+@pytest.mark.parametrize("config", [None, PDSMConfig(iterations=400, warn=False)])
+def test_batch_audits_solve_pdsm_without_a_history(tmp_path, monkeypatch, config):
+    """The entries carry no solver trace, so every PDSM chunk runs with ``history=False`` (the user's other
+    settings kept); the entries are those of the same solve with the trace."""
+    import robrel_torch.io.named_audits as named
+
+    b = _bundle(tmp_path, audits=("a", "b", "c"))
+    audits = list(b.audits.items())
+    seen = []
+    real = named.audit_objective
+
+    def spy(*args, **kw):
+        seen.append(kw["config"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(named, "audit_objective", spy)
+    entries = solve_audits(audits, b.c, method="pdsm", config=config, chunk_size=2)
+    assert len(seen) == 2 and all(isinstance(c, PDSMConfig) and c.history is False for c in seen)
+    if config is not None:
+        assert all(c.iterations == 400 and c.warn is False for c in seen)
+    cfg = config or PDSMConfig()
+    traced = audit_objective(FeasibleSet.stack([b.audits["a"], b.audits["b"]]), b.c, method="pdsm", config=cfg)
+    assert traced.min_result.history is not None
+    assert [e["m"] for e in entries[:2]] == traced.m.tolist() and [e["M"] for e in entries[:2]] == traced.M.tolist()
+
+
 @pytest.mark.parametrize("method", ["lp", "pdsm"])
 def test_reward_audits_are_deployments_with_isolated_failures(tmp_path, method):
     from robrel_torch.auditing.reward_deployment import deploy_reward

@@ -5,12 +5,13 @@ violation below 0.01 H with the default settings.  The adaptive schedule stops a
 weak-duality gap and violation of 2e-3 H, so the asserted 0.01 H leaves a 5x margin.
 """
 
+import dataclasses
 import warnings
 
 import pytest
 import torch
 
-from robrel_torch import ConvergenceWarning, FeasibleSet, PDSMConfig
+from robrel_torch import ConvergenceWarning, FeasibleSet, InputDataError, PDSMConfig
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdsm import pdsm_bounds, theorem_parameters
 from robrel_torch.testing import random_problem
@@ -84,6 +85,32 @@ def _tc(fs):
     ps, pa = unflat(fs.tc_preferred)
     rs, ra = unflat(fs.tc_rejected)
     return TrajectoryComparisons(ps, pa, rs, ra, fs.tc_t)
+
+
+@pytest.mark.parametrize("schedule", ["adaptive", "paper"])
+def test_history_off_keeps_no_trace_and_changes_nothing_else(schedule, tmp_path):
+    """``history=False``: no :class:`SolverHistory` (``None``), and the same bounds, rewards, multipliers, dual
+    bounds and iterations as with the trace, on a batch of audits with shared demonstrations (the adaptive
+    schedule freezes members at their own checks)."""
+    from robrel_torch.io import read_bundle
+    from robrel_torch.io.generated_bundle import write_many_audits
+
+    bundle = read_bundle(write_many_audits(tmp_path / "b", 3, seed=0))
+    batch, c = FeasibleSet.stack(list(bundle.audits.values())), bundle.c
+    space = batch.space
+    base = PDSMConfig(schedule=schedule, iterations=2000 if schedule == "adaptive" else 300, warn=False)
+    on = pdsm_bounds(batch, c, base)
+    off = pdsm_bounds(batch, c, dataclasses.replace(base, history=False))
+    for a, b in zip(on, off):
+        assert a.history is not None and a.history.theta.shape[1:] == (3, space.dim)
+        assert b.history is None
+        for name in ("value", "theta", "multipliers", "dual_bound", "max_violation"):
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+        assert a.iterations == b.iterations and a.status == b.status
+        if schedule == "adaptive":
+            assert torch.equal(a.member_iterations, b.member_iterations)
+    with pytest.raises(InputDataError, match="history"):
+        PDSMConfig(history="no")
 
 
 def test_no_constraints_gives_box_extremes():
