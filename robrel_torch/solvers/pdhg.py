@@ -453,8 +453,8 @@ def _scaled_block(fs: FeasibleSet, b: int, D1: Tensor, D2: Tensor):
 
 #: Rows (primal or dual vectors of one problem) from this many entries are long: they leave the core's cache,
 #: so every pass over them is memory traffic and :meth:`_ScaledLP.step`, :func:`_square_norm` and :func:`_row_dot`
-#: trade an extra operation for a shorter pass (9% of the sparse (500, 4, 30) iteration in float64); on short
-#: rows the operation's dispatch costs more than the pass (12% of the (30, 4, 8) iteration).
+#: trade an extra operation for a shorter pass (5-11% of the sparse (500, 4, 30) iteration); on short rows the
+#: operation's dispatch costs more than the pass (done on every row, the slices cost 12% of the (30, 4, 8) iteration).
 LONG_ROWS = 1 << 15
 
 #: The policy comparisons' rows leave the explicit operator for a dense block (:func:`_explicit_operator`) from
