@@ -11,7 +11,7 @@ Part 2, the command: ``robrel audit BUNDLE`` on 1,000 generated audits in one pr
 and the largest difference of m, M between the two reports.
 
 Usage: python benchmarks/bench_batch_scale.py [--sizes 64 256] [--methods pdsm pdhg] [--audits 1000]
-       [--command-methods pdsm lp] [--repeats 3]
+       [--command-methods pdsm lp] [--repeats 3] [--no-history]
 One intra-op thread (torch.set_num_threads(1)); the machine's load is what it is: compare ratios, not seconds.
 """
 
@@ -38,25 +38,29 @@ from robrel_torch import FeasibleSet  # noqa: E402
 from robrel_torch.io import read_bundle  # noqa: E402
 from robrel_torch.io.generated_bundle import write_many_audits  # noqa: E402
 from robrel_torch.solvers.lp import lp_bounds  # noqa: E402
+from robrel_torch.solvers.pdsm import PDSMConfig  # noqa: E402
 from robrel_torch.solvers.table import solve_bounds  # noqa: E402
 
 
-def solver_times(work: Path, n: int, method: str, repeats: int) -> dict:
+def solver_times(work: Path, n: int, method: str, repeats: int, history: bool = True) -> dict:
     """Batched vs one by one, to convergence, on ``n`` generated audits; errors against each other and the LP.
 
     The two are timed in turn ``repeats`` times (batch, loop, batch, loop, ...): the ratio reported is the
-    median of the repeats' ratios, so a burst of load on this shared machine moves one repeat, not the figure."""
+    median of the repeats' ratios, so a burst of load on this shared machine moves one repeat, not the figure.
+    ``history=False``: PDSM keeps no trace in either (``PDSMConfig(history=False)``, as the batch audits of
+    ``solve_audits`` run it); otherwise both run the default settings."""
     bundle = read_bundle(write_many_audits(work / f"solve{n}", n, seed=0))
     sets = list(bundle.audits.values())
-    solve_bounds(sets[0], bundle.c, method=method)  # warm-up
+    config = PDSMConfig(history=False) if method == "pdsm" and not history else None
+    solve_bounds(sets[0], bundle.c, method=method, config=config)  # warm-up
     t_batch, t_loop = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        lo, hi = solve_bounds(FeasibleSet.stack(sets), bundle.c, method=method)
+        lo, hi = solve_bounds(FeasibleSet.stack(sets), bundle.c, method=method, config=config)
         t_batch.append(time.perf_counter() - t0)
         t0, alone, its = time.perf_counter(), [], []
         for fs in sets:
-            a, b = solve_bounds(fs, bundle.c, method=method)
+            a, b = solve_bounds(fs, bundle.c, method=method, config=config)
             alone.append((float(a.value), float(b.value)))
             its.append(int(a.member_iterations) + int(b.member_iterations))
         t_loop.append(time.perf_counter() - t0)
@@ -66,7 +70,8 @@ def solver_times(work: Path, n: int, method: str, repeats: int) -> dict:
     lp_err = float(torch.maximum((lo.value - L.value).abs(), (hi.value - U.value).abs()).max())
     batched_its = int(lo.member_iterations.sum() + hi.member_iterations.sum())
     ratio = ratios[len(ratios) // 2]
-    return {"audits": n, "method": method, "repeats": repeats, "batched_seconds": min(t_batch),
+    return {"audits": n, "method": method, "history": history if method == "pdsm" else None, "repeats": repeats,
+            "batched_seconds": min(t_batch),
             "one_by_one_seconds": min(t_loop), "batched_seconds_all": t_batch, "one_by_one_seconds_all": t_loop,
             "ratio": ratio, "ratio_range": [ratios[0], ratios[-1]], "speedup": 1 / ratio,
             "batch_iterations": lo.iterations,
@@ -103,13 +108,14 @@ def main() -> None:
     ap.add_argument("--command-methods", nargs="*", default=["pdsm", "lp"])
     ap.add_argument("--repeats", type=int, default=3, help="batch / one-by-one timings taken in turn (median ratio)")
     ap.add_argument("--scheduler", default="local:2")
+    ap.add_argument("--no-history", action="store_true", help="PDSM without its trace in both (as solve_audits runs it)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_batch_scale.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     work = Path(tempfile.mkdtemp(prefix="bench_batch_scale_"))
     try:
-        solves = [solver_times(work, n, m, args.repeats) for m in args.methods for n in args.sizes]
+        solves = [solver_times(work, n, m, args.repeats, not args.no_history) for m in args.methods for n in args.sizes]
         commands = [command_times(work, args.audits, m, args.scheduler) for m in args.command_methods]
     finally:
         shutil.rmtree(work, ignore_errors=True)
