@@ -335,6 +335,19 @@ def test_step_on_long_rows_equals_the_whole_vector_step(operator, monkeypatch):
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("operator", ["explicit", "matrix_free"])
+def test_long_row_path_solves_to_the_lp(operator, monkeypatch):
+    """Every vector taken as long (the sliced step, the norm reductions and the per-row BLAS dot of the step
+    limit, the in-place dense-comparison transpose): both bounds against the exact LP, as on the short path."""
+    import robrel_torch.solvers.pdhg as P
+
+    monkeypatch.setattr(P, "LONG_ROWS", 1)
+    monkeypatch.setattr(P, "DENSE_COMPARISONS_FROM", 0)
+    pr = random_problem(**CASES[0], seed=0)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c, PDHGConfig(operator=operator))
+    _check(pr.feasible_set, pr.c, lo, hi, 4)
+
+
 def test_candidates_offered_together_equal_offered_in_turn():
     """Two primal and two dual points offered in one call keep what offering them one after the other keeps
     (the scores, thetas, violations and bounds), on a two-bound problem whose points differ per bound."""
