@@ -41,3 +41,76 @@ def test_docs_do_not_refer_to_issues(path):
     text = path.read_text(encoding="utf-8")
     hits = [m.group(0) for m in re.finditer(r"\bissues?\b[^.\n]{0,20}", text, re.I)]
     assert not hits, f"{path.relative_to(ROOT)}: {hits}"
+
+
+# ------------------------------------------------------------------ the outputs the README shows
+NUMBER = r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
+
+
+def _shown_outputs() -> list[str]:
+    """The README's output blocks of the commands it shows (plain fences opening with ``audit default``)."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    return re.findall(r"^```\n(audit default\n.*?)^```", text, re.S | re.M)
+
+
+def _readme_command(prefix: str) -> list[str]:
+    """The first command line of the README's bash blocks that starts with ``prefix`` (comment dropped)."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    for block in re.findall(r"^```bash\n(.*?)^```", text, re.S | re.M):
+        for line in block.splitlines():
+            if line.startswith(prefix):
+                return line.split("#")[0].split()[1:]
+    raise AssertionError(f"README.md shows no command starting with {prefix!r}")
+
+
+def _figures(line: str) -> list[float]:
+    return [float(v) for v in re.findall(NUMBER, line)]
+
+
+def _assert_shown(shown: str, printed: str) -> None:
+    """Every line shown (but an elided ``...`` one and the timing line) is printed, its figures equal to the
+    printed ones within 1.5 units of the shown last digit (the rounding of a printed figure, no more)."""
+    out = [ln.rstrip() for ln in printed.splitlines()]
+    for line in shown.rstrip("\n").splitlines():
+        if "..." in line or line.lstrip().startswith("solver:"):
+            continue
+        words = re.sub(NUMBER, "#", line).split()
+        match = [o for o in out if re.sub(NUMBER, "#", o).split() == words]
+        assert match, f"README.md shows {line.strip()!r}; the command printed no such line:\n{printed}"
+        for want, got in zip(re.findall(NUMBER, line), _figures(match[0])):
+            digits = len(want.split(".")[1].split("e")[0]) if "." in want else 0
+            assert abs(float(want) - got) <= 1.5 * 10.0 ** -digits, f"README.md shows {line.strip()!r}, printed {match[0]!r}"
+
+
+def test_the_readme_shows_what_robrel_audit_prints(tmp_path, monkeypatch, capsys):
+    """``robrel audit`` (no argument: the bundled road example) prints the figures the README shows."""
+    from robrel_torch.app.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = _readme_command("robrel audit")
+    assert argv == ["audit"], argv
+    assert main(argv) == 0
+    _assert_shown(_shown_outputs()[0], capsys.readouterr().out)
+
+
+def test_the_readme_shows_what_robrel_audit_prefs_prints(tmp_path, monkeypatch, capsys):
+    """The RLHF toy log's ``robrel audit-prefs`` (MiniLM features, offline) prints the figures the README shows."""
+    pytest.importorskip("sentence_transformers")
+    from robrel_torch.app.cli import main
+
+    monkeypatch.chdir(ROOT)
+    monkeypatch.setenv("HOME", str(tmp_path))  # the featurizer's on-disk cache: a fresh one
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    argv = _readme_command("robrel audit-prefs")
+    assert main(argv) == 0
+    _assert_shown(_shown_outputs()[1], capsys.readouterr().out)
+
+
+def test_a_drifted_readme_figure_is_caught():
+    """The comparison fails on a figure two units off in its last digit, and on a missing line."""
+    printed = "audit default\n  m = -0.620717   M = 1.02089   x_robust = 0.200087\n"
+    _assert_shown("audit default\n  m = -0.620717   M = 1.02088   x_robust = 0.200087\n", printed)
+    with pytest.raises(AssertionError):
+        _assert_shown("audit default\n  m = -0.620717   M = 1.02087   x_robust = 0.200087\n", printed)
+    with pytest.raises(AssertionError):
+        _assert_shown("audit default\n  source  x\n", printed)
