@@ -20,6 +20,7 @@ from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
 from .compaction import select_blocks
+from .cpu_cache import l2_cache_bytes
 from .shared import top_singular_pair
 
 __all__ = ["LinearPart", "StepRows", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "BLOCK_BYTES", "BLOCK_FROM_BYTES",
@@ -39,11 +40,22 @@ FLOAT32_FROM = 1 << 17
 #: problems of about :data:`BLOCK_BYTES` each, every block through all the steps between two checks before the
 #: next (:meth:`StepRows.blocks`): a block's rows then stay in the core's L2 cache (2 MB on the machine this was
 #: measured on) for both products of every step, instead of streaming the whole batch's rows from L3 twice a
-#: step.  Problems are independent between checks, so the arithmetic is that of the whole batch, bit for bit.
+#: step.  Problems are independent between checks, so the arithmetic is that of the whole batch, bit for bit
+#: where the batched products round each problem as in one pass (on the AMD EPYC below, MKL's float32 product
+#: rounds a block of an odd number of problems differently, by up to 2e-4 relative).
 #: Tuned on 64 and 256 generated audits (``docs/benchmarks.md``): 1.5 MiB / 1 MiB beat 2 / 1.25, 2 / 1.5,
 #: 1.5 / 0.75 and 1 / 0.5 MiB (the last slower than one pass: too many small calls).
 BLOCK_FROM_BYTES = 3 << 19  # 1.5 MiB
 BLOCK_BYTES = 1 << 20
+#: ... and only on a CPU whose cores have at least this much L2 (or where the operating system does not say).
+#: Blocks paid on an Intel Xeon with 2 MiB of L2 a core (256 audits: 2.13 s in one pass, 1.98 s in blocks); on
+#: an AMD EPYC with 1 MiB they cost 1.15-1.4x at every block size from 0.25 to 4 MiB (one pass 0.86-0.91 s,
+#: blocks of 1 MiB 1.09-1.18 s): its L3 serves the whole batch's rows about as fast, and each block pays every
+#: step's operations again.
+BLOCK_MIN_L2 = 2 << 20
+#: This machine's L2 cache a core, in bytes (:func:`~robrel_torch.solvers.cpu_cache.l2_cache_bytes`; ``None``:
+#: not known).
+CPU_L2_BYTES = l2_cache_bytes()
 
 
 def rows_times(rows: Tensor, v: Tensor) -> Tensor:
@@ -68,6 +80,11 @@ def times_rows(lam: Tensor, rows: Tensor) -> Tensor:
 def _normal_of(rows: Tensor):
     """``u (N, k) -> rows^T rows u``: the normal operator of each problem's rows ``(N, R, k)``."""
     return lambda u: times_rows(rows_times(rows, u), rows)
+
+
+def _blocks_pay() -> bool:
+    """Whether this machine's L2 is large enough for :meth:`StepRows.blocks` (:data:`BLOCK_MIN_L2`)."""
+    return CPU_L2_BYTES is None or CPU_L2_BYTES >= BLOCK_MIN_L2
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,10 +119,11 @@ class StepRows:
 
     def blocks(self) -> list[slice] | None:
         """Contiguous blocks of problems of about :data:`BLOCK_BYTES` of rows each, on the CPU when the rows
-        exceed :data:`BLOCK_FROM_BYTES`; ``None``: one pass over the whole batch (small rows, an accelerator)."""
+        exceed :data:`BLOCK_FROM_BYTES` and a core's L2 holds at least :data:`BLOCK_MIN_L2`; ``None``: one pass
+        over the whole batch (small rows, a small L2, an accelerator)."""
         N = int(self.rows.shape[0])
         size = self.rows.numel() * self.rows.element_size()
-        if self.rows.device.type != "cpu" or size <= BLOCK_FROM_BYTES or N < 2:
+        if self.rows.device.type != "cpu" or size <= BLOCK_FROM_BYTES or N < 2 or not _blocks_pay():
             return None
         n_blocks = min(N, math.ceil(size / BLOCK_BYTES))
         per = math.ceil(N / n_blocks)

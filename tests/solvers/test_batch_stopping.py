@@ -174,5 +174,8 @@ def test_take_gives_the_members_constraints(audits):
     full = torch.zeros(len(sets), batch.space.dim, dtype=torch.float64)
     for j, i in enumerate(idx.tolist()):
         full[i] = theta[j]
-        assert torch.equal(sub.values(theta)[j], batch.values(full)[i])
+        # to rounding, not to the bit: the demonstration rows' backward induction is a batched product over a
+        # batch of another size, and MKL's float64 kernels round by batch size on some CPUs (4.4e-16 apart on an
+        # AMD EPYC); a wrong member would be off by the values themselves (order 0.1-1 here)
+        torch.testing.assert_close(sub.values(theta)[j], batch.values(full)[i], rtol=0, atol=1e-12)
     assert sub.labels == tuple(batch.labels[i] for i in idx.tolist())

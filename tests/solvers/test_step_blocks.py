@@ -43,6 +43,7 @@ def _solve(fs, c, monkeypatch, blocked: bool, cfg: PDSMConfig, float32: bool):
     monkeypatch.setattr(linear_part, "FLOAT32_FROM", 0 if float32 else 1 << 60)
     monkeypatch.setattr(linear_part, "BLOCK_FROM_BYTES", 0 if blocked else 1 << 60)
     monkeypatch.setattr(linear_part, "BLOCK_BYTES", 3000)  # 14 problems of about 1.3 kB of rows: 5-7 blocks
+    monkeypatch.setattr(linear_part, "CPU_L2_BYTES", None)  # blocks whatever this machine's L2
     seen = []
 
     def spy(self):
@@ -98,8 +99,9 @@ def test_blocks_cover_the_batch_in_order():
     neg_t = torch.zeros(10, 1, 6)
     step = StepRows(rows, rows.transpose(1, 2), neg_t)
     assert step.blocks() is None  # 1.9 kB: below BLOCK_FROM_BYTES
-    old = linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES
+    old = linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES, linear_part.CPU_L2_BYTES
     try:
+        linear_part.CPU_L2_BYTES = linear_part.BLOCK_MIN_L2
         linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES = 0, 4 * 192
         sl = step.blocks()
         assert [(s.start, s.stop) for s in sl] == [(0, 4), (4, 8), (8, 10)]
@@ -111,8 +113,12 @@ def test_blocks_cover_the_batch_in_order():
         assert meta.blocks() is None  # only the CPU is stepped in blocks
         single = step.block(slice(0, 1))
         assert single.blocks() is None
+        linear_part.CPU_L2_BYTES = linear_part.BLOCK_MIN_L2 // 2  # a small L2: one pass, whatever the rows
+        assert step.blocks() is None
+        linear_part.CPU_L2_BYTES = None  # not known: blocks, as measured where they pay
+        assert len(step.blocks()) == 10
     finally:
-        linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES = old
+        linear_part.BLOCK_FROM_BYTES, linear_part.BLOCK_BYTES, linear_part.CPU_L2_BYTES = old
 
 
 def test_segment_bound_holds_at_every_step(batch, monkeypatch):
