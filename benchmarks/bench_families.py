@@ -191,8 +191,23 @@ def _num(v):
     return v if isinstance(v, (int, float)) else None
 
 
+def median_with_bounds(values: list) -> float | str | None:
+    """The median over every family of ratios that are numbers or lower bounds ``">x"`` (the LP ran past its
+    limit: the ratio is at least ``x``), ranked at their value: a number where every family at or below the
+    middle is exact (a bound ranked above it is at least as large, so the middle stays where it is), else
+    ``">m"``, a lower bound on the median."""
+    items = sorted((float(v[1:]), True) if isinstance(v, str) else (float(v), False) for v in values if v is not None)
+    if not items:
+        return None
+    n = len(items)
+    mid = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    value = sum(items[i][0] for i in mid) / len(mid)
+    return f">{value:.1f}" if any(bound for _, bound in items[: mid[-1] + 1]) else value
+
+
 def size_summary(rows: list[dict], dtype: str) -> dict:
-    """Median and worst family of each ratio (numbers only; bounds ``">x"`` are listed apart)."""
+    """Median and worst family of each ratio (numbers only; bounds ``">x"`` are listed apart), and
+    ``median_all``, the median over every family with the bounds ranked (:func:`median_with_bounds`)."""
     out = {}
     for key in ("default", f"pdhg_{dtype}"):
         for what in ("vs_lp", "vs_pdlp"):
@@ -202,6 +217,7 @@ def size_summary(rows: list[dict], dtype: str) -> dict:
                 worst = min(nums)
                 out[f"{key}_{what}"] = {"median": statistics.median(v for v, _ in nums), "worst": worst[0],
                                         "worst_family": worst[1], "families": len(nums),
+                                        "median_all": median_with_bounds([r.get(key, {}).get(what) for r in rows]),
                                         "bounds": {f: r.get(key, {}).get(what) for r in rows for f in [r["family"]]
                                                    if isinstance(r.get(key, {}).get(what), str)}}
     return out
