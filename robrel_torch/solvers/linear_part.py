@@ -24,7 +24,7 @@ from .cpu_cache import l2_cache_bytes
 from .shared import top_singular_pair
 
 __all__ = ["LinearPart", "StepRows", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "BLOCK_BYTES", "BLOCK_FROM_BYTES",
-           "rows_times", "times_rows"]
+           "BLOCK_MIN_L2", "rows_times", "times_rows"]
 
 
 #: Above this many entries per problem, comparisons are not materialised as rows (index gathers instead).
