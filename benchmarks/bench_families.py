@@ -211,15 +211,14 @@ def size_summary(rows: list[dict], dtype: str) -> dict:
     out = {}
     for key in ("default", f"pdhg_{dtype}"):
         for what in ("vs_lp", "vs_pdlp"):
-            vals = [(_num(r.get(key, {}).get(what)), r["family"]) for r in rows]
-            nums = [(v, f) for v, f in vals if v is not None]
+            raw = [(r.get(key, {}).get(what), r["family"]) for r in rows]
+            nums = [(_num(v), f) for v, f in raw if _num(v) is not None]
             if nums:
                 worst = min(nums)
                 out[f"{key}_{what}"] = {"median": statistics.median(v for v, _ in nums), "worst": worst[0],
                                         "worst_family": worst[1], "families": len(nums),
-                                        "median_all": median_with_bounds([r.get(key, {}).get(what) for r in rows]),
-                                        "bounds": {f: r.get(key, {}).get(what) for r in rows for f in [r["family"]]
-                                                   if isinstance(r.get(key, {}).get(what), str)}}
+                                        "median_all": median_with_bounds([v for v, _ in raw]),
+                                        "bounds": {f: v for v, f in raw if isinstance(v, str)}}
     return out
 
 

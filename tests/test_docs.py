@@ -16,8 +16,9 @@ PAGES = [ROOT / "README.md"] + sorted((ROOT / "docs").glob("*.md"))
 PRELUDE = "import torch\ntorch.set_num_threads(1)\n"
 
 
-def _blocks(path: Path) -> list[str]:
-    return re.findall(r"^```python\n(.*?)^```", path.read_text(encoding="utf-8"), re.S | re.M)
+def _blocks(path: Path, lang: str = "python") -> list[str]:
+    """The blocks of ``path`` fenced as ``lang``."""
+    return re.findall(rf"^```{lang}\n(.*?)^```", path.read_text(encoding="utf-8"), re.S | re.M)
 
 
 @pytest.mark.parametrize("page", [p for p in PAGES if _blocks(p)], ids=lambda p: str(p.relative_to(ROOT)))
@@ -50,21 +51,16 @@ NUMBER = r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?"
 def _shown_outputs() -> list[str]:
     """The README's output blocks of the commands it shows (plain fences opening with ``audit default``)."""
     text = (ROOT / "README.md").read_text(encoding="utf-8")
-    return re.findall(r"^```\n(audit default\n.*?)^```", text, re.S | re.M)
+    return re.findall(r"^```\n(audit default\n.*?)^```", text, re.S | re.M)  # anchored: a bare ``` also closes blocks
 
 
 def _readme_command(prefix: str) -> list[str]:
     """The first command line of the README's bash blocks that starts with ``prefix`` (comment dropped)."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    for block in re.findall(r"^```bash\n(.*?)^```", text, re.S | re.M):
+    for block in _blocks(ROOT / "README.md", "bash"):
         for line in block.splitlines():
             if line.startswith(prefix):
                 return line.split("#")[0].split()[1:]
     raise AssertionError(f"README.md shows no command starting with {prefix!r}")
-
-
-def _figures(line: str) -> list[float]:
-    return [float(v) for v in re.findall(NUMBER, line)]
 
 
 def _assert_shown(shown: str, printed: str) -> None:
@@ -77,9 +73,9 @@ def _assert_shown(shown: str, printed: str) -> None:
         words = re.sub(NUMBER, "#", line).split()
         match = [o for o in out if re.sub(NUMBER, "#", o).split() == words]
         assert match, f"README.md shows {line.strip()!r}; the command printed no such line:\n{printed}"
-        for want, got in zip(re.findall(NUMBER, line), _figures(match[0])):
+        for want, got in zip(re.findall(NUMBER, line), re.findall(NUMBER, match[0])):
             digits = len(want.split(".")[1].split("e")[0]) if "." in want else 0
-            assert abs(float(want) - got) <= 1.5 * 10.0 ** -digits, f"README.md shows {line.strip()!r}, printed {match[0]!r}"
+            assert abs(float(want) - float(got)) <= 1.5 * 10.0 ** -digits, f"README.md shows {line.strip()!r}, printed {match[0]!r}"
 
 
 def test_the_readme_shows_what_robrel_audit_prints(tmp_path, monkeypatch, capsys):
