@@ -1,11 +1,11 @@
-"""The dense continuation product of PDHG's operator in its two layouts (``LPOperator._cont``), this machine.
+"""The dense continuation product in its two layouts (``model/stage_product.py``: PDHG's operator, backward induction).
 
 ``P V_{h+1}`` for every demonstration and stage at once, ``P (mD*(H-1), S*A, S)`` and ``n`` vectors a stage:
 
 - rows: ``V (b, n, S)`` times ``P^T`` (a strided view), the form kept on the Intel Xeon;
-- columns: ``P`` times ``V^T`` (a transposed view), the form :data:`~robrel_torch.solvers.lp_operator.COLUMN_FORM_VENDORS`
-  CPUs take from :data:`~robrel_torch.solvers.lp_operator.COLUMN_FORM_FROM_BYTES` of transitions and at most
-  :data:`~robrel_torch.solvers.lp_operator.COLUMN_FORM_MAX_COLUMNS` columns;
+- columns: ``P`` times ``V^T`` (a transposed view), the form :data:`~robrel_torch.model.stage_product.COLUMN_FORM_VENDORS`
+  CPUs take from :data:`~robrel_torch.model.stage_product.COLUMN_FORM_FROM_BYTES` of transitions and at most
+  :data:`~robrel_torch.model.stage_product.COLUMN_FORM_MAX_COLUMNS` columns;
 
 each with the layout copy ``_cont`` makes after it, median of repeated calls, both in this run; ``rows / columns``
 above 1 means the columns are faster.  The last column says which form the operator takes here, so a new machine
@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_scale import machine  # noqa: E402
-from robrel_torch.solvers import lp_operator  # noqa: E402
+from robrel_torch.model import stage_product  # noqa: E402
 
 #: (S, A, H, demonstrations): the families' sizes (dense), with one and two demonstrations at the largest.
 SIZES = [(6, 3, 5, 2), (50, 4, 10, 2), (100, 5, 20, 2), (200, 5, 20, 1), (200, 5, 20, 2)]
@@ -47,7 +47,7 @@ def median_seconds(fn, budget: float = 0.2) -> float:
 
 
 def rows_form(P: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-    return torch.bmm(V, P.transpose(1, 2)).transpose(0, 1).contiguous()
+    return torch.bmm(V, P.transpose(1, 2)).transpose(0, 1).contiguous()  # as stage_continuation's rows
 
 
 def columns_form(P: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
@@ -55,10 +55,8 @@ def columns_form(P: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
 
 
 def takes_columns(P: torch.Tensor, n: int) -> bool:
-    """What :meth:`LPOperator._column_form` decides for these transitions and ``n`` columns on this machine."""
-    return (P.device.type == "cpu" and lp_operator.CPU_VENDOR in lp_operator.COLUMN_FORM_VENDORS
-            and n <= lp_operator.COLUMN_FORM_MAX_COLUMNS
-            and P.numel() * P.element_size() >= lp_operator.COLUMN_FORM_FROM_BYTES)
+    """What :func:`~robrel_torch.model.stage_product.column_form` decides for these transitions and ``n`` columns."""
+    return stage_product.column_form(P, n)
 
 
 def bench(dtype: torch.dtype, S: int, A: int, H: int, mD: int, n: int) -> dict:
@@ -82,7 +80,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     info = machine()
-    info["cpu_vendor"] = lp_operator.CPU_VENDOR
+    info["cpu_vendor"] = stage_product.CPU_VENDOR
     print(f"# {info}", flush=True)
     rows = []
     for dtype in (torch.float32, torch.float64):

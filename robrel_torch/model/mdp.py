@@ -26,6 +26,7 @@ from torch.autograd.function import once_differentiable
 from ..errors import InputDataError
 from .shapes import broadcast_shapes
 from .sparse_dynamics import SparseTransitions, auto_dynamics
+from .stage_product import stage_continuation
 
 __all__ = [
     "PROBABILITY_TOLERANCE",
@@ -235,13 +236,14 @@ def _shared_rows(p_shape: tuple[int, ...], v_shape: tuple[int, ...],
     return batch, math.prod(batch[:lead]), math.prod(p_shape)
 
 
-def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
+def _continuation(p_h: Tensor, v_next: Tensor, transitions_bytes: int | None = None) -> Tensor:
     """``sum_s' p_h(s'|s,a) v(s')``: p_h ``(*B, S, A, S)``, v_next ``(*B, S)`` -> ``(*B, S, A)``.
 
     When ``v_next`` only adds leading batch dimensions (the common case: rewards of several problems over the
-    demonstrations' MDPs) they become the rows of one product per MDP, ``V^T P^T`` with ``P^T`` a strided view:
-    ``P`` is read once for all of them, at its reading speed (``torch.matmul`` would copy ``P`` once per added
-    element to broadcast it, and ``P @ v`` runs at about half that speed on the CPU)."""
+    demonstrations' MDPs) they become the vectors of one product over the MDPs,
+    :func:`~robrel_torch.model.stage_product.stage_continuation` (``P`` read once for all of them, in this CPU's
+    faster layout for ``transitions_bytes``, the tensor the stage comes from; ``torch.matmul`` would copy ``P``
+    once per added element to broadcast it)."""
     S, A = p_h.shape[-3], p_h.shape[-2]
     flat = p_h.reshape(*p_h.shape[:-3], S * A, S)
     shared = _shared_rows(flat.shape[:-2], v_next.shape[:-1], S * A * S)
@@ -250,15 +252,15 @@ def _continuation(p_h: Tensor, v_next: Tensor) -> Tensor:
         return out.reshape(*out.shape[:-1], S, A)
     batch, n, m = shared
     v = v_next.expand(batch + (S,)).reshape(n, m, S).transpose(0, 1).contiguous()  # (m, n, S)
-    out = torch.bmm(v, flat.reshape(m, S * A, S).transpose(1, 2))  # (m, n, S A)
-    return out.transpose(0, 1).reshape(batch + (S, A))
+    out = stage_continuation(flat.reshape(m, S * A, S), v, transitions_bytes)  # (n, m, S A)
+    return out.reshape(batch + (S, A))
 
 
 def _stage_continuation(transitions: "Tensor | SparseTransitions", h: int, v_next: Tensor) -> Tensor:
     """Continuation values of stage ``h`` for dense or sparse transitions: ``(*B, S, A)``."""
     if isinstance(transitions, SparseTransitions):
         return transitions.continuation(h, v_next)
-    return _continuation(transitions[..., h, :, :, :], v_next)
+    return _continuation(transitions[..., h, :, :, :], v_next, transitions.numel() * transitions.element_size())
 
 
 def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Tensor) -> Tensor:

@@ -26,24 +26,9 @@ from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
 from ..model.sparse_dynamics import SparseTransitions, block_csr
-from .cpu_vendor import cpu_vendor
+from ..model.stage_product import stage_continuation
 
-__all__ = ["COLUMN_FORM_FROM_BYTES", "COLUMN_FORM_MAX_COLUMNS", "COLUMN_FORM_VENDORS", "LPOperator", "value_box"]
-
-#: CPU vendors where the continuation ``P V_{h+1}`` of large dense transitions runs faster in its column form,
-#: ``P`` times ``V^T`` as a transposed view, than as row vectors times ``P^T``: MKL's kernels behave differently
-#: on the two CPUs measured.  On an AMD EPYC, (200, 5, 20) with two demonstrations and two columns: 1.2 against
-#: 2.3 ms in float32, 2.5 against 5.6 ms in float64; one dense PDHG solve 7.7 -> 5.9 s
-#: (``benchmarks/bench_products.py``).  On the Intel Xeon of the earlier benchmarks a column form (``V`` as a
-#: strided view) ran the whole iteration 1.4-1.6x slower (20.0-23.5 against 14.5 ms), so it keeps the rows.
-COLUMN_FORM_VENDORS = frozenset({"AuthenticAMD"})
-#: The column form only from this many bytes of dense transitions: below it (the transitions in cache) the
-#: rows are as fast or faster on the AMD EPYC too ((100, 5, 20): 0.7-1.0x).
-COLUMN_FORM_FROM_BYTES = 16 << 20
-#: ... and for at most this many columns (two bounds of one audit): from 16 the rows are faster everywhere.
-COLUMN_FORM_MAX_COLUMNS = 4
-#: This machine's CPU vendor (:func:`~robrel_torch.solvers.cpu_vendor.cpu_vendor`), read once at import.
-CPU_VENDOR = cpu_vendor()
+__all__ = ["LPOperator", "value_box"]
 
 
 def _transform(mode: str):
@@ -124,22 +109,10 @@ class LPOperator:
         if self.csr is not None:  # one block-diagonal CSR product over every demonstration and stage
             out = self.csr[0] @ Vn.reshape(Lf, mD * Hm * S).T.contiguous()  # (mD*Hm*S*A, Lf)
             return out.T.reshape(*L, mD, Hm, S, A)
+        # one batched product over every demonstration and stage, in this CPU's faster layout (model/stage_product.py)
         Vt = Vn.reshape(Lf, mD * Hm, S).transpose(0, 1).contiguous()  # (mD*Hm, Lf, S)
-        P = self.P.reshape(mD * Hm, S * A, S)
-        if self._column_form(Lf):  # P times V^T (a transposed view): (mD*Hm, S*A, Lf)
-            return torch.bmm(P, Vt.transpose(1, 2)).permute(2, 0, 1).reshape(*L, mD, Hm, S, A)
-        # as row vectors times P^T (a strided view): one pass over P at its reading speed on the Intel Xeon,
-        # where P @ V with the few columns of V ran 2.2x slower at (200, 5, 20) dense
-        out = torch.bmm(Vt, P.transpose(1, 2))  # (mD*Hm, Lf, S*A)
-        return out.transpose(0, 1).reshape(*L, mD, Hm, S, A)
-
-    def _column_form(self, columns: int) -> bool:
-        """Whether :meth:`_cont` takes the column form for ``columns`` vectors: on the CPU, for a vendor of
-        :data:`COLUMN_FORM_VENDORS`, at most :data:`COLUMN_FORM_MAX_COLUMNS` columns and at least
-        :data:`COLUMN_FORM_FROM_BYTES` of transitions."""
-        P = self.P
-        return (P.device.type == "cpu" and CPU_VENDOR in COLUMN_FORM_VENDORS and columns <= COLUMN_FORM_MAX_COLUMNS
-                and P.numel() * P.element_size() >= COLUMN_FORM_FROM_BYTES)
+        out = stage_continuation(self.P.reshape(mD * Hm, S * A, S), Vt)  # (Lf, mD*Hm, S*A)
+        return out.reshape(*L, mD, Hm, S, A)
 
     def _flow(self, yB: Tensor) -> Tensor:
         """``(*L, mD, H-1, S, A)`` multipliers -> ``(*L, mD, H-1, S)`` mass at the next stage."""

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from robrel_torch.model.sparse_dynamics import SparseTransitions
-from robrel_torch.solvers import lp_operator
+from robrel_torch.model import stage_product
 from robrel_torch.solvers.lp_operator import LPOperator, value_box
 from robrel_torch.testing import random_problem
 
@@ -109,53 +109,32 @@ def test_value_box_against_a_loop_and_optimal_values():
         assert bool((V >= lo.numpy()[:, None] - 1e-12).all()) and bool((V <= hi.numpy()[:, None] + 1e-12).all())
 
 
+
 def _force_columns(monkeypatch, on: bool):
     """Make every dense continuation take the column form (``on``) or the rows, whatever this machine."""
-    monkeypatch.setattr(lp_operator, "CPU_VENDOR", "AuthenticAMD" if on else "GenuineIntel")
-    monkeypatch.setattr(lp_operator, "COLUMN_FORM_FROM_BYTES", 0)
+    monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD" if on else "GenuineIntel")
+    monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 0)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_column_form_gives_the_rows_values(monkeypatch, dtype):
-    """The two layouts of the continuation are the same product: ``K x`` equal to rounding (float64 1e-12,
-    float32 1e-4 on entries of size ~10), against the rows' form and against numpy's ``P @ V`` stage by stage."""
+    """The operator's two layouts of the continuation (``model/stage_product.py``) are the same product: ``K x``
+    equal to rounding (float64 1e-12, float32 1e-4 on entries of size ~10), against the rows' form and against
+    numpy's ``P @ V`` stage by stage."""
     pr = random_problem(S=12, A=3, H=5, seed=2, demonstrations=2, trajectory_comparisons=3, policy_comparisons=1)
     fs = pr.feasible_set
-    x = torch.randn(2, 1, LPOperator(fs, fs.demo_transitions).nx, dtype=torch.float64,
-                    generator=torch.Generator().manual_seed(3)).to(dtype)
-    _force_columns(monkeypatch, True)
     op = LPOperator(fs, fs.demo_transitions, dtype=dtype)
-    assert op._column_form(2)
+    x = torch.randn(2, 1, op.nx, dtype=torch.float64, generator=torch.Generator().manual_seed(3)).to(dtype)
+    _force_columns(monkeypatch, True)
+    assert stage_product.column_form(op.P, 2)
     cols = op.forward(x)
-    _force_columns(monkeypatch, False)
-    rows = LPOperator(fs, fs.demo_transitions, dtype=dtype)
-    assert not rows._column_form(2)
-    tol = 1e-12 if dtype == torch.float64 else 1e-4
-    assert (cols - rows.forward(x)).abs().max() <= tol
-    # the continuation itself against numpy, stage by stage: sum_s' P[d, h, s, a, s'] V[d, h+1, s']
     H, S, A = fs.space.shape
     V = x[..., op.k:].reshape(2, 1, op.mD, H, S)[..., 1:, :]
-    _force_columns(monkeypatch, True)
     got = op._cont(V).double().numpy()
+    _force_columns(monkeypatch, False)
+    assert not stage_product.column_form(op.P, 2)
+    tol = 1e-12 if dtype == torch.float64 else 1e-4
+    assert (cols - op.forward(x)).abs().max() <= tol
     P, Vn = fs.demo_transitions[:, : H - 1].to(dtype).double().numpy(), V.double().numpy()
-    want = np.einsum("dhsat,nbdht->nbdhsa", P, Vn)
+    want = np.einsum("dhsat,nbdht->nbdhsa", P, Vn)  # sum_s' P[d, h, s, a, s'] V[d, h+1, s']
     assert np.abs(got - want).max() <= tol
-
-
-def test_column_form_only_where_it_was_measured_faster(monkeypatch):
-    """The gate: the CPU, a vendor of COLUMN_FORM_VENDORS, at most COLUMN_FORM_MAX_COLUMNS columns and large
-    transitions; the rows everywhere else (another vendor, an unknown one, many columns, small transitions)."""
-    pr = random_problem(S=6, A=2, H=3, seed=0, demonstrations=1)
-    fs = pr.feasible_set
-    op = LPOperator(fs, fs.demo_transitions)
-    size = op.P.numel() * op.P.element_size()
-    monkeypatch.setattr(lp_operator, "CPU_VENDOR", "AuthenticAMD")
-    monkeypatch.setattr(lp_operator, "COLUMN_FORM_FROM_BYTES", size)
-    assert op._column_form(1) and op._column_form(lp_operator.COLUMN_FORM_MAX_COLUMNS)
-    assert not op._column_form(lp_operator.COLUMN_FORM_MAX_COLUMNS + 1)
-    monkeypatch.setattr(lp_operator, "COLUMN_FORM_FROM_BYTES", size + 1)
-    assert not op._column_form(2)
-    monkeypatch.setattr(lp_operator, "COLUMN_FORM_FROM_BYTES", size)
-    for vendor in ("GenuineIntel", None):
-        monkeypatch.setattr(lp_operator, "CPU_VENDOR", vendor)
-        assert not op._column_form(2)

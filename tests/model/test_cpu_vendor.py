@@ -1,8 +1,8 @@
-"""The CPU vendor the dense PDHG operator asks for (``solvers/cpu_vendor.py``), read from cpuinfo-like texts."""
+"""The CPU vendor the stage products ask for (``model/cpu_vendor.py``), read from cpuinfo-like texts."""
 
 from pathlib import Path
 
-from robrel_torch.solvers.cpu_vendor import CPUINFO, cpu_vendor, parse_vendor
+from robrel_torch.model.cpu_vendor import CPUINFO, cpu_vendor, parse_vendor
 
 AMD = """processor\t: 0
 vendor_id\t: AuthenticAMD

@@ -1,7 +1,7 @@
 """The CPU's vendor, as the operating system reports it (Linux ``/proc/cpuinfo``).
 
 The faster of two layouts of the same MKL product differs between the CPUs measured, an Intel Xeon and an
-AMD EPYC (:data:`~robrel_torch.solvers.lp_operator.COLUMN_FORM_VENDORS`), so the dense PDHG operator asks
+AMD EPYC (:data:`~robrel_torch.model.stage_product.COLUMN_FORM_VENDORS`), so the stage products ask
 here.  Nothing is measured at run time: the answer is a fact of the machine, the same
 on every call, so a solve's products (and their rounding) never depend on timing.
 """
