@@ -7,9 +7,10 @@
   CPUs take from :data:`~robrel_torch.model.stage_product.COLUMN_FORM_FROM_BYTES` of transitions and at most
   :data:`~robrel_torch.model.stage_product.COLUMN_FORM_MAX_COLUMNS` columns;
 
-each with the layout copy ``_cont`` makes after it, median of repeated calls, both in this run; ``rows / columns``
-above 1 means the columns are faster.  The last column says which form the operator takes here, so a new machine
-shows at once whether the gate picks the faster one.  ``read`` is one ``sum`` over ``P`` (the memory floor).
+each with the layout copy after it, timed through ``stage_product.rows_layout`` / ``columns_layout`` (the code the
+solvers run), median of repeated calls, both in this run; ``rows / columns`` above 1 means the columns are faster.
+The last column says which form the operator takes here, so a new machine shows at once whether the gate picks the
+faster one.  ``read`` is one ``sum`` over ``P`` (the memory floor).
 
 Usage: python benchmarks/bench_products.py [--out benchmarks/results/products.json]
 One intra-op thread (torch.set_num_threads(1)).
@@ -31,6 +32,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_scale import machine  # noqa: E402
 from robrel_torch.model import stage_product  # noqa: E402
+from robrel_torch.model.stage_product import columns_layout, rows_layout  # noqa: E402
 
 #: (S, A, H, demonstrations): the families' sizes (dense), with one and two demonstrations at the largest.
 SIZES = [(6, 3, 5, 2), (50, 4, 10, 2), (100, 5, 20, 2), (200, 5, 20, 1), (200, 5, 20, 2)]
@@ -46,32 +48,19 @@ def median_seconds(fn, budget: float = 0.2) -> float:
     return sorted(times)[len(times) // 2]
 
 
-def rows_form(P: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-    return torch.bmm(V, P.transpose(1, 2)).transpose(0, 1).contiguous()  # as stage_continuation's rows
-
-
-def columns_form(P: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
-    return torch.bmm(P, V.transpose(1, 2)).permute(2, 0, 1).contiguous()
-
-
-def takes_columns(P: torch.Tensor, n: int) -> bool:
-    """What :func:`~robrel_torch.model.stage_product.column_form` decides for these transitions and ``n`` columns."""
-    return stage_product.column_form(P, n)
-
-
 def bench(dtype: torch.dtype, S: int, A: int, H: int, mD: int, n: int) -> dict:
     g = torch.Generator().manual_seed(0)
     b = mD * (H - 1)
     P = torch.rand(b, S * A, S, generator=g, dtype=dtype)
     V = torch.rand(b, n, S, generator=g, dtype=dtype)
-    err = float((rows_form(P, V) - columns_form(P, V)).abs().max())
+    err = float((rows_layout(P, V) - columns_layout(P, V)).abs().max())
     t_read = median_seconds(lambda: P.sum())
-    t_rows = median_seconds(lambda: rows_form(P, V))
-    t_cols = median_seconds(lambda: columns_form(P, V))
+    t_rows = median_seconds(lambda: rows_layout(P, V))
+    t_cols = median_seconds(lambda: columns_layout(P, V))
     return {"dtype": str(dtype).replace("torch.", ""), "S": S, "A": A, "H": H, "demonstrations": mD, "columns": n,
             "P_MB": P.numel() * P.element_size() / 1e6, "read_us": t_read * 1e6, "rows_us": t_rows * 1e6,
             "columns_us": t_cols * 1e6, "rows_over_columns": t_rows / t_cols, "max_abs_diff": err,
-            "operator_takes": "columns" if takes_columns(P, n) else "rows"}
+            "operator_takes": "columns" if stage_product.column_form(P, n) else "rows"}
 
 
 def main() -> None:

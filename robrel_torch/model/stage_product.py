@@ -23,7 +23,7 @@ from torch import Tensor
 from .cpu_vendor import cpu_vendor
 
 __all__ = ["COLUMN_FORM_FROM_BYTES", "COLUMN_FORM_MAX_COLUMNS", "COLUMN_FORM_VENDORS", "column_form",
-           "stage_continuation"]
+           "columns_layout", "rows_layout", "stage_continuation"]
 
 #: CPU vendors where the column form is the faster on large transitions. On the AMD EPYC, (20, 200, 5) with
 #: two demonstrations and two columns: 1.2 against 2.4 ms in float32, 2.4 against 5.9 ms in float64; one dense
@@ -49,9 +49,19 @@ def column_form(P: Tensor, columns: int, transitions_bytes: int | None = None) -
             and size >= COLUMN_FORM_FROM_BYTES)
 
 
+def rows_layout(P: Tensor, V: Tensor) -> Tensor:
+    """:func:`stage_continuation` as ``V`` times ``P^T`` (a strided view): ``(b, n, X)`` made ``(n, b, X)``."""
+    return torch.bmm(V, P.transpose(1, 2)).transpose(0, 1).contiguous()
+
+
+def columns_layout(P: Tensor, V: Tensor) -> Tensor:
+    """:func:`stage_continuation` as ``P`` times ``V^T`` (a transposed view): ``(b, X, n)`` made ``(n, b, X)``."""
+    return torch.bmm(P, V.transpose(1, 2)).permute(2, 0, 1).contiguous()
+
+
 def stage_continuation(P: Tensor, V: Tensor, transitions_bytes: int | None = None) -> Tensor:
     """``out[i, j, x] = sum_s P[j, x, s] V[j, i, s]``: ``P (b, X, S)``, ``V (b, n, S)`` -> ``(n, b, X)``
     (contiguous), in the layout :func:`column_form` picks."""
     if column_form(P, int(V.shape[1]), transitions_bytes):
-        return torch.bmm(P, V.transpose(1, 2)).permute(2, 0, 1).contiguous()  # (b, X, n) -> (n, b, X)
-    return torch.bmm(V, P.transpose(1, 2)).transpose(0, 1).contiguous()  # (b, n, X) -> (n, b, X)
+        return columns_layout(P, V)
+    return rows_layout(P, V)
