@@ -26,7 +26,7 @@ from torch.autograd.function import once_differentiable
 from ..errors import InputDataError
 from .shapes import broadcast_shapes
 from .sparse_dynamics import SparseTransitions, auto_dynamics
-from .stage_product import stage_continuation
+from .stage_product import distinct_bytes, stage_continuation
 
 __all__ = [
     "PROBABILITY_TOLERANCE",
@@ -260,7 +260,7 @@ def _stage_continuation(transitions: "Tensor | SparseTransitions", h: int, v_nex
     """Continuation values of stage ``h`` for dense or sparse transitions: ``(*B, S, A)``."""
     if isinstance(transitions, SparseTransitions):
         return transitions.continuation(h, v_next)
-    return _continuation(transitions[..., h, :, :, :], v_next, transitions.numel() * transitions.element_size())
+    return _continuation(transitions[..., h, :, :, :], v_next, distinct_bytes(transitions))
 
 
 def _stage_propagate(transitions: "Tensor | SparseTransitions", h: int, d_h: Tensor) -> Tensor:

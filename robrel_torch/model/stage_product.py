@@ -23,7 +23,7 @@ from torch import Tensor
 from .cpu_vendor import cpu_vendor
 
 __all__ = ["COLUMN_FORM_FROM_BYTES", "COLUMN_FORM_MAX_COLUMNS", "COLUMN_FORM_VENDORS", "column_form",
-           "columns_layout", "rows_layout", "stage_continuation"]
+           "columns_layout", "distinct_bytes", "rows_layout", "stage_continuation"]
 
 #: CPU vendors where the column form is the faster on large transitions. On the AMD EPYC, (20, 200, 5) with
 #: two demonstrations and two columns: 1.2 against 2.4 ms in float32, 2.4 against 5.9 ms in float64; one dense
@@ -39,12 +39,22 @@ COLUMN_FORM_MAX_COLUMNS = 4
 CPU_VENDOR = cpu_vendor()
 
 
+def distinct_bytes(t: Tensor) -> int:
+    """Bytes of the distinct elements ``t`` addresses: an axis of stride 0 (an expanded stationary stage axis)
+    counts once, since every stage then reads the same memory (in cache after the first)."""
+    n = 1
+    for size, stride in zip(t.shape, t.stride()):
+        if stride != 0:
+            n *= int(size)
+    return n * t.element_size()
+
+
 def column_form(P: Tensor, columns: int, transitions_bytes: int | None = None) -> bool:
     """Whether :func:`stage_continuation` takes the column form for ``P`` and ``columns`` vectors: on the CPU,
     for a vendor of :data:`COLUMN_FORM_VENDORS`, at most :data:`COLUMN_FORM_MAX_COLUMNS` columns and at least
     :data:`COLUMN_FORM_FROM_BYTES` of transitions (``transitions_bytes``: the whole tensor ``P`` is a stage of;
-    ``None``: ``P``'s own bytes)."""
-    size = P.numel() * P.element_size() if transitions_bytes is None else transitions_bytes
+    ``None``: ``P``'s own, :func:`distinct_bytes`)."""
+    size = distinct_bytes(P) if transitions_bytes is None else transitions_bytes
     return (P.device.type == "cpu" and CPU_VENDOR in COLUMN_FORM_VENDORS and columns <= COLUMN_FORM_MAX_COLUMNS
             and size >= COLUMN_FORM_FROM_BYTES)
 

@@ -10,7 +10,7 @@ import torch
 
 from robrel_torch.model import stage_product
 from robrel_torch.model.mdp import backward_induction
-from robrel_torch.model.stage_product import COLUMN_FORM_MAX_COLUMNS, column_form, stage_continuation
+from robrel_torch.model.stage_product import COLUMN_FORM_MAX_COLUMNS, column_form, distinct_bytes, stage_continuation
 from robrel_torch.testing import random_problem
 
 
@@ -46,6 +46,39 @@ def test_the_gate(monkeypatch):
     for vendor in ("GenuineIntel", None):
         monkeypatch.setattr(stage_product, "CPU_VENDOR", vendor)
         assert not column_form(P, 2)
+
+
+def test_distinct_bytes_counts_an_expanded_axis_once():
+    stage = torch.zeros(10, 5, dtype=torch.float64)  # 400 bytes
+    assert distinct_bytes(stage) == 400
+    assert distinct_bytes(stage.expand(3, 10, 5)) == 400  # a stationary stage axis: one stage's memory
+    assert distinct_bytes(stage.expand(3, 10, 5).contiguous()) == 1200
+    assert distinct_bytes(torch.zeros(4, 10, 5)[:, 2:7]) == 4 * 5 * 5 * 4  # a slice: its own elements
+
+
+def test_the_gate_on_expanded_stationary_transitions(monkeypatch):
+    """Backward induction over an expanded stationary tensor reads one stage's memory: the rows, not the column
+    form that the expanded tensor's numel would choose; the same tensor made contiguous takes the columns."""
+    from robrel_torch.model import mdp
+
+    monkeypatch.setattr(mdp, "SHARED_ROWS_FROM", 0)
+    monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD")
+    g = torch.Generator().manual_seed(3)
+    p = torch.rand(6, 2, 6, generator=g, dtype=torch.float64)
+    p = p / p.sum(-1, keepdim=True)
+    P = p.expand(2, 5, 6, 2, 6)  # two MDPs (one law), five stages: numel 2,160 entries, 576 distinct bytes
+    monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 1000)
+    asked = []
+    gate = stage_product.column_form
+    monkeypatch.setattr(stage_product, "column_form", lambda *a: asked.append(gate(*a)) or asked[-1])
+    r = torch.rand(2, 1, 5, 6, 2, generator=g, dtype=torch.float64)
+    mu = torch.full((2, 6), 1 / 6, dtype=torch.float64)
+    a = backward_induction(P, mu, r)
+    assert asked and not any(asked)
+    asked.clear()
+    b = backward_induction(P.contiguous(), mu, r)
+    assert asked and all(asked)
+    assert torch.allclose(a.V, b.V, atol=1e-12, rtol=0) and torch.equal(a.policy, b.policy)
 
 
 def test_backward_induction_the_same_through_either_layout(monkeypatch):
