@@ -13,7 +13,9 @@ For every family of :data:`robrel_torch.testing.FAMILIES` and every size, in thi
 each with its iterations, seconds, error ``max(|m^ - m|, |M^ - M|) / H`` against the LP and the
 ratio ``LP seconds / solver seconds``; then per size the median and the worst family.  Time
 limits bound every solve (``--lp-limit``, ``--pdlp-limit``, ``--pdhg-limit``); a solve over its
-limit is reported as such and its ratio as a bound (``">x"``).
+limit is reported as such and its ratio as a bound (``">x"``).  Each row also records the host's copy
+bandwidth just before its LP and just before its PDHG solves (``copy_GBps``): on a shared machine the two sides
+of a ratio can run at different speeds, and this shows when they did.
 
 Usage::
 
@@ -42,7 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from bench_scale import machine, sync  # noqa: E402
+from bench_scale import copy_bandwidth, machine, sync  # noqa: E402
 from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds  # noqa: E402
 from robrel_torch.testing import FAMILIES, family_problem  # noqa: E402
 
@@ -150,6 +152,12 @@ def ratio(lp: dict, seconds: float | None, limit: float):
     return f">{limit / seconds:.1f}" if lp.get("timeout") else None
 
 
+def host_bandwidth(dev) -> float:
+    """This moment's copy bandwidth in GB/s (64 MiB, past the L3), so each row shows how fast the shared host ran
+    before its LP and before its PDHG solves: the ratios of a row measured at different speeds mean less."""
+    return copy_bandwidth(dev, 64 << 20, 5) / 1e9
+
+
 def bench_row(family: str, size, args, dev) -> dict:
     from robrel_torch.solvers.table import choose_method, solve_bounds
 
@@ -159,6 +167,7 @@ def bench_row(family: str, size, args, dev) -> dict:
     fs, c = pr.feasible_set.to(dev), pr.c.to(dev)
     row = {"family": family, "S": S, "A": A, "H": H, "generate_seconds": time.perf_counter() - t,
            "storage": type(fs.demo_dynamics).__name__, "default_method": choose_method(fs)}
+    row["copy_GBps"] = {"before_lp": host_bandwidth(dev)}
     lp = run_child("lp", family, size, args.seed, args.lp_limit)
     row["lp"] = lp
     if not args.no_pdlp:
@@ -166,6 +175,7 @@ def bench_row(family: str, size, args, dev) -> dict:
         if "m" in pdlp and "m" in lp:
             pdlp["err_over_H"] = max(abs(pdlp["m"] - lp["m"]), abs(pdlp["M"] - lp["M"])) / H
         row["pdlp"] = pdlp
+    row["copy_GBps"]["before_pdhg"] = host_bandwidth(dev)
     for name in args.dtypes.split(","):
         cfg = PDHGConfig(warn=False, time_limit=args.pdhg_limit, dtype=DTYPES[name])
         sec, (lo, hi) = timed(lambda: pdhg_bounds(fs, c, cfg), dev)
@@ -231,7 +241,15 @@ def fmt(row: dict, dtype: str) -> str:
     return (f"{row['family']:>15} ({row['S']},{row['A']},{row['H']}) {row['storage'][:6]:>6} default={row['default_method']}"
             f" | PDHG {p['seconds']:.2f}s {p['iterations']} it err/H {p.get('err_over_H', float('nan')):.1e}"
             f" dual {'ok' if p.get('dual_bound_valid') else p.get('dual_bound_valid')}"
-            f" | LP {lp_s} x{vs if isinstance(vs, str) or vs is None else f'{vs:.1f}'} | PDLP {pdlp_s}")
+            f" | LP {lp_s} x{vs if isinstance(vs, str) or vs is None else f'{vs:.1f}'} | PDLP {pdlp_s}"
+            f"{_bandwidths(row.get('copy_GBps'))}")
+
+
+def _bandwidths(bw: dict | None) -> str:
+    """`` | copy GB/s before LP 38.1, before PDHG 36.9`` (empty for a row without the probe)."""
+    if not bw:
+        return ""
+    return " | copy GB/s " + ", ".join(f"before {k.split('_', 1)[1].upper()} {v:.1f}" for k, v in bw.items())
 
 
 def main() -> None:

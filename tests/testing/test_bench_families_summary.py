@@ -35,3 +35,22 @@ def test_the_size_summary_reports_the_median_over_every_family():
     assert out["median_all"] == pytest.approx(45.4) and out["median"] == pytest.approx(39.7)  # numbers only
     assert out["worst"] == pytest.approx(18.2) and out["worst_family"] == "d"
     assert out["bounds"] == {"b": ">373.3", "e": ">70.8"}
+
+
+def test_a_row_prints_the_host_bandwidth_before_each_side():
+    from bench_families import _bandwidths, fmt
+
+    row = {"family": "optimal", "S": 50, "A": 4, "H": 10, "storage": "SparseTransitions", "default_method": "pdhg",
+           "lp": {"seconds": 2.0}, "pdhg_auto": {"seconds": 0.5, "iterations": 100, "err_over_H": 1e-3,
+                                                  "dual_bound_valid": True, "vs_lp": 4.0},
+           "copy_GBps": {"before_lp": 38.14, "before_pdhg": 19.02}}
+    line = fmt(row, "auto")
+    assert line.endswith(" | copy GB/s before LP 38.1, before PDHG 19.0")
+    del row["copy_GBps"]
+    assert "copy GB/s" not in fmt(row, "auto") and _bandwidths(None) == ""
+
+
+def test_the_probe_measures_this_host():
+    from bench_families import host_bandwidth
+
+    assert 0.01 < host_bandwidth("cpu") < 10_000  # GB/s: a real copy, a plausible figure
