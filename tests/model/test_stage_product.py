@@ -66,7 +66,7 @@ def test_the_gate_on_expanded_stationary_transitions(monkeypatch):
     g = torch.Generator().manual_seed(3)
     p = torch.rand(6, 2, 6, generator=g, dtype=torch.float64)
     p = p / p.sum(-1, keepdim=True)
-    P = p.expand(2, 5, 6, 2, 6)  # two MDPs (one law), five stages: numel 2,160 entries, 576 distinct bytes
+    P = p.expand(2, 5, 6, 2, 6)  # two MDPs (one law), five stages: numel 720 entries (5,760 bytes), 576 distinct bytes
     monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 1000)
     asked = []
     gate = stage_product.column_form

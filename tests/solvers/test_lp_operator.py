@@ -109,7 +109,6 @@ def test_value_box_against_a_loop_and_optimal_values():
         assert bool((V >= lo.numpy()[:, None] - 1e-12).all()) and bool((V <= hi.numpy()[:, None] + 1e-12).all())
 
 
-
 def _force_columns(monkeypatch, on: bool):
     """Make every dense continuation take the column form (``on``) or the rows, whatever this machine."""
     monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD" if on else "GenuineIntel")
