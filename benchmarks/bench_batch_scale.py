@@ -11,7 +11,7 @@ Part 2, the command: ``robrel audit BUNDLE`` on 1,000 generated audits in one pr
 and the largest difference of m, M between the two reports.
 
 Usage: python benchmarks/bench_batch_scale.py [--sizes 64 256] [--methods pdsm pdhg] [--audits 1000]
-       [--command-methods pdsm lp] [--repeats 3] [--no-history]
+       [--command-methods pdsm lp] [--repeats 3] [--no-history]   (--audits 0: part 1 only)
 One intra-op thread (torch.set_num_threads(1)); the machine's load is what it is: compare ratios, not seconds.
 """
 
@@ -104,19 +104,22 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="*", default=[64, 256])
     ap.add_argument("--methods", nargs="*", default=["pdsm", "pdhg"])
-    ap.add_argument("--audits", type=int, default=1000)
+    ap.add_argument("--audits", type=int, default=1000, help="audits of part 2's bundle; 0 skips part 2")
     ap.add_argument("--command-methods", nargs="*", default=["pdsm", "lp"])
     ap.add_argument("--repeats", type=int, default=3, help="batch / one-by-one timings taken in turn (median ratio)")
     ap.add_argument("--scheduler", default="local:2")
     ap.add_argument("--no-history", action="store_true", help="PDSM without its trace in both (as solve_audits runs it)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_batch_scale.json"))
     args = ap.parse_args()
+    if args.audits < 0 or any(n < 1 for n in args.sizes):
+        ap.error("--audits must be >= 0 (0: no command part) and every --sizes entry >= 1")
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     work = Path(tempfile.mkdtemp(prefix="bench_batch_scale_"))
     try:
         solves = [solver_times(work, n, m, args.repeats, not args.no_history) for m in args.methods for n in args.sizes]
-        commands = [command_times(work, args.audits, m, args.scheduler) for m in args.command_methods]
+        commands = [command_times(work, args.audits, m, args.scheduler) for m in args.command_methods
+                    if args.audits]
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print("to convergence, S=6 A=3 H=5, 2 shared demonstrations + 2 policy comparisons, 4-10 comparisons/audit")
@@ -129,7 +132,8 @@ def main() -> None:
               f"{r['ratio']:>7.3f} {f'[{lo_r:.3f}, {hi_r:.3f}]':>13} {r['speedup']:>8.1f} "
               f"{r['member_iterations_batched'] / r['member_iterations_one_by_one']:>15.3f} "
               f"{r['max_abs_diff_batched_vs_alone']:>9.1e} {r['max_abs_error_vs_lp']:>9.1e}")
-    print(f"robrel audit, {args.audits} generated audits: one process vs --scheduler {args.scheduler} (wall, whole command)")
+    if commands:
+        print(f"robrel audit, {args.audits} generated audits: one process vs --scheduler {args.scheduler} (wall, whole command)")
     for r in commands:
         print(f"{r['method']:>6}: {r['one_process_seconds']:.1f} s ({r['one_process_audits_per_second']:.0f} audits/s) "
               f"vs {r['scheduler_seconds']:.1f} s ({r['scheduler_audits_per_second']:.0f} audits/s); "

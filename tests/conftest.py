@@ -46,6 +46,18 @@ def spy(monkeypatch):
 
 
 @pytest.fixture
+def stage_layout(monkeypatch):
+    """``stage_layout(columns)``: every dense stage continuation (``model/stage_product.py``) takes the column
+    form (``columns=True``) or the rows, whatever this machine's vendor and the transitions' size."""
+    from robrel_torch.model import stage_product
+
+    def force(columns: bool) -> None:
+        monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD" if columns else "GenuineIntel")
+        monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 0)
+    return force
+
+
+@pytest.fixture
 def record_threads(monkeypatch):
     """The thread count each solve ran with."""
     seen = []

@@ -14,19 +14,14 @@ from robrel_torch.model.stage_product import COLUMN_FORM_MAX_COLUMNS, column_for
 from robrel_torch.testing import random_problem
 
 
-def _force(monkeypatch, columns: bool):
-    monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD" if columns else "GenuineIntel")
-    monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 0)
-
-
 @pytest.mark.parametrize("columns", [True, False])
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 @pytest.mark.parametrize("n", [1, 2, 3])
-def test_both_layouts_against_einsum(monkeypatch, columns, dtype, n):
+def test_both_layouts_against_einsum(stage_layout, columns, dtype, n):
     g = torch.Generator().manual_seed(n)
     P = torch.rand(5, 12, 4, generator=g, dtype=torch.float64)
     V = 6 * torch.rand(5, n, 4, generator=g, dtype=torch.float64) - 3
-    _force(monkeypatch, columns)
+    stage_layout(columns)
     assert column_form(P, n) == columns
     out = stage_continuation(P.to(dtype), V.to(dtype))
     assert out.shape == (n, 5, 12) and out.is_contiguous() and out.dtype == dtype
@@ -81,7 +76,7 @@ def test_the_gate_on_expanded_stationary_transitions(monkeypatch):
     assert torch.allclose(a.V, b.V, atol=1e-12, rtol=0) and torch.equal(a.policy, b.policy)
 
 
-def test_backward_induction_the_same_through_either_layout(monkeypatch):
+def test_backward_induction_the_same_through_either_layout(monkeypatch, stage_layout):
     """Backward induction of two rewards over two MDPs (the shared-rows path, forced at this size): the same values,
     action values and occupancies, the same policies; and the layout really was asked (a spy on the gate)."""
     from robrel_torch.model import mdp
@@ -95,7 +90,7 @@ def test_backward_induction_the_same_through_either_layout(monkeypatch):
     monkeypatch.setattr(stage_product, "column_form", lambda *a: asked.append(gate(*a)) or asked[-1])
     outs = []
     for columns in (True, False):
-        _force(monkeypatch, columns)
+        stage_layout(columns)
         outs.append(backward_induction(fs.demo_transitions, fs.demo_initial, r))
     assert True in asked and False in asked
     a, b = outs

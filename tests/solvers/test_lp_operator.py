@@ -109,14 +109,8 @@ def test_value_box_against_a_loop_and_optimal_values():
         assert bool((V >= lo.numpy()[:, None] - 1e-12).all()) and bool((V <= hi.numpy()[:, None] + 1e-12).all())
 
 
-def _force_columns(monkeypatch, on: bool):
-    """Make every dense continuation take the column form (``on``) or the rows, whatever this machine."""
-    monkeypatch.setattr(stage_product, "CPU_VENDOR", "AuthenticAMD" if on else "GenuineIntel")
-    monkeypatch.setattr(stage_product, "COLUMN_FORM_FROM_BYTES", 0)
-
-
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_column_form_gives_the_rows_values(monkeypatch, dtype):
+def test_column_form_gives_the_rows_values(stage_layout, dtype):
     """The operator's two layouts of the continuation (``model/stage_product.py``) are the same product: ``K x``
     equal to rounding (float64 1e-12, float32 1e-4 on entries of size ~10), against the rows' form and against
     numpy's ``P @ V`` stage by stage."""
@@ -124,13 +118,13 @@ def test_column_form_gives_the_rows_values(monkeypatch, dtype):
     fs = pr.feasible_set
     op = LPOperator(fs, fs.demo_transitions, dtype=dtype)
     x = torch.randn(2, 1, op.nx, dtype=torch.float64, generator=torch.Generator().manual_seed(3)).to(dtype)
-    _force_columns(monkeypatch, True)
+    stage_layout(True)
     assert stage_product.column_form(op.P, 2)
     cols = op.forward(x)
     H, S, A = fs.space.shape
     V = x[..., op.k:].reshape(2, 1, op.mD, H, S)[..., 1:, :]
     got = op._cont(V).double().numpy()
-    _force_columns(monkeypatch, False)
+    stage_layout(False)
     assert not stage_product.column_form(op.P, 2)
     tol = 1e-12 if dtype == torch.float64 else 1e-4
     assert (cols - op.forward(x)).abs().max() <= tol
