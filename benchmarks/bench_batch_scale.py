@@ -13,6 +13,7 @@ and the largest difference of m, M between the two reports.
 Usage: python benchmarks/bench_batch_scale.py [--sizes 64 256] [--methods pdsm pdhg] [--audits 1000]
        [--command-methods pdsm lp] [--repeats 3] [--no-history]   (--audits 0: part 1 only)
 One intra-op thread (torch.set_num_threads(1)); the machine's load is what it is: compare ratios, not seconds.
+The JSON is written after part 1 and again after part 2, so a failure in part 2 keeps part 1's results.
 """
 
 from __future__ import annotations
@@ -116,8 +117,10 @@ def main() -> None:
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     work = Path(tempfile.mkdtemp(prefix="bench_batch_scale_"))
+    out = Path(args.out)
     try:
         solves = [solver_times(work, n, m, args.repeats, not args.no_history) for m in args.methods for n in args.sizes]
+        write_results(out, solves, [])  # kept should the command part fail
         commands = [command_times(work, args.audits, m, args.scheduler) for m in args.command_methods
                     if args.audits]
     finally:
@@ -138,7 +141,11 @@ def main() -> None:
         print(f"{r['method']:>6}: {r['one_process_seconds']:.1f} s ({r['one_process_audits_per_second']:.0f} audits/s) "
               f"vs {r['scheduler_seconds']:.1f} s ({r['scheduler_audits_per_second']:.0f} audits/s); "
               f"max |m, M diff| {r['max_abs_diff_m_M']:.1e}")
-    out = Path(args.out)
+    write_results(out, solves, commands)
+
+
+def write_results(out: Path, solves: list[dict], commands: list[dict]) -> None:
+    """The JSON of both parts (``commands`` empty until the command part has run)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"torch": torch.__version__, "machine": platform.processor() or platform.machine(),
                                "cpus": os.cpu_count(), "load_average": os.getloadavg(), "threads": 1,

@@ -27,3 +27,15 @@ def test_a_negative_count_is_refused_before_any_solve(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and "--audits must be >= 0" in run.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_a_failing_command_part_keeps_the_solver_part(tmp_path):
+    """``--command-methods nosuch``: ``robrel audit`` refuses the method (exit 2), the benchmark fails, and the
+    solver part's results are on disk already."""
+    out = tmp_path / "r.json"
+    run = subprocess.run([sys.executable, str(SCRIPT), "--sizes", "2", "--methods", "pdsm", "--audits", "2",
+                          "--command-methods", "nosuch", "--repeats", "1", "--no-history", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode != 0
+    data = json.loads(out.read_text())
+    assert [r["audits"] for r in data["solver"]] == [2] and data["command"] == []
