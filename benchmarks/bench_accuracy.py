@@ -1,13 +1,14 @@
 """Accuracy of PDSM against the exact LP on the core issue's random problem families.
 
-    python benchmarks/bench_accuracy.py [--quick]
+    python benchmarks/bench_accuracy.py [--quick] [--check-every N] [--out FILE]
 
 For each (S, A, H) and reward kind (tabular, 3 features) it draws seeded random feasible
 problems (2 demonstrations, 50 trajectory comparisons, 10 policy comparisons), solves m and
 M with the exact LP (scipy HiGHS), the default PDSM, and the paper's fixed step
 (alpha = 0.01, K = 2000), and prints the error in units of H, the reported maximum
-violation, iterations and seconds.  Every ratio is measured in this run, one thread.
-Writes benchmarks/results/accuracy.json.
+violation, iterations and seconds.  ``--check-every N`` runs the default PDSM with that check interval
+(``PDSMConfig.check_every``).  Every ratio is measured in this run, one thread.
+Writes ``--out`` (default benchmarks/results/accuracy.json).
 """
 
 from __future__ import annotations
@@ -31,7 +32,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller families, one seed")
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--check-every", type=int, default=PDSMConfig().check_every)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "accuracy.json"))
     args = ap.parse_args()
+    if args.check_every < 1 or args.seeds < 1:
+        ap.error("--check-every and --seeds must be >= 1")
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     sizes = [(12, 3, 5), (30, 4, 8), (50, 4, 10)] if not args.quick else [(12, 3, 5)]
@@ -48,7 +53,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
                 t_lp = time.perf_counter() - t0
-                for name, cfg in (("pdsm default", PDSMConfig()), ("paper K=2000", PDSMConfig.paper(iterations=2000))):
+                for name, cfg in (("pdsm default", PDSMConfig(check_every=args.check_every)), ("paper K=2000", PDSMConfig.paper(iterations=2000))):
                     t0 = time.perf_counter()
                     rm, rM = pdsm_bounds(fs, c, cfg)
                     sec = time.perf_counter() - t0
@@ -61,8 +66,9 @@ def main() -> None:
                     rows.append(row)
                     print(f"{f'{S},{A},{H}':<10} {row['reward']:<8} {name:<14} {err:>8.4f} {vio:>8.4f} "
                           f"{rm.iterations:>6} {sec:>7.2f} {t_lp:>7.2f}", flush=True)
-    out = Path(__file__).parent / "results" / "accuracy.json"
-    out.write_text(json.dumps({"machine": platform.platform(), "threads": 1, "rows": rows}, indent=1))
+    out = Path(args.out)
+    out.write_text(json.dumps({"machine": platform.platform(), "threads": 1, "check_every": args.check_every,
+                               "rows": rows}, indent=1))
     print(f"wrote {out}")
 
 

@@ -88,7 +88,10 @@ class PDSMConfig:
         tol: tolerance, in units of ``H``, on the returned reward's exact violation and its
             weak-duality gap: the adaptive schedule stops when both are below ``tol * H``; the
             paper's (no stopping rule) warns when either is above it.
-        check_every: iterations between two checks (stopping rule, new cuts, restarts).
+        check_every: iterations between two checks (stopping rule, new cuts, restarts); 50 by default: on the
+            seven families of :mod:`robrel_torch.testing.families` at (50, 4, 10) it converged on all, where 100
+            missed two in 50,000 iterations, in 0.77 of 100's time (median; ``benchmarks/bench_pdsm_checks.py``);
+            20 failed to converge on three families at (20, 3, 8).
         record_every: iterations between two history records.
         history: keep the trace (:class:`~robrel_torch.solvers.result.SolverHistory`: ``(T, *batch, k)``
             iterates, for a batch of many audits the largest tensor of the solve, 85 MB for 256 audits of
@@ -103,7 +106,7 @@ class PDSMConfig:
     step_size: float | None = None
     radius: float | None = None
     tol: float = 2e-3
-    check_every: int = 100
+    check_every: int = 50
     record_every: int = 10
     history: bool = True
     restarts: bool = True

@@ -36,14 +36,18 @@ from .linear_part import LinearPart, StepRows
 from .result import HistoryRecorder, Status
 from .shared import tile_leading, update_primal_weight
 
-__all__ = ["PDSMState", "adaptive_schedule", "PRUNE_MARGIN", "REFRESH_ITERATIONS"]
+__all__ = ["PDSMState", "adaptive_schedule", "PRUNE_CHECKS", "PRUNE_MARGIN", "REFRESH_ITERATIONS"]
 
 #: Power iterations that re-estimate ``||J||`` after a check changed a problem's cuts, warm started from
 #: its previous singular vector (the first estimate takes 40 from a fixed vector).
 REFRESH_ITERATIONS = 10
 
-#: A cut whose multiplier is zero and whose slack exceeds this many box diameters for 3 checks is dropped.
+#: A cut whose multiplier is zero and whose slack exceeds this many box diameters for :data:`PRUNE_CHECKS`
+#: checks is dropped.
 PRUNE_MARGIN = 1e-3
+
+#: Checks a cut stays idle (zero multiplier, slack beyond :data:`PRUNE_MARGIN`) before it is dropped.
+PRUNE_CHECKS = 3
 
 
 def project_dual(lam: Tensor, radius: float) -> Tensor:
@@ -543,7 +547,7 @@ def _select_duals(st: _Iterate, best: _Best, cand: _Candidate, fn: Callable[[Ten
 
 
 def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Tensor:
-    """Drop each problem's cuts idle for 3 checks (zero multiplier and slack by a margin), per problem: a
+    """Drop each problem's cuts idle for :data:`PRUNE_CHECKS` checks (zero multiplier and slack by a margin), per problem: a
     dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go.
     Returns which problems lost a cut ``(N,)``."""
     part = pb.part
@@ -554,7 +558,7 @@ def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Te
     zero = (st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)
     slack = (part.cut_values(torch.stack([cand.theta, best.theta], 1)) < -PRUNE_MARGIN * pb.diam).all(1)
     st.idle = torch.where(zero & slack & (part.cut_demo >= 0), st.idle + 1, torch.zeros_like(st.idle))
-    drop = st.idle >= 3
+    drop = st.idle >= PRUNE_CHECKS
     if not bool(drop.any()):
         return none
     part.clear_cuts(drop)
