@@ -38,6 +38,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
+from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import BoundResult, ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
 from .certificate import Certificate, certify_bounds
@@ -46,12 +47,19 @@ from .slater_point import SlaterPoint
 from .pipeline import reward_parameters
 
 __all__ = ["LOSSES", "RewardDeployment", "DeployedReward", "deploy_reward", "coordinate_objectives",
-           "linf_worst_case_loss", "RANK_TOLERANCE"]
+           "linf_worst_case_loss", "RANK_TOLERANCE",
+           "DEPLOYMENT_PDSM_TOL", "deployment_config"]
 
 #: The losses :func:`deploy_reward` implements (``loss=`` and the bundle's ``[application] loss``).
 LOSSES = ("linf",)
 #: Largest entry of ``Phi^T C - I`` accepted for the coordinate objectives of feature rewards.
 RANK_TOLERANCE = 1e-8
+
+#: PDSM's stopping tolerance (units of ``H``) for the ``2 k`` coordinate bounds when no config is given.  Its
+#: stopping rule bounds the returned reward's violation and duality gap, not a bound's error, and a unit objective
+#: in a tight feature set magnifies a small violation: at the solver's default ``tol = 2e-3`` 6 to 7 of 18 tight
+#: problems ended past ``0.01 H`` (up to ``0.024 H``), at ``5e-4`` none (``benchmarks/bench_deployment_accuracy.py``).
+DEPLOYMENT_PDSM_TOL = 5e-4
 
 
 def linf_worst_case_loss(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
@@ -197,6 +205,14 @@ def _reshaped_certificate(cert: Certificate, batch: tuple[int, ...], k: int) -> 
                    theta_max=rs(cert.theta_max))
 
 
+def deployment_config(method: str, config: SolverConfig | None) -> SolverConfig | None:
+    """The config the coordinate bounds run with: ``PDSMConfig(tol=DEPLOYMENT_PDSM_TOL)`` for PDSM without a
+    ``config``, else ``config`` itself (a given config keeps its own ``tol``)."""
+    if config is None and method == "pdsm":
+        return PDSMConfig(tol=DEPLOYMENT_PDSM_TOL)
+    return config
+
+
 def deploy_reward(
     feasible_set: FeasibleSet,
     *,
@@ -223,6 +239,9 @@ def deploy_reward(
             (``"auto"``), then runs the ``2 k`` bound problems of each element as one batch.
         certify: certified ranges (:class:`~robrel_torch.auditing.certificate.Certificate`, per
             coordinate); the rewards' worst-case losses then use the outer bounds.
+        Without a ``config`` PDSM runs with ``tol =`` :data:`DEPLOYMENT_PDSM_TOL` (:func:`deployment_config`: the
+        coordinate bounds need a tighter stopping rule than an audit's objective to stay within ``0.01 H`` of the
+        exact ranges).
 
     Raises:
         InfeasibleFeedbackError: the feasible set is empty.
@@ -240,6 +259,7 @@ def deploy_reward(
     fs = feas.feasible_set
     stacked, c = _coordinate_problems(fs, coords)
     run = choose_method(fs, config) if method == "auto" else method
+    config = deployment_config(run, config)
     t0 = time.perf_counter()
     lo, hi = solve_bounds(stacked, c, method=run, config=config, callback=callback)
     seconds = time.perf_counter() - t0

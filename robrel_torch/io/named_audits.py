@@ -33,7 +33,7 @@ from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
 from ..auditing.diagnosis import CONFLICT_LIMIT, EMPTY_SLACK, find_conflict, infeasible_error, is_empty, subset
 from ..auditing.pipeline import audit_objective
-from ..auditing.reward_deployment import deploy_reward
+from ..auditing.reward_deployment import deploy_reward, deployment_config
 
 __all__ = ["EMPTY_SLACK", "CONFLICT_LIMIT", "MAX_BATCH", "subset", "is_empty", "find_conflict", "infeasible_error",
            "solve_audits", "solve_reward_audits", "error_entry"]
@@ -142,8 +142,8 @@ def solve_reward_audits(
     if not audits:
         return []
     solver = _resolve_method(audits, method, config)
-    run = _Run(c=torch.zeros(0), method=solver, config=_without_history(solver, config), device=device,
-               estimates=(), sources=tuple(src for src, _ in reward_models),
+    run = _Run(c=torch.zeros(0), method=solver, config=_without_history(solver, deployment_config(solver, config)),
+               device=device, estimates=(), sources=tuple(src for src, _ in reward_models),
                rewards=tuple(theta for _, theta in reward_models), callback=callback,
                feasibility="check" if check_feasibility else "skip", loss=loss)
     return _solve_all(audits, run, on_entry, chunk)

@@ -127,6 +127,24 @@ def test_pdsm_batch_and_certificate_agree_with_the_lp():
         assert float(dep.certified_radius[b]) >= float(one.radius) - 1e-9
 
 
+def test_pdsm_deployment_stays_within_001H_on_a_tight_feature_set():
+    """Unit objectives in a tight feature set magnify a small violation: at PDSM's default ``tol`` this problem's
+    ranges end 0.02 H from the LP's, past the 0.01 H accuracy; ``deploy_reward`` without a config stops at
+    ``DEPLOYMENT_PDSM_TOL`` and stays within it."""
+    H = 6
+    pr = random_problem(10, 3, H, seed=3, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
+                        features=8, slack=0.02)
+    fs = pr.feasible_set
+    exact = deploy_reward(fs, method="lp")
+
+    def error(dep):
+        return float(torch.maximum((dep.lower - exact.lower).abs(), (dep.upper - exact.upper).abs()).max())
+
+    assert error(deploy_reward(fs, method="pdsm", config=PDSMConfig(warn=False))) > 0.01 * H
+    dep = deploy_reward(fs, method="pdsm")
+    assert dep.lower_result.method == "pdsm" and error(dep) <= 0.01 * H
+
+
 def test_bad_inputs_are_clear_errors():
     fs = tetrahedron()
     with pytest.raises(InputDataError, match=r"loss must be one of \('linf',\), got 'l2'"):

@@ -183,3 +183,25 @@ def test_reward_audits_are_deployments_with_isolated_failures(tmp_path, method):
         assert est["source"] == "models/theta.csv" and set(est) == {"source", "worst_case_loss", "in_feasible_set"}
         assert est["worst_case_loss"] == pytest.approx(float(exact.reward_estimates[0].worst_case_loss), abs=tol)
         assert e["solver"]["method"] == method
+
+
+def test_reward_audits_run_pdsm_with_the_deployment_tolerance():
+    """A ``kind = "reward"`` batch without a config gets ``deploy_reward``'s PDSM tolerance (its ranges within
+    0.01 H of the LP's on a tight feature set where the solver's default ``tol`` ends 0.02 H away); a given config
+    keeps its own."""
+    from robrel_torch.auditing.reward_deployment import deploy_reward
+    from robrel_torch.io.named_audits import solve_reward_audits
+    from robrel_torch.testing import random_problem
+
+    H = 6
+    fs = random_problem(10, 3, H, seed=3, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
+                        features=8, slack=0.02).feasible_set
+    exact = deploy_reward(fs, method="lp")
+
+    def error(entry):
+        return max(float((torch.tensor(entry["lower"]) - exact.lower).abs().max()),
+                   float((torch.tensor(entry["upper"]) - exact.upper).abs().max()))
+
+    (default,) = solve_reward_audits([("a", fs)], method="pdsm")
+    (given,) = solve_reward_audits([("a", fs)], method="pdsm", config=PDSMConfig(warn=False))
+    assert error(default) <= 0.01 * H < error(given)
