@@ -38,6 +38,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
+from ..solvers.pdhg import PDHGConfig
 from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import BoundResult, ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
@@ -48,7 +49,7 @@ from .pipeline import reward_parameters
 
 __all__ = ["LOSSES", "RewardDeployment", "DeployedReward", "deploy_reward", "coordinate_objectives",
            "linf_worst_case_loss", "RANK_TOLERANCE",
-           "DEPLOYMENT_PDSM_TOL", "deployment_config"]
+           "DEPLOYMENT_PDSM_TOL", "DEPLOYMENT_PDHG_FEASIBILITY_TOL", "deployment_config"]
 
 #: The losses :func:`deploy_reward` implements (``loss=`` and the bundle's ``[application] loss``).
 LOSSES = ("linf",)
@@ -60,6 +61,11 @@ RANK_TOLERANCE = 1e-8
 #: in a tight feature set magnifies a small violation: at the solver's default ``tol = 2e-3`` 6 to 7 of 18 tight
 #: problems ended past ``0.01 H`` (up to ``0.024 H``), at ``5e-4`` none (``benchmarks/bench_deployment_accuracy.py``).
 DEPLOYMENT_PDSM_TOL = 5e-4
+
+#: PDHG's feasibility tolerance (units of ``H``) for the coordinate bounds when no config is given: at its default
+#: ``2e-3`` 4 of 6 tight feature problems ended past ``0.01 H`` (up to ``0.024 H``), at ``5e-4`` none (worst
+#: ``0.0071 H``), and tabular ones took 1.0-1.2x the iterations (``bench_deployment_accuracy.py --pdhg``).
+DEPLOYMENT_PDHG_FEASIBILITY_TOL = 5e-4
 
 
 def linf_worst_case_loss(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
@@ -206,10 +212,13 @@ def _reshaped_certificate(cert: Certificate, batch: tuple[int, ...], k: int) -> 
 
 
 def deployment_config(method: str, config: SolverConfig | None) -> SolverConfig | None:
-    """The config the coordinate bounds run with: ``PDSMConfig(tol=DEPLOYMENT_PDSM_TOL)`` for PDSM without a
-    ``config``, else ``config`` itself (a given config keeps its own ``tol``)."""
+    """The config the coordinate bounds run with: without a ``config``, ``PDSMConfig(tol=DEPLOYMENT_PDSM_TOL)``
+    for PDSM and ``PDHGConfig(feasibility_tol=DEPLOYMENT_PDHG_FEASIBILITY_TOL)`` for PDHG; else ``config`` itself
+    (a given config keeps its own tolerances).  The exact LP and cutting planes need none."""
     if config is None and method == "pdsm":
         return PDSMConfig(tol=DEPLOYMENT_PDSM_TOL)
+    if config is None and method == "pdhg":
+        return PDHGConfig(feasibility_tol=DEPLOYMENT_PDHG_FEASIBILITY_TOL)
     return config
 
 
@@ -239,9 +248,10 @@ def deploy_reward(
             (``"auto"``), then runs the ``2 k`` bound problems of each element as one batch.
         certify: certified ranges (:class:`~robrel_torch.auditing.certificate.Certificate`, per
             coordinate); the rewards' worst-case losses then use the outer bounds.
-        Without a ``config`` PDSM runs with ``tol =`` :data:`DEPLOYMENT_PDSM_TOL` (:func:`deployment_config`: the
-        coordinate bounds need a tighter stopping rule than an audit's objective to stay within ``0.01 H`` of the
-        exact ranges).
+        Without a ``config`` PDSM runs with ``tol =`` :data:`DEPLOYMENT_PDSM_TOL` and PDHG with
+        ``feasibility_tol =`` :data:`DEPLOYMENT_PDHG_FEASIBILITY_TOL` (:func:`deployment_config`: the coordinate
+        bounds need a tighter stopping rule than an audit's objective to stay within ``0.01 H`` of the exact
+        ranges).
 
     Raises:
         InfeasibleFeedbackError: the feasible set is empty.

@@ -17,6 +17,7 @@ from robrel_torch import (
     TrajectoryComparisons,
 )
 from robrel_torch.solvers.lp import lp_bound
+from robrel_torch.solvers.pdhg import PDHGConfig
 from robrel_torch.auditing.reward_deployment import coordinate_objectives, deploy_reward, linf_worst_case_loss
 from robrel_torch.testing import random_problem
 
@@ -127,12 +128,13 @@ def test_pdsm_batch_and_certificate_agree_with_the_lp():
         assert float(dep.certified_radius[b]) >= float(one.radius) - 1e-9
 
 
-def test_pdsm_deployment_stays_within_001H_on_a_tight_feature_set():
-    """Unit objectives in a tight feature set magnify a small violation: at PDSM's default ``tol`` this problem's
-    ranges end 0.02 H from the LP's, past the 0.01 H accuracy; ``deploy_reward`` without a config stops at
-    ``DEPLOYMENT_PDSM_TOL`` and stays within it."""
+@pytest.mark.parametrize("method,seed,config", [("pdsm", 3, PDSMConfig(warn=False)), ("pdhg", 1, PDHGConfig())])
+def test_first_order_deployment_stays_within_001H_on_a_tight_feature_set(method, seed, config):
+    """Unit objectives in a tight feature set magnify a small violation: at the solver's default config this
+    problem's ranges end 0.012-0.02 H from the LP's, past the 0.01 H accuracy; ``deploy_reward`` without a config
+    tightens the stopping rule (``deployment_config``) and stays within it."""
     H = 6
-    pr = random_problem(10, 3, H, seed=3, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
+    pr = random_problem(10, 3, H, seed=seed, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
                         features=8, slack=0.02)
     fs = pr.feasible_set
     exact = deploy_reward(fs, method="lp")
@@ -140,9 +142,9 @@ def test_pdsm_deployment_stays_within_001H_on_a_tight_feature_set():
     def error(dep):
         return float(torch.maximum((dep.lower - exact.lower).abs(), (dep.upper - exact.upper).abs()).max())
 
-    assert error(deploy_reward(fs, method="pdsm", config=PDSMConfig(warn=False))) > 0.01 * H
-    dep = deploy_reward(fs, method="pdsm")
-    assert dep.lower_result.method == "pdsm" and error(dep) <= 0.01 * H
+    assert error(deploy_reward(fs, method=method, config=config)) > 0.01 * H
+    dep = deploy_reward(fs, method=method)
+    assert dep.lower_result.method == method and error(dep) <= 0.01 * H
 
 
 def test_bad_inputs_are_clear_errors():
