@@ -53,7 +53,9 @@ def main() -> None:
                 t0 = time.perf_counter()
                 lo, hi = lp_bound(fs, c, "min"), lp_bound(fs, c, "max")
                 t_lp = time.perf_counter() - t0
-                for name, cfg in (("pdsm default", PDSMConfig(check_every=args.check_every)), ("paper K=2000", PDSMConfig.paper(iterations=2000))):
+                configs = (("pdsm default", PDSMConfig(check_every=args.check_every)),
+                           ("paper K=2000", PDSMConfig.paper(iterations=2000)))
+                for name, cfg in configs:
                     t0 = time.perf_counter()
                     rm, rM = pdsm_bounds(fs, c, cfg)
                     sec = time.perf_counter() - t0

@@ -1,4 +1,4 @@
-"""Accuracy of PDSM on reward deployment's coordinate objectives, against the exact LP.
+"""Accuracy of PDSM (and PDHG) on reward deployment's coordinate objectives, against the exact LP.
 
     python benchmarks/bench_deployment_accuracy.py [--seeds 6] [--checks 100 50] [--sizes "k,S,A,H;..."] [--pdhg]
         [--out FILE]

@@ -547,8 +547,8 @@ def _select_duals(st: _Iterate, best: _Best, cand: _Candidate, fn: Callable[[Ten
 
 
 def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Tensor:
-    """Drop each problem's cuts idle for :data:`PRUNE_CHECKS` checks (zero multiplier and slack by a margin), per problem: a
-    dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go.
+    """Drop each problem's cuts idle for :data:`PRUNE_CHECKS` checks (zero multiplier and slack by a margin), per
+    problem: a dropped cut becomes a zero row of its problem (its multiplier stays 0), and slots no problem uses go.
     Returns which problems lost a cut ``(N,)``."""
     part = pb.part
     none = torch.zeros(pb.N, dtype=torch.bool, device=st.theta.device)

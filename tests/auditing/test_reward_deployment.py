@@ -18,7 +18,8 @@ from robrel_torch import (
 )
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdhg import PDHGConfig
-from robrel_torch.auditing.reward_deployment import coordinate_objectives, deploy_reward, linf_worst_case_loss
+from robrel_torch.auditing.reward_deployment import (DEPLOYMENT_PDSM_TOL, coordinate_objectives, deploy_reward,
+                                                     linf_worst_case_loss)
 from robrel_torch.testing import random_problem
 
 #: the paper's appendix C example: conv{(1,1,1), (-1,1,1), (1,-1,1), (1,1,-1)} = [-1, 1]^3 with x + y + z >= 1
@@ -110,14 +111,15 @@ def test_pdsm_batch_and_certificate_agree_with_the_lp():
     pr = random_problem(3, 2, 3, seed=11, features=3)
     sets = [pr.feasible_set, pr.feasible_set.select(torch.arange(pr.feasible_set.n_constraints) != 1)]
     batch = FeasibleSet.stack(sets)
-    dep = deploy_reward(batch, rewards=[pr.theta_star], method="pdsm", config=PDSMConfig(warn=False), certify=True)
+    dep = deploy_reward(batch, rewards=[pr.theta_star], method="pdsm",
+                        config=PDSMConfig(warn=False, tol=DEPLOYMENT_PDSM_TOL), certify=True)
     assert dep.center.shape == (2, 3) and dep.radius.shape == (2,) and dep.lower.shape == (2, 3)
     cert = dep.certificate
     for b, fs in enumerate(sets):
         one = deploy_reward(fs, rewards=[pr.theta_star], method="lp")
-        # PDSM's accuracy, 0.01 H = 0.03 here: its stopping rule (2e-3 H) bounds the violation and the duality gap,
-        # not the bound's error, which a small violation can move by its multiplier times as much (2.3e-2 here)
-        assert torch.allclose(dep.lower[b], one.lower, atol=0.03) and torch.allclose(dep.upper[b], one.upper, atol=0.03)
+        # 6e-3 = 2e-3 H: at deploy_reward's own tolerance (5e-4 H) the ranges end within 6.6e-4 here; at PDSM's
+        # default 2e-3 H they end 2.3e-2 away (its rule bounds the violation and the gap, not a bound's error)
+        assert torch.allclose(dep.lower[b], one.lower, atol=6e-3) and torch.allclose(dep.upper[b], one.upper, atol=6e-3)
         # certified intervals contain the exact ranges; the certified loss bounds the exact one from above
         assert bool((cert.m_lower[b] <= one.lower + 1e-9).all()) and bool((cert.M_upper[b] >= one.upper - 1e-9).all())
         exact = float(one.reward_estimates[0].worst_case_loss)
