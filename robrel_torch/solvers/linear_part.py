@@ -169,6 +169,8 @@ class LinearPart:
         self.cut_t = torch.zeros(N, 0, dtype=dtype, device=device)
         self.cut_demo = torch.zeros(N, 0, dtype=torch.int64, device=device)
         self.cut_norm = torch.ones(N, 0, dtype=dtype, device=device)
+        self._sig: Tensor | None = torch.zeros(N, 0, dtype=dtype, device=device)  # :meth:`_signatures`
+        self._w: dict = {}  # :meth:`_signature_vector`, by dtype and device
         self.dense: Tensor | None = None
         self.dense_t: Tensor | None = None
         self.sparse: Tensor | None = None
@@ -333,21 +335,28 @@ class LinearPart:
             return torch.bmm(theta, self.cuts.transpose(1, 2)) - self.cut_t.unsqueeze(1)
         return rows_times(self.cuts, theta) - self.cut_t
 
-    def stacked_products(self, theta: Tensor, lam: Tensor) -> tuple[Tensor, Tensor]:
+    def stacked_products(self, theta: Tensor, lam: Tensor,
+                         cut_points: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor | None]:
         """Materialised rows only: the values ``J theta - t`` and ``J^T lam`` at ``q`` point sets stacked,
         ``theta (q N, k)`` and ``lam (q N, C + nL)`` (set ``j`` in rows ``j N .. (j + 1) N``): one product each way
         and block of rows (cuts, dense comparisons) for all ``q`` (one read of the rows, where :meth:`forward` and
-        :meth:`transpose` read them once a set).  Returns ``(q N, C + nL)`` and ``(q N, k)``."""
+        :meth:`transpose` read them once a set).  Returns ``(q N, C + nL)``, ``(q N, k)`` and, given ``e`` more points
+        of each problem ``cut_points (N, e, k)``, the cut values (:meth:`cut_values`) at each problem's ``q`` points
+        and then those, ``(N, q + e, C)``, from the same product (``None`` without them)."""
         N, k, C = self.N, self.k, self.C
         q = int(theta.shape[0]) // N
         th = theta.reshape(q, N, k).transpose(0, 1)  # (N, q, k)
         lm = lam.reshape(q, N, -1).transpose(0, 1)  # (N, q, C + nL)
-        g = self.cut_values(th)  # (N, q, C)
+        if cut_points is None:
+            g, extra = self.cut_values(th), None  # (N, q, C)
+        else:
+            extra = self.cut_values(torch.cat([th, cut_points], 1))
+            g = extra[:, :q]
         jt = torch.bmm(lm[..., :C], self.cuts)
         if self.dense is not None:
             dense_g = torch.bmm(th, self.dense.transpose(1, 2)) - self.dense_t.unsqueeze(1)  # type: ignore[union-attr]
             g, jt = torch.cat([g, dense_g], -1), jt.baddbmm_(lm[..., C:], self.dense)
-        return g.transpose(0, 1).reshape(q * N, -1), jt.transpose(0, 1).reshape(q * N, k)
+        return g.transpose(0, 1).reshape(q * N, -1), jt.transpose(0, 1).reshape(q * N, k), extra
 
     def _sparse_values(self, theta: Tensor) -> Tensor:
         out = torch.sparse.mm(self.sparse, theta.reshape(-1, 1)).reshape(self.N, self.nL)  # type: ignore[arg-type]
@@ -430,6 +439,7 @@ class LinearPart:
         out.lin, out.lscale, out.N = lin, self.lscale[idx], int(idx.shape[0])
         out.cuts, out.cut_t = self.cuts[idx], self.cut_t[idx]
         out.cut_demo, out.cut_norm = self.cut_demo[idx], self.cut_norm[idx]
+        out._sig = None if self._sig is None else self._sig[idx]
         if self.dense is not None:
             out.dense, out.dense_t = self.dense[idx], self.dense_t[idx]  # type: ignore[index]
         if self.sparse is not None:
@@ -445,12 +455,22 @@ class LinearPart:
         self.cut_t.masked_fill_(drop, 0.0)
         self.cut_demo.masked_fill_(drop, -1)
         self.cut_norm.masked_fill_(drop, 1.0)
+        if self._sig is not None:
+            self._sig.masked_fill_(drop, 0.0)
         self.rows_changed()
 
     def keep_cuts(self, keep: Tensor) -> None:
         """Keep only the cut slots where ``keep (C,)``."""
         self.cuts, self.cut_t = self.cuts[:, keep], self.cut_t[:, keep]
         self.cut_demo, self.cut_norm = self.cut_demo[:, keep], self.cut_norm[:, keep]
+        self._sig = None if self._sig is None else self._sig[:, keep]
+        self.rows_changed()
+
+    def set_cuts(self, cuts: Tensor, cut_t: Tensor, cut_demo: Tensor, cut_norm: Tensor) -> None:
+        """Replace every cut (``cuts (N, C, k)`` unit rows, the others ``(N, C)``; this part's own tensors from now
+        on: pass copies)."""
+        self.cuts, self.cut_t, self.cut_demo, self.cut_norm = cuts, cut_t, cut_demo, cut_norm
+        self._sig = None
         self.rows_changed()
 
     def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> tuple[int, Tensor]:
@@ -464,13 +484,33 @@ class LinearPart:
         keep = keep & (norm > 1e-12)
         rows = rows / norm.clamp_min(1e-300).unsqueeze(-1)
         t = t / norm.clamp_min(1e-300)
+        sig = self._signature_of(rows)
         if self.C:
-            keep = keep & ~self._present(rows, t)
+            keep = keep & ~self._present(rows, t, sig)
         if not bool(keep.any()):
             return 0, keep.any(1)
-        return self._place(rows, t, demo, norm, keep), keep.any(1)
+        return self._place(rows, t, demo, norm, sig, keep), keep.any(1)
 
-    def _place(self, rows: Tensor, t: Tensor, demo: Tensor, norm: Tensor, keep: Tensor) -> int:
+    def _signature_vector(self, dtype: torch.dtype, device: torch.device) -> Tensor:
+        """``w (k,)``: a fixed vector in ``[0.5, 1.5)`` (seeded), the same for every problem and batch."""
+        key = (dtype, device)
+        if key not in self._w:
+            gen = torch.Generator(device="cpu").manual_seed(1)
+            self._w[key] = (torch.rand(self.k, generator=gen, dtype=torch.float64) + 0.5).to(device, dtype)
+        return self._w[key]
+
+    def _signature_of(self, rows: Tensor) -> Tensor:
+        """``<row, w>`` of unit rows ``(..., k)``: ``(...)`` (:meth:`_present`'s filter)."""
+        return rows @ self._signature_vector(rows.dtype, rows.device)
+
+    def _signatures(self) -> Tensor:
+        """``(N, C)``: the signatures of the stored cuts, kept up to date by every change of the cuts (computed
+        again from the cuts only after :meth:`set_cuts`)."""
+        if self._sig is None:
+            self._sig = self._signature_of(self.cuts)
+        return self._sig
+
+    def _place(self, rows: Tensor, t: Tensor, demo: Tensor, norm: Tensor, sig: Tensor, keep: Tensor) -> int:
         """Put each problem's new cuts (where ``keep (N, q)``) into its free slots (zero rows) in slot order,
         appending only the slots the problem with the most new cuts lacks; returns how many were appended."""
         free = self.cut_demo < 0
@@ -481,6 +521,7 @@ class LinearPart:
             self.cut_t = torch.cat([self.cut_t, t.new_zeros(N, extra)], 1)
             self.cut_demo = torch.cat([self.cut_demo, torch.full((N, extra), -1, dtype=torch.int64, device=dev)], 1)
             self.cut_norm = torch.cat([self.cut_norm, norm.new_ones(N, extra)], 1)
+            self._sig = torch.cat([self._signatures(), sig.new_zeros(N, extra)], 1)
             free = torch.cat([free, torch.ones(N, extra, dtype=torch.bool, device=dev)], 1)
         order = torch.argsort((~free).to(torch.int8), dim=1, stable=True)  # each problem's free slots first
         n_idx, q_idx = keep.nonzero(as_tuple=True)
@@ -489,16 +530,22 @@ class LinearPart:
         self.cut_t[n_idx, slot] = t[n_idx, q_idx]
         self.cut_demo[n_idx, slot] = demo[n_idx, q_idx]
         self.cut_norm[n_idx, slot] = norm[n_idx, q_idx]  # in place where no slot was appended: this part's own
+        self._signatures()[n_idx, slot] = sig[n_idx, q_idx]
         self.rows_changed()
         return extra
 
-    def _present(self, rows: Tensor, t: Tensor) -> Tensor:
-        """``(N, q)``: whether unit row ``q`` (rhs ``t``) equals, to 1e-12 entrywise, a cut its problem has.
+    def _present(self, rows: Tensor, t: Tensor, sig: Tensor) -> Tensor:
+        """``(N, q)``: whether unit row ``q`` (rhs ``t``, signature ``sig (N, q)``) equals, to 1e-12 entrywise, a cut its
+        problem has.
 
-        Unit rows that close have an inner product above ``1 - k 1e-24``: one batched product finds the
-        candidate pairs, and only those are compared entrywise."""
-        dot = torch.bmm(rows, self.cuts.transpose(1, 2))  # (N, q, C)
-        close = (dot > 1 - 1e-9) & ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
+        Rows that close have signatures ``<row, w>`` within ``1e-12 ||w||_1`` (plus the rounding of the two
+        products): comparing the ``(N, q, C)`` signatures finds the candidate pairs without reading the cuts, and
+        only those are compared entrywise (the filter never drops a pair the entrywise test accepts)."""
+        w = self._signature_vector(rows.dtype, rows.device)
+        k, eps = self.k, torch.finfo(rows.dtype).eps
+        tol = 1e-12 * float(w.abs().sum()) + 4 * k * eps * float(w.abs().max()) * math.sqrt(k)
+        close = ((sig.unsqueeze(2) - self._signatures().unsqueeze(1)).abs() <= tol) \
+            & ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
         present = torch.zeros(t.shape, dtype=torch.bool, device=t.device)
         if bool(close.any()):
             n, i, j = close.nonzero(as_tuple=True)

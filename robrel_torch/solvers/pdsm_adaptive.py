@@ -178,9 +178,12 @@ class _Problem:
             return 0
         return self.add_cuts([self.demo_cuts(th) for th in points], only_violated)[0]
 
-    def assess(self, th: Tensor, lm: Tensor) -> tuple[Tensor, Tensor, Tensor, tuple | None]:
+    def assess(self, th: Tensor, lm: Tensor, cut_points: Tensor | None = None
+               ) -> tuple[Tensor, Tensor, Tensor, tuple | None, Tensor | None]:
         """Objective, exact max violation and weak-duality bound, all ``(n,)``, at ``(th (n, k), lm (n, C + nL))``,
-        and the demonstrations' cuts at ``th``; ``n`` is ``N`` or a multiple (points of each problem stacked).
+        the demonstrations' cuts at ``th``, and given ``cut_points (N, e, k)`` the cut values at each problem's
+        ``n / N`` points and then those (``(N, n / N + e, C)``, on materialised rows only: from the same product; else
+        ``None``); ``n`` is ``N`` or a multiple (points of each problem stacked).
 
         The cut Lagrangian is linear: its gradient ``obj_s + J^T lm`` comes from the linear part's own
         transpose product (no autograd graph on materialised rows): on materialised rows one product each way for
@@ -188,8 +191,9 @@ class _Problem:
         backward induction serves every point's violation and cuts."""
         space, N, n = self.fs.space, self.N, int(th.shape[0])
         th = th.detach()
+        extra = None
         if self.part.materialised:  # every point set in one product each way
-            g, jt = self.part.stacked_products(th, lm)
+            g, jt, extra = self.part.stacked_products(th, lm, cut_points)
             obj = tile_leading(self.obj_s, n)
             grad, lag = jt + obj, (obj * th).sum(-1) + (lm * g).sum(-1)
         else:
@@ -208,7 +212,7 @@ class _Problem:
         if self.lin.n_constraints:
             lin_vio = violation(self.lin, th.reshape(*self._stacked_lead(n), self.k)).reshape(n)
             vio = torch.maximum(vio, lin_vio)
-        return (tile_leading(self.objf, n) * th).sum(-1), vio, lb.detach(), cuts
+        return (tile_leading(self.objf, n) * th).sum(-1), vio, lb.detach(), cuts, extra
 
     def select(self, local: Tensor) -> "_Problem":
         """The problems ``local (n,)`` (int64 indices into the ``N`` current ones) alone, as a batch ``(1, n)``
@@ -373,9 +377,7 @@ def _warm_start(pb: _Problem, state: PDSMState) -> tuple[_Iterate, _Best]:
     nT, nP = pb.fs.n_trajectory_comparisons, pb.fs.n_policy_comparisons
     part = pb.part
     theta = state.theta.to(dev, dt).clone()
-    part.cuts, part.cut_t = state.cuts.clone(), state.cut_t.clone()
-    part.cut_demo, part.cut_norm = state.cut_demo.clone(), state.cut_norm.clone()
-    part.rows_changed()
+    part.set_cuts(state.cuts.clone(), state.cut_t.clone(), state.cut_demo.clone(), state.cut_norm.clone())
     C0, old = part.C, state.lam
 
     def zeros(q: int) -> Tensor:
@@ -500,13 +502,16 @@ def _steps_of(pb: "_Problem | _Block", st: _Iterate, eta: float, radius: float, 
 
 @dataclass(eq=False)
 class _Candidate:
-    """The better of the current and averaged iterate at a check, with the cuts met at both."""
+    """The better of the current and averaged iterate at a check, with the cuts met at both, and the values of
+    the cuts at the candidate and the best point, ``slack (N, 2, C)`` (``None``: not computed; :func:`_prune_cuts`
+    then computes them)."""
 
     theta: Tensor
     lam: Tensor
     violation: Tensor
     current_violation: Tensor
     cuts: list
+    slack: Tensor | None = None
 
     def select(self, local: Tensor) -> "_Candidate":
         out = _rows(self, local)
@@ -519,7 +524,8 @@ def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
     if not (torch.isfinite(st.theta).all() and torch.isfinite(st.lam).all()):
         raise InputDataError(f"PDSM: non-finite iterate at iteration {it} (check the inputs for inf/NaN)")
     avg_theta, avg_lam = st.sum_theta / st.count, st.sum_lam / st.count
-    o, v, lb, cuts = pb.assess(torch.cat([avg_theta, st.theta]), torch.cat([avg_lam, st.lam]))
+    o, v, lb, cuts, values = pb.assess(torch.cat([avg_theta, st.theta]), torch.cat([avg_lam, st.lam]),
+                                       best.theta.unsqueeze(1) if pb.part.C else None)
     (o_a, o_c), (v_a, v_c), (lb_a, lb_c) = o.chunk(2), v.chunk(2), lb.chunk(2)
     cuts_a, cuts_c = (None, None) if cuts is None else (tuple(x[:pb.N] for x in cuts), tuple(x[pb.N:] for x in cuts))
     best.dual = torch.maximum(best.dual, torch.maximum(lb_a, lb_c))
@@ -531,6 +537,9 @@ def _check(pb: _Problem, st: _Iterate, best: _Best, it: int) -> _Candidate:
                       cuts=[cuts_c, cuts_a])
     cand_score = torch.minimum(score_a, score_c)
     better = (cand_score < best.score).unsqueeze(-1)
+    if values is not None:  # (N, 3, C) at the average, the current and the old best: at the candidate and new best
+        at_cand = torch.where(use_avg, values[:, 0], values[:, 1])
+        cand.slack = torch.stack([at_cand, torch.where(better, at_cand, values[:, 2])], 1)
     best.theta = torch.where(better, cand.theta, best.theta)
     best.lam = torch.where(better, cand.lam, best.lam)
     best.violation = torch.where(better.squeeze(-1), cand.violation, best.violation)
@@ -556,7 +565,9 @@ def _prune_cuts(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate) -> Te
         return none
     Cn = part.C
     zero = (st.lam[:, :Cn] == 0) & (cand.lam[:, :Cn] == 0) & (best.lam[:, :Cn] == 0)
-    slack = (part.cut_values(torch.stack([cand.theta, best.theta], 1)) < -PRUNE_MARGIN * pb.diam).all(1)
+    values = cand.slack if cand.slack is not None else part.cut_values(torch.stack([cand.theta, best.theta], 1))
+    cand.slack = None  # the cuts change next
+    slack = (values < -PRUNE_MARGIN * pb.diam).all(1)
     st.idle = torch.where(zero & slack & (part.cut_demo >= 0), st.idle + 1, torch.zeros_like(st.idle))
     drop = st.idle >= PRUNE_CHECKS
     if not bool(drop.any()):
@@ -582,6 +593,7 @@ def _drop_unused_slots(pb: _Problem, st: _Iterate, best: _Best, cand: _Candidate
     best.lam = best.lam[:, sel]
     if cand is not None:
         cand.lam = cand.lam[:, sel]
+        cand.slack = None if cand.slack is None else cand.slack[..., keep]
     if st.g_prev is not None:
         st.g_prev = st.g_prev[:, sel]
 

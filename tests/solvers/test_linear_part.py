@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from torch import Tensor
 
 from robrel_torch import FeasibleSet
 from robrel_torch.solvers.linear_part import FLOAT32_FROM, LinearPart, rows_times, times_rows
@@ -148,6 +149,76 @@ def test_cut_changes_in_place_refresh_every_row_tensor_and_touch_no_copy(B):
     assert (after[:, 1] - before[:, 1]).abs().max() > 1e-3  # the step rows did change
     assert torch.equal(sub.cuts, kept) and torch.equal(kept[:, 0], part.cuts[:, 0])  # copies untouched
     assert not torch.equal(kept[:, 1], part.cuts[:, 1])
-    g2, jt = part.stacked_products(torch.cat([theta, theta]), torch.ones(2 * N, part.C + nL, dtype=torch.float64))
+    g2, jt, none = part.stacked_products(torch.cat([theta, theta]), torch.ones(2 * N, part.C + nL, dtype=torch.float64))
+    assert none is None
     assert (g2[:N] - ref).abs().max() <= 1e-12 and torch.equal(g2[:N], g2[N:])
     assert (jt[:N] - (torch.einsum("nrk->nk", part.cuts) + torch.einsum("nrk->nk", part.dense))).abs().max() <= 1e-12
+
+
+
+def _unit(rows: Tensor, t: Tensor) -> tuple[Tensor, Tensor]:
+    norm = torch.linalg.vector_norm(rows, dim=-1)
+    return rows / norm.unsqueeze(-1), t / norm
+
+
+def _present_by_brute_force(part: LinearPart, rows: Tensor, t: Tensor) -> Tensor:
+    """``(N, q)``: the unit row of ``rows[n, i]`` (rhs ``t[n, i]``, scaled alike) equals a cut of problem ``n``
+    entrywise to 1e-12 (every pair compared)."""
+    unit, unit_t = _unit(rows, t)
+    same_row = (unit.unsqueeze(2) - part.cuts.unsqueeze(1)).abs().amax(-1) < 1e-12  # (N, q, C)
+    same_t = (unit_t.unsqueeze(2) - part.cut_t.unsqueeze(1)).abs() < 1e-12
+    return (same_row & same_t).any(-1)
+
+
+def _signature_test(part: LinearPart, rows: Tensor, t: Tensor) -> Tensor:
+    unit, unit_t = _unit(rows, t)
+    return part._present(unit, unit_t, part._signature_of(unit))
+
+
+def test_duplicate_cuts_are_found_by_their_signatures_as_by_comparing_every_pair():
+    """``add_cuts`` drops a row its problem already has (to 1e-12 entrywise), found through the stored signatures:
+    the same rows as comparing every pair, after placing, clearing, keeping and selecting cuts; a row 1e-13 off a
+    cut (relative) is a duplicate, one 1e-9 off in one entry is not; replaced cuts get their signatures again."""
+    part, N, k, nL = _dense_part(3)
+    g = torch.Generator().manual_seed(11)
+    rows = torch.randn(N, 4, k, generator=g, dtype=torch.float64)
+    t = torch.randn(N, 4, generator=g, dtype=torch.float64)
+    ids, yes = torch.zeros(N, 5, dtype=torch.int64), torch.ones(N, 5, dtype=torch.bool)
+    part.add_cuts(rows, t, ids[:, :4], yes[:, :4])
+    assert part.C == 4 and bool((part.cut_demo >= 0).all())
+
+    scale = torch.rand(N, 1, 1, generator=g, dtype=torch.float64) + 0.5  # add_cuts normalises: scaled rows are equal
+    near = rows[:, :2] * scale * (1 + 1e-13)
+    far = rows[:, 2:].clone()
+    far[:, :, 5] += 1e-9 * torch.linalg.vector_norm(far, dim=-1)
+    fresh = torch.randn(N, 1, k, generator=g, dtype=torch.float64)
+    offered = torch.cat([near, far, fresh], 1)
+    offered_t = torch.cat([t[:, :2] * scale[:, :, 0] * (1 + 1e-13), t[:, 2:], torch.zeros(N, 1, dtype=torch.float64)],
+                          1)
+    want = _present_by_brute_force(part, offered, offered_t)
+    assert want.tolist() == [[True, True, False, False, False]] * N
+    assert torch.equal(_signature_test(part, offered, offered_t), want)
+    assert part.add_cuts(offered, offered_t, ids, yes)[0] == 3  # the three new rows, in three new slots
+    assert int((part.cut_demo >= 0).sum()) == N * 7
+    assert torch.equal(_signature_test(part, offered, offered_t), torch.ones(N, 5, dtype=torch.bool))
+
+    drop = torch.zeros(N, part.C, dtype=torch.bool)
+    drop[:, 0] = True  # a cleared cut is gone: offered again, it is added back into its free slot
+    part.clear_cuts(drop)
+    assert _signature_test(part, rows[:, :1] * 2.0, t[:, :1] * 2.0).tolist() == [[False]] * N
+    appended, gained = part.add_cuts(rows[:, :1] * 2.0, t[:, :1] * 2.0, ids[:, :1], yes[:, :1])
+    assert appended == 0 and bool(gained.all()) and bool((part.cut_demo[:, 0] >= 0).all())
+    keep = torch.ones(part.C, dtype=torch.bool)
+    keep[3] = False  # slot 3 dropped everywhere: its cut is no longer present
+    part.keep_cuts(keep)
+    idx = torch.tensor([2, 0])
+    sub = part.select(idx, part.lin)
+    for p, r, rt in ((part, rows * 3.0, t * 3.0), (sub, rows[idx] * 3.0, t[idx] * 3.0)):
+        want = _present_by_brute_force(p, r, rt)
+        assert want[:, :3].all() and not want[:, 3].any()
+        assert torch.equal(_signature_test(p, r, rt), want)
+        assert torch.allclose(p._signatures(), p._signature_of(p.cuts), rtol=0, atol=1e-14)  # kept up to date
+
+    other, _, _, _ = _dense_part(1)
+    other.set_cuts(sub.cuts.clone(), sub.cut_t.clone(), sub.cut_demo.clone(), sub.cut_norm.clone())
+    assert torch.equal(_signature_test(other, rows[idx] * 3.0, t[idx] * 3.0), want)

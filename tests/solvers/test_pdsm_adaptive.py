@@ -192,3 +192,35 @@ def test_budget_exhausted_gives_max_iterations(K):
     out, calls = _run(pr.feasible_set, pr.c, PDSMConfig(iterations=K, check_every=100, tol=1e-12))
     assert out[3] == Status.MAX_ITERATIONS and out[4] == K and calls == [K]
     assert out[6].tolist() == [K, K]
+
+
+def test_the_prune_reads_the_cut_values_the_check_computed(monkeypatch, tmp_path):
+    """The check's product also gives the cut values at the candidate and the best point (``_Candidate.slack``);
+    at every prune they equal the values computed afresh, also after a freeze compacted the batch and dropped the
+    slots no remaining problem uses (this bundle has such a freeze), so the prune decides as on its own product."""
+    import robrel_torch.solvers.pdsm_adaptive as pa
+    from robrel_torch.solvers.pdsm import pdsm_bounds
+
+    seen = {"checked": 0, "slots_dropped": 0}
+    prune, drop_slots = pa._prune_cuts, pa._drop_unused_slots
+
+    def checked_prune(pb, st, best, cand):
+        if cand.slack is not None:
+            fresh = pb.part.cut_values(torch.stack([cand.theta, best.theta], 1))
+            assert cand.slack.shape == fresh.shape
+            assert (cand.slack - fresh).abs().max() <= 1e-12
+            seen["checked"] += 1
+        return prune(pb, st, best, cand)
+
+    def noted_drop(pb, st, best, cand):
+        if cand is not None and cand.slack is not None and not bool((pb.part.cut_demo >= 0).any(0).all()):
+            seen["slots_dropped"] += 1
+        return drop_slots(pb, st, best, cand)
+
+    monkeypatch.setattr(pa, "_prune_cuts", checked_prune)
+    monkeypatch.setattr(pa, "_drop_unused_slots", noted_drop)
+    bundle = read_bundle(write_many_audits(tmp_path / "bundle", 3, seed=3))
+    fs = FeasibleSet.stack(list(bundle.audits.values()))
+    lo, hi = pdsm_bounds(fs, bundle.c, PDSMConfig(history=False))
+    assert lo.status == Status.CONVERGED and hi.status == Status.CONVERGED
+    assert seen["checked"] > 5 and seen["slots_dropped"] > 0
