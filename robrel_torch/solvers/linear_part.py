@@ -330,9 +330,13 @@ class LinearPart:
 
     def cut_values(self, theta: Tensor) -> Tensor:
         """Scaled cut values ``(N, C)`` at ``theta (N, k)``, or ``(N, q, C)`` at ``q`` points ``(N, q, k)`` of each
-        problem (one product: one read of the cuts)."""
+        problem (one product: one read of the cuts).
+
+        The ``q`` points as the columns of ``cuts @ theta^T``: on the AMD EPYC of ``docs/benchmarks.md`` this
+        float64 product over a batch's cuts (8-15 MB) runs 1.5-2.1x as fast as the row form ``theta @ cuts^T``, and
+        within a microsecond of it on one audit's."""
         if theta.dim() == 3:
-            return torch.bmm(theta, self.cuts.transpose(1, 2)) - self.cut_t.unsqueeze(1)
+            return torch.bmm(self.cuts, theta.transpose(1, 2)).transpose(1, 2) - self.cut_t.unsqueeze(1)
         return rows_times(self.cuts, theta) - self.cut_t
 
     def stacked_products(self, theta: Tensor, lam: Tensor,
