@@ -480,8 +480,8 @@ class LinearPart:
     def add_cuts(self, rows: Tensor, t: Tensor, demo: Tensor, keep: Tensor) -> tuple[int, Tensor]:
         """Add cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
 
-        Rows a problem already has (to 1e-12) are dropped; a problem's new cuts fill its free slots first
-        (:meth:`_place`).  Returns the number of new slots (appended after the others) and which problems
+        Rows a problem already has (to 1e-12) are dropped (:meth:`_present`, through the signatures stored with the
+        cuts); a problem's new cuts fill its free slots first (:meth:`_place`).  Returns the number of new slots (appended after the others) and which problems
         gained a cut ``(N,)``.
         """
         norm = torch.linalg.vector_norm(rows, dim=-1)

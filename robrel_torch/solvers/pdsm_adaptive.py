@@ -11,7 +11,8 @@ A driver (:func:`adaptive_schedule`) over named steps:
   (:meth:`~robrel_torch.solvers.linear_part.StepRows.blocks`), each block through all the steps in turn;
 - :func:`_check` — every ``check_every`` iterations: the exact violation (backward induction) and
   the weak-duality bound of the current and averaged iterates, the best candidate (:class:`_Best`);
-- :func:`_prune_cuts`, :func:`_add_cuts` — drop idle cuts, add the cuts the candidates violate;
+- :func:`_prune_cuts`, :func:`_add_cuts` — drop idle cuts (their values at the candidate and the best point from
+  the check's own product), add the cuts the candidates violate;
 - :func:`_restart` — restart from the candidate and re-balance the primal weight (as PDLP does).
 
 See :mod:`robrel_torch.solvers.pdsm` for the method itself.
