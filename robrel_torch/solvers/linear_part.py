@@ -481,8 +481,8 @@ class LinearPart:
         """Add cuts ``rows (N, q, k)`` (unscaled), ``t (N, q)``, for the entries where ``keep (N, q)``.
 
         Rows a problem already has (to 1e-12) are dropped (:meth:`_present`, through the signatures stored with the
-        cuts); a problem's new cuts fill its free slots first (:meth:`_place`).  Returns the number of new slots (appended after the others) and which problems
-        gained a cut ``(N,)``.
+        cuts); a problem's new cuts fill its free slots first (:meth:`_place`).  Returns the number of new slots
+        (appended after the others) and which problems gained a cut ``(N,)``.
         """
         norm = torch.linalg.vector_norm(rows, dim=-1)
         keep = keep & (norm > 1e-12)
@@ -495,17 +495,22 @@ class LinearPart:
             return 0, keep.any(1)
         return self._place(rows, t, demo, norm, sig, keep), keep.any(1)
 
-    def _signature_vector(self, dtype: torch.dtype, device: torch.device) -> Tensor:
-        """``w (k,)``: a fixed vector in ``[0.5, 1.5)`` (seeded), the same for every problem and batch."""
+    def _signature_vector(self, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, float]:
+        """``w (k,)``, a fixed vector in ``[0.5, 1.5)`` (seeded, the same for every problem and batch), and the
+        filter's tolerance for rows of ``dtype``: ``1e-12 ||w||_1`` (rows equal to 1e-12 entrywise) plus four times
+        the rounding bound ``k eps ||w||_inf sqrt(k)`` of a unit row's product with ``w``."""
         key = (dtype, device)
         if key not in self._w:
             gen = torch.Generator(device="cpu").manual_seed(1)
-            self._w[key] = (torch.rand(self.k, generator=gen, dtype=torch.float64) + 0.5).to(device, dtype)
+            w = torch.rand(self.k, generator=gen, dtype=torch.float64) + 0.5
+            eps = torch.finfo(dtype).eps
+            tol = 1e-12 * float(w.sum()) + 4 * self.k * eps * float(w.max()) * math.sqrt(self.k)
+            self._w[key] = (w.to(device, dtype), tol)
         return self._w[key]
 
     def _signature_of(self, rows: Tensor) -> Tensor:
         """``<row, w>`` of unit rows ``(..., k)``: ``(...)`` (:meth:`_present`'s filter)."""
-        return rows @ self._signature_vector(rows.dtype, rows.device)
+        return rows @ self._signature_vector(rows.dtype, rows.device)[0]
 
     def _signatures(self) -> Tensor:
         """``(N, C)``: the signatures of the stored cuts, kept up to date by every change of the cuts (computed
@@ -539,15 +544,13 @@ class LinearPart:
         return extra
 
     def _present(self, rows: Tensor, t: Tensor, sig: Tensor) -> Tensor:
-        """``(N, q)``: whether unit row ``q`` (rhs ``t``, signature ``sig (N, q)``) equals, to 1e-12 entrywise, a cut its
-        problem has.
+        """``(N, q)``: whether unit row ``q`` (rhs ``t``, signature ``sig (N, q)``) equals, to 1e-12 entrywise, a cut
+        its problem has.
 
         Rows that close have signatures ``<row, w>`` within ``1e-12 ||w||_1`` (plus the rounding of the two
         products): comparing the ``(N, q, C)`` signatures finds the candidate pairs without reading the cuts, and
         only those are compared entrywise (the filter never drops a pair the entrywise test accepts)."""
-        w = self._signature_vector(rows.dtype, rows.device)
-        k, eps = self.k, torch.finfo(rows.dtype).eps
-        tol = 1e-12 * float(w.abs().sum()) + 4 * k * eps * float(w.abs().max()) * math.sqrt(k)
+        tol = self._signature_vector(rows.dtype, rows.device)[1]
         close = ((sig.unsqueeze(2) - self._signatures().unsqueeze(1)).abs() <= tol) \
             & ((t.unsqueeze(2) - self.cut_t.unsqueeze(1)).abs() < 1e-12)
         present = torch.zeros(t.shape, dtype=torch.bool, device=t.device)
