@@ -1,14 +1,23 @@
+import os
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
+from hypothesis import settings
 
 from robrel_torch import Demonstration, FeasibleSet, PolicyComparison, RewardSpace, TrajectoryComparisons
 from robrel_torch.auditing import pipeline
 from robrel_torch.io import BundleSpec, trajectory_id, write_bundle
 from robrel_torch.model.mdp import TabularMDP
 from robrel_torch.testing import random_mdp, random_policy, sample_trajectories
+
+
+# Property tests draw the same examples on every run (CI is reproducible: a red run is a real failure, not a
+# draw); HYPOTHESIS_PROFILE=explore draws fresh ones, to search for new failures.
+settings.register_profile("reproducible", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "reproducible"))
 
 
 @pytest.fixture(autouse=True)

@@ -10,7 +10,7 @@ a batch is done when
 
 - its verified slack is positive and at least :data:`SLATER_QUALITY` of the upper bound, or
 - its verified slack is positive and grew by less than :data:`SLATER_STALL` of itself over the last
-  :data:`SLATER_PATIENCE` checks (the primal point converges long before the dual bound: on the
+  :data:`SLATER_PATIENCE_ITERATIONS` iterations (the primal point converges long before the dual bound: on the
   (50, 4, 10) family PDSM's point is within 3% of ``xi*`` after 1000 iterations, its bound after 2000), or
 - the upper bound is below ``floor`` (nothing as strictly feasible as asked for exists: an empty set
   when ``floor <= 0``);
@@ -38,16 +38,18 @@ from .result import ProgressCallback, SolverProgress, Status
 from .slack_problem import SlackProblem, exact_slack, slack_problem
 from .table import solve_bounds
 
-__all__ = ["SlaterSolve", "slater_solve", "SLATER_QUALITY", "SLATER_STALL", "SLATER_PATIENCE", "SLATER_ITERATIONS",
-           "SLATER_METHODS"]
+__all__ = ["SlaterSolve", "slater_solve", "SLATER_QUALITY", "SLATER_STALL", "SLATER_PATIENCE_ITERATIONS",
+           "SLATER_ITERATIONS", "SLATER_METHODS"]
 
 #: An element is done when its verified slack reaches this fraction of the upper bound ...
 SLATER_QUALITY = 0.9
 #: ... or grew by less than this fraction of itself ...
 SLATER_STALL = 0.05
-#: ... over this many checks (2 stopped at 30% of the exact slack on a tabular set with linear feedback, where
-#: PDSM's point plateaus for 3 checks between cut updates; 4 reached it).
-SLATER_PATIENCE = 4
+#: ... over this many iterations (the solver's checks that far back).  Tuned in checks of 100 iterations: 2 checks
+#: stopped at 30% of the exact slack on a tabular set with linear feedback, where PDSM's point plateaus for 3
+#: checks between cut updates; 4 reached it.  Counted in iterations since PDSM checks every 50: 4 of its checks
+#: stopped a 2-feature set at 58% of the slack after 250 iterations, where 400 iterations reach all of it.
+SLATER_PATIENCE_ITERATIONS = 400
 #: The default iteration budget of the slack problem.
 SLATER_ITERATIONS = 5000
 #: The first-order solvers :func:`slater_solve` runs.
@@ -86,7 +88,7 @@ class _Watch:
         self.theta = fs.space.center().expand(*fs.batch_shape, fs.space.dim).clone()
         self.slack = exact_slack(fs, self.theta, problem.cap)
         self.upper = torch.full_like(self.slack, problem.cap)
-        self.trail: list[Tensor] = []
+        self.trail: list[tuple[int, Tensor]] = []  # (iteration, best verified slack) at each check
 
     def offer(self, theta_ext: Tensor, dual_bound: Tensor | None) -> None:
         """A point ``theta_ext (*batch, k')`` of the slack problem and its dual bound ``(*batch,)`` (of ``-xi``)."""
@@ -100,20 +102,21 @@ class _Watch:
             if dual_bound is not None:
                 self.upper = torch.minimum(self.upper, -dual_bound.to(torch.float64))
 
-    def done(self) -> Tensor:
-        """``(*batch,)`` bool: the element needs no more iterations."""
+    def done(self, iteration: int) -> Tensor:
+        """``(*batch,)`` bool: the element needs no more iterations (at ``iteration``)."""
         positive = self.slack > 0
         good = positive & (self.slack >= self.quality * self.upper)
         stalled = torch.zeros_like(positive)
-        if len(self.trail) > SLATER_PATIENCE:
-            stalled = positive & (self.slack - self.trail[-SLATER_PATIENCE - 1] <= SLATER_STALL * self.slack)
+        back = [slack for it, slack in self.trail if it <= iteration - SLATER_PATIENCE_ITERATIONS]
+        if back:  # the best slack of the last check at least the patience ago
+            stalled = positive & (self.slack - back[-1] <= SLATER_STALL * self.slack)
         return good | stalled | (self.upper < self.floor)
 
     def __call__(self, progress: SolverProgress) -> bool:
         stop = bool(self.callback(progress)) if self.callback is not None else False
         self.offer(progress.theta[0], progress.dual_bound[0])
-        self.trail.append(self.slack.clone())
-        return stop or bool(self.done().all())
+        self.trail.append((int(progress.iteration), self.slack.clone()))
+        return stop or bool(self.done(int(progress.iteration)).all())
 
 
 def _config(method: str, config: PDSMConfig | PDHGConfig | None) -> PDSMConfig | PDHGConfig:

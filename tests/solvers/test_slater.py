@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from robrel_torch import FeasibleSet, InputDataError
 from robrel_torch.solvers.lp import slater_slack
@@ -22,6 +22,8 @@ problems = st.builds(
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(pr=problems)
+@example(pr=random_problem(2, 3, 1, seed=220, features=2, demonstrations=2, trajectory_comparisons=2,
+                           policy_comparisons=2))  # stopped at 58% of the slack when the stall window was 4 checks
 def test_the_first_order_point_is_strictly_feasible_and_close_to_the_lps_slack(pr):
     """Where the LP says xi > 0 the point is strictly feasible (verified exactly) with at least 75% of the LP's slack
     (on 60 such problems the smallest ratio measured is 0.92, the median 1.0); the dual bound is an upper bound."""
