@@ -222,3 +222,23 @@ def test_duplicate_cuts_are_found_by_their_signatures_as_by_comparing_every_pair
     other, _, _, _ = _dense_part(1)
     other.set_cuts(sub.cuts.clone(), sub.cut_t.clone(), sub.cut_demo.clone(), sub.cut_norm.clone())
     assert torch.equal(_signature_test(other, rows[idx] * 3.0, t[idx] * 3.0), want)
+
+
+def test_a_float32_solve_drops_duplicate_cuts_too():
+    """In float32 a unit row's product with itself rounds to 1 or just below, so a test ``dot > 1 - 1e-9`` (the
+    threshold rounds to 1 in float32) missed every duplicate; the signature filter's tolerance follows the dtype."""
+    from robrel_torch.solvers.pdsm import _without_demonstrations
+
+    pr = random_problem(4, 2, 3, seed=0, demonstrations=0, trajectory_comparisons=6, policy_comparisons=2)
+    fs = _without_demonstrations(pr.feasible_set.to(dtype=torch.float32))
+    N, k = 2, fs.space.dim
+    part = LinearPart(fs, torch.ones(N, fs.n_constraints, dtype=torch.float32), N, k, torch.float32,
+                      torch.device("cpu"), 2)
+    g = torch.Generator().manual_seed(5)
+    rows = torch.randn(N, 6, k, generator=g).float()
+    t = torch.randn(N, 6, generator=g).float()
+    ids, yes = torch.zeros(N, 6, dtype=torch.int64), torch.ones(N, 6, dtype=torch.bool)
+    assert part.add_cuts(rows, t, ids, yes)[0] == 6
+    appended, gained = part.add_cuts(rows, t, ids, yes)  # the same rows again: all present
+    assert appended == 0 and not bool(gained.any()) and part.C == 6
+    assert torch.equal(_signature_test(part, rows, t), torch.ones(N, 6, dtype=torch.bool))
