@@ -21,7 +21,7 @@ from torch import Tensor
 from ..model.feasible_set import FeasibleSet
 from .compaction import select_blocks
 from .cpu_cache import l2_cache_bytes
-from .shared import top_singular_pair
+from .shared import generic_start, top_singular_pair
 
 __all__ = ["LinearPart", "StepRows", "DENSE_LIMIT", "SPARSE_BELOW", "FLOAT32_FROM", "BLOCK_BYTES", "BLOCK_FROM_BYTES",
            "BLOCK_MIN_L2", "rows_times", "times_rows"]
@@ -416,9 +416,7 @@ class LinearPart:
         vector an earlier estimate returned) or, without one, every problem from the same fixed vector, so a
         problem's estimate never depends on its batch.  A problem whose ``start`` is zero (its rows were all
         zero at the earlier estimate) starts from the fixed vector too."""
-        gen = torch.Generator(device="cpu").manual_seed(0)
-        v = (torch.rand(theta.shape[-1], generator=gen, dtype=theta.dtype) + 0.5).to(theta.device)
-        fixed = (v / torch.linalg.vector_norm(v).clamp_min(1e-300)).expand(theta.shape).contiguous()
+        fixed = generic_start(theta.shape[-1], theta.dtype, theta.device).expand(theta.shape).contiguous()
         if start is None:
             start = fixed
         else:

@@ -64,8 +64,8 @@ from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
 from .pdhg_precision import iteration_dtype, missing_members
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
-from .shared import (box_min, check_objective, check_senses, power_iteration, restart_due, tile_leading,
-                     update_primal_weight)
+from .shared import (box_min, check_objective, check_senses, generic_start, power_iteration, restart_due,
+                     tile_leading, update_primal_weight)
 
 __all__ = ["PDHGConfig", "pdhg_bounds", "LPOperator"]
 
@@ -572,11 +572,30 @@ def _certificate(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], y: Tensor)
 
 
 def _step_size(lp: _ScaledLP) -> Tensor:
-    """``0.95 / ||K~||_2`` per problem ``(1, B, 1)`` (power iteration on ``K~^T K~``)."""
+    """``0.95 / ||K~||_2`` per problem ``(1, B, 1)``: :data:`STEP_NORM_ITERATIONS` power iterations on ``K~^T K~`` from
+    the all-ones vector, checked against ``||K~ g||`` for the unit :func:`~robrel_torch.solvers.shared.generic_start`
+    ``g`` (a lower bound on ``||K~||``: one more product).
+
+    A problem whose estimate falls below that bound started (nearly) in the null space of ``K~``: a tabular set with
+    trajectory comparisons alone has every row summing to zero (``H`` entries ``+1``, ``H`` entries ``-1``), so after
+    a symmetric scaling ``K~ 1 = 0``, the estimate was 0 and the step ``9.5e11``. Such a problem gets the power
+    iteration from ``g`` instead; every other keeps the ones-start estimate, and so its iterations."""
     _, B = lp.shape
-    v = torch.ones(1, B, lp.op.nx, dtype=lp.cs.dtype, device=lp.cs.device)
-    norm = power_iteration(lambda u: lp.KTt(lp.Kt(u)), v, 30) if lp.op.ny else v.new_ones(1, B, 1)
+    nx = lp.op.nx
+    ones = torch.ones(1, B, nx, dtype=lp.cs.dtype, device=lp.cs.device)
+    if not lp.op.ny:
+        return 0.95 * ones[..., :1]
+    normal = lambda u: lp.KTt(lp.Kt(u))  # noqa: E731
+    norm = power_iteration(normal, ones, STEP_NORM_ITERATIONS)
+    g = generic_start(nx, lp.cs.dtype, lp.cs.device).expand(1, B, nx).contiguous()
+    fooled = norm < torch.linalg.vector_norm(lp.Kt(g), dim=-1, keepdim=True)
+    if bool(fooled.any()):
+        norm = torch.where(fooled, power_iteration(normal, g, STEP_NORM_ITERATIONS), norm)
     return 0.95 / norm.clamp_min(1e-12)
+
+
+#: Power iterations of :func:`_step_size`.
+STEP_NORM_ITERATIONS = 30
 
 
 def _initial_primal_weight(lp: _ScaledLP, choice: str | float) -> Tensor:

@@ -15,6 +15,7 @@ from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 
 __all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration", "top_singular_pair",
+           "generic_start",
            "update_primal_weight", "restart_due", "tile_leading", "RESTART_SUFFICIENT", "RESTART_NECESSARY",
            "RESTART_ARTIFICIAL"]
 
@@ -70,6 +71,19 @@ def tile_leading(t: Tensor, m: int) -> Tensor:
 def box_min(g: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
     """``min_{lower <= u <= upper} <g, u>`` in closed form: ``sum_j min(g_j lower_j, g_j upper_j)`` (last axis)."""
     return torch.minimum(g * lower, g * upper).sum(-1)
+
+
+def generic_start(n: int, dtype: torch.dtype, device: torch.device | str) -> Tensor:
+    """``(n,)``: a fixed unit vector with entries proportional to ``[0.5, 1.5)`` (seeded, the same for every problem
+    and batch), the start of a power iteration that knows no better one.
+
+    Not the all-ones vector: a trajectory comparison's row (``+1`` on the rejected trajectory's ``H`` state-actions,
+    ``-1`` on the preferred one's) sums to zero, so a tabular set with comparisons alone can have every row
+    orthogonal to the ones (exactly so after a symmetric scaling), and a power iteration started there estimates
+    ``||K|| = 0``."""
+    gen = torch.Generator(device="cpu").manual_seed(0)
+    v = (torch.rand(n, generator=gen, dtype=dtype) + 0.5).to(device)
+    return v / torch.linalg.vector_norm(v).clamp_min(1e-300)
 
 
 def power_iteration(normal: Callable[[Tensor], Tensor], v: Tensor, iterations: int) -> Tensor:

@@ -5,7 +5,7 @@ import warnings
 
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from robrel_torch import ConvergenceWarning, PDHGConfig, PDSMConfig, TrajectoryComparisons, audit
 from robrel_torch.solvers.lp import lp_bound
@@ -43,6 +43,10 @@ def test_certified_interval_contains_the_exact_bounds(pr, iterations):
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(pr=problems, method=st.sampled_from(["pdsm", "pdhg"]))
+# found by HYPOTHESIS_PROFILE=explore: every comparison row orthogonal to the ones vector, where PDHG's step-size
+# power iteration used to start (it stalled at 100,000 iterations, m's interval 0.060 wide against 0.03)
+@example(pr=random_problem(2, 3, 3, seed=1400, features=None, demonstrations=0, trajectory_comparisons=4,
+                           policy_comparisons=0), method="pdhg")
 def test_first_order_certificates_contain_the_exact_bounds_and_are_narrow(pr, method):
     """The first-order Slater point (PDSM on the slack problem) and the default certified-gap rule: every interval
     contains the LP's bound and is at most 0.01 H wide (measured: 160 of 160 such audits, 80 problems x 2 methods)."""

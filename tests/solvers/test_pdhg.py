@@ -1,11 +1,13 @@
 """method="pdhg": PDLP-style PDHG on the value-variable LP, against the exact LP."""
 
 import dataclasses
+import warnings
 
 import pytest
 import torch
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
-from robrel_torch import FeasibleSet
+from robrel_torch import ConvergenceWarning, FeasibleSet
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
 from robrel_torch.testing import random_problem
@@ -396,3 +398,50 @@ def test_batch_operator_built_at_once_equals_audit_by_audit(features, dense_pc, 
     assert (got_pc is None) == (ref_pc is None) == (not dense_pc)
     if dense_pc:
         assert torch.allclose(got_pc, ref_pc, rtol=1e-13, atol=1e-15) and float(got_pc.abs().sum()) > 0
+
+
+# A tabular set with trajectory comparisons alone: every row of K sums to zero (H state-actions +1, H -1), and after
+# the scaling every row of K~ is orthogonal to the all-ones vector. The step size's power iteration started there
+# estimated ||K~|| = 0 (clamped to 1e-12, a step of 9.5e11): the first dual step moved 1.4e11, the primal weight went
+# to 1.2e15 at the second restart, and PDHG stalled 100,000 iterations at 0.044 from m (found by hypothesis's
+# explore profile, tests/auditing/test_certificate.py). Reference: the singular values of the dense K~ (LAPACK).
+ORTHOGONAL_TO_ONES = dict(S=2, A=3, H=3, seed=1400, features=None, demonstrations=0, trajectory_comparisons=4,
+                          policy_comparisons=0)
+
+
+def test_the_step_size_is_not_fooled_by_rows_orthogonal_to_the_ones_vector():
+    from robrel_torch.solvers.pdhg import _build, _step_size
+
+    pr = random_problem(**ORTHOGONAL_TO_ONES)
+    lp = _build(pr.feasible_set, pr.c, ("min", "max"), PDHGConfig())
+    K = lp.mat[0].to_dense()  # the explicit scaled operator of this one-audit batch
+    assert float((K @ torch.ones(K.shape[1], dtype=K.dtype)).abs().max()) < 1e-12  # the case: ones in null(K~)
+    sigma = float(torch.linalg.svdvals(K)[0])
+    assert float(_step_size(lp).flatten()[0]) == pytest.approx(0.95 / sigma, rel=1e-6)
+
+
+def test_pdhg_converges_where_every_row_is_orthogonal_to_the_ones_vector():
+    pr = random_problem(**ORTHOGONAL_TO_ONES)
+    lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
+    _check(pr.feasible_set, pr.c, lo, hi, ORTHOGONAL_TO_ONES["H"])
+    assert lo.iterations <= 2000  # it stalled at the 100,000-iteration budget before
+
+
+small_problems = st.builds(
+    lambda seed, S, A, H, feats, nd, nt, npc: random_problem(S, A, H, seed=seed, features=feats, demonstrations=nd,
+                                                             trajectory_comparisons=nt, policy_comparisons=npc),
+    seed=st.integers(0, 10**6), S=st.integers(2, 5), A=st.integers(1, 3), H=st.integers(1, 4),
+    feats=st.sampled_from([None, 2, 3]), nd=st.integers(0, 2), nt=st.integers(0, 6), npc=st.integers(0, 2),
+)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(pr=small_problems)
+@example(pr=random_problem(**ORTHOGONAL_TO_ONES))
+def test_pdhg_converges_to_the_lp_on_small_random_problems(pr):
+    """PDHG's defaults on every kind of small set (features or tabular, with or without demonstrations, comparisons
+    or none): converged, within 0.01 H of the LP, dual bounds valid (the checks of :func:`_check`)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ConvergenceWarning)  # a stall is a failure here
+        lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
+    _check(pr.feasible_set, pr.c, lo, hi, pr.feasible_set.space.shape[0])
