@@ -15,6 +15,7 @@ lazily: only this backend needs it.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Sequence
@@ -151,6 +152,14 @@ LP_SOLVERS = ("auto", "highs", "highs-ipm", "highs-ds")
 #: ``solver="auto"`` runs interior point (with crossover) above this many LP variables, HiGHS' own choice
 #: (dual simplex) below: both bounds at (50, 4, 10), 3,000 variables, 3.1 s vs 7.8 s; at (12, 3, 5) equal.
 LP_IPM_VARIABLES = 2_000
+#: HiGHS' primal and dual feasibility tolerances (its own defaults are 1e-7), for every LP of this module. On a set
+#: with an empty interior a default-tolerance solution can violate a constraint by 1e-9 and gain far more than that
+#: in the objective: on ``random_problem(5, 3, 3, seed=23305, demonstrations=3, trajectory_comparisons=6,
+#: slack=0.0)`` HiGHS gave ``m = -0.770762`` from a reward violating a demonstration by 1.8e-9, against
+#: ``-0.766043`` at 1e-10, whose reward violates nothing (4e-16), and PDSM's weak-duality bound ``-0.768761`` lies
+#: between them. At 1e-10 the families' LPs at (50, 4, 10) and (100, 5, 20) solve in the same time to the same
+#: values, and 300 random small LPs (most with empty interiors) move by 4e-14 at most.
+LP_FEASIBILITY_TOLERANCE = 1e-10
 
 
 @dataclass(frozen=True)
@@ -163,16 +172,27 @@ class LPConfig:
             crossover: an exact vertex, faster on the large value-variable LPs) or ``"highs-ds"``
             (dual simplex).
         time_limit: HiGHS time limit in seconds per bound, or ``None``.
+        feasibility_tolerance: HiGHS' primal and dual feasibility tolerances
+            (:data:`LP_FEASIBILITY_TOLERANCE`).
     """
 
     solver: str = "auto"
     time_limit: float | None = None
+    feasibility_tolerance: float = LP_FEASIBILITY_TOLERANCE
 
     def __post_init__(self) -> None:
         if self.solver not in LP_SOLVERS:
             raise InputDataError(f"solver must be one of {LP_SOLVERS}, got {self.solver!r}")
         if self.time_limit is not None and not (isinstance(self.time_limit, (int, float)) and self.time_limit > 0):
             raise InputDataError(f"time_limit must be a positive number of seconds, got {self.time_limit!r}")
+        tol = self.feasibility_tolerance
+        if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
+            raise InputDataError(f"feasibility_tolerance must be a number in (0, 1), got {tol!r}")
+
+
+def _tolerances(tol: float = LP_FEASIBILITY_TOLERANCE) -> dict[str, float]:
+    """HiGHS options for ``tol`` as both the primal and the dual feasibility tolerance."""
+    return {"primal_feasibility_tolerance": float(tol), "dual_feasibility_tolerance": float(tol)}
 
 
 def lp_bounds(fs: FeasibleSet, c: Tensor, config: LPConfig | None = None, *,
@@ -265,7 +285,7 @@ def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig, built: tup
     sign = 1.0 if sense == "min" else -1.0
     obj = np.zeros(data.n_vars)
     obj[: data.k] = sign * ctheta
-    options = {"presolve": True}
+    options = {"presolve": True, **_tolerances(cfg.feasibility_tolerance)}
     if cfg.time_limit is not None:
         options["time_limit"] = float(cfg.time_limit)
     solver = cfg.solver
@@ -332,7 +352,7 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
     obj = np.zeros(data.n_vars + 1)
     obj[-1] = -1.0
     bounds = _bounds(fs, data.n_vars) + [(None, cap)]
-    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs")
+    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs", options=_tolerances())
     if res.status != 0:
         raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
     theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
@@ -393,7 +413,7 @@ def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
     A = sp.hstack([data.A, col]).tocsr()
     obj = np.concatenate([np.zeros(data.n_vars), np.ones(n)])
     bounds = _bounds(fs, data.n_vars) + [(0.0, None)] * n
-    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs")
+    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs", options=_tolerances())
     if res.status != 0:
         raise RobrelError(f"relaxation LP failed (HiGHS status {res.status}: {res.message})")
     s = torch.as_tensor(res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)

@@ -246,7 +246,7 @@ def test_journal_settings_name_the_method_that_runs(problem, capsys, monkeypatch
         interrupt_after(m, 1)
         assert run(capsys, "audit", problem.path, "--quiet", "--json", out, "--method", "lp")[0] == 130
     header = json.loads(out.with_name("r.json.partial.jsonl").read_text().splitlines()[0])
-    assert header["settings"] == {"method": "lp", "solver": "auto", "time_limit": None}
+    assert header["settings"] == {"method": "lp", "solver": "auto", "time_limit": None, "feasibility_tolerance": 1e-10}
     calls = []
     monkeypatch.setattr(batch, "solve_audits", lambda a, *x, **k: calls.append([n for n, _ in a]) or real(a, *x, **k))
     assert run(capsys, "audit", problem.path, "--quiet", "--json", out, "--resume")[0] == 0

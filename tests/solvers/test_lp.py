@@ -3,8 +3,9 @@
 import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InfeasibleFeedbackError
-from robrel_torch.solvers.lp import lp_bound, slater_slack
+from robrel_torch import FeasibleSet, InfeasibleFeedbackError, InputDataError
+from robrel_torch.solvers.lp import LPConfig, lp_bound, slater_slack
+from robrel_torch.solvers.pdsm import pdsm_bounds
 from robrel_torch.model.feedback import TrajectoryComparisons
 from robrel_torch.testing import random_problem
 
@@ -157,3 +158,32 @@ def test_lp_bounds_build_each_lp_once_for_both_senses(batched, spy, tmp_path):
         assert torch.equal(got_lo, ref_lo.value) and torch.equal(got_hi, ref_hi.value)
         assert float(ref_lo.value) < float(ref_hi.value)
     assert float(lo.seconds) > 0 and float(hi.seconds) > 0
+
+
+# Three exactly optimal demonstrations (t = 0) and comparisons at the true reward's values: the set has an empty
+# interior (found by a sweep of PDSM's dual bound against the LP: the bound was 0.002 above HiGHS' default "m").
+EMPTY_INTERIOR = dict(S=5, A=3, H=3, seed=23305, features=None, demonstrations=3, trajectory_comparisons=6,
+                      policy_comparisons=2, slack=0.0)
+
+
+def test_a_set_with_an_empty_interior_gets_its_exact_minimum_not_a_tolerance_artefact():
+    """References: the exact violation of the returned reward (backward induction) and PDSM's weak-duality bound,
+    an independent lower bound on ``m``. At HiGHS' default tolerance (1e-7) the reward lies outside the set and its
+    value below that bound; at :data:`~robrel_torch.solvers.lp.LP_FEASIBILITY_TOLERANCE` it lies in the set (to
+    rounding) and above the bound."""
+    pr = random_problem(**EMPTY_INTERIOR)
+    fs = pr.feasible_set
+    with pytest.raises(InfeasibleFeedbackError):  # the case: every threshold 1e-7 tighter empties the set
+        lp_bound(fs.with_thresholds(torch.full((fs.n_constraints,), -1e-7, dtype=torch.float64)), pr.c, "min")
+    certified, _ = pdsm_bounds(fs, pr.c)
+    lo = lp_bound(fs, pr.c, "min")
+    assert float(lo.max_violation) <= 1e-12
+    assert float(certified.dual_bound) <= float(lo.value) + 1e-9
+    loose = lp_bound(fs, pr.c, "min", LPConfig(feasibility_tolerance=1e-7))
+    assert float(loose.max_violation) > 1e-10 and float(loose.value) < float(certified.dual_bound) - 1e-3
+
+
+@pytest.mark.parametrize("bad", [0, 0.0, -1e-9, 1.0, float("nan"), True, "1e-9"])
+def test_the_feasibility_tolerance_is_checked(bad):
+    with pytest.raises(InputDataError, match="feasibility_tolerance"):
+        LPConfig(feasibility_tolerance=bad)
