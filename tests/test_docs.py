@@ -110,3 +110,17 @@ def test_a_drifted_readme_figure_is_caught():
         _assert_shown("audit default\n  m = -0.620717   M = 1.02087   x_robust = 0.200087\n", printed)
     with pytest.raises(AssertionError):
         _assert_shown("audit default\n  source  x\n", printed)
+
+
+PATH_MENTION = re.compile(r"\b((?:tests|benchmarks|robrel_torch)/[A-Za-z0-9_/]+\.py)\b")
+
+
+def test_every_source_file_the_docs_and_benchmarks_name_exists():
+    """A module, test or benchmark named by path in the README, docs/*.md, the benchmarks or the package's docstrings
+    exists: moving a file (as the layout change of the solver-contract issue did) must not leave a stale name (a
+    benchmark that runs ``tests/test_fuzz_bundle.py`` after it moved to ``tests/io/`` fails without a word)."""
+    texts = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "benchmarks").glob("*.py")),
+             *sorted((ROOT / "robrel_torch").rglob("*.py"))]
+    missing = sorted({f"{t.relative_to(ROOT)}: {m}" for t in texts for m in PATH_MENTION.findall(t.read_text(encoding="utf-8"))
+                      if not (ROOT / m).exists()})
+    assert not missing, missing
