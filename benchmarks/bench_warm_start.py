@@ -6,7 +6,7 @@ For each seed: a random problem (10 states, 3 actions, H = 5, 1 demonstration an
 comparisons) is solved to convergence; one comparison consistent with the hidden
 reward is added; the auditor refreshes warm (from its PDSM state) and a fresh auditor solves
 cold. Both stop by the same rule; the table gives iterations, seconds and the error against
-the exact LP. One thread. Writes benchmarks/results/warm_start.json.
+the exact LP. One thread. Writes ``--out`` (default benchmarks/results/warm_start.json).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from robrel_torch.testing import random_problem
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "warm_start.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -66,7 +67,7 @@ def main() -> None:
         rows.append(row)
         print(f"{seed:>4} {row['cold_iterations']:>8} {row['warm_iterations']:>8} {row['ratio']:>6.1f} "
               f"{t_cold:>7.2f} {t_warm:>7.2f} {row['cold_error']:>9.4f} {row['warm_error']:>9.4f}")
-    out = Path(__file__).parent / "results" / "warm_start.json"
+    out = Path(args.out)
     out.write_text(json.dumps({"threads": 1, "rows": rows}, indent=1))
 
 
