@@ -11,13 +11,9 @@ from robrel_torch import ConvergenceWarning, PDHGConfig, PDSMConfig, TrajectoryC
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.slater_point import slater_point
 from robrel_torch.testing import random_problem
+from strategies import small_random_problems
 
-problems = st.builds(
-    lambda seed, S, A, H, feats, nd, nt, npc: random_problem(S, A, H, seed=seed, features=feats, demonstrations=nd,
-                                                             trajectory_comparisons=nt, policy_comparisons=npc),
-    seed=st.integers(0, 10**6), S=st.integers(2, 5), A=st.integers(1, 3), H=st.integers(1, 4),
-    feats=st.sampled_from([None, 2, 3]), nd=st.integers(0, 2), nt=st.integers(0, 6), npc=st.integers(0, 2),
-)
+problems = small_random_problems
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -5,12 +5,13 @@ import warnings
 
 import pytest
 import torch
-from hypothesis import HealthCheck, example, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings
 
 from robrel_torch import ConvergenceWarning, FeasibleSet
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.solvers.pdhg import PDHGConfig, pdhg_bounds
 from robrel_torch.testing import random_problem
+from strategies import small_random_problems
 
 CASES = [
     dict(S=5, A=3, H=4, demonstrations=1, trajectory_comparisons=5, policy_comparisons=2),
@@ -427,16 +428,8 @@ def test_pdhg_converges_where_every_row_is_orthogonal_to_the_ones_vector():
     assert lo.iterations <= 2000  # it stalled at the 100,000-iteration budget before
 
 
-small_problems = st.builds(
-    lambda seed, S, A, H, feats, nd, nt, npc: random_problem(S, A, H, seed=seed, features=feats, demonstrations=nd,
-                                                             trajectory_comparisons=nt, policy_comparisons=npc),
-    seed=st.integers(0, 10**6), S=st.integers(2, 5), A=st.integers(1, 3), H=st.integers(1, 4),
-    feats=st.sampled_from([None, 2, 3]), nd=st.integers(0, 2), nt=st.integers(0, 6), npc=st.integers(0, 2),
-)
-
-
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(pr=small_problems)
+@given(pr=small_random_problems)
 @example(pr=random_problem(**ORTHOGONAL_TO_ONES))
 def test_pdhg_converges_to_the_lp_on_small_random_problems(pr):
     """PDHG's defaults on every kind of small set (features or tabular, with or without demonstrations, comparisons

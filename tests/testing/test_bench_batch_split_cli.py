@@ -1,13 +1,13 @@
 """The batch split benchmark (benchmarks/bench_batch_split.py): its parts add up to each run's time, the batched and
 one-by-one runs take the same member steps, and the timed functions are put back, even after an error."""
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from script_module import load_script
 
 from robrel_torch.solvers import pdsm_adaptive
 
@@ -15,10 +15,7 @@ SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_batch_split
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("bench_batch_split", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(SCRIPT)
 
 
 def test_the_split_adds_up_and_both_runs_take_the_same_member_steps(tmp_path):

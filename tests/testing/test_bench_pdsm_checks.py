@@ -1,22 +1,19 @@
 """The PDSM check-interval benchmark: its summary's ratios against the first interval, a small run end to end, and
 bad arguments refused before any solve."""
 
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from script_module import load_script
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "bench_pdsm_checks.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("bench_pdsm_checks", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(SCRIPT)
 
 
 def test_summary_ratios_are_against_the_first_interval_on_the_same_problem():
