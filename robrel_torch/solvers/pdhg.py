@@ -571,6 +571,10 @@ def _certificate(fs: FeasibleSet, c: Tensor, senses: tuple[str, ...], y: Tensor)
     return -(q * y).sum(-1) + box_min(cvec + op.transpose(y), xlo, xhi)
 
 
+#: Power iterations of :func:`_step_size`.
+STEP_NORM_ITERATIONS = 30
+
+
 def _step_size(lp: _ScaledLP) -> Tensor:
     """``0.95 / ||K~||_2`` per problem ``(1, B, 1)``: :data:`STEP_NORM_ITERATIONS` power iterations on ``K~^T K~`` from
     the all-ones vector, checked against ``||K~ g||`` for the unit :func:`~robrel_torch.solvers.shared.generic_start`
@@ -585,17 +589,16 @@ def _step_size(lp: _ScaledLP) -> Tensor:
     ones = torch.ones(1, B, nx, dtype=lp.cs.dtype, device=lp.cs.device)
     if not lp.op.ny:
         return 0.95 * ones[..., :1]
-    normal = lambda u: lp.KTt(lp.Kt(u))  # noqa: E731
+
+    def normal(u: Tensor) -> Tensor:
+        return lp.KTt(lp.Kt(u))
+
     norm = power_iteration(normal, ones, STEP_NORM_ITERATIONS)
     g = generic_start(nx, lp.cs.dtype, lp.cs.device).expand(1, B, nx).contiguous()
     fooled = norm < torch.linalg.vector_norm(lp.Kt(g), dim=-1, keepdim=True)
     if bool(fooled.any()):
         norm = torch.where(fooled, power_iteration(normal, g, STEP_NORM_ITERATIONS), norm)
     return 0.95 / norm.clamp_min(1e-12)
-
-
-#: Power iterations of :func:`_step_size`.
-STEP_NORM_ITERATIONS = 30
 
 
 def _initial_primal_weight(lp: _ScaledLP, choice: str | float) -> Tensor:

@@ -14,10 +14,9 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 
-__all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "power_iteration", "top_singular_pair",
-           "generic_start",
-           "update_primal_weight", "restart_due", "tile_leading", "RESTART_SUFFICIENT", "RESTART_NECESSARY",
-           "RESTART_ARTIFICIAL"]
+__all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "generic_start", "power_iteration",
+           "top_singular_pair", "update_primal_weight", "restart_due", "tile_leading", "RESTART_SUFFICIENT",
+           "RESTART_NECESSARY", "RESTART_ARTIFICIAL"]
 
 SENSES = ("min", "max")
 #: cuPDLP's adaptive-restart criteria (Lu & Yang 2023): restart when the candidate's error is below
