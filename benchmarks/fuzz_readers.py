@@ -1,6 +1,6 @@
 """Fuzz the bundle readers with >= 10,000 generated inputs and print the counts.
 
-    PYTHONPATH=. python benchmarks/fuzz_readers.py [--examples N] [--out FILE]
+    PYTHONPATH=. python benchmarks/fuzz_readers.py [--examples N] [--out FILE] [--profile explore|reproducible]
 
 Runs ``tests/io/test_fuzz_bundle.py`` with ``ROBREL_FUZZ_EXAMPLES=N`` per test (mutations and
 random bytes: N each; ``robrel validate``: N/5) under hypothesis's ``explore`` profile (fresh
@@ -29,13 +29,15 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--examples", type=int, default=4600, help="examples per fuzz test (default 4600: >10,000 inputs)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fuzz_readers.json"))
+    ap.add_argument("--profile", choices=("explore", "reproducible"), default="explore",
+                    help="hypothesis profile (tests/conftest.py): fresh draws (the default) or the suite's fixed ones")
     args = ap.parse_args()
     if args.examples < 1:
         ap.error("--examples must be >= 1")
     with tempfile.TemporaryDirectory() as d:
         rep = Path(d) / "counts.json"
         env = dict(os.environ, ROBREL_FUZZ_EXAMPLES=str(args.examples), ROBREL_FUZZ_REPORT=str(rep),
-                   HYPOTHESIS_PROFILE="explore", PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+                   HYPOTHESIS_PROFILE=args.profile, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                                str(FUZZ_TESTS), "-k", "fuzz"], env=env, cwd=ROOT)

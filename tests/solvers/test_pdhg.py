@@ -438,3 +438,23 @@ def test_pdhg_converges_to_the_lp_on_small_random_problems(pr):
         warnings.simplefilter("error", ConvergenceWarning)  # a stall is a failure here
         lo, hi = pdhg_bounds(pr.feasible_set, pr.c)
     _check(pr.feasible_set, pr.c, lo, hi, pr.feasible_set.space.shape[0])
+
+
+def test_a_batch_restarts_only_the_fooled_problems_step_size():
+    """A batch of the set above and a set whose ones-start estimate is right: the first gets its estimate from the
+    generic start, the second keeps its ones-start estimate (so its iterations do not change), each as alone."""
+    from robrel_torch.solvers.pdhg import _build, _step_size
+    from robrel_torch.solvers.shared import power_iteration
+
+    a = random_problem(**ORTHOGONAL_TO_ONES)
+    b = random_problem(**{**ORTHOGONAL_TO_ONES, "seed": 1})
+    lp_b = _build(b.feasible_set, b.c, ("min", "max"), PDHGConfig())
+    ones = torch.ones(1, 1, lp_b.op.nx, dtype=torch.float64)
+    ones_estimate = float(power_iteration(lambda u: lp_b.KTt(lp_b.Kt(u)), ones, 30))
+    assert ones_estimate > 0.5  # the premise: b is not fooled
+    alone = [float(_step_size(_build(p.feasible_set, p.c, ("min", "max"), PDHGConfig())).flatten()[0]) for p in (a, b)]
+    lp = _build(FeasibleSet.stack([a.feasible_set, b.feasible_set]), torch.stack([a.c, b.c]), ("min", "max"),
+                PDHGConfig())
+    batched = _step_size(lp).flatten().tolist()
+    assert batched == pytest.approx(alone, rel=1e-12)
+    assert alone[1] == pytest.approx(0.95 / ones_estimate, rel=1e-12) and alone[0] < 1.0

@@ -1,5 +1,5 @@
-"""The reader fuzz benchmark (benchmarks/fuzz_readers.py) runs the fuzz tests where they live, on fresh draws, and
-writes its counts where it is told."""
+"""The reader fuzz benchmark (benchmarks/fuzz_readers.py) runs the fuzz tests where they live and writes its counts
+where it is told (here on the suite's fixed draws; the benchmark's default is fresh ones)."""
 
 import json
 import subprocess
@@ -11,8 +11,8 @@ SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_readers.py"
 
 def test_a_short_fuzz_run_generates_inputs_and_passes(tmp_path):
     out = tmp_path / "fuzz.json"
-    run = subprocess.run([sys.executable, str(SCRIPT), "--examples", "3", "--out", str(out)], capture_output=True,
-                         text=True, timeout=600)
+    run = subprocess.run([sys.executable, str(SCRIPT), "--examples", "3", "--out", str(out), "--profile", "reproducible"],
+                         capture_output=True, text=True, timeout=600)  # the suite's fixed draws: CI stays reproducible
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     counts = json.loads(out.read_text())
     assert counts["pytest_exit"] == 0 and counts["inputs"] > 0
