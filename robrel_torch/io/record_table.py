@@ -253,5 +253,7 @@ def read_records(path: str | Path, required: Sequence[str], optional: Sequence[s
 
 
 def has_value(rows: Sequence[Mapping], column: str) -> bool:
-    """Whether some row has a non-empty cell in ``column``."""
-    return any(not (r.get(column) is None or (isinstance(r.get(column), str) and r.get(column) == "")) for r in rows)
+    """Whether some row has a non-empty cell in ``column`` (a cell of spaces is empty, as :meth:`Records.number` and
+    the other readers take it)."""
+    return any(not (r.get(column) is None or (isinstance(r.get(column), str) and r.get(column).strip() == ""))
+               for r in rows)

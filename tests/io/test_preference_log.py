@@ -102,3 +102,19 @@ def test_precomputed_embedding_columns(tmp_path):
     log = read_preference_log(tmp_path / "e.parquet")
     assert torch.equal(log.chosen_embedding, torch.tensor([[1.0, 2.0], [3.0, 4.0]], dtype=torch.float64))
     assert np.allclose(log.rejected_embedding.numpy(), [[0, 0], [1, 1]])
+
+
+def test_a_cell_of_spaces_is_empty_in_the_optional_columns(tmp_path):
+    """A ``tolerance`` column of spaces with no probability (a spreadsheet export) reads as a log of hard rows; it
+    raised StopIteration before (found by fuzzing the reader: ``has_value`` took a cell of spaces as a value,
+    ``number`` as empty). A filled tolerance without a probability is still the named error."""
+    (tmp_path / "s.csv").write_text("prompt,chosen,rejected,tolerance,score_chosen,score_rejected\n"
+                                    "p1,c1,r1, ,, \np2,c2,r2,,  ,\n")
+    log = read_preference_log(tmp_path / "s.csv")
+    assert log.probability is None and log.tolerance is None and log.score_chosen is None
+    (tmp_path / "t.jsonl").write_text(json.dumps({"prompt": "p", "chosen": "c", "rejected": "r", "tolerance": "   "})
+                                      + "\n")
+    assert read_preference_log(tmp_path / "t.jsonl").probability is None
+    (tmp_path / "u.csv").write_text("prompt,chosen,rejected,tolerance\np1,c1,r1, \np2,c2,r2,0.5\n")
+    with pytest.raises(InputDataError, match=r"u\.csv row 3, column .tolerance.: a tolerance needs a probability"):
+        read_preference_log(tmp_path / "u.csv")
