@@ -69,9 +69,9 @@ class Records:
         raise self.error(i, column, f"expected a string or a list of {{'role', 'content'}} messages, got {v!r:.60}")
 
     def plain(self, i: int, column: str, *, allow_empty: bool = True) -> str:
-        """A string cell (an audit or policy name); numbers are written as text."""
+        """A string cell (an audit or policy name); numbers are written as text; a cell of spaces is empty."""
         v = self.rows[i].get(column)
-        if v is None:
+        if v is None or (isinstance(v, str) and v.strip() == ""):
             v = ""
         if isinstance(v, bool) or not isinstance(v, (str, int)):
             raise self.error(i, column, f"expected a name (text), got {v!r:.60}")

@@ -108,10 +108,11 @@ def test_a_cell_of_spaces_is_empty_in_the_optional_columns(tmp_path):
     """A ``tolerance`` column of spaces with no probability (a spreadsheet export) reads as a log of hard rows; it
     raised StopIteration before (found by fuzzing the reader: ``has_value`` took a cell of spaces as a value,
     ``number`` as empty). A filled tolerance without a probability is still the named error."""
-    (tmp_path / "s.csv").write_text("prompt,chosen,rejected,tolerance,score_chosen,score_rejected\n"
-                                    "p1,c1,r1, ,, \np2,c2,r2,,  ,\n")
+    (tmp_path / "s.csv").write_text("prompt,chosen,rejected,tolerance,score_chosen,score_rejected,audit\n"
+                                    "p1,c1,r1, ,, ,a\np2,c2,r2,,  ,,  \n")
     log = read_preference_log(tmp_path / "s.csv")
     assert log.probability is None and log.tolerance is None and log.score_chosen is None
+    assert log.audit == ("a", "")  # an audit cell of spaces belongs to every audit, as an empty one does
     (tmp_path / "t.jsonl").write_text(json.dumps({"prompt": "p", "chosen": "c", "rejected": "r", "tolerance": "   "})
                                       + "\n")
     assert read_preference_log(tmp_path / "t.jsonl").probability is None
