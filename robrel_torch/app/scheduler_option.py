@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from typing import Callable, Sequence
 
 from .common import UsageError
@@ -40,10 +41,17 @@ def scheduler_spec(v: str) -> Scheduler:
         if not n.isdigit() or int(n) < 1:
             raise argparse.ArgumentTypeError(f"expected local:N with N a positive integer, got {v!r}")
         return Scheduler(text, workers=int(n))
-    if not text or any(ch.isspace() for ch in text) or ":" not in text:
+    m = _ADDRESS.match(text)
+    if m is None or not 1 <= int(m.group("port")) <= 65535:
         raise argparse.ArgumentTypeError(f"expected local, local:N or a scheduler address HOST:PORT "
                                          f"(tcp://host:8786), got {v!r}")
     return Scheduler(text, address=text)
+
+
+#: A scheduler address: an optional protocol (``tcp://``, ``tls://``, ...), a host (a name, an IPv4 address or a
+#: bracketed IPv6 one) and a port; ``host:`` or ``:8786`` are refused here rather than by dask's parser (which
+#: raised ``ValueError`` on the empty port, reported as an internal error).
+_ADDRESS = re.compile(r"^(?:[A-Za-z][A-Za-z0-9+.-]*://)?(?:[^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\]):(?P<port>\d{1,5})/?$")
 
 
 def add_scheduler(parser: argparse.ArgumentParser) -> None:

@@ -126,7 +126,16 @@ def test_without_the_dask_extra_the_option_says_how_to_install_it(command, bundl
     assert err.strip().splitlines()[-1] == "robrel: error: --scheduler needs the dask extra: pip install 'robrel_torch[dask]'"
 
 
-@pytest.mark.parametrize("spec", ["local:0", "local:x", "nowhere", "a b:1"])
+@pytest.mark.parametrize("spec", ["local:0", "local:x", "nowhere", "a b:1", ":", "host:", ":8786", "tcp://:8786",
+                                  "host:port", "host:0", "host:70000", "tcp://host:8786/x"])
 def test_a_bad_scheduler_is_a_usage_error(spec, bundle, capsys):
     rc, _, err = run(capsys, "audit", bundle, "--scheduler", spec, "--quiet")
     assert rc == 2 and "--scheduler" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("spec", ["tcp://host:8786", "host:8786", "tls://10.0.0.1:8786", "[::1]:8786", "tcp://[::1]:8786/"])
+def test_scheduler_addresses_parse(spec):
+    from robrel_torch.app.scheduler_option import scheduler_spec
+
+    sched = scheduler_spec(spec)
+    assert sched.address == spec and sched.workers is None
