@@ -71,7 +71,7 @@ class Records:
     def plain(self, i: int, column: str, *, allow_empty: bool = True) -> str:
         """A string cell (an audit or policy name); numbers are written as text; a cell of spaces is empty."""
         v = self.rows[i].get(column)
-        if v is None or (isinstance(v, str) and v.strip() == ""):
+        if is_empty(v):
             v = ""
         if isinstance(v, bool) or not isinstance(v, (str, int)):
             raise self.error(i, column, f"expected a name (text), got {v!r:.60}")
@@ -84,7 +84,7 @@ class Records:
                maximum: float | None = None, allow_empty: bool = False) -> float | None:
         """A finite float (CSV text is parsed); ``None`` for an empty cell when ``allow_empty``."""
         v = self.rows[i].get(column)
-        if v is None or (isinstance(v, str) and v.strip() == ""):
+        if is_empty(v):
             if allow_empty:
                 return None
             raise self.error(i, column, f"empty cell, expected {what}")
@@ -252,8 +252,11 @@ def read_records(path: str | Path, required: Sequence[str], optional: Sequence[s
                    tuple(c for c in present if c not in known))
 
 
+def is_empty(v: object) -> bool:
+    """Whether a cell is empty: missing, or text of spaces only (how every reader of this module takes it)."""
+    return v is None or (isinstance(v, str) and v.strip() == "")
+
+
 def has_value(rows: Sequence[Mapping], column: str) -> bool:
-    """Whether some row has a non-empty cell in ``column`` (a cell of spaces is empty, as :meth:`Records.number` and
-    the other readers take it)."""
-    return any(not (r.get(column) is None or (isinstance(r.get(column), str) and r.get(column).strip() == ""))
-               for r in rows)
+    """Whether some row has a non-empty cell in ``column`` (:func:`is_empty`)."""
+    return any(not is_empty(r.get(column)) for r in rows)
