@@ -1,6 +1,7 @@
 """The feasibility step of an audit: is the feasible set empty, and is it strictly feasible?
 
-Before solving, :func:`check_feasibility` computes the Slater slack ``xi`` of every element of
+Before solving, :func:`check_feasibility` names the constraints that no reward satisfies on their own
+(:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error`, without a solve), then computes the Slater slack ``xi`` of every element of
 the feasible set, the largest margin with which some reward in the box satisfies every
 constraint, and a reward attaining it (the Slater point, :mod:`~robrel_torch.auditing.slater_point`):
 on small sets by the exact LP (:func:`~robrel_torch.solvers.lp.slater_slack`, one per element),
@@ -30,6 +31,7 @@ from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
 from ..model.feasible_set import FeasibleSet
+from ..model.unsatisfiable import unsatisfiable_error
 from ..solvers.lp import lp_size, minimum_total_violation
 from ..solvers.table import slack_of
 from .slater_point import SlaterPoint, exact_point, slater_point
@@ -48,6 +50,9 @@ EMPTY_SLACK = -1e-9
 SLATER_TOLERANCE = 1e-6
 #: Tolerance of "lies in the feasible set" for audited rewards (box and every constraint).
 FEASIBILITY_TOLERANCE = 1e-6
+#: The relaxation modes refuse a threshold more than this many times ``1 + |least value|`` below its constraint's
+#: least value: float64 keeps 16 digits, so adding such a relaxation to every threshold keeps fewer than 7 of them.
+RELAXABLE_GAP = 1e9
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,10 +150,13 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
     """
     if mode not in FEASIBILITY_MODES:
         raise InputDataError(f"feasibility must be one of {FEASIBILITY_MODES}, got {mode!r}")
+    if mode in ("relax", "relax-total"):
+        _require_relaxable(fs)
+        return _relaxed(fs, mode, names)
+    if mode != "skip" or certify:
+        _raise_if_unsatisfiable(fs, names)
     if not certify and (mode == "skip" or (mode == "auto" and lp_size(fs) > AUTO_LP_VARIABLES)):
         return Feasibility(fs)
-    if mode in ("relax", "relax-total"):
-        return _relaxed(fs, mode, names)
     limit = SLATER_TOLERANCE * fs.space.shape[0]
     point = slater_point(fs, previous=slater, floor=limit)
     point = _decided(fs, point, limit)
@@ -157,6 +165,32 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
         raise empty_error(fs, xi, names)
     warn_if_not_strictly_feasible(fs, xi, names)
     return Feasibility(fs, xi, point.theta, None, point)
+
+
+def _raise_if_unsatisfiable(fs: FeasibleSet, names: Sequence[str] | None) -> None:
+    """The error of :func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error` (a constraint no reward of the
+    space satisfies), found in ``O(n k)`` before any LP: even where ``"auto"`` skips the LP on a large set."""
+    subjects = None if fs.batch_shape == () else _subjects(fs, names, range(fs.batch_shape[0]))
+    error = unsatisfiable_error(fs, subjects)
+    if error is not None:
+        raise error
+
+
+def _require_relaxable(fs: FeasibleSet) -> None:
+    """Raise :class:`InputDataError` when a threshold lies more than :data:`RELAXABLE_GAP` scales below its
+    constraint's least value (a relaxation that large would swamp every other threshold)."""
+    t, least = fs.tensors.thresholds(), fs.least_values()
+    far = (least - t) > RELAXABLE_GAP * (1 + least.abs())
+    if not bool(far.any()):
+        return
+    n = t.shape[-1]
+    flat = int(far.reshape(-1).nonzero()[0])
+    b, i = divmod(flat, n)
+    label = fs.constraint_labels(None if fs.batch_shape == () else b)[i] or f"constraint {i + 1}"
+    raise InputDataError(
+        f"feasibility='relax': {label} has threshold {float(t.reshape(-1, n)[b, i]):.4g}, more than "
+        f"{RELAXABLE_GAP:g} times its scale below the least value its left side takes "
+        f"({float(least.reshape(-1, n)[b, i]):.4g}); relaxing it would swamp every other threshold: fix the threshold")
 
 
 def _decided(fs: FeasibleSet, point: SlaterPoint, limit: float) -> SlaterPoint:

@@ -36,9 +36,12 @@ def read_reward_space(man: dict, root: Path, H: int, S: int, A: int) -> RewardSp
         lo_i = float(lo_t.reshape(-1)[i] if lo_t.dim() else lo_t)
         hi_i = float(hi_t.reshape(-1)[i] if hi_t.dim() else hi_t)
         raise manifest_error("reward.lower", f"lower {lo_i} exceeds upper {hi_i}" + (f" (feature {i})" if lo_t.dim() else ""))
-    if phi is None:
-        return RewardSpace.tabular(H, S, A, lower=lower, upper=upper)
-    return RewardSpace.linear(phi, lower=lower, upper=upper)
+    try:
+        if phi is None:
+            return RewardSpace.tabular(H, S, A, lower=lower, upper=upper)
+        return RewardSpace.linear(phi, lower=lower, upper=upper)
+    except InputDataError as exc:  # e.g. rewards beyond MAX_REWARD: name the table they come from
+        raise manifest_error("reward", str(exc).removeprefix("reward space: ")) from None
 
 
 def _bound(v: Any, key: str, k: int | None, default: float) -> Tensor | float:

@@ -36,11 +36,14 @@ from ..errors import InputDataError
 from .constraint_tensors import ConstraintTensors, default_labels, split_labels
 from .device import check_device
 from .feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
-from .mdp import optimal_return
+from .mdp import occupancy, optimal_return
 from .rewards import RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 
-__all__ = ["FeasibleSet"]
+__all__ = ["FeasibleSet", "LEAST_CHUNK"]
+
+#: :meth:`FeasibleSet.least_values` forms its dense rows in chunks of at most this many entries.
+LEAST_CHUNK = 1 << 22
 
 _FIELDS = frozenset(ConstraintTensors.field_names())
 
@@ -533,6 +536,51 @@ class FeasibleSet:
         if not parts:
             return torch.zeros(*self.batch_shape, 0, dtype=self.space.dtype, device=self.space.device)
         return torch.cat(parts, dim=-1).reshape(*self.batch_shape, -1)
+
+    def least_values(self) -> Tensor:
+        """``(*batch, n)`` the least value of each constraint's left side ``g_i(theta) + t_i`` over the reward space.
+
+        A linear row ``<c_i, theta>`` takes the support function of the box or ball
+        (:meth:`~robrel_torch.model.rewards.RewardSpace.min_linear`): exact.  A demonstration's left side
+        ``J*(r) - <d^E, r>`` is at least ``J^pi(r) - <d^E, r>`` for the policy ``pi`` that ``d^E`` induces
+        (``pi_h(a|s)`` proportional to ``d^E_h(s, a)``), whose occupancy ``d^pi`` in the demonstration's MDP gives
+        the bound ``min_theta <d^pi - d^E, r>``: 0 when ``d^E`` is an occupancy of that MDP, negative when it is
+        not (an empirical occupancy against estimated transitions): a lower bound.
+        A threshold below it (``t_i < least_i``) holds for no reward; the feasibility step and the exact LPs test
+        this before solving (:mod:`~robrel_torch.model.unsatisfiable`).  The rows are formed densely in chunks of at
+        most :data:`LEAST_CHUNK` entries, so the memory is ``O(LEAST_CHUNK)`` whatever ``n k``.
+        """
+        B, k = self._B, self.space.dim
+        H, S, A = self.space.shape
+        X = H * S * A
+        parts = [self._demo_least().expand(B, -1)]
+        step = max(1, LEAST_CHUNK // (B * max(X, k)))
+        with torch.no_grad():
+            pref, rej = self.tc_preferred.reshape(B, -1, H), self.tc_rejected.reshape(B, -1, H)
+            for a in range(0, self.n_trajectory_comparisons, step):
+                c = torch.zeros(B, pref[:, a:a + step].shape[1], X, dtype=self.space.dtype, device=self.space.device)
+                ones = torch.ones(c.shape[:2] + (H,), dtype=c.dtype, device=c.device)
+                c.scatter_add_(-1, rej[:, a:a + step].long(), ones).scatter_add_(-1, pref[:, a:a + step].long(), -ones)
+                parts.append(self.space.min_linear(self.space.pullback(c.reshape(*c.shape[:2], H, S, A))))
+            coef = self.pc_coef.reshape(B, -1, H, S, A)
+            for a in range(0, self.n_policy_comparisons, step):
+                parts.append(self.space.min_linear(self.space.pullback(coef[:, a:a + step])))
+            if self.n_linear_feedback:
+                parts.append(self.space.min_linear(self.lf_coef.reshape(B, -1, k)))
+        return torch.cat(parts, -1).reshape(*self.batch_shape, -1)
+
+    def _demo_least(self) -> Tensor:
+        """``(1, mD)`` a lower bound on each demonstration's left side: see :meth:`least_values`."""
+        expert = self.demo_expert
+        if not self.n_demonstrations:
+            return expert.new_zeros(1, 0)
+        with torch.no_grad():
+            mass = expert.sum(-1, keepdim=True)
+            policy = torch.where(mass > 0, expert / mass.clamp_min(torch.finfo(expert.dtype).tiny),
+                                 1.0 / expert.shape[-1])
+            own = occupancy(self.demo_dynamics, self.demo_initial, policy)  # (mD, H, S, A)
+            coef = (own - expert) * self._demo_sign_hsa
+            return self.space.min_linear(self.space.pullback(coef)).reshape(1, -1)
 
     def comparison_rows(self) -> tuple[Tensor, Tensor]:
         """Dense theta-space rows of the linear constraints: ``(*batch, nL, k)`` and rhs ``(*batch, nL)``.

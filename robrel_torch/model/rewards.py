@@ -35,10 +35,14 @@ from torch import Tensor
 from ..errors import InputDataError
 from .device import check_device
 
-__all__ = ["RewardSpace", "REWARD_KINDS", "state_features", "stationary_features"]
+__all__ = ["RewardSpace", "REWARD_KINDS", "MAX_REWARD", "state_features", "stationary_features"]
 
 #: The sets of parameters a :class:`RewardSpace` can be.
 REWARD_KINDS = ("box", "ball")
+#: The largest reward magnitude a space may reach (:meth:`RewardSpace.reach`).  The exact LP (HiGHS) stopped
+#: with an unknown model status from a box of ``[0, 1e15]`` on, and at ``[0, 1e300]`` PDHG returned ``m = M = 0``
+#: and PDSM a non-finite iterate; ``1e12`` leaves the float64 solvers four digits of margin.
+MAX_REWARD = 1e12
 
 
 def _bounds(value: object, k: int, name: str, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -96,6 +100,10 @@ class RewardSpace:
             if not torch.isfinite(self.features).all():
                 idx = tuple(int(i) for i in (~torch.isfinite(self.features)).nonzero()[0])
                 raise InputDataError(f"features: non-finite value at (h, s, a, j)={idx}")
+        reach = self.reach()
+        if reach > MAX_REWARD:
+            raise InputDataError(f"reward space: rewards reach {reach:.4g} in magnitude, beyond {MAX_REWARD:g}; "
+                                 "rescale the rewards (an audit's values scale with them)")
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -237,6 +245,17 @@ class RewardSpace:
         if self.radius is not None:
             return torch.linalg.vector_norm(theta, dim=-1) <= self.radius + tol
         return ((theta >= self.lower - tol) & (theta <= self.upper + tol)).all(-1)
+
+    def reach(self) -> float:
+        """The largest reward magnitude ``max |r_h(s, a)|`` over the space: ``max(|lower|, |upper|)`` (tabular),
+        ``max_hsa sum_j |Phi_hsaj| max(|lower_j|, |upper_j|)`` (a feature box), ``radius max_hsa ||Phi_hsa||_2`` (a
+        ball)."""
+        if self.features is None:
+            return float(torch.maximum(self.lower.abs(), self.upper.abs()).max())
+        if self.radius is not None:
+            return self.radius * float(torch.linalg.vector_norm(self.features, dim=-1).max())
+        extent = torch.maximum(self.lower.abs(), self.upper.abs())
+        return float((self.features.abs() @ extent).max())
 
     def center(self) -> Tensor:
         """``(k,)`` midpoint of the box (the ball's centre, 0)."""

@@ -26,6 +26,7 @@ from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
+from ..model.unsatisfiable import unsatisfiable_error, unsatisfiable_rows
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses
 
@@ -267,8 +268,13 @@ def _stack(results: Sequence[BoundResult]) -> BoundResult:
 
 
 def _timed_build(fs: FeasibleSet) -> tuple[_LPData, float]:
-    """:func:`_build` and the seconds it took."""
+    """:func:`_build` and the seconds it took, after the test for constraints no reward satisfies
+    (:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error`: the set is empty, and a threshold beyond HiGHS'
+    range, ``|t| >= 1e20``, would fail as a model error)."""
     t0 = time.perf_counter()
+    error = unsatisfiable_error(fs)
+    if error is not None:
+        raise error
     return _build(fs), time.perf_counter() - t0
 
 
@@ -351,14 +357,34 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
     A = sp.hstack([data.A, col]).tocsr()
     obj = np.zeros(data.n_vars + 1)
     obj[-1] = -1.0
-    bounds = _bounds(fs, data.n_vars) + [(None, cap)]
-    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs", options=_tolerances())
+    shift, b = _slack_shift(data)
+    bounds = _bounds(fs, data.n_vars) + [(None, cap - shift)]
+    res = linprog(obj, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=_tolerances())
     if res.status != 0:
         raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
     theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
     marginals = getattr(getattr(res, "ineqlin", None), "marginals", None)
     lam = None if marginals is None else torch.as_tensor(-np.asarray(marginals)[data.n_bellman:], dtype=torch.float64)
-    return SlackResult(xi=float(res.x[-1]), theta=theta, multipliers=lam)
+    return SlackResult(xi=shift + float(res.x[-1]), theta=theta, multipliers=lam)
+
+
+#: The slack LP measures its slack from the least threshold when one lies below ``-SHIFT_FROM`` (see
+#: :func:`_slack_shift`); every other set keeps its LP as it is.
+SHIFT_FROM = 1e12
+
+
+def _slack_shift(data: _LPData) -> tuple[float, np.ndarray]:
+    """``(shift, rhs)``: the slack LP in the variable ``xi' = xi - shift``, ``shift`` the least feedback threshold
+    when it lies below ``-SHIFT_FROM`` (else 0).  The change of variable is exact, and it keeps a threshold
+    beyond HiGHS' range (``t <= -1e20``, which it reads as ``-inf`` and refuses) in it: the feedback rows'
+    right-hand sides become ``t_i - shift >= 0``, the cap ``cap - shift``."""
+    rhs = data.b[data.n_bellman:]
+    least = float(rhs.min()) if rhs.size else 0.0
+    if least >= -SHIFT_FROM:
+        return 0.0, data.b
+    b = data.b.copy()
+    b[data.n_bellman:] -= least
+    return least, b
 
 
 def lp_size(fs: FeasibleSet) -> int:
@@ -413,8 +439,23 @@ def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
     A = sp.hstack([data.A, col]).tocsr()
     obj = np.concatenate([np.zeros(data.n_vars), np.ones(n)])
     bounds = _bounds(fs, data.n_vars) + [(0.0, None)] * n
-    res = linprog(obj, A_ub=A, b_ub=data.b, bounds=bounds, method="highs", options=_tolerances())
+    base, b = _forced_relaxation(fs, data)
+    res = linprog(obj, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=_tolerances())
     if res.status != 0:
         raise RobrelError(f"relaxation LP failed (HiGHS status {res.status}: {res.message})")
-    s = torch.as_tensor(res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)
-    return float(res.fun), s
+    s = torch.as_tensor(base + res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)
+    return float(res.fun + base.sum()), s
+
+
+def _forced_relaxation(fs: FeasibleSet, data: _LPData) -> tuple[np.ndarray, np.ndarray]:
+    """``(base (n,), rhs)``: the relaxation every reward needs, ``least_i - t_i`` for a constraint whose threshold
+    lies below its least value (:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_rows`, else 0), and the
+    relaxation LP's right-hand side with those thresholds raised to ``least_i``.  The LP then solves for
+    ``s_i - base_i >= 0``: exact, since ``s_i >= g_i(theta) - t_i >= base_i`` anyway, and a threshold beyond
+    HiGHS' range (``t <= -1e20``) stays out of the LP."""
+    t = fs.tensors.thresholds().cpu().numpy()
+    least = fs.least_values().cpu().numpy()
+    base = np.where(unsatisfiable_rows(fs).cpu().numpy(), least - t, 0.0)
+    b = data.b.copy()
+    b[data.n_bellman:] += base
+    return base, b

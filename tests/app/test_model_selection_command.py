@@ -48,6 +48,15 @@ def test_csv_figure_and_table(problem, capsys, tmp_path):
     assert "EMPTY" in out and "as recorded" in out
 
 
+def test_a_margin_beyond_the_lp_solvers_range_is_an_empty_row(problem, capsys):
+    """``--margin 1e300`` makes every comparison's threshold -1e300, which HiGHS reads as -inf (a model error, once
+    exit 2 "slack LP failed"): the set is empty, and the row says so."""
+    rc, out, _ = run(capsys, "compare-assertions", problem.path, "--method", "lp", "--margin", "1e300", "--json", "-")
+    assert rc == 0
+    row = next(r for r in json.loads(out)["assertions"] if r["assertion"].startswith("comparisons with margin"))
+    assert row["feasible"] is False and row["slater_slack"] == pytest.approx(-1e300, rel=1e-9) and row["m"] is None
+
+
 def test_usage_errors_are_one_line(problem, capsys, tmp_path):
     rc, _, err = run(capsys, "compare-assertions", problem.path, "--audit", "nope")
     assert rc == 2 and err.strip().splitlines()[-1] == "robrel: error: --audit nope: no such audit (audits: a, b)"

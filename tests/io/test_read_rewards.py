@@ -78,6 +78,8 @@ def test_reward_space_errors(tmp_path):
         read_reward_space({"reward": {"features": "phi.csv", "lower": [0, 0, 0]}}, tmp_path, H, S, A)
     with pytest.raises(InputDataError, match=r"reward\.lower: lower 0\.5 exceeds upper 0\.25 \(feature 1\)"):
         read_reward_space({"reward": {"features": "phi.csv", "lower": [0, 0.5], "upper": [1, 0.25]}}, tmp_path, H, S, A)
+    with pytest.raises(InputDataError, match=r"^bundle\.toml: reward: rewards reach 1e\+300 in magnitude, beyond 1e\+12"):
+        read_reward_space({"reward": {"features": "phi.csv", "upper": [1, 1e300]}}, tmp_path, H, S, A)
     with pytest.raises(InputDataError, match=r"reward\.upper\[1\]: expected a number"):
         read_reward_space({"reward": {"features": "phi.csv", "upper": [1, "x"]}}, tmp_path, H, S, A)
 

@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from robrel_torch import InputDataError, RewardSpace
-from robrel_torch.model.rewards import state_features, stationary_features
+from robrel_torch.model.rewards import MAX_REWARD, state_features, stationary_features
 
 
 def test_linear_reward_and_pullback_are_adjoint():
@@ -51,6 +51,20 @@ def test_bad_bounds():
         RewardSpace.linear(torch.ones(1, 1, 1, 2, dtype=torch.float64), lower=[0, 2], upper=[1, 1])
     with pytest.raises(InputDataError, match="not finite"):
         RewardSpace.tabular(1, 1, 1, upper=float("inf"))
+
+
+def test_rewards_beyond_max_reward_are_refused_and_the_limit_itself_is_not():
+    """At a box of [0, 1e300] PDHG returned m = M = 0 and PDSM a non-finite iterate; HiGHS failed from 1e15 on."""
+    assert RewardSpace.tabular(1, 1, 2, lower=-MAX_REWARD, upper=MAX_REWARD).reach() == MAX_REWARD
+    with pytest.raises(InputDataError, match=r"rewards reach 1\.5e\+12 in magnitude, beyond 1e\+12"):
+        RewardSpace.tabular(1, 1, 2, upper=1.5e12)
+    phi = torch.tensor([[[[2.0, -3.0]]]], dtype=torch.float64)  # one (h, s, a): |r| <= 2 |theta_0| + 3 |theta_1|
+    assert RewardSpace.linear(phi, lower=[-1.0, 0.0], upper=[0.5, 2.0]).reach() == 8.0
+    with pytest.raises(InputDataError, match="rewards reach 5e\\+12"):
+        RewardSpace.linear(phi, lower=0.0, upper=1e12)
+    assert RewardSpace.l2_ball(phi, radius=2.0).reach() == pytest.approx(2.0 * 13 ** 0.5, rel=1e-15)
+    with pytest.raises(InputDataError, match="beyond 1e\\+12"):
+        RewardSpace.l2_ball(phi, radius=1e12)
 
 
 def test_l2_ball_projection_support_and_membership_against_sampling():

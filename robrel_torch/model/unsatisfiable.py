@@ -1,0 +1,66 @@
+"""Constraints that no reward satisfies on their own: a threshold below the least value of its left side.
+
+A trajectory comparison with ``t = -1e25`` (a typo, or ``compare-assertions --margin 1e300``) makes the
+feasible set empty whatever the other feedback says, and it is beyond the exact LP's range: HiGHS reads a
+bound of magnitude ``1e20`` or more as infinite and refuses the model.  :func:`unsatisfiable_rows` finds such
+constraints from :meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values` in ``O(n k)``, without a
+solve, so that the feasibility step and the LPs can name them instead of failing inside the solver.
+
+The test is one-sided: a flagged constraint cannot hold (its threshold lies below a lower bound of its left
+side), while a set whose constraints each can hold may still be empty together; the Slater-slack LP decides
+those.
+"""
+
+from __future__ import annotations
+
+from torch import Tensor
+
+from ..errors import InfeasibleFeedbackError
+from .feasible_set import FeasibleSet
+
+__all__ = ["UNSATISFIABLE_TOL", "unsatisfiable_rows", "unsatisfiable_error"]
+
+#: A threshold more than this below its constraint's least value cannot hold (the Slater slack's "empty" cut-off).
+UNSATISFIABLE_TOL = 1e-9
+#: How many of an element's unsatisfiable constraints a message names.
+NAMED = 3
+
+
+def unsatisfiable_rows(fs: FeasibleSet, tol: float = UNSATISFIABLE_TOL) -> Tensor:
+    """``(*batch, n)`` bool: constraints whose threshold is below the least value of their left side, ``t_i <
+    least_i - tol`` (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values`); each makes its set empty."""
+    return fs.tensors.thresholds() < fs.least_values() - tol
+
+
+def _describe(labels: tuple[str | None, ...], t: Tensor, least: Tensor, bad: Tensor) -> tuple[str, list[str]]:
+    """A clause naming the first :data:`NAMED` unsatisfiable constraints of one element (thresholds ``t (n,)``,
+    least values ``least (n,)``, mask ``bad (n,)``), and the labels of all of them."""
+    rows = bad.nonzero().flatten().tolist()
+    names = [labels[i] or f"constraint {i + 1}" for i in rows]
+    parts = [f"{names[j]} (threshold {float(t[i]):.4g}, while its left side is at least {float(least[i]):.4g})"
+             for j, i in enumerate(rows[:NAMED])]
+    more = f" and {len(rows) - NAMED} more" if len(rows) > NAMED else ""
+    return f"{', '.join(parts)}{more} cannot hold for any reward of the reward space", names
+
+
+def unsatisfiable_error(fs: FeasibleSet, subjects: list[str] | None = None) -> InfeasibleFeedbackError | None:
+    """The :class:`InfeasibleFeedbackError` of a set with unsatisfiable constraints, or ``None`` when it has none.
+
+    ``subjects``: how the message names the batch's elements (default ``batch element i``); ``conflicting``
+    holds the labels of a single set's unsatisfiable constraints, ``elements`` the empty elements of a batch.
+    """
+    t, least = fs.tensors.thresholds(), fs.least_values()
+    bad = t < least - UNSATISFIABLE_TOL
+    if not bool(bad.any()):
+        return None
+    hint = "; use feasibility='relax' to audit the smallest relaxation"
+    if fs.batch_shape == ():
+        clause, names = _describe(fs.constraint_labels(), t, least, bad)
+        return InfeasibleFeedbackError(f"the feasible set is empty: {clause}{hint}", conflicting=tuple(names))
+    elements = bad.any(-1).nonzero().flatten().tolist()
+    clauses = []
+    for b in elements:
+        clause, _ = _describe(fs.constraint_labels(b), t[b], least[b], bad[b])
+        who = subjects[b] if subjects is not None else f"batch element {b}"
+        clauses.append(f"{who}: {clause}")
+    return InfeasibleFeedbackError(f"the feasible set is empty ({'; '.join(clauses)}){hint}", elements=elements)
