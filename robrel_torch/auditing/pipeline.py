@@ -217,7 +217,12 @@ def _estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
     """The audited numbers as ``(q,)`` float64 (``q = 0`` for none)."""
     if x is None:
         return torch.zeros(0, dtype=torch.float64)
-    est = torch.as_tensor(x, dtype=torch.float64).reshape(-1)
+    if isinstance(x, (str, bytes, bool)) or (isinstance(x, Tensor) and x.dtype == torch.bool):
+        raise InputDataError(f"x: estimates must be numbers, got {x!r}")
+    try:
+        est = torch.as_tensor(x, dtype=torch.float64).reshape(-1)
+    except (TypeError, ValueError, RuntimeError):
+        raise InputDataError(f"x: estimates must be a number or a sequence of numbers, got {x!r}") from None
     if not torch.isfinite(est).all():
         raise InputDataError("x: estimates must be finite")
     return est
@@ -226,7 +231,12 @@ def _estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
 def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
     """theta ``(*batch, k)`` of audited reward ``i``: ``(k,)`` / ``(H, S, A)`` shared by the batch, or one per element."""
     space, batch = fs.space, fs.batch_shape
-    r = torch.as_tensor(reward, dtype=space.dtype, device=space.device)
+    try:
+        r = torch.as_tensor(reward, dtype=space.dtype, device=space.device)
+    except (TypeError, ValueError, RuntimeError):
+        raise InputDataError(f"rewards[{i}]: expected a tensor of numbers, got {type(reward).__name__}") from None
+    if not bool(torch.isfinite(r).all()):
+        raise InputDataError(f"rewards[{i}]: non-finite entries (a diverged reward model?); every entry must be finite")
     single = ((space.dim,), tuple(space.shape))
     if tuple(r.shape) in single or not batch:
         return space.parameters_of(r).expand(*batch, space.dim)

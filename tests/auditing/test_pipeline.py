@@ -173,6 +173,14 @@ def test_audit_objective_is_audit_for_a_given_difference_of_occupancies():
         audit_objective(pr.feasible_set, pr.c, [float("nan")])
     with pytest.raises(InputDataError, match="names"):
         audit_objective(pr.feasible_set, pr.c, names=["a"])  # names are for the elements of a batch
+    for x in ["0.5", True, [0.1, "a"], object()]:  # not numbers (a str or bool once passed, or raised TypeError)
+        with pytest.raises(InputDataError, match="x: estimates must be"):
+            audit_objective(pr.feasible_set, pr.c, x, method="lp")
+    nan_reward = torch.full_like(pr.theta_star, float("nan"))  # a diverged reward model: once a NaN loss, silently
+    with pytest.raises(InputDataError, match=r"rewards\[1\]: non-finite entries"):
+        audit_objective(pr.feasible_set, pr.c, rewards=[pr.theta_star, nan_reward], method="lp")
+    with pytest.raises(InputDataError, match=r"rewards\[0\]: expected a tensor of numbers"):
+        audit_objective(pr.feasible_set, pr.c, rewards=["theta"], method="lp")
 
 
 def test_every_entry_point_defaults_to_auto():
