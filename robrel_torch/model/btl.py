@@ -40,6 +40,7 @@ from torch import Tensor
 
 from ..errors import InputDataError, SlaterWarning
 from .feedback import PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
+from .tensor_input import as_tensor
 
 __all__ = ["BTL_SIDES", "btl_offset", "btl_thresholds", "band_labels", "hoeffding_tolerance", "label_band",
            "BTLTrajectoryComparison", "BTLPolicyComparison", "btl_trajectory_rows", "warn_equalities"]
@@ -50,8 +51,10 @@ BTL_SIDES = ("lower", "upper")
 
 def _check_temperature(temperature: object, name: str = "BTL") -> float:
     try:
+        if isinstance(temperature, (bool, str, bytes)):
+            raise TypeError
         beta = float(temperature)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RuntimeError):
         raise InputDataError(f"{name}: temperature must be a positive number, got {temperature!r}") from None
     if not (math.isfinite(beta) and beta > 0):
         raise InputDataError(f"{name}: temperature must be a positive finite number, got {beta}")
@@ -59,7 +62,7 @@ def _check_temperature(temperature: object, name: str = "BTL") -> float:
 
 
 def _check_probability(probability: object, name: str) -> Tensor:
-    q = torch.as_tensor(probability, dtype=torch.float64).reshape(-1)
+    q = as_tensor(probability, f"{name}: probability", torch.float64).reshape(-1)
     bad = ~(torch.isfinite(q) & (q > 0) & (q < 1))
     if bool(bad.any()):
         i = int(bad.nonzero()[0])
@@ -70,8 +73,16 @@ def _check_probability(probability: object, name: str) -> Tensor:
     return q
 
 
+def _scalar_probability(probability: object, name: str) -> float:
+    """One probability strictly between 0 and 1 (:func:`_check_probability`), as a float."""
+    q = _check_probability(probability, name)
+    if q.numel() != 1 or isinstance(probability, bool):
+        raise InputDataError(f"{name}: probability must be one number, got {probability!r}")
+    return float(q[0])
+
+
 def _check_tolerance(tolerance: object, m: int, name: str) -> Tensor:
-    tau = torch.as_tensor(tolerance, dtype=torch.float64).reshape(-1)
+    tau = as_tensor(tolerance, f"{name}: tolerance", torch.float64).reshape(-1)
     if tau.numel() == 1:
         tau = tau.expand(m)
     if tau.shape != (m,):
@@ -127,8 +138,8 @@ def hoeffding_tolerance(probability: Tensor | float, labels: Tensor | int, *, co
         raise InputDataError(f"hoeffding_tolerance: confidence must be in (0, 1), got {confidence}")
     if not 0.0 < float(clip) < 0.5:
         raise InputDataError(f"hoeffding_tolerance: clip must be in (0, 0.5), got {clip}")
-    q = torch.as_tensor(probability, dtype=torch.float64).reshape(-1)
-    n = torch.as_tensor(labels, dtype=torch.float64).reshape(-1).expand(q.shape)
+    q = as_tensor(probability, "hoeffding_tolerance: q_hat", torch.float64).reshape(-1)
+    n = as_tensor(labels, "hoeffding_tolerance: labels", torch.float64).reshape(-1).expand(q.shape)
     if bool(((q < 0) | (q > 1) | ~torch.isfinite(q)).any()):
         raise InputDataError("hoeffding_tolerance: q_hat must be frequencies in [0, 1]")
     if bool(((n < 1) | (n != n.round())).any()):
@@ -144,8 +155,8 @@ def label_band(wins: Tensor | int, labels: Tensor | int, *, confidence: float = 
     """``(probability, tolerance)``, each ``(m,)``, of the band from ``wins (m,)`` of ``labels (m,)`` judgements
     preferring the first item: ``q_hat = wins / labels`` clipped to ``[clip, 1 - clip]`` (so that it is a
     valid BTL probability even when every label agrees) and :func:`hoeffding_tolerance`."""
-    w = torch.as_tensor(wins, dtype=torch.float64).reshape(-1)
-    n = torch.as_tensor(labels, dtype=torch.float64).reshape(-1).expand(w.shape)
+    w = as_tensor(wins, "label_band: wins", torch.float64).reshape(-1)
+    n = as_tensor(labels, "label_band: labels", torch.float64).reshape(-1).expand(w.shape)
     if bool(((w < 0) | (w > n) | (w != w.round())).any()):
         raise InputDataError("label_band: wins must be integers between 0 and the label count")
     tau = hoeffding_tolerance(w / n, n, confidence=confidence, temperature=temperature, clip=clip)
@@ -169,8 +180,7 @@ class BTLTrajectoryComparison:
     tolerance: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_probability(self.probability, "BTL trajectory comparison")
-        object.__setattr__(self, "probability", float(self.probability))
+        object.__setattr__(self, "probability", _scalar_probability(self.probability, "BTL trajectory comparison"))
         object.__setattr__(self, "temperature", _check_temperature(self.temperature, "BTL trajectory comparison"))
         object.__setattr__(self, "tolerance", float(_check_tolerance(self.tolerance, 1, "BTL trajectory comparison")))
         TrajectoryComparison(self.preferred, self.rejected)  # the same checks as a hard comparison
@@ -197,8 +207,7 @@ class BTLPolicyComparison:
 
     def __post_init__(self) -> None:
         PolicyComparison(self.preferred_occupancy, self.rejected_occupancy)  # validates both occupancies
-        _check_probability(self.probability, "BTL policy comparison")
-        object.__setattr__(self, "probability", float(self.probability))
+        object.__setattr__(self, "probability", _scalar_probability(self.probability, "BTL policy comparison"))
         object.__setattr__(self, "temperature", _check_temperature(self.temperature, "BTL policy comparison"))
         object.__setattr__(self, "tolerance", float(_check_tolerance(self.tolerance, 1, "BTL policy comparison")))
 

@@ -77,6 +77,20 @@ def _demo_tensors(space: RewardSpace, demonstrations: Sequence[Demonstration]) -
     }
 
 
+def _check_arguments(space: object, demonstrations: object, trajectory_comparisons: object,
+                     policy_comparisons: object) -> None:
+    """The types of :class:`FeasibleSet`'s arguments (their elements are checked where they are stacked)."""
+    if not isinstance(space, RewardSpace):
+        raise InputDataError(f"feasible set: space must be a RewardSpace, got {type(space).__name__}")
+    lists = (("demonstrations", demonstrations), ("policy_comparisons", policy_comparisons),
+             ("trajectory_comparisons", trajectory_comparisons))
+    for name, value in lists:
+        if isinstance(value, TrajectoryComparisons) and name == "trajectory_comparisons":
+            continue
+        if not isinstance(value, Sequence) or isinstance(value, (str, bytes)):
+            raise InputDataError(f"feasible set: {name} must be a list, got {type(value).__name__}")
+
+
 def _as_trajectory_comparisons(tc: TrajectoryComparisons | Sequence[TrajectoryComparison],
                                horizon: int) -> TrajectoryComparisons:
     if isinstance(tc, TrajectoryComparisons):
@@ -159,6 +173,7 @@ class FeasibleSet:
         *,
         linear_feedback: LinearFeedback | None = None,
     ) -> None:
+        _check_arguments(space, demonstrations, trajectory_comparisons, policy_comparisons)
         tc = _as_trajectory_comparisons(trajectory_comparisons, space.shape[0])
         lf = LinearFeedback.empty(space.dim) if linear_feedback is None else linear_feedback
         counts = (len(demonstrations), len(tc), len(policy_comparisons), len(lf))

@@ -39,6 +39,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from .mdp import PROBABILITY_TOLERANCE, TabularMDP
 from .rewards import RewardSpace
+from .tensor_input import as_tensor, is_real
 
 __all__ = [
     "Trajectory",
@@ -69,9 +70,11 @@ def feedback_label(kind: str, index: int) -> str:
 
 def check_threshold(t: object, name: str) -> float:
     """A finite float threshold, else :class:`InputDataError`."""
+    if isinstance(t, (bool, str, bytes)):
+        raise InputDataError(f"{name}: threshold t must be a number, got {t!r}")
     try:
         value = float(t)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RuntimeError):
         raise InputDataError(f"{name}: threshold t must be a number, got {t!r}") from None
     if not math.isfinite(value):
         raise InputDataError(f"{name}: threshold t must be finite, got {value}")
@@ -80,7 +83,7 @@ def check_threshold(t: object, name: str) -> float:
 
 def check_occupancy(d: object, name: str, shape: tuple[int, int, int] | None = None) -> Tensor:
     """Validate an occupancy ``(H, S, A)``: finite, non-negative, every stage sums to 1 (tolerance 1e-6)."""
-    t = torch.as_tensor(d)
+    t = as_tensor(d, name)
     if not t.is_floating_point():
         t = t.to(torch.float64)
     if t.dim() != 3:
@@ -102,7 +105,7 @@ def check_occupancy(d: object, name: str, shape: tuple[int, int, int] | None = N
 
 
 def _index_tensor(x: object, name: str) -> Tensor:
-    t = torch.as_tensor(x)
+    t = as_tensor(x, name)
     if t.is_floating_point() or t.is_complex() or t.dtype == torch.bool:
         raise InputDataError(f"{name}: expected integer indices, got dtype {t.dtype}")
     return t.to(torch.int64)
@@ -192,6 +195,10 @@ class TrajectoryComparison:
     t: float = 0.0
 
     def __post_init__(self) -> None:
+        for side in ("preferred", "rejected"):
+            if not isinstance(getattr(self, side), Trajectory):
+                raise InputDataError(f"trajectory comparison: {side} must be a Trajectory, "
+                                     f"got {type(getattr(self, side)).__name__}")
         object.__setattr__(self, "t", check_threshold(self.t, "trajectory comparison"))
         if self.preferred.horizon != self.rejected.horizon:
             raise InputDataError(
@@ -237,7 +244,7 @@ class TrajectoryComparisons:
                 "trajectory comparisons: index tensors must all have shape (m, H), got "
                 + ", ".join(f"{n}={tuple(x.shape)}" for n, x in zip(names, tensors))
             )
-        t = torch.as_tensor(self.t, dtype=torch.float64).reshape(-1)
+        t = as_tensor(self.t, "trajectory comparisons: t", torch.float64).reshape(-1)
         if t.shape != (shape[0],):
             raise InputDataError(f"trajectory comparisons: t must have shape ({shape[0]},), got {tuple(t.shape)}")
         if not torch.isfinite(t).all():
@@ -417,7 +424,7 @@ class Demonstration:
         d = check_occupancy(self.expert_occupancy, "demonstration expert occupancy", self.mdp.shape)
         object.__setattr__(self, "expert_occupancy", d.to(self.mdp.transitions.dtype))
         object.__setattr__(self, "t", check_threshold(self.t, "demonstration"))
-        if isinstance(self.sign, bool) or self.sign not in (1, -1):
+        if not is_real(self.sign) or self.sign not in (1, -1):
             raise InputDataError(f"demonstration: sign must be +1 (an expert) or -1 (a bad demonstration), "
                                  f"got {self.sign!r}")
         object.__setattr__(self, "sign", int(self.sign))
@@ -467,8 +474,10 @@ class PolicyComparison:
         object.__setattr__(self, "rejected_occupancy", q)
         object.__setattr__(self, "t", check_threshold(self.t, "policy comparison"))
         try:
+            if isinstance(self.alpha, (bool, str, bytes)):
+                raise TypeError
             alpha = float(self.alpha)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, RuntimeError):
             raise InputDataError(f"policy comparison: alpha must be a number in (0, 1], got {self.alpha!r}") from None
         if not 0.0 < alpha <= 1.0:
             raise InputDataError(f"policy comparison: alpha must be in (0, 1], got {alpha}")
@@ -498,14 +507,14 @@ class LinearFeedback:
     t: Tensor
 
     def __post_init__(self) -> None:
-        g = torch.as_tensor(self.coefficients)
+        g = as_tensor(self.coefficients, "linear feedback: coefficients")
         if not g.is_floating_point():
             if g.is_complex() or g.dtype == torch.bool:
                 raise InputDataError(f"linear feedback: coefficients must be real numbers, got dtype {g.dtype}")
             g = g.to(torch.float64)
         if g.dim() != 2:
             raise InputDataError(f"linear feedback: coefficients must have shape (m, k), got {tuple(g.shape)}")
-        t = torch.as_tensor(self.t)
+        t = as_tensor(self.t, "linear feedback: t")
         t = (t if t.is_floating_point() else t.to(torch.float64)).reshape(-1)
         if t.shape != (g.shape[0],):
             raise InputDataError(f"linear feedback: t must have shape ({g.shape[0]},), got {tuple(t.shape)}")
@@ -524,7 +533,7 @@ class LinearFeedback:
     def from_reward_coefficients(cls, space: RewardSpace, coefficients: Tensor, t: Tensor) -> "LinearFeedback":
         """Rows ``<w_i, r(theta)> <= t_i`` given per ``(h, s, a)``: ``coefficients (m, H, S, A)`` pulled back to
         theta-space, ``g_i = Phi^T w_i`` (a reshape for a tabular space)."""
-        w = torch.as_tensor(coefficients)
+        w = as_tensor(coefficients, "linear feedback: reward coefficients")
         if w.dim() != 4 or tuple(w.shape[1:]) != tuple(space.shape) or w.is_complex() or w.dtype == torch.bool:
             raise InputDataError(f"linear feedback: reward coefficients must be real with shape "
                                  f"(m, {', '.join(map(str, space.shape))}), got {tuple(w.shape)} {w.dtype}")

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from .device import check_device
+from .tensor_input import as_tensor
 
 __all__ = ["RewardSpace", "REWARD_KINDS", "MAX_REWARD", "state_features", "stationary_features"]
 
@@ -46,7 +47,7 @@ MAX_REWARD = 1e12
 
 
 def _bounds(value: object, k: int, name: str, dtype: torch.dtype, device: torch.device) -> Tensor:
-    t = torch.as_tensor(value, dtype=dtype, device=device)
+    t = as_tensor(value, name, dtype, device)
     if t.dim() == 0:
         t = t.expand(k).clone()
     t = t.reshape(-1) if t.numel() == k else t
@@ -119,6 +120,9 @@ class RewardSpace:
         device: torch.device | str | None = None,
     ) -> "RewardSpace":
         """The box ``[lower, upper]^{H x S x A}`` (bounds scalars or ``(H, S, A)`` tensors)."""
+        for name, n in (("horizon", horizon), ("states", states), ("actions", actions)):
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise InputDataError(f"reward space: {name} must be a positive integer, got {n!r}")
         k = horizon * states * actions
         dev = check_device(device) or torch.device("cpu")
         return cls(
@@ -136,7 +140,7 @@ class RewardSpace:
         upper: float | Tensor = 1.0,
     ) -> "RewardSpace":
         """Rewards ``r = Phi theta`` with ``Phi (H, S, A, k)`` and ``lower <= theta <= upper``."""
-        phi = torch.as_tensor(features)
+        phi = as_tensor(features, "features")
         if not phi.is_floating_point():
             phi = phi.to(torch.float64)
         if phi.dim() != 4:
@@ -288,7 +292,7 @@ class RewardSpace:
         reward is solved for by least squares and rejected unless it lies in the span of
         the features (to 1e-8 relative).
         """
-        reward = torch.as_tensor(reward, dtype=self.dtype, device=self.device)
+        reward = as_tensor(reward, "reward", self.dtype, self.device)
         if self.features is None:
             if reward.shape == tuple(self.shape) or reward.shape == (self.dim,):
                 return reward.reshape(self.dim)
@@ -314,7 +318,7 @@ def state_features(phi: Tensor, horizon: int, actions: int) -> Tensor:
 
     ``state_features(torch.eye(S), H, A)`` gives state-only stationary tabular rewards.
     """
-    phi = torch.as_tensor(phi)
+    phi = as_tensor(phi, "state features")
     if phi.dim() != 2:
         raise InputDataError(f"state features: expected shape (S, k), got {tuple(phi.shape)}")
     S, k = phi.shape
@@ -326,7 +330,7 @@ def stationary_features(phi: Tensor, horizon: int) -> Tensor:
 
     ``stationary_features(torch.eye(S * A).reshape(S, A, S * A), H)`` gives stationary tabular rewards.
     """
-    phi = torch.as_tensor(phi)
+    phi = as_tensor(phi, "stationary features")
     if phi.dim() != 3:
         raise InputDataError(f"stationary features: expected shape (S, A, k), got {tuple(phi.shape)}")
     return phi.unsqueeze(0).expand(horizon, *phi.shape).contiguous()

@@ -27,6 +27,7 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
 from ..model.unsatisfiable import unsatisfiable_error, unsatisfiable_rows
+from .config_checks import check_choice, check_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses
 
@@ -182,10 +183,8 @@ class LPConfig:
     feasibility_tolerance: float = LP_FEASIBILITY_TOLERANCE
 
     def __post_init__(self) -> None:
-        if self.solver not in LP_SOLVERS:
-            raise InputDataError(f"solver must be one of {LP_SOLVERS}, got {self.solver!r}")
-        if self.time_limit is not None and not (isinstance(self.time_limit, (int, float)) and self.time_limit > 0):
-            raise InputDataError(f"time_limit must be a positive number of seconds, got {self.time_limit!r}")
+        check_choice(self.solver, "solver", LP_SOLVERS)
+        check_real(self.time_limit, "time_limit", optional=True)
         tol = self.feasibility_tolerance
         if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
             raise InputDataError(f"feasibility_tolerance must be a number in (0, 1), got {tol!r}")

@@ -63,6 +63,7 @@ from .compaction import select_blocks
 from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
 from .pdhg_precision import iteration_dtype, missing_members
+from .config_checks import check_choice, check_flag, check_int, check_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import (box_min, check_objective, check_senses, generic_start, power_iteration, restart_due,
                      tile_leading, update_primal_weight)
@@ -141,32 +142,28 @@ class PDHGConfig:
     warn: bool = True
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.iterations, int) and self.iterations >= 1):
-            raise InputDataError(f"iterations must be a positive integer, got {self.iterations!r}")
+        check_int(self.iterations, "iterations")
+        check_int(self.check_every, "check_every")
+        check_int(self.ruiz_iterations, "ruiz_iterations", low=0)
         for name in ("tol", "feasibility_tol"):
-            v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
-                raise InputDataError(f"{name} must be positive and finite, got {v!r}")
-        if self.check_every < 1 or self.ruiz_iterations < 0:
-            raise InputDataError("check_every must be >= 1 and ruiz_iterations >= 0")
-        if self.scheme not in ("halpern", "average"):
-            raise InputDataError(f"scheme must be 'halpern' or 'average', got {self.scheme!r}")
-        if self.time_limit is not None and not self.time_limit > 0:
-            raise InputDataError(f"time_limit must be positive, got {self.time_limit!r}")
-        if self.step not in ("adaptive", "constant"):
-            raise InputDataError(f"step must be 'adaptive' or 'constant', got {self.step!r}")
+            check_real(getattr(self, name), name)
+        check_choice(self.scheme, "scheme", ("halpern", "average"))
+        check_real(self.time_limit, "time_limit", optional=True)
+        check_choice(self.step, "step", ("adaptive", "constant"))
+        for name in ("dual_repair", "polish", "warn"):
+            check_flag(getattr(self, name), name)
+        check_flag(self.sparse, "sparse", optional=True)
+        if self.dtype is not None and not (isinstance(self.dtype, torch.dtype) and self.dtype in (torch.float32, torch.float64)):
+            raise InputDataError(f"dtype must be torch.float32, torch.float64 or None, got {self.dtype!r}")
         pw = self.primal_weight
         if isinstance(pw, str):
             if pw not in ("box", "rhs"):
                 raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
         elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
             raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
-        if self.operator not in ("auto", "explicit", "matrix_free"):
-            raise InputDataError(f"operator must be 'auto', 'explicit' or 'matrix_free', got {self.operator!r}")
-        if not 0.0 < self.primal_weight_smoothing <= 1.0:
-            raise InputDataError(f"primal_weight_smoothing must be in (0, 1], got {self.primal_weight_smoothing!r}")
-        if not 0.0 <= self.reflection <= 1.0:
-            raise InputDataError(f"reflection must be in [0, 1], got {self.reflection!r}")
+        check_choice(self.operator, "operator", ("auto", "explicit", "matrix_free"))
+        check_real(self.primal_weight_smoothing, "primal_weight_smoothing", high=1.0)
+        check_real(self.reflection, "reflection", low_open=False, high=1.0)
 
 
 # ---------------------------------------------------------------------------------------- the scaled problem

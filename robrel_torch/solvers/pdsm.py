@@ -64,6 +64,7 @@ from torch import Tensor
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from .pdsm_adaptive import PDSMState, adaptive_schedule, project_dual, violation
+from .config_checks import check_choice, check_flag, check_int, check_real
 from .result import BoundResult, HistoryRecorder, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses, sense_signs
 
@@ -113,20 +114,14 @@ class PDSMConfig:
     warn: bool = True
 
     def __post_init__(self) -> None:
-        if self.schedule not in SCHEDULES:
-            raise InputDataError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        if not (isinstance(self.iterations, int) and self.iterations >= 1):
-            raise InputDataError(f"iterations must be a positive integer, got {self.iterations!r}")
+        check_choice(self.schedule, "schedule", SCHEDULES)
+        for name in ("iterations", "check_every", "record_every"):
+            check_int(getattr(self, name), name)
         for name in ("step_size", "radius"):
-            v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise InputDataError(f"{name} must be a positive finite number, got {v!r}")
-        if not (self.tol > 0 and math.isfinite(self.tol)):
-            raise InputDataError(f"tol must be positive, got {self.tol!r}")
-        if self.check_every < 1 or self.record_every < 1:
-            raise InputDataError("check_every and record_every must be >= 1")
-        if not isinstance(self.history, bool):
-            raise InputDataError(f"history must be true or false, got {self.history!r}")
+            check_real(getattr(self, name), name, optional=True)
+        check_real(self.tol, "tol")
+        for name in ("history", "restarts", "warn"):
+            check_flag(getattr(self, name), name)
 
     @classmethod
     def from_dict(cls, options: dict) -> "PDSMConfig":

@@ -41,6 +41,7 @@ from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryCompari
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
+from ..model.unsatisfiable import unsatisfiable_error
 
 __all__ = ["RobustAuditor", "RoundCallback"]
 
@@ -88,7 +89,11 @@ class RobustAuditor(nn.Module):
         slater_method: str = "auto",
     ) -> None:
         super().__init__()
+        if not isinstance(space, RewardSpace):
+            raise InputDataError(f"RobustAuditor: space must be a RewardSpace, got {type(space).__name__}")
         space.require_box("RobustAuditor")
+        if config is not None and not isinstance(config, PDSMConfig):
+            raise InputDataError(f"RobustAuditor: config must be a PDSMConfig, got {type(config).__name__}")
         self.config = config or PDSMConfig()
         if slater_method not in SLATER_POINT_METHODS:
             raise InputDataError(f"slater_method must be one of {SLATER_POINT_METHODS}, got {slater_method!r}")
@@ -105,6 +110,9 @@ class RobustAuditor(nn.Module):
         self.register_buffer("upper", space.upper.clone())
         self.register_buffer("features", None if space.features is None else space.features.clone())
         fs = FeasibleSet(space, demonstrations, trajectory_comparisons, policy_comparisons)
+        error = unsatisfiable_error(fs)
+        if error is not None:
+            raise error
         for name in _FS_BUFFERS:
             self.register_buffer(name, getattr(fs.tensors, name).clone())
         self.labels: list[str] = list(fs.labels)
@@ -153,6 +161,11 @@ class RobustAuditor(nn.Module):
         return ConstraintTensors(**{name: getattr(self, name) for name in _FS_BUFFERS})
 
     def _append(self, extra: FeasibleSet) -> None:
+        """Append ``extra``'s feedback; a constraint of it that no reward satisfies on its own is refused
+        (:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error`) and the auditor is left as it was."""
+        error = unsatisfiable_error(extra)
+        if error is not None:
+            raise error
         merged = self.feasible_set.concat(extra)
         for name in _FS_BUFFERS:
             setattr(self, name, getattr(merged.tensors, name))

@@ -274,3 +274,29 @@ def test_certified_refreshes_reuse_the_slater_point_until_new_feedback_cuts_it(s
     assert torch.equal(clone.slater_theta, auditor.slater_theta)
     clone.refresh()
     assert clone.slater_source == "reused"
+
+
+def test_a_comparison_that_cannot_hold_is_refused_and_the_auditor_keeps_its_state():
+    """A label whose threshold lies below what its comparison can take (here ``-1e25``, beyond the LP's range)
+    would empty the set, and PDSM would run to its budget: it is named when added, and nothing is appended."""
+    from robrel_torch import InfeasibleFeedbackError, InputDataError
+
+    pr, fs, (ps, pa, rs, ra, t), demo = make()
+    auditor = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, demonstrations=demo)
+    auditor.add_trajectory_comparisons(ps[:3], pa[:3], rs[:3], ra[:3], t[:3])
+    before = (auditor.tc_t.clone(), list(auditor.labels))
+    m, M = auditor.refresh()
+    bad_t = t[3:5].clone()
+    bad_t[1] = -1e25
+    with pytest.raises(InfeasibleFeedbackError, match="trajectory comparison 5 .threshold -1e\\+25") as info:
+        auditor.add_trajectory_comparisons(ps[3:5], pa[3:5], rs[3:5], ra[3:5], bad_t)
+    assert info.value.conflicting == ("trajectory comparison 5",)
+    assert torch.equal(auditor.tc_t, before[0]) and auditor.labels == before[1]
+    assert auditor.bounds() == (m, M)  # not stale: the refused rows changed nothing
+    with pytest.raises(InfeasibleFeedbackError, match="trajectory comparison 1"):
+        RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, trajectory_comparisons=TrajectoryComparisons(
+            ps[:1], pa[:1], rs[:1], ra[:1], torch.tensor([-1e25], dtype=torch.float64)))
+    with pytest.raises(InputDataError, match="space must be a RewardSpace"):
+        RobustAuditor(None, pr.d_pi1, pr.d_pi2)
+    with pytest.raises(InputDataError, match="config must be a PDSMConfig"):
+        RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, config={"tol": 1e-3})

@@ -1,0 +1,34 @@
+"""Reading a user's argument as a tensor, with the error naming the argument.
+
+``torch.as_tensor(None)`` raises ``RuntimeError: Could not infer dtype of NoneType`` and ``torch.as_tensor("x",
+dtype=...)`` a ``TypeError``; neither says which argument was wrong.  :func:`as_tensor` turns both into an
+:class:`~robrel_torch.errors.InputDataError` that names it.  Strings and dicts are refused up front: torch reads
+some of them (a ``str`` of digits as a byte tensor under some dtypes) into nonsense rather than an error.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from ..errors import InputDataError
+
+__all__ = ["as_tensor", "is_real"]
+
+
+def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
+              device: torch.device | str | None = None) -> Tensor:
+    """``torch.as_tensor(x, dtype, device)``, or an :class:`InputDataError` naming ``name`` when ``x`` is not
+    numbers (``None``, a string, a dict, a ragged list, ...)."""
+    if x is None or isinstance(x, (str, bytes, dict)):
+        raise InputDataError(f"{name}: expected a tensor of numbers, got {type(x).__name__}")
+    try:
+        return torch.as_tensor(x, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise InputDataError(f"{name}: expected a tensor of numbers, got {type(x).__name__} "
+                             f"({str(exc).splitlines()[0]})") from None
+
+
+def is_real(v: object) -> bool:
+    """``v`` is a plain real number (``int`` or ``float``, not ``bool``): what a config's numeric field takes."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -1,0 +1,99 @@
+"""Arguments of the wrong type are `InputDataError`s that name the argument, never a bare TypeError, RuntimeError or
+AttributeError from deep inside torch (`model/tensor_input.py`, `solvers/config_checks.py`).
+
+Each case below raised one of those before (found by calling every public constructor with random wrong values:
+None, strings, dicts, lists, bools, tensors of the wrong shape): e.g. `TrajectoryComparison(tensor, tensor)` gave
+"'Tensor' object has no attribute 'horizon'", `PDSMConfig(tol=torch.ones(2))` "Boolean value of Tensor with more
+than one value is ambiguous", `FeasibleSet(space, 1.5)` "object of type 'float' has no len()".
+"""
+
+import pytest
+import torch
+
+from robrel_torch import (BTLPolicyComparison, BTLTrajectoryComparison, Demonstration, FeasibleSet, InputDataError,
+                          LinearFeedback, LPConfig, PDHGConfig, PDSMConfig, PolicyComparison, RewardSpace, TabularMDP,
+                          Trajectory, TrajectoryComparison, TrajectoryComparisons)
+
+H, S, A = 3, 4, 2
+
+
+def _mdp():
+    return TabularMDP(torch.full((H, S, A, S), 1.0 / S, dtype=torch.float64), torch.full((S,), 1.0 / S,
+                                                                                       dtype=torch.float64))
+
+
+def _occ():
+    return torch.full((H, S, A), 1.0 / (S * A), dtype=torch.float64)
+
+
+def _traj():
+    return Trajectory(torch.tensor([0, 1, 2]), torch.tensor([0, 1, 1]))
+
+
+CASES = [
+    ("trajectory states", lambda: Trajectory(None, torch.tensor([0, 1, 1]))),
+    ("trajectory actions", lambda: Trajectory(torch.tensor([0, 1, 2]), {"a": 1})),
+    ("trajectory comparison: preferred must be a Trajectory", lambda: TrajectoryComparison(torch.zeros(3), _traj())),
+    ("trajectory comparison: rejected must be a Trajectory", lambda: TrajectoryComparison(_traj(), [0, 1, 2])),
+    ("trajectory comparison: threshold t must be a number", lambda: TrajectoryComparison(_traj(), _traj(), True)),
+    ("trajectory comparison: threshold t must be a number", lambda: TrajectoryComparison(_traj(), _traj(),
+                                                                                         torch.ones(2))),
+    ("preferred_states", lambda: TrajectoryComparisons(None, torch.zeros(1, H, dtype=torch.int64),
+                                                       torch.zeros(1, H, dtype=torch.int64),
+                                                       torch.zeros(1, H, dtype=torch.int64), torch.zeros(1))),
+    ("trajectory comparisons: t", lambda: TrajectoryComparisons(*[torch.zeros(1, H, dtype=torch.int64)] * 4, "x")),
+    ("demonstration expert occupancy", lambda: Demonstration(_mdp(), None, 0.1)),
+    ("demonstration: sign", lambda: Demonstration(_mdp(), _occ(), 0.1, torch.ones(2))),
+    ("policy comparison preferred occupancy", lambda: PolicyComparison("x", _occ())),
+    ("policy comparison: alpha", lambda: PolicyComparison(_occ(), _occ(), 0.0, True)),
+    ("linear feedback: coefficients", lambda: LinearFeedback(None, torch.zeros(1))),
+    ("linear feedback: t", lambda: LinearFeedback(torch.ones(1, 2, dtype=torch.float64), {"t": 0})),
+    ("BTL policy comparison: probability must be one number",
+     lambda: BTLPolicyComparison(_occ(), _occ(), [0.6, 0.7])),
+    ("BTL trajectory comparison: probability", lambda: BTLTrajectoryComparison(_traj(), _traj(), None)),
+    ("BTL trajectory comparison: temperature", lambda: BTLTrajectoryComparison(_traj(), _traj(), 0.7, "hot")),
+    ("reward space: horizon must be a positive integer", lambda: RewardSpace.tabular(torch.tensor(3), S, A)),
+    ("reward space: states must be a positive integer", lambda: RewardSpace.tabular(H, 4.0, A)),
+    ("upper", lambda: RewardSpace.tabular(H, S, A, upper="1")),
+    ("features", lambda: RewardSpace.linear(None)),
+    ("feasible set: space must be a RewardSpace", lambda: FeasibleSet(None)),
+    ("feasible set: demonstrations must be a list", lambda: FeasibleSet(RewardSpace.tabular(H, S, A), 1.5)),
+    ("feasible set: policy_comparisons must be a list",
+     lambda: FeasibleSet(RewardSpace.tabular(H, S, A), [], [], PolicyComparison(_occ(), _occ()))),
+    ("feasible set: trajectory_comparisons must be a list", lambda: FeasibleSet(RewardSpace.tabular(H, S, A), [],
+                                                                                "rows")),
+    ("tol must be a positive finite number", lambda: PDSMConfig(tol=torch.ones(2))),
+    ("check_every must be a positive integer", lambda: PDSMConfig(check_every=None)),
+    ("record_every must be a positive integer", lambda: PDSMConfig(record_every=True)),
+    ("restarts must be true or false", lambda: PDSMConfig(restarts=1)),
+    ("schedule must be one of", lambda: PDSMConfig(schedule=["adaptive"])),
+    ("feasibility_tol must be a positive finite number", lambda: PDHGConfig(feasibility_tol="x")),
+    ("ruiz_iterations must be an integer >= 0", lambda: PDHGConfig(ruiz_iterations=[1])),
+    ("time_limit must be a positive finite number or None", lambda: PDHGConfig(time_limit={"s": 1})),
+    ("primal_weight_smoothing must be a finite number in (0, 1]", lambda: PDHGConfig(primal_weight_smoothing=None)),
+    ("reflection must be a finite number in [0, 1]", lambda: PDHGConfig(reflection=1.5)),
+    ("dtype must be torch.float32, torch.float64 or None", lambda: PDHGConfig(dtype="float16")),
+    ("sparse must be true or false or None", lambda: PDHGConfig(sparse="yes")),
+    ("solver must be one of", lambda: LPConfig(solver=None)),
+    ("time_limit must be a positive finite number or None", lambda: LPConfig(time_limit="10")),
+]
+
+
+@pytest.mark.parametrize("expected, build", CASES, ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(CASES)])
+def test_a_wrong_type_is_an_input_data_error_naming_the_argument(expected, build):
+    with pytest.raises(InputDataError) as info:
+        build()
+    assert expected in str(info.value)
+
+
+def test_the_right_types_still_build():
+    """The checks refuse only wrong types: numbers as ints or floats, float sign 1.0 and numpy scalars pass."""
+    import numpy as np
+
+    assert PDSMConfig(tol=1, check_every=10, step_size=0.5).tol == 1
+    assert PDHGConfig(time_limit=5, reflection=0, dtype=torch.float32, sparse=None).reflection == 0
+    assert LPConfig(time_limit=1.5).time_limit == 1.5
+    assert Demonstration(_mdp(), _occ(), np.float64(0.1), 1.0).sign == 1
+    assert TrajectoryComparison(_traj(), _traj(), np.float32(0.5)).t == 0.5
+    assert BTLTrajectoryComparison(_traj(), _traj(), torch.tensor(0.7)).probability == pytest.approx(0.7)
+    assert FeasibleSet(RewardSpace.tabular(H, S, A), (), (), ()).n_constraints == 0
