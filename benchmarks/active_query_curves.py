@@ -6,7 +6,8 @@ trajectory comparisons consistent with a hidden target theta*); a pool of 30 can
 a random policy); an oracle answers each asked query with theta*.  "active" asks the candidate of largest worst-case
 information gain (``rank_queries``, method "auto"), "random" a random order (5 orders per problem).  The
 uninformativeness after each answer is the exact LP's, divided by the problem's initial one, then averaged over
-the problems.  Writes ``benchmarks/results/active_queries.json`` and ``docs/figures/active_queries.png``.
+the problems.  Writes ``--out`` (default ``benchmarks/results/active_queries.json``) and ``--figure`` (default
+``docs/figures/active_queries.png``).
 
     python benchmarks/active_query_curves.py [--problems 10] [--rounds 10]
 """
@@ -63,6 +64,10 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--pool", type=int, default=30)
     ap.add_argument("--orders", type=int, default=5)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "active_queries.json"),
+                    help="the JSON results (default: the tracked benchmarks/results/active_queries.json)")
+    ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "active_queries.png"),
+                    help="the PNG figure (default: the tracked docs/figures/active_queries.png)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore", SlaterWarning)
@@ -84,21 +89,22 @@ def main() -> None:
         print(f"problem {seed}: I_0 = {a[0]:.4g}; active {active[-1][-1]:.3f}, random {random_mean[-1][-1]:.3f} of I_0 "
               f"after {args.rounds} answers ({seconds[-1]:.2f} s per ranking + answer)", flush=True)
     mean = lambda rows: torch.tensor(rows).mean(0).tolist()  # noqa: E731
-    res = {"setting": vars(args), "active": mean(active), "random": mean(random_mean),
+    setting = {k: v for k, v in vars(args).items() if k not in ("out", "figure")}
+    res = {"setting": setting, "active": mean(active), "random": mean(random_mean),
            "random_min": mean(random_lo), "random_max": mean(random_hi), "seconds_per_round": mean([seconds]),
            "per_problem": {"active": active, "random": random_mean}}
     print("answers  active  random (mean of the problems, I / I_0)")
     for r, (x, y) in enumerate(zip(res["active"], res["random"])):
         print(f"{r:>7}  {x:.3f}   {y:.3f}")
-    (ROOT / "benchmarks" / "results").mkdir(exist_ok=True)
-    (ROOT / "benchmarks" / "results" / "active_queries.json").write_text(json.dumps(res, indent=2) + "\n")
-    figure(res)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    figure(res, Path(args.figure))
 
 
-def figure(res: dict) -> None:
+def figure(res: dict, path: Path) -> None:
     s = res["setting"]
-    plot_query_curves({"top-ranked query": res["active"], "random query": res["random"]},
-                      ROOT / "docs" / "figures" / "active_queries.png",
+    plot_query_curves({"top-ranked query": res["active"], "random query": res["random"]}, path,
                       title=f"after each answer ({s['problems']} random problems, pool of {s['pool']})",
                       bands={"random query": (res["random_min"], res["random_max"])},
                       ylabel="uninformativeness / its initial value")

@@ -13,7 +13,7 @@ subprocess with a time limit (reported ``>limit``).  Sections:
    Slater-slack LP (what ``certify=True`` solved before) where it fits the limit.
 
 Usage: python benchmarks/bench_certify.py [--quick] [--lp-limit 300] [--family 60]
-Writes benchmarks/results/certify.json.
+Writes ``--out`` (default benchmarks/results/certify.json).
 """
 
 from __future__ import annotations
@@ -163,17 +163,24 @@ def main() -> None:
     ap.add_argument("--lp-limit", type=float, default=300.0)
     ap.add_argument("--family", type=int, default=60, help="problems of the test families")
     ap.add_argument("--reps", type=int, default=2, help="repetitions of each timing below S = 100 (the best)")
+    ap.add_argument("--sizes", nargs="+", default=None, metavar="S,A,H",
+                    help="the scale rows (default: 12,3,5 50,4,10 and, without --quick, 100,5,20)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "certify.json"),
+                    help="the JSON results (default: the tracked benchmarks/results/certify.json)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")
     sizes = [(12, 3, 5), (50, 4, 10)] + ([] if args.quick else [(100, 5, 20)])
+    if args.sizes:
+        sizes = [tuple(int(v) for v in size.split(",")) for size in args.sizes]
     t0 = time.perf_counter()
     out = {"machine": machine(), "quick": args.quick,
-           "family": bench_family(20 if args.quick else args.family),
+           "family": bench_family(min(20, args.family) if args.quick else args.family),
            "scale": bench_scale(sizes, args.lp_limit, args.reps)}
     out["seconds"] = time.perf_counter() - t0
     out["machine"]["load_average_end"] = os.getloadavg()
-    path = ROOT / "benchmarks" / "results" / "certify.json"
+    path = Path(args.out)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path} ({out['seconds']:.0f} s)")
 

@@ -17,14 +17,20 @@ RUNS = {
                           "--pdhg-limit", "60"],
     "bench_warm_start.py": ["--seeds", "1"],
     "bench_applications.py": ["--features", "3", "--pool", "4"],
+    "bench_certify.py": ["--quick", "--family", "2", "--reps", "1", "--sizes", "6,2,3", "--lp-limit", "60"],
+    "active_query_curves.py": ["--problems", "1", "--rounds", "2", "--pool", "4", "--orders", "1", "--figure",
+                               "FIGURE"],
 }
 
 
 @pytest.mark.parametrize("script", sorted(RUNS))
 def test_the_benchmark_runs_on_tiny_settings(script, tmp_path):
     out = tmp_path / "out.json"
-    run = subprocess.run([sys.executable, str(BENCH / script), *RUNS[script], "--out", str(out)], capture_output=True,
+    args = [str(tmp_path / "figure.png") if a == "FIGURE" else a for a in RUNS[script]]
+    run = subprocess.run([sys.executable, str(BENCH / script), *args, "--out", str(out)], capture_output=True,
                          text=True, timeout=600, cwd=tmp_path)
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     data = json.loads(out.read_text())
     assert data, f"{script} wrote an empty JSON"
+    if "FIGURE" in RUNS[script]:  # the tracked figure is left alone: the one asked for is written
+        assert (tmp_path / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
