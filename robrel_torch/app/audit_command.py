@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import UsageError, add_debug, bundle_root, failure_line, inside, positive_float, positive_int
+from .common import UsageError, add_debug, bundle_root, failure_line, inside, positive_float, positive_int, thread_count
 from .scheduler_option import add_scheduler, require_dask
 from .solver_options import DEFAULT_CHUNK, METHODS, SolverPlan, command_plan
 
@@ -52,7 +52,7 @@ def add_parser(subparsers) -> None:
                    "and M (each audit's \"certificate\" in the JSON report); worst-case losses become the certified "
                    "ones; a first-order solver stops on the certified gap")
     a.add_argument("--device", choices=("cpu", "cuda"), help="torch device")
-    a.add_argument("--threads", type=positive_int, metavar="N", help="intra-op threads of the solves (default: "
+    a.add_argument("--threads", type=thread_count, metavar="N", help="intra-op threads of the solves (default: "
                    "chosen from the problem's size, one for small problems; OMP_NUM_THREADS, when set, is kept)")
     a.add_argument("--relax", choices=RELAX_CHOICES, help="audit an empty feasible set's smallest relaxation "
                    "instead of failing: every threshold raised by the same amount (uniform), or by the least "

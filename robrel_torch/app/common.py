@@ -28,6 +28,16 @@ def positive_int(v: str) -> int:
     return i
 
 
+def thread_count(v: str) -> int:
+    """An argparse type: an integer in ``1..max_threads()`` (:func:`~robrel_torch.auditing.threads.max_threads`)."""
+    from ..auditing.threads import max_threads
+
+    i = positive_int(v)
+    if i > max_threads():
+        raise argparse.ArgumentTypeError(f"expected at most {max_threads()} threads (8 per CPU here), got {v!r}")
+    return i
+
+
 def positive_float(v: str) -> float:
     """An argparse type: a finite number > 0."""
     try:

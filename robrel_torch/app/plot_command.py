@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .common import UsageError, add_debug, bundle_root, inside, positive_float, positive_int
+from .common import UsageError, add_debug, bundle_root, inside, positive_float, positive_int, thread_count
 from .solver_options import METHODS, command_plan
 
 __all__ = ["add_parser", "run"]
@@ -24,7 +24,7 @@ def add_parser(subparsers) -> None:
     pl.add_argument("--iterations", type=positive_int, help="pdsm, pdhg: iterations")
     pl.add_argument("--step-size", type=positive_float, help="pdsm: fixed step alpha, the paper's schedule")
     pl.add_argument("--grid-step", type=positive_float, default=0.02, help="grid step of the feasible-set figure")
-    pl.add_argument("--threads", type=positive_int, metavar="N", help="intra-op threads (default: chosen from the "
+    pl.add_argument("--threads", type=thread_count, metavar="N", help="intra-op threads (default: chosen from the "
                     "problem's size; OMP_NUM_THREADS, when set, is kept)")
     add_debug(pl)
     pl.set_defaults(run=run)

@@ -31,6 +31,7 @@ from torch import Tensor
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import check_occupancy
+from ..model.tensor_input import as_tensor
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
 from .audit_report import AuditReport, RewardEstimate, report_from_bounds, reward_estimate, worst_case_loss
@@ -111,6 +112,7 @@ def audit(
             a batch, ``error.elements`` lists the empty elements when the check found them.
         InputDataError: shapes or values are malformed, or ``device`` is not available here.
     """
+    _check_types(feasible_set, rewards, certify, names, slater, config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = application_objective(fs, d_pi1, d_pi2)
     return audit_objective(fs, c, x, rewards=rewards, method=method, config=config, callback=callback,
@@ -122,7 +124,7 @@ def application_objective(fs: FeasibleSet, d_pi1: Tensor, d_pi2: Tensor) -> Tens
     """``c = d_pi1 - d_pi2`` ``(*batch, H, S, A)`` after checking both occupancies (``(H, S, A)`` or ``(*batch, H, S, A)``)."""
     space = fs.space
     shape, batch = tuple(space.shape), fs.batch_shape
-    d1, d2 = torch.as_tensor(d_pi1), torch.as_tensor(d_pi2)
+    d1, d2 = as_tensor(d_pi1, "d_pi1"), as_tensor(d_pi2, "d_pi2")
     for name, d in (("d_pi1", d1), ("d_pi2", d2)):
         if tuple(d.shape[-3:]) != shape or d.dim() not in (3, 3 + len(batch)):
             raise InputDataError(f"{name}: expected an occupancy of shape {batch + shape} or {shape}, got {tuple(d.shape)}")
@@ -150,6 +152,7 @@ def audit_objective(
 ) -> AuditReport:
     """:func:`audit` for a given objective ``c = d^pi1 - d^pi2``, ``(H, S, A)`` or ``(*batch, H, S, A)``
     (what a bundle stores); every other argument as for :func:`audit`."""
+    _check_types(feasible_set, rewards, certify, names, slater, config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = _objective(fs, c)
     est = _estimates(x)
@@ -205,7 +208,7 @@ def _objective(fs: FeasibleSet, c: Tensor) -> Tensor:
     """``c`` as ``(*batch, H, S, A)`` in the space's dtype and device, checked to be finite."""
     space = fs.space
     shape, batch = tuple(space.shape), fs.batch_shape
-    c = torch.as_tensor(c)
+    c = as_tensor(c, "c")
     if tuple(c.shape) not in (shape, batch + shape):
         raise InputDataError(f"c: expected shape {batch + shape} or {shape}, got {tuple(c.shape)}")
     if not torch.isfinite(c).all():
@@ -245,6 +248,23 @@ def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
                              f"{batch} in front, got {tuple(r.shape)}")
     flat = r.reshape(-1, *r.shape[len(batch):])
     return torch.stack([space.parameters_of(row) for row in flat]).reshape(*batch, space.dim)
+
+
+def _check_types(fs: object, rewards: object, certify: object, names: object, slater: object, config: object) -> None:
+    """The types of :func:`audit`'s arguments that are not tensors (those are read by :func:`as_tensor`)."""
+    if not isinstance(fs, FeasibleSet):
+        raise InputDataError(f"feasible_set: expected a FeasibleSet, got {type(fs).__name__}")
+    if not isinstance(rewards, (list, tuple)):
+        raise InputDataError(f"rewards: expected a list of rewards, got {type(rewards).__name__}")
+    if not isinstance(certify, bool):
+        raise InputDataError(f"certify: expected true or false, got {certify!r}")
+    if names is not None and not (isinstance(names, (list, tuple)) and all(isinstance(n, str) for n in names)):
+        raise InputDataError(f"names: expected a list of strings, got {names!r}")
+    if slater is not None and not isinstance(slater, SlaterPoint):
+        raise InputDataError(f"slater: expected a SlaterPoint (e.g. report.slater), got {type(slater).__name__}")
+    if config is not None and not isinstance(config, SolverConfig.__args__):
+        raise InputDataError(f"config: expected an LPConfig, PDSMConfig, PDHGConfig or CuttingPlaneConfig, "
+                             f"got {type(config).__name__}")
 
 
 def _check_names(fs: FeasibleSet, names: Sequence[str] | None) -> None:

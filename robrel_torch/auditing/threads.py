@@ -23,7 +23,7 @@ import torch
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 
-__all__ = ["THREAD_WORK", "iteration_work", "choose_threads", "intra_op_threads"]
+__all__ = ["THREAD_WORK", "THREADS_PER_CPU", "max_threads", "iteration_work", "choose_threads", "intra_op_threads"]
 
 #: Elements read per iteration for each intra-op thread (benchmarks/bench_threads.py: on 2 shared
 #: cores one thread was faster at every size measured, up to 8e6 elements per iteration).
@@ -42,9 +42,23 @@ def iteration_work(fs: FeasibleSet) -> int:
             + t.lf_coef.numel())
 
 
+#: ``threads=`` may be at most this many per CPU of the machine (``os.cpu_count()``): more only oversubscribes
+#: (5,000 threads made the road audit 70 times slower on 2 cores), and at ``10**9`` libgomp aborted the process
+#: trying to allocate 216 GB.
+THREADS_PER_CPU = 8
+
+
+def max_threads() -> int:
+    """The largest ``threads=`` accepted here: :data:`THREADS_PER_CPU` per CPU."""
+    return THREADS_PER_CPU * (os.cpu_count() or 1)
+
+
 def _check_threads(threads: object) -> int:
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise InputDataError(f"threads: expected a positive integer, got {threads!r}")
+    if threads > max_threads():
+        raise InputDataError(f"threads: at most {max_threads()} ({THREADS_PER_CPU} per CPU of this machine's "
+                             f"{os.cpu_count() or 1}), got {threads}")
     return threads
 
 

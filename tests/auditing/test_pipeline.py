@@ -181,6 +181,17 @@ def test_audit_objective_is_audit_for_a_given_difference_of_occupancies():
         audit_objective(pr.feasible_set, pr.c, rewards=[pr.theta_star, nan_reward], method="lp")
     with pytest.raises(InputDataError, match=r"rewards\[0\]: expected a tensor of numbers"):
         audit_objective(pr.feasible_set, pr.c, rewards=["theta"], method="lp")
+    # arguments of the wrong type (each raised AttributeError, TypeError or RuntimeError before)
+    wrong = [(dict(rewards=pr.theta_star), "rewards: expected a list"), (dict(certify=torch.ones(2)), "certify:"),
+             (dict(names=3), "names: expected a list of strings"), (dict(slater=pr.theta_star), "slater: expected"),
+             (dict(config={"tol": 1e-3}), "config: expected an LPConfig")]
+    for kwargs, message in wrong:
+        with pytest.raises(InputDataError, match=message):
+            audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp", **kwargs)
+    with pytest.raises(InputDataError, match="feasible_set: expected a FeasibleSet"):
+        audit(pr.c, pr.d_pi1, pr.d_pi2)
+    with pytest.raises(InputDataError, match="d_pi2: expected a tensor of numbers"):
+        audit(pr.feasible_set, pr.d_pi1, None)
 
 
 def test_every_entry_point_defaults_to_auto():

@@ -73,6 +73,19 @@ def test_the_callers_count_comes_back_after_an_error(four_threads, monkeypatch):
             pass
 
 
+def test_threads_beyond_eight_per_cpu_are_refused(monkeypatch):
+    """``threads=10**9`` reached ``torch.set_num_threads`` and libgomp aborted the process (216 GB)."""
+    import os
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    pr = random_problem(6, 3, 4, seed=0)
+    before = torch.get_num_threads()
+    with pytest.raises(InputDataError, match=r"threads: at most 24 \(8 per CPU of this machine's 3\), got 10+$"):
+        audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp", threads=10**9)
+    assert torch.get_num_threads() == before
+    assert choose_threads(pr.feasible_set, 24) == 24
+
+
 def test_work_grows_with_the_problem():
     small = random_problem(6, 3, 4, seed=0).feasible_set
     big = random_problem(24, 3, 8, seed=0).feasible_set
