@@ -76,6 +76,10 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.bundle_read import read_bundle
     from .io.named_audits import solve_audits
 
+    cpus = max(1, os.cpu_count() or 1)
+    if client is None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or not 1 <= n_workers <= cpus):
+        raise InputDataError(f"audit_bundle_distributed: n_workers must be an integer in 1..{cpus} (a worker "
+                             f"process per CPU of this machine), got {n_workers!r}")
     bundle = read_bundle(path, preferences=False)
     if bundle.application == "reward":
         raise InputDataError('audit_bundle_distributed: [application] kind = "reward" is not distributed; '

@@ -1,7 +1,7 @@
 """``--scheduler ADDRESS|local[:N]`` of ``robrel audit`` and ``robrel audit-prefs``: solve on a dask cluster.
 
 ``local:N`` starts a ``LocalCluster`` of ``N`` worker processes with one thread each (``local``: one per
-CPU core); anything else is the address of a running scheduler (``tcp://host:8786``, ``host:8786``).
+CPU core; ``N`` at most the CPU count, :func:`max_local_workers`); anything else is the address of a running scheduler (``tcp://host:8786``, ``host:8786``).
 The option needs the ``dask`` extra; without it the command says how to install it (exit 2).  Building the
 parser imports nothing: dask is imported only when the option is used.
 """
@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 from .common import UsageError
 
-__all__ = ["add_scheduler", "scheduler_spec", "require_dask", "solve_on_cluster", "INSTALL_HINT", "Scheduler"]
+__all__ = ["add_scheduler", "scheduler_spec", "max_local_workers", "require_dask", "solve_on_cluster", "INSTALL_HINT", "Scheduler"]
 
 #: What the command says when ``--scheduler`` is given without the dask extra.
 INSTALL_HINT = "--scheduler needs the dask extra: pip install 'robrel_torch[dask]'"
@@ -31,6 +31,13 @@ class Scheduler:
         return f"Scheduler({self.text!r})"
 
 
+def max_local_workers() -> int:
+    """The most worker processes ``local:N`` starts: one per CPU (``os.cpu_count()``).  Each is a Python process
+    that imports torch and solves on one thread, so more only queue for the CPUs; ``local:64`` on 2 CPUs had not
+    started its cluster after 120 s, and ``local:1000000`` tried to start a million processes."""
+    return max(1, os.cpu_count() or 1)
+
+
 def scheduler_spec(v: str) -> Scheduler:
     """An argparse type: ``local``, ``local:N`` (``N >= 1``) or a scheduler address."""
     text = v.strip()
@@ -40,6 +47,9 @@ def scheduler_spec(v: str) -> Scheduler:
         n = text[len("local:"):]
         if not n.isdigit() or int(n) < 1:
             raise argparse.ArgumentTypeError(f"expected local:N with N a positive integer, got {v!r}")
+        if int(n) > max_local_workers():
+            raise argparse.ArgumentTypeError(f"expected local:N with N at most {max_local_workers()} (the CPUs of "
+                                             f"this machine: a worker process per CPU), got {v!r}")
         return Scheduler(text, workers=int(n))
     m = _ADDRESS.match(text)
     if m is None or not 1 <= int(m.group("port")) <= 65535:

@@ -139,3 +139,23 @@ def test_scheduler_addresses_parse(spec):
 
     sched = scheduler_spec(spec)
     assert sched.address == spec and sched.workers is None
+
+
+def test_local_workers_are_at_most_the_cpus(bundle, capsys, monkeypatch, tmp_path):
+    """``local:64`` on 2 CPUs had not started its cluster after 120 s, and ``local:1000000`` tried to start a
+    million processes: N is at most the CPU count, for the command and for the API."""
+    import os
+
+    from robrel_torch import InputDataError
+    from robrel_torch.app.scheduler_option import scheduler_spec
+    from robrel_torch.distributed import audit_bundle_distributed
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 3)
+    assert scheduler_spec("local:3").workers == 3 and scheduler_spec("local").workers == 3
+    for spec in ("local:4", "local:1000000"):
+        rc, _, err = run(capsys, "audit", bundle, "--scheduler", spec, "--quiet")
+        assert rc == 2 and err.strip().splitlines()[-1].endswith(
+            f"expected local:N with N at most 3 (the CPUs of this machine: a worker process per CPU), got '{spec}'")
+    for n in (4, 0, True, 2.0):
+        with pytest.raises(InputDataError, match=r"n_workers must be an integer in 1\.\.3"):
+            audit_bundle_distributed(bundle, n_workers=n)
