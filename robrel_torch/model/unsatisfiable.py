@@ -13,6 +13,7 @@ those.
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError
@@ -27,9 +28,17 @@ NAMED = 3
 
 
 def unsatisfiable_rows(fs: FeasibleSet, tol: float = UNSATISFIABLE_TOL) -> Tensor:
-    """``(*batch, n)`` bool: constraints whose threshold is below the least value of their left side, ``t_i <
-    least_i - tol`` (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values`); each makes its set empty."""
-    return fs.tensors.thresholds() < fs.least_values() - tol
+    """``(*batch, n)`` bool: constraints whose threshold is below the least value of their left side by more than
+    :func:`_margin` (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values`); each makes its set empty."""
+    t, least = fs.tensors.thresholds(), fs.least_values()
+    return t < least - _margin(fs, t, least, tol)
+
+
+def _margin(fs: FeasibleSet, t: Tensor, least: Tensor, tol: float) -> Tensor:
+    """``tol`` plus the rounding of ``least`` in the set's dtype, ``256 eps (|t| + |least| + H)``: in float32 an
+    optimal expert's bound (0 in exact arithmetic) can come out at ``+1e-7``, above its threshold 0."""
+    eps = torch.finfo(least.dtype).eps
+    return tol + 256 * eps * (t.abs() + least.abs() + fs.space.shape[0])
 
 
 def _describe(labels: tuple[str | None, ...], t: Tensor, least: Tensor, bad: Tensor) -> tuple[str, list[str]]:
@@ -50,7 +59,7 @@ def unsatisfiable_error(fs: FeasibleSet, subjects: list[str] | None = None) -> I
     holds the labels of a single set's unsatisfiable constraints, ``elements`` the empty elements of a batch.
     """
     t, least = fs.tensors.thresholds(), fs.least_values()
-    bad = t < least - UNSATISFIABLE_TOL
+    bad = t < least - _margin(fs, t, least, UNSATISFIABLE_TOL)
     if not bool(bad.any()):
         return None
     hint = "; use feasibility='relax' to audit the smallest relaxation"

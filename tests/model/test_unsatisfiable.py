@@ -18,6 +18,7 @@ from robrel_torch import audit
 from robrel_torch.errors import InfeasibleFeedbackError, InputDataError
 from robrel_torch.model.feasible_set import FeasibleSet
 from robrel_torch.model.feedback import Demonstration, TrajectoryComparisons
+from robrel_torch.model.mdp import TabularMDP
 from robrel_torch.model.rewards import RewardSpace
 from robrel_torch.model.unsatisfiable import unsatisfiable_error, unsatisfiable_rows
 from robrel_torch.solvers import lp
@@ -196,3 +197,26 @@ def test_a_tabular_trajectory_comparison_can_demand_at_most_its_return_range():
     fs = FeasibleSet(RewardSpace.tabular(3, 2, 2), [], tc)
     assert float(fs.least_values()[0]) == -2.0 and not bool(unsatisfiable_rows(fs).any())
     assert bool(unsatisfiable_rows(fs.with_thresholds(torch.tensor([-1e-6], dtype=torch.float64))).all())
+
+
+@pytest.mark.parametrize("lower, upper", [(0.0, 1.0), (1.0, 2.0), (-3.0, -1.0)])
+def test_an_optimal_expert_in_float32_is_not_called_unsatisfiable(lower, upper):
+    """Its bound is 0 in exact arithmetic; in float32 it came out up to +6.5e-7 over 200 random MDPs, above its
+    threshold 0: the margin allows for the rounding of the set's dtype (256 eps (|t| + |least| + H))."""
+    from robrel_torch.model.mdp import backward_induction
+
+    worst = -1.0
+    for seed in range(40):
+        g = torch.Generator().manual_seed(seed)
+        mdp = random_mdp(6, 3, 5, generator=g)
+        occ = backward_induction(mdp.transitions, mdp.initial,
+                                 torch.rand(5, 6, 3, generator=g, dtype=torch.float64)).occupancy
+        mdp32 = TabularMDP(mdp.transitions.float(), mdp.initial.float())
+        space = RewardSpace.tabular(5, 6, 3, lower=lower, upper=upper, dtype=torch.float32)
+        fs = FeasibleSet(space, [Demonstration(mdp32, occ.float(), 0.0)])
+        worst = max(worst, float(fs.least_values()[0]))
+        assert not bool(unsatisfiable_rows(fs).any()) and unsatisfiable_error(fs) is None
+    assert abs(worst) < 1e-5  # the bound is 0 up to float32 rounding
+    # a threshold clearly below it still is
+    bad = fs.with_thresholds(torch.tensor([-0.01], dtype=torch.float32))
+    assert bool(unsatisfiable_rows(bad).all())
