@@ -76,12 +76,13 @@ def test_a_demonstration_of_a_true_occupancy_has_least_value_zero_and_every_boun
     assert bool((left >= least - 1e-12).all())
 
 
-def test_a_demonstration_that_no_policy_of_its_mdp_realises_gets_a_negative_valid_bound():
+@pytest.mark.parametrize("sign", [1, -1])
+def test_a_demonstration_that_no_policy_of_its_mdp_realises_gets_a_negative_valid_bound(sign):
     g = torch.Generator().manual_seed(5)
     mdp = random_mdp(4, 2, 3, generator=g)
     expert = torch.rand(3, 4, 2, generator=g, dtype=torch.float64)
     expert = expert / expert.sum((-2, -1), keepdim=True)  # sums to 1 per stage, but ignores the dynamics
-    fs = FeasibleSet(RewardSpace.tabular(3, 4, 2), [Demonstration(mdp, expert, 0.0)])
+    fs = FeasibleSet(RewardSpace.tabular(3, 4, 2), [Demonstration(mdp, expert, 0.0, sign)])  # -1: a bad one
     least = float(fs.least_values()[0])
     assert least < -1e-3
     theta = torch.rand(4000, fs.space.dim, dtype=torch.float64, generator=g).round()  # random vertices
@@ -220,3 +221,14 @@ def test_an_optimal_expert_in_float32_is_not_called_unsatisfiable(lower, upper):
     # a threshold clearly below it still is
     bad = fs.with_thresholds(torch.tensor([-0.01], dtype=torch.float32))
     assert bool(unsatisfiable_rows(bad).all())
+
+
+def test_the_demonstration_bound_takes_sparse_dynamics_too():
+    pr = random_problem(80, 3, 4, seed=1, demonstrations=2, trajectory_comparisons=3, policy_comparisons=1,
+                        successors=5)
+    fs = pr.feasible_set
+    assert type(fs.demo_dynamics).__name__ == "SparseTransitions"
+    assert torch.allclose(fs.least_values()[:2], torch.zeros(2, dtype=torch.float64), atol=1e-12)
+    dense = fs.with_dynamics(sparse=False)
+    assert torch.is_tensor(dense.demo_dynamics)
+    assert torch.allclose(fs.least_values(), dense.least_values(), atol=1e-12)
