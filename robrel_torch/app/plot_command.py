@@ -40,17 +40,31 @@ def run(args: argparse.Namespace) -> int:
     if inside(out, root):
         raise UsageError(f"--out {out}: refusing to write inside the bundle directory {root}")
     _check_out(out)
+    existed = out.exists()
     bundle = read_bundle(root)
     plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
                                                 "step_size": args.step_size})
     paths = bundle_figures(bundle, out, audit=args.audit, method=plan.method, config=plan.config,
                            grid_step=args.grid_step, threads=args.threads)
+    if not paths:
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # created for figures that none of which applies: leave nothing behind
+        raise UsageError(_nothing_to_plot(bundle, plan.method))
     if not any(Path(p).name == "pdsm_trajectories.png" for p in paths):
         print(f"robrel: note: no pdsm_trajectories.png: method {plan.method} records no iterates (--method pdsm "
               "does)", file=sys.stderr)
     for path in paths:
         print(path)
     return 0
+
+
+def _nothing_to_plot(bundle, method: str) -> str:
+    """Why no figure applies to this bundle with ``method``: what each figure needs."""
+    space = bundle.space
+    rewards = "tabular rewards" if space.features is None else f"{space.dim} feature parameters"
+    trajectories = "" if method == "pdsm" else "pdsm_trajectories.png needs --method pdsm; "
+    return (f"no figure applies (method {method}, {rewards}): {trajectories}feasible_set.png needs rewards "
+            "linear in 3 features; maps.png needs the bundle's maps.csv")
 
 
 def _check_out(out: Path) -> None:

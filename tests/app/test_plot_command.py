@@ -39,3 +39,16 @@ def test_reward_kind_draws_the_centre(tmp_path, capsys):
     rc, out, _ = run(capsys, "plot", path, "--out", tmp_path / "figs", "--method", "lp", "--grid-step", "0.1")
     assert rc == 0 and out.strip().splitlines() == [str(tmp_path / "figs" / "feasible_set.png")]
     assert (tmp_path / "figs" / "feasible_set.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_bundle_with_no_figure_to_draw_says_what_each_needs(problem, tmp_path, capsys):
+    """A tabular bundle under the LP has no figure: the command once exited 0 having written nothing (and made an
+    empty --out folder); now exit 2 with what each figure needs, and no folder left behind."""
+    out = tmp_path / "figs"
+    rc, stdout, err = run(capsys, "plot", problem.path, "--out", out, "--method", "lp")
+    assert rc == 2 and stdout == "" and not out.exists()
+    assert err.strip().splitlines()[-1] == (
+        "robrel: error: no figure applies (method lp, tabular rewards): pdsm_trajectories.png needs --method pdsm; "
+        "feasible_set.png needs rewards linear in 3 features; maps.png needs the bundle's maps.csv")
+    rc, stdout, err = run(capsys, "plot", problem.path, "--out", out, "--method", "pdsm", "--iterations", "100")
+    assert rc == 0 and stdout.splitlines() == [str(out / "pdsm_trajectories.png")]
