@@ -38,7 +38,7 @@ from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError, Slate
 from ..model.feasible_set import FeasibleSet
 from ..model.btl import band_labels, btl_thresholds, warn_equalities
 from ..model.feedback import LinearFeedback
-from ..model.rewards import RewardSpace
+from ..model.rewards import MAX_REWARD, RewardSpace
 from ..solvers.result import ProgressCallback
 from ..solvers.table import slack_of
 from ..text.cache import EmbeddingCache
@@ -76,6 +76,11 @@ class RewardClass:
             raise InputDataError(f"--lower {self.lower:g} must be below --upper {self.upper:g}")
         if self.kind == "l2" and not self.radius > 0:
             raise InputDataError(f"--radius must be positive, got {self.radius:g}")
+        names = ("radius",) if self.kind == "l2" else ("lower", "upper")
+        for name in names:
+            if not abs(getattr(self, name)) <= MAX_REWARD:
+                raise InputDataError(f"--{name} {getattr(self, name):g}: beyond the largest reward magnitude the "
+                                     f"solvers take, {MAX_REWARD:g}; rescale the rewards")
 
     def space(self, k: int) -> RewardSpace:
         if self.kind == "l2":

@@ -121,7 +121,11 @@ def test_l2_reward_class_and_linear_head(files):
 
 def test_reward_class_validation():
     for kw, msg in [({"kind": "cube"}, "--reward must be 'box' or 'l2'"), ({"lower": 1.0, "upper": 1.0}, "--lower 1"),
-                    ({"kind": "l2", "radius": 0.0}, "--radius must be positive")]:
+                    ({"kind": "l2", "radius": 0.0}, "--radius must be positive"),
+                    # beyond MAX_REWARD: once an audit failure (exit 1) from the reward space, now a usage error
+                    ({"upper": 1e300}, r"--upper 1e\+300: beyond the largest reward magnitude"),
+                    ({"lower": -1e13}, "--lower -1e\\+13: beyond"),
+                    ({"kind": "l2", "radius": 1e300}, "--radius 1e\\+300: beyond")]:
         with pytest.raises(InputDataError, match=msg):
             RewardClass(**kw)
     sp = RewardClass("box", -0.5, 2.0).space(4)
