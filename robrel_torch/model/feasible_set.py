@@ -37,7 +37,7 @@ from .constraint_tensors import ConstraintTensors, default_labels, split_labels
 from .device import check_device
 from .feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparison, TrajectoryComparisons
 from .mdp import occupancy, optimal_return
-from .rewards import RewardSpace
+from .rewards import MAX_REWARD, RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 
 __all__ = ["FeasibleSet", "LEAST_CHUNK"]
@@ -125,13 +125,31 @@ def _pc_tensors(space: RewardSpace, policy_comparisons: Sequence[PolicyCompariso
     return {"pc_coef": coef, "pc_t": torch.tensor([c.t for c in policy_comparisons], dtype=dt, device=dev)}
 
 
-def _lf_tensors(space: RewardSpace, lf: LinearFeedback) -> dict[str, Tensor]:
+def _lf_tensors(space: RewardSpace, lf: LinearFeedback, labels: Sequence[str]) -> dict[str, Tensor]:
     if not isinstance(lf, LinearFeedback):
         raise InputDataError(f"linear_feedback: expected a LinearFeedback, got {type(lf).__name__}")
     if lf.coefficients.shape[1] != space.dim:
         raise InputDataError(f"linear feedback: coefficients have k={lf.coefficients.shape[1]} columns, "
                              f"the reward space has k={space.dim} parameters")
+    _check_row_reach(space, lf.coefficients, labels)
     return {"lf_coef": lf.coefficients.to(space.device, space.dtype), "lf_t": lf.t.to(space.device, space.dtype)}
+
+
+def _check_row_reach(space: RewardSpace, rows: Tensor, labels: Sequence[str]) -> None:
+    """Linear-feedback rows ``(m, k)`` whose left side ``<g_i, theta>`` reaches more than
+    :data:`~robrel_torch.model.rewards.MAX_REWARD` over the reward space are refused, as rewards beyond it are: a
+    row scaled by 1e15 made HiGHS refuse the LP (a model error), and the first-order solvers square the rows."""
+    if not rows.shape[0]:
+        return
+    if space.radius is not None:
+        reach = space.radius * torch.linalg.vector_norm(rows, dim=-1)
+    else:
+        reach = rows.abs().to(space.dtype) @ torch.maximum(space.lower.abs(), space.upper.abs()).to(rows.device)
+    far = ~(reach <= MAX_REWARD)
+    if bool(far.any()):
+        i = int(far.nonzero()[0])
+        raise InputDataError(f"{labels[i]}: its left side reaches {float(reach[i]):.4g} over the reward space, "
+                             f"beyond {MAX_REWARD:g}; rescale the row and its threshold")
 
 
 def _same_space(a: RewardSpace, b: RewardSpace) -> bool:
@@ -183,7 +201,7 @@ class FeasibleSet:
         names = tuple(labels) if labels is not None else default
         tensors = ConstraintTensors(
             **_demo_tensors(space, demonstrations), **_tc_tensors(space, tc, split_labels(names, counts)[1]),
-            **_pc_tensors(space, policy_comparisons), **_lf_tensors(space, lf),
+            **_pc_tensors(space, policy_comparisons), **_lf_tensors(space, lf, split_labels(names, counts)[3]),
         )
         self._init(space, tensors, names, (), None)
 

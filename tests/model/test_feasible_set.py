@@ -263,3 +263,24 @@ def test_gradient_norms_of_segments_that_share_a_step_are_exact():
     norms = fs.gradient_norms(torch.zeros(space.dim, dtype=torch.float64))
     torch.testing.assert_close(norms, rows.norm(dim=-1), rtol=0, atol=1e-15)
     assert float(norms[0]) == pytest.approx(2 ** 0.5)
+
+
+def test_a_linear_feedback_row_beyond_max_reward_is_refused_by_label():
+    """A row scaled by 1e15 made HiGHS refuse the Slater LP ("Model error") for every method; its left side's reach
+    over the space (sum |g_j| max(|lower_j|, |upper_j|) on a box, radius ||g|| on a ball) is now capped as rewards
+    are."""
+    from robrel_torch import LinearFeedback
+    from robrel_torch.model.rewards import MAX_REWARD
+
+    rows = torch.tensor([[1.0, -2.0, 0.5], [3e14, -4e14, 0.0]], dtype=torch.float64)
+    lf = LinearFeedback(rows, torch.zeros(2, dtype=torch.float64))
+    box = RewardSpace.parameters(3, lower=-1.0, upper=2.0)
+    with pytest.raises(InputDataError, match=r"^prefs\.jsonl line 9: its left side reaches 1\.4e\+15 over the "
+                                             r"reward space, beyond 1e\+12; rescale the row and its threshold$"):
+        FeasibleSet(box, labels=["line 2", "prefs.jsonl line 9"], linear_feedback=lf)
+    ball = RewardSpace.parameters(3, radius=1.0)
+    with pytest.raises(InputDataError, match=r"linear feedback 2: its left side reaches 1e\+15"):
+        FeasibleSet(ball, linear_feedback=LinearFeedback(rows * 2, torch.zeros(2, dtype=torch.float64)))
+    at_limit = LinearFeedback(torch.tensor([[MAX_REWARD / 2, 0.0, 0.0]], dtype=torch.float64),
+                              torch.zeros(1, dtype=torch.float64))
+    assert FeasibleSet(box, linear_feedback=at_limit).n_linear_feedback == 1  # reach 1e12: allowed
