@@ -254,6 +254,8 @@ def _check_types(fs: object, rewards: object, certify: object, names: object, sl
     """The types of :func:`audit`'s arguments that are not tensors (those are read by :func:`as_tensor`)."""
     if not isinstance(fs, FeasibleSet):
         raise InputDataError(f"feasible_set: expected a FeasibleSet, got {type(fs).__name__}")
+    if fs.batch_shape == (0,):
+        raise InputDataError("feasible_set: an empty batch (0 elements), nothing to audit")
     if not isinstance(rewards, (list, tuple)):
         raise InputDataError(f"rewards: expected a list of rewards, got {type(rewards).__name__}")
     if not isinstance(certify, bool):

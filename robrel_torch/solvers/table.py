@@ -121,6 +121,8 @@ def solve_bounds(fs: FeasibleSet, c: Tensor, *, method: str = "auto", config: So
     another solver than ``method`` is an error.  ``device``: solve there (``fs.to(device)``; ``c``
     follows); default: the feasible set's.  An unavailable device is an :class:`InputDataError`.
     """
+    if fs.batch_shape == (0,):
+        raise InputDataError("solve_bounds: an empty batch (0 elements), nothing to solve")
     if device is not None:
         fs = fs.to(device)
     name = choose_method(fs, config) if method == "auto" else solver_entry(method).name

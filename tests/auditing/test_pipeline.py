@@ -7,7 +7,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from robrel_torch import InputDataError, TrajectoryComparisons, audit, worst_case_loss
+from robrel_torch import FeasibleSet, InputDataError, TrajectoryComparisons, audit, worst_case_loss
 from robrel_torch.solvers.lp import lp_bound
 from robrel_torch.auditing.pipeline import audit_objective
 from robrel_torch.testing import random_problem
@@ -190,6 +190,9 @@ def test_audit_objective_is_audit_for_a_given_difference_of_occupancies():
             audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp", **kwargs)
     with pytest.raises(InputDataError, match="feasible_set: expected a FeasibleSet"):
         audit(pr.c, pr.d_pi1, pr.d_pi2)
+    empty = FeasibleSet.stack([pr.feasible_set]).take(torch.tensor([], dtype=torch.int64))
+    with pytest.raises(InputDataError, match="an empty batch"):  # was a ZeroDivisionError in every solver
+        audit(empty, pr.d_pi1, pr.d_pi2, method="lp")
     with pytest.raises(InputDataError, match="d_pi2: expected a tensor of numbers"):
         audit(pr.feasible_set, pr.d_pi1, None)
 

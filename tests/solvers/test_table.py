@@ -1,6 +1,7 @@
 """The solver table: one signature, one progress record, the callback's stop request, look-ups and errors."""
 
 import pytest
+import torch
 
 from robrel_torch import InputDataError
 from robrel_torch.solvers.lp import LPConfig
@@ -68,6 +69,10 @@ def test_unknown_method_and_mismatched_config_are_clear_errors():
             solve_bounds(pr.feasible_set, bad, method=method)
     with pytest.raises(InputDataError, match="linear constraints only"):
         solve_bounds(pr.feasible_set, pr.c, method="cutting-plane")
+    empty = type(pr.feasible_set).stack([pr.feasible_set]).take(torch.tensor([], dtype=torch.int64))
+    for method in ("auto", "lp", "pdsm", "pdhg"):  # a ZeroDivisionError (or a reshape error under auto) before
+        with pytest.raises(InputDataError, match="an empty batch"):
+            solve_bounds(empty, pr.c, method=method)
     assert METHODS == ("auto", "lp", "pdsm", "pdhg", "cutting-plane")
     assert choose_method(pr.feasible_set, LPConfig()) == "lp" and choose_method(pr.feasible_set, PDHGConfig()) == "pdhg"
 
