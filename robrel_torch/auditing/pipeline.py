@@ -43,7 +43,7 @@ from .slater_point import SlaterPoint
 from .threads import choose_threads, intra_op_threads
 
 __all__ = ["AuditReport", "Certificate", "RewardEstimate", "SlaterPoint", "audit", "audit_objective",
-           "worst_case_loss", "choose_method", "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES", "SLATER_TOLERANCE",
+           "check_audit_arguments", "worst_case_loss", "choose_method", "FEASIBILITY_TOLERANCE", "FEASIBILITY_MODES", "SLATER_TOLERANCE",
            "AUTO_LP_VARIABLES", "LP_VALUE_TOLERANCE", "CERTIFY_TOL"]
 
 
@@ -112,7 +112,7 @@ def audit(
             a batch, ``error.elements`` lists the empty elements when the check found them.
         InputDataError: shapes or values are malformed, or ``device`` is not available here.
     """
-    _check_types(feasible_set, rewards, certify, names, slater, config)
+    check_audit_arguments(feasible_set, rewards, certify, names, slater, config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = application_objective(fs, d_pi1, d_pi2)
     return audit_objective(fs, c, x, rewards=rewards, method=method, config=config, callback=callback,
@@ -152,7 +152,7 @@ def audit_objective(
 ) -> AuditReport:
     """:func:`audit` for a given objective ``c = d^pi1 - d^pi2``, ``(H, S, A)`` or ``(*batch, H, S, A)``
     (what a bundle stores); every other argument as for :func:`audit`."""
-    _check_types(feasible_set, rewards, certify, names, slater, config)
+    check_audit_arguments(feasible_set, rewards, certify, names, slater, config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = _objective(fs, c)
     est = _estimates(x)
@@ -250,8 +250,10 @@ def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
     return torch.stack([space.parameters_of(row) for row in flat]).reshape(*batch, space.dim)
 
 
-def _check_types(fs: object, rewards: object, certify: object, names: object, slater: object, config: object) -> None:
-    """The types of :func:`audit`'s arguments that are not tensors (those are read by :func:`as_tensor`)."""
+def check_audit_arguments(fs: object, rewards: object = (), certify: object = False, names: object = None,
+                          slater: object = None, config: object = None) -> None:
+    """The types of :func:`audit`'s arguments that are not tensors (those are read by :func:`as_tensor`), for every
+    audit entry point (:func:`audit`, :func:`audit_objective`, ``deploy_reward``, ``audit_trajectories``)."""
     if not isinstance(fs, FeasibleSet):
         raise InputDataError(f"feasible_set: expected a FeasibleSet, got {type(fs).__name__}")
     if fs.batch_shape == (0,):

@@ -45,7 +45,7 @@ from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
 from .certificate import Certificate, certify_bounds
 from .feasibility import Feasibility, check_feasibility, reward_membership
 from .slater_point import SlaterPoint
-from .pipeline import reward_parameters
+from .pipeline import check_audit_arguments, reward_parameters
 
 __all__ = ["LOSSES", "RewardDeployment", "DeployedReward", "deploy_reward", "coordinate_objectives",
            "linf_worst_case_loss", "RANK_TOLERANCE",
@@ -257,6 +257,7 @@ def deploy_reward(
         InfeasibleFeedbackError: the feasible set is empty.
         InputDataError: an unknown loss or method, malformed rewards, linearly dependent features.
     """
+    check_audit_arguments(feasible_set, rewards, certify, names, config=config)
     fs = feasible_set if device is None else feasible_set.to(device)
     if loss not in LOSSES:
         raise InputDataError(f"loss must be one of {LOSSES}, got {loss!r} (L2 and the trajectory loss L_TR are not "

@@ -18,11 +18,12 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import Trajectory
+from ..model.tensor_input import as_tensor
 from ..model.trajectory_occupancy import trajectory_occupancy
 from ..solvers.result import ProgressCallback
 from ..solvers.table import SolverConfig
 from .audit_report import AuditReport
-from .pipeline import audit_objective
+from .pipeline import audit_objective, check_audit_arguments
 
 __all__ = ["TrajectoryLike", "trajectory_objective", "audit_trajectories"]
 
@@ -35,7 +36,7 @@ def _indices(omega: TrajectoryLike, name: str) -> tuple[Tensor, Tensor]:
     if isinstance(omega, Trajectory):
         return omega.states, omega.actions
     if isinstance(omega, (tuple, list)) and len(omega) == 2:
-        return torch.as_tensor(omega[0]), torch.as_tensor(omega[1])
+        return as_tensor(omega[0], f"{name} states"), as_tensor(omega[1], f"{name} actions")
     raise InputDataError(f"{name}: expected a Trajectory or a pair (states, actions) of index tensors, "
                          f"got {type(omega).__name__}")
 
@@ -81,6 +82,7 @@ def audit_trajectories(
     and ``M`` bound the return difference, ``estimate_losses`` are the worst-case losses of ``x``
     (certified ones with ``certify=True``) and each audited reward's ``x`` is its return difference.
     """
+    check_audit_arguments(feasible_set, rewards, certify, names, config=config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = trajectory_objective(fs, omega1, omega2)
     return audit_objective(fs, c, x, rewards=rewards, method=method, config=config, callback=callback,

@@ -237,3 +237,25 @@ def test_certify_gives_certified_losses_of_the_audited_rewards_too(method):
     plain = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, rewards=rewards, method="lp")
     for est in plain.reward_estimates:
         assert float(est.worst_case_loss) == pytest.approx(float(worst_case_loss(est.x, plain.m, plain.M)), abs=1e-15)
+
+
+def test_the_other_audit_entry_points_check_their_argument_types_too():
+    """deploy_reward and audit_trajectories raised AttributeError ("'int' object has no attribute 'space'"),
+    TypeError or RuntimeError on wrong types; they share audit()'s checks."""
+    from robrel_torch import Trajectory
+    from robrel_torch.auditing.reward_deployment import deploy_reward
+    from robrel_torch.auditing.trajectory_preference import audit_trajectories
+
+    pr = random_problem(4, 2, 3, seed=3, features=3)
+    om1 = Trajectory(torch.tensor([0, 1, 2]), torch.tensor([0, 1, 1]))
+    om2 = Trajectory(torch.tensor([1, 1, 3]), torch.tensor([1, 0, 1]))
+    cases = [(lambda: deploy_reward(3), "feasible_set: expected a FeasibleSet"),
+             (lambda: deploy_reward(pr.feasible_set, rewards=1.5), "rewards: expected a list"),
+             (lambda: deploy_reward(pr.feasible_set, names=4), "names: expected a list of strings"),
+             (lambda: deploy_reward(pr.feasible_set, config={}), "config: expected"),
+             (lambda: audit_trajectories(None, om1, om2), "feasible_set: expected a FeasibleSet"),
+             (lambda: audit_trajectories(pr.feasible_set, om1, om2, certify="yes"), "certify: expected"),
+             (lambda: audit_trajectories(pr.feasible_set, ("x", [0, 1, 1]), om2), "omega1 states: expected a tensor")]
+    for build, message in cases:
+        with pytest.raises(InputDataError, match=message):
+            build()
