@@ -41,6 +41,7 @@ from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryCompari
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
+from ..model.tensor_input import as_tensor
 from ..model.unsatisfiable import unsatisfiable_error
 
 __all__ = ["RobustAuditor", "RoundCallback"]
@@ -186,8 +187,9 @@ class RobustAuditor(nn.Module):
         if isinstance(preferred_states, TrajectoryComparisons):
             tc = preferred_states
         else:
-            m = preferred_states.shape[0]
-            tt = torch.as_tensor(t, dtype=torch.float64)
+            preferred_states = as_tensor(preferred_states, "preferred_states")
+            m = preferred_states.shape[0] if preferred_states.dim() else 0
+            tt = as_tensor(t, "t", torch.float64)
             tc = TrajectoryComparisons(preferred_states, preferred_actions, rejected_states, rejected_actions,
                                        tt.expand(m) if tt.dim() == 0 else tt)
         n0 = self.tc_t.shape[0]

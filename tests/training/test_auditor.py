@@ -300,3 +300,7 @@ def test_a_comparison_that_cannot_hold_is_refused_and_the_auditor_keeps_its_stat
         RobustAuditor(None, pr.d_pi1, pr.d_pi2)
     with pytest.raises(InputDataError, match="config must be a PDSMConfig"):
         RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, config={"tol": 1e-3})
+    with pytest.raises(InputDataError, match="preferred_states: expected a tensor of numbers, got NoneType"):
+        auditor.add_trajectory_comparisons(None, None, None, None)  # was AttributeError: no attribute 'shape'
+    with pytest.raises(InputDataError, match="t: expected a tensor of numbers, got str"):
+        auditor.add_trajectory_comparisons(ps[3:5], pa[3:5], rs[3:5], ra[3:5], "0.1")
