@@ -12,6 +12,8 @@ import warnings
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import robrel_torch.model.feasible_set as feasible_set_module
 from robrel_torch import audit
@@ -23,6 +25,7 @@ from robrel_torch.model.rewards import RewardSpace
 from robrel_torch.model.unsatisfiable import unsatisfiable_error, unsatisfiable_rows
 from robrel_torch.solvers import lp
 from robrel_torch.testing.random_problems import random_mdp, random_problem
+from strategies import small_random_problems
 
 
 def _problem(features=None, seed=3):
@@ -232,3 +235,22 @@ def test_the_demonstration_bound_takes_sparse_dynamics_too():
     dense = fs.with_dynamics(sparse=False)
     assert torch.is_tensor(dense.demo_dynamics)
     assert torch.allclose(fs.least_values(), dense.least_values(), atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(pr=small_random_problems, row=st.integers(0, 10**6), u=st.floats(-1.0, 0.2))
+def test_the_exact_slater_slack_never_exceeds_a_rows_own_margin(pr, row, u):
+    """Against the exact Slater LP: whatever the other rows, ``xi <= t_i - least_i`` for every row (``least_i`` is a
+    lower bound of its left side), so a flagged row always means an empty set (``xi < 0``).  Row ``i``'s threshold
+    is moved to ``least_i + u H``."""
+    fs = pr.feasible_set
+    if fs.n_constraints == 0:
+        return
+    i = row % fs.n_constraints
+    H = fs.space.shape[0]
+    target = float(fs.least_values()[i]) + u * H
+    moved = _with_threshold(fs, i, target)
+    xi = lp.slater_slack(moved).xi
+    assert xi <= u * H + 1e-7
+    if bool(unsatisfiable_rows(moved)[i]):
+        assert xi < -1e-9
