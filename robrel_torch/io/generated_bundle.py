@@ -70,7 +70,7 @@ def write_many_audits(path: str | Path, n_audits: int, *, S: int = 6, A: int = 3
         gap = float(opt.value) - float((_empirical(st, ac, S, A) * r_star).sum())
         envs[f"demo{d}"], datasets[f"expert{d}"] = env, (st, ac)
         demos.append({"expert": f"expert{d}", "environment": f"demo{d}",
-                      "t": gap + float(torch.rand(1, generator=g)) * slack * H})
+                      "t": gap + float(torch.rand(1, generator=g, dtype=torch.float32)) * slack * H})
     policies, pcs = {}, []
     for j in range(policy_comparisons):
         p, q = random_policy(S, A, H, generator=g), random_policy(S, A, H, generator=g)
@@ -78,7 +78,7 @@ def write_many_audits(path: str | Path, n_audits: int, *, S: int = 6, A: int = 3
         policies[f"p{j}"], policies[f"q{j}"] = p, q
         pref, rej = (f"p{j}", f"q{j}") if Jp >= Jq else (f"q{j}", f"p{j}")
         pcs.append({"preferred": pref, "rejected": rej, "environment": "main",
-                    "t": -abs(Jp - Jq) + float(torch.rand(1, generator=g)) * slack * H})
+                    "t": -abs(Jp - Jq) + float(torch.rand(1, generator=g, dtype=torch.float32)) * slack * H})
     policies["pi1"], policies["pi2"] = random_policy(S, A, H, generator=g), random_policy(S, A, H, generator=g)
     st, ac = sample_trajectories(main, random_policy(S, A, H, generator=g), trajectories, generator=g)
     datasets["logs"] = (st, ac)

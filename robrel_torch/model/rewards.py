@@ -36,10 +36,13 @@ from ..errors import InputDataError
 from .device import check_device
 from .tensor_input import as_tensor
 
-__all__ = ["RewardSpace", "REWARD_KINDS", "MAX_REWARD", "state_features", "stationary_features"]
+__all__ = ["RewardSpace", "REWARD_KINDS", "REWARD_DTYPES", "MAX_REWARD", "state_features", "stationary_features"]
 
 #: The sets of parameters a :class:`RewardSpace` can be.
 REWARD_KINDS = ("box", "ball")
+#: The dtypes a reward space (and so a feasible set) may have: HiGHS, scipy.sparse and the solvers' kernels take
+#: float32 and float64 only (float16 and bfloat16 failed inside scipy.sparse, an integer dtype in ``torch.finfo``).
+REWARD_DTYPES = (torch.float32, torch.float64)
 #: The largest reward magnitude a space may reach (:meth:`RewardSpace.reach`).  The exact LP (HiGHS) stopped
 #: with an unknown model status from a box of ``[0, 1e15]`` on, and at ``[0, 1e300]`` PDHG returned ``m = M = 0``
 #: and PDSM a non-finite iterate; ``1e12`` leaves the float64 solvers four digits of margin.
@@ -83,6 +86,9 @@ class RewardSpace:
             if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
                 raise InputDataError(f"reward space: radius must be a positive finite number, got {r!r}")
             object.__setattr__(self, "radius", float(r))
+        if self.lower.dtype not in REWARD_DTYPES or self.upper.dtype != self.lower.dtype:
+            raise InputDataError(f"reward space: dtype must be torch.float32 or torch.float64, got "
+                                 f"{self.lower.dtype} (the solvers and scipy's LP take no other)")
         if len(self.shape) != 3 or min(self.shape) < 1:
             raise InputDataError(f"reward space: shape must be (H, S, A) with positive sizes, got {self.shape}")
         k = self.dim

@@ -159,7 +159,7 @@ def _demonstration(fam: Family, S: int, A: int, H: int, r_star: Tensor, g: torch
         occ = occupancy(m.transitions, m.initial,
                         random_policy(S, A, H, generator=g, deterministic=fam.expert == "deterministic"))
     gap = float(sol.value - (occ * r_star).sum())  # the expert's suboptimality at theta_star, >= 0
-    return Demonstration(m, occ, max(gap, 0.0) + float(torch.rand(1, generator=g)) * fam.margin * H)
+    return Demonstration(m, occ, max(gap, 0.0) + float(torch.rand(1, generator=g, dtype=torch.float32)) * fam.margin * H)
 
 
 def _trajectory_comparisons(fam: Family, mdp: TabularMDP, r_star: Tensor, g: torch.Generator) -> TrajectoryComparisons:
@@ -183,7 +183,7 @@ def _policy_comparisons(fam: Family, mdp: TabularMDP, r_star: Tensor, g: torch.G
     out = []
     for i in range(m):
         a, b = (i, m + i) if J[i] >= J[m + i] else (m + i, i)
-        t = float(J[b] - J[a]) + float(torch.rand(1, generator=g)) * fam.margin * H
+        t = float(J[b] - J[a]) + float(torch.rand(1, generator=g, dtype=torch.float32)) * fam.margin * H
         out.append(PolicyComparison(d[a], d[b], t))
     return out
 

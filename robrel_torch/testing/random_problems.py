@@ -25,7 +25,7 @@ def random_mdp(S: int, A: int, H: int, *, generator: torch.Generator, successors
     """Stage-dependent random MDP; ``successors`` limits each ``(h, s, a)`` to that many next states."""
     logits = torch.rand(H, S, A, S, generator=generator, dtype=dtype) ** 2
     if successors is not None and successors < S:
-        keep = torch.rand(H, S, A, S, generator=generator).argsort(-1)[..., :successors]
+        keep = torch.rand(H, S, A, S, generator=generator, dtype=torch.float32).argsort(-1)[..., :successors]
         mask = torch.zeros(H, S, A, S, dtype=torch.bool).scatter_(-1, keep, True)
         logits = torch.where(mask, logits + 1e-3, torch.zeros_like(logits))
     p = logits / logits.sum(-1, keepdim=True)
@@ -129,7 +129,7 @@ def random_problem(
     for _ in range(demonstrations):
         m = random_mdp(S, A, H, generator=g, successors=successors)
         occ = backward_induction(m.transitions, m.initial, r_star).occupancy
-        t = float(torch.rand(1, generator=g)) * slack * H
+        t = float(torch.rand(1, generator=g, dtype=torch.float32)) * slack * H
         demos.append(Demonstration(m, occ, t))
     ps, pa, rs, ra, ts = [], [], [], [], []
     for _ in range(trajectory_comparisons):
@@ -139,7 +139,7 @@ def random_problem(
         G = r_star[h, st, ac].sum(-1)
         i, j = (0, 1) if G[0] >= G[1] else (1, 0)
         ps.append(st[i]); pa.append(ac[i]); rs.append(st[j]); ra.append(ac[j])
-        ts.append(float(G[j] - G[i]) + float(torch.rand(1, generator=g)) * slack * H)
+        ts.append(float(G[j] - G[i]) + float(torch.rand(1, generator=g, dtype=torch.float32)) * slack * H)
     tcs = TrajectoryComparisons(
         torch.stack(ps) if ps else torch.zeros(0, H, dtype=torch.int64),
         torch.stack(pa) if pa else torch.zeros(0, H, dtype=torch.int64),
@@ -153,7 +153,7 @@ def random_problem(
         d2 = occupancy(mdp.transitions, mdp.initial, random_policy(S, A, H, generator=g))
         J1, J2 = float((d1 * r_star).sum()), float((d2 * r_star).sum())
         pref, rej = (d1, d2) if J1 >= J2 else (d2, d1)
-        t = -abs(J1 - J2) + float(torch.rand(1, generator=g)) * slack * H
+        t = -abs(J1 - J2) + float(torch.rand(1, generator=g, dtype=torch.float32)) * slack * H
         pcs.append(PolicyComparison(pref, rej, t))
     d1 = occupancy(mdp.transitions, mdp.initial, random_policy(S, A, H, generator=g))
     d2 = occupancy(mdp.transitions, mdp.initial, random_policy(S, A, H, generator=g))

@@ -96,3 +96,17 @@ def test_l2_ball_projection_support_and_membership_against_sampling():
         space.require_box("the LP backend")
     box = RewardSpace.parameters(2, lower=-1.0, upper=3.0)
     assert float(box.min_linear(torch.tensor([1.0, -2.0], dtype=torch.float64))) == -1.0 - 6.0
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.int64, torch.complex64])
+def test_a_reward_space_is_float32_or_float64(dtype):
+    """float16 and bfloat16 sets failed inside scipy.sparse or the LP ("Got unsupported ScalarType BFloat16"), an
+    integer one in torch.finfo, a complex one in a comparison: every solver, for every such set."""
+    from robrel_torch.testing import random_problem
+
+    with pytest.raises(InputDataError, match=f"reward space: dtype must be torch.float32 or torch.float64, got {dtype}"):
+        random_problem(4, 2, 3, seed=3).feasible_set.to(dtype=dtype)
+    if dtype.is_floating_point:
+        with pytest.raises(InputDataError, match="dtype must be torch.float32 or torch.float64"):
+            RewardSpace.tabular(2, 2, 2, dtype=dtype)
+    assert RewardSpace.tabular(2, 2, 2, dtype=torch.float32).dtype == torch.float32

@@ -105,3 +105,29 @@ def test_random_problem_features_and_determinism():
     assert torch.equal(a.theta_star, b.theta_star) and torch.equal(a.d_pi1, b.d_pi1)
     assert torch.equal(a.feasible_set.tc_t, b.feasible_set.tc_t)
     assert bool(a.feasible_set.contains(a.theta_star))
+
+
+def test_the_generators_do_not_depend_on_torchs_default_dtype():
+    """``torch.rand(1, generator=g)`` draws in the default dtype, and a float64 draw takes more of the stream: with
+    ``torch.set_default_dtype(torch.float64)`` every later number differed.  The draws are float32 explicitly now,
+    so a seed gives the same problem (the one it always gave under torch's float32 default) either way."""
+    import torch
+
+    from robrel_torch.testing.families import family_problem
+
+    def draw():
+        return [random_problem(5, 3, 4, seed=s, successors=2, linear_feedback=1) for s in range(3)] + \
+               [family_problem("optimal", 8, 3, 4, seed=0)]
+
+    before = torch.get_default_dtype()
+    try:
+        torch.set_default_dtype(torch.float32)
+        a = draw()
+        torch.set_default_dtype(torch.float64)
+        b = draw()
+    finally:
+        torch.set_default_dtype(before)
+    for x, y in zip(a, b):
+        assert torch.equal(x.feasible_set.tensors.thresholds(), y.feasible_set.tensors.thresholds())
+        assert torch.equal(x.feasible_set.demo_transitions, y.feasible_set.demo_transitions)
+        assert torch.equal(x.d_pi1, y.d_pi1)
