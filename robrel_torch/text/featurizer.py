@@ -81,8 +81,8 @@ def as_matrix(out: object, n: int, who: str) -> Tensor:
                                  f"({exc})") from None
     if not t.is_floating_point():
         t = t.to(torch.float64)
-    if t.dim() != 2 or t.shape[0] != n:
-        raise InputDataError(f"{who}: returned shape {tuple(t.shape)} for {n} texts, expected ({n}, k)")
+    if t.dim() != 2 or t.shape[0] != n or t.shape[1] < 1:
+        raise InputDataError(f"{who}: returned shape {tuple(t.shape)} for {n} texts, expected ({n}, k) with k >= 1")
     if not bool(torch.isfinite(t).all()):
         i = int((~torch.isfinite(t)).any(-1).nonzero()[0])
         raise InputDataError(f"{who}: returned a non-finite value for text {i + 1} of a batch")
@@ -104,8 +104,11 @@ class CallableFeaturizer:
 
     def __call__(self, texts: Sequence[str]) -> Tensor:
         self.calls += 1
-        with torch.no_grad():
-            out = self.fn(list(texts))
+        try:
+            with torch.no_grad():
+                out = self.fn(list(texts))
+        except Exception as exc:  # the user's code failed: say whose, not "internal error" (--debug shows the chain)
+            raise InputDataError(f"featurizer {self.id}: raised {type(exc).__name__}: {exc}") from exc
         return as_matrix(out, len(texts), f"featurizer {self.id}")
 
 
@@ -204,4 +207,6 @@ def embed_texts(featurizer: Featurizer, texts: Sequence[str], *, cache: Embeddin
         raise InputDataError(f"featurizer {featurizer.id}: vectors of different lengths {sorted(dims)}")
     rows = {s: i for i, s in enumerate(distinct)}
     table = torch.stack([found[s].to(torch.float64) for s in distinct])
+    if cache is not None and done > len(todo):  # cached vectors are checked as fresh ones are (a cache file is data)
+        table = as_matrix(table, len(distinct), f"embedding cache {cache.root} of featurizer {featurizer.id}")
     return table[torch.as_tensor([rows[s] for s in texts], dtype=torch.long)]

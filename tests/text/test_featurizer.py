@@ -43,6 +43,31 @@ def test_bad_featurizer_output_is_a_clear_error():
     f = CallableFeaturizer(lambda texts: [[float("nan")]] * len(texts), "nan")
     with pytest.raises(InputDataError, match="non-finite"):
         embed_texts(f, ["a"])
+    f = CallableFeaturizer(lambda texts: np.ones((len(texts), 0)), "empty")  # k = 0 once reached the reward space
+    with pytest.raises(InputDataError, match=r"featurizer empty: returned shape \(2, 0\) for 2 texts, expected "
+                                             r"\(2, k\) with k >= 1"):
+        embed_texts(f, ["a", "b"])
+
+    def boom(texts):
+        raise RuntimeError("model crashed")
+
+    with pytest.raises(InputDataError, match="featurizer boom@1: raised RuntimeError: model crashed") as info:
+        embed_texts(CallableFeaturizer(boom, "boom@1"), ["a"])  # was "internal error" in the command
+    assert isinstance(info.value.__cause__, RuntimeError)
+
+
+def test_cached_vectors_are_checked_like_fresh_ones(tmp_path):
+    """A cache file is data: a vector the cache serves is checked as the featurizer's output is, and the error names
+    the cache (a NaN in a shard was caught only later, as a non-finite feedback coefficient; a cached k = 0 reached
+    the reward space)."""
+    f = _counting()
+    embed_texts(f, ["aa", "b"], cache=EmbeddingCache(tmp_path))
+    shard = next(tmp_path.rglob("*.npy"))
+    bad = np.load(shard)
+    bad[1, 0] = np.nan
+    np.save(shard, bad)
+    with pytest.raises(InputDataError, match=r"embedding cache .* returned a non-finite value for text 2"):
+        embed_texts(_counting(), ["aa", "b"], cache=EmbeddingCache(tmp_path))
 
 
 def test_load_callable_imports_a_module_attribute(monkeypatch):
