@@ -121,7 +121,7 @@ def btl_comparisons(probability: float = 0.75, temperature: float = 1.0) -> Asse
     if not 0.5 < q < 1:
         raise InputDataError(f"btl_comparisons: probability must be in (0.5, 1), got {probability!r}")
     margin = float(btl_offset(torch.tensor([q], dtype=torch.float64), temperature)[0])
-    return Assertion(f"BTL comparisons, P >= {q:g}", lambda data: _set_thresholds(data, comparisons=-margin))
+    return Assertion(f"BTL comparisons, P >= {q:.12g}", lambda data: _set_thresholds(data, comparisons=-margin))
 
 
 def _non_negative(x: float, name: str) -> float:

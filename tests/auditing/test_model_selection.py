@@ -131,6 +131,9 @@ def test_btl_assertion_is_the_margin_of_its_probability_and_bands_keep_their_thr
     assert fs_pairs is not None
     with pytest.raises(InputDataError, match="probability must be in"):
         btl_comparisons(0.4)
+    # the name shows the probability to 12 digits: P >= 0.999999999999 was named "P >= 1", which the option refuses
+    assert btl_comparisons(0.999999999999).name == "BTL comparisons, P >= 0.999999999999"
+    assert btl_comparisons(0.75).name == "BTL comparisons, P >= 0.75"
 
 
 def _pairs(fs):
