@@ -24,7 +24,15 @@ import torch
 
 from .errors import InputDataError
 
-__all__ = ["audit_bundle_distributed", "cluster_client", "solve_chunks", "audit_chunk", "audit_prefs_chunk"]
+__all__ = ["audit_bundle_distributed", "cluster_client", "solve_chunks", "audit_chunk", "audit_prefs_chunk",
+           "max_local_workers"]
+
+
+def max_local_workers() -> int:
+    """The most worker processes a local cluster starts: one per CPU (``os.cpu_count()``).  Each is a Python process
+    that imports torch and solves on one thread, so more only queue for the CPUs; ``local:64`` on 2 CPUs had not
+    started its cluster after 120 s, and ``local:1000000`` tried to start a million processes."""
+    return max(1, os.cpu_count() or 1)
 
 
 def _solve_partition(pdf, shared: dict, common: list, method: str, config, certify: bool = False) -> "Any":
@@ -76,7 +84,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.bundle_read import read_bundle
     from .io.named_audits import solve_audits
 
-    cpus = max(1, os.cpu_count() or 1)
+    cpus = max_local_workers()
     if client is None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or not 1 <= n_workers <= cpus):
         raise InputDataError(f"audit_bundle_distributed: n_workers must be an integer in 1..{cpus} (a worker "
                              f"process per CPU of this machine), got {n_workers!r}")

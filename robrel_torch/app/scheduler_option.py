@@ -1,7 +1,8 @@
 """``--scheduler ADDRESS|local[:N]`` of ``robrel audit`` and ``robrel audit-prefs``: solve on a dask cluster.
 
 ``local:N`` starts a ``LocalCluster`` of ``N`` worker processes with one thread each (``local``: one per
-CPU core; ``N`` at most the CPU count, :func:`max_local_workers`); anything else is the address of a running scheduler (``tcp://host:8786``, ``host:8786``).
+CPU core; ``N`` at most the CPU count, :func:`~robrel_torch.distributed.max_local_workers`); anything else is
+the address of a running scheduler (``tcp://host:8786``, ``host:8786``).
 The option needs the ``dask`` extra; without it the command says how to install it (exit 2).  Building the
 parser imports nothing: dask is imported only when the option is used.
 """
@@ -9,13 +10,12 @@ parser imports nothing: dask is imported only when the option is used.
 from __future__ import annotations
 
 import argparse
-import os
 import re
 from typing import Callable, Sequence
 
 from .common import UsageError
 
-__all__ = ["add_scheduler", "scheduler_spec", "max_local_workers", "require_dask", "solve_on_cluster", "INSTALL_HINT", "Scheduler"]
+__all__ = ["add_scheduler", "scheduler_spec", "require_dask", "solve_on_cluster", "INSTALL_HINT", "Scheduler"]
 
 #: What the command says when ``--scheduler`` is given without the dask extra.
 INSTALL_HINT = "--scheduler needs the dask extra: pip install 'robrel_torch[dask]'"
@@ -31,31 +31,32 @@ class Scheduler:
         return f"Scheduler({self.text!r})"
 
 
-def max_local_workers() -> int:
-    """The most worker processes ``local:N`` starts: one per CPU (``os.cpu_count()``).  Each is a Python process
-    that imports torch and solves on one thread, so more only queue for the CPUs; ``local:64`` on 2 CPUs had not
-    started its cluster after 120 s, and ``local:1000000`` tried to start a million processes."""
-    return max(1, os.cpu_count() or 1)
-
-
 def scheduler_spec(v: str) -> Scheduler:
     """An argparse type: ``local``, ``local:N`` (``N >= 1``) or a scheduler address."""
     text = v.strip()
-    if text == "local":
-        return Scheduler(text, workers=max(1, os.cpu_count() or 1))
-    if text.startswith("local:"):
-        n = text[len("local:"):]
-        if not n.isdigit() or int(n) < 1:
-            raise argparse.ArgumentTypeError(f"expected local:N with N a positive integer, got {v!r}")
-        if int(n) > max_local_workers():
-            raise argparse.ArgumentTypeError(f"expected local:N with N at most {max_local_workers()} (the CPUs of "
-                                             f"this machine: a worker process per CPU), got {v!r}")
-        return Scheduler(text, workers=int(n))
+    if text == "local" or text.startswith("local:"):
+        return _local_cluster(text, v)
     m = _ADDRESS.match(text)
     if m is None or not 1 <= int(m.group("port")) <= 65535:
         raise argparse.ArgumentTypeError(f"expected local, local:N or a scheduler address HOST:PORT "
                                          f"(tcp://host:8786), got {v!r}")
     return Scheduler(text, address=text)
+
+
+def _local_cluster(text: str, v: str) -> Scheduler:
+    """``local`` (one worker per CPU) or ``local:N``, N at most that
+    (:func:`~robrel_torch.distributed.max_local_workers`, the rule of ``audit_bundle_distributed(n_workers=)`` too)."""
+    from ..distributed import max_local_workers
+
+    if text == "local":
+        return Scheduler(text, workers=max_local_workers())
+    n = text[len("local:"):]
+    if not n.isdigit() or int(n) < 1:
+        raise argparse.ArgumentTypeError(f"expected local:N with N a positive integer, got {v!r}")
+    if int(n) > max_local_workers():
+        raise argparse.ArgumentTypeError(f"expected local:N with N at most {max_local_workers()} (the CPUs of "
+                                         f"this machine: a worker process per CPU), got {v!r}")
+    return Scheduler(text, workers=int(n))
 
 
 #: A scheduler address: an optional protocol (``tcp://``, ``tls://``, ...), a host (a name, an IPv4 address or a

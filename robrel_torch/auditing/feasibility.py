@@ -31,7 +31,7 @@ from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
 from ..model.feasible_set import FeasibleSet
-from ..model.unsatisfiable import unsatisfiable_error
+from ..model.unsatisfiable import raise_if_unsatisfiable
 from ..solvers.lp import lp_size, minimum_total_violation
 from ..solvers.table import slack_of
 from .slater_point import SlaterPoint, exact_point, slater_point
@@ -170,10 +170,7 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
 def _raise_if_unsatisfiable(fs: FeasibleSet, names: Sequence[str] | None) -> None:
     """The error of :func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error` (a constraint no reward of the
     space satisfies), found in ``O(n k)`` before any LP: even where ``"auto"`` skips the LP on a large set."""
-    subjects = None if fs.batch_shape == () else _subjects(fs, names, range(fs.batch_shape[0]))
-    error = unsatisfiable_error(fs, subjects)
-    if error is not None:
-        raise error
+    raise_if_unsatisfiable(fs, None if fs.batch_shape == () else _subjects(fs, names, range(fs.batch_shape[0])))
 
 
 def _require_relaxable(fs: FeasibleSet) -> None:

@@ -234,10 +234,7 @@ def _estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
 def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
     """theta ``(*batch, k)`` of audited reward ``i``: ``(k,)`` / ``(H, S, A)`` shared by the batch, or one per element."""
     space, batch = fs.space, fs.batch_shape
-    try:
-        r = torch.as_tensor(reward, dtype=space.dtype, device=space.device)
-    except (TypeError, ValueError, RuntimeError):
-        raise InputDataError(f"rewards[{i}]: expected a tensor of numbers, got {type(reward).__name__}") from None
+    r = as_tensor(reward, f"rewards[{i}]", space.dtype, space.device)
     if not bool(torch.isfinite(r).all()):
         raise InputDataError(f"rewards[{i}]: non-finite entries (a diverged reward model?); every entry must be finite")
     single = ((space.dim,), tuple(space.shape))

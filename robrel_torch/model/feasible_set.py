@@ -143,12 +143,8 @@ def _check_row_reach(space: RewardSpace, rows: Tensor, labels: Sequence[str]) ->
     row scaled by 1e15 made HiGHS refuse the LP (a model error), and the first-order solvers square the rows."""
     if not rows.shape[0]:
         return
-    if space.radius is not None:
-        reach = space.radius * torch.linalg.vector_norm(rows, dim=-1)
-    else:
-        extent = torch.maximum(space.lower.abs(), space.upper.abs()).to(rows.device, rows.dtype)
-        step = max(1, LEAST_CHUNK // rows.shape[1])
-        reach = torch.cat([rows[a:a + step].abs() @ extent for a in range(0, rows.shape[0], step)])
+    step = max(1, LEAST_CHUNK // rows.shape[1])
+    reach = torch.cat([space.linear_bound(rows[a:a + step]) for a in range(0, rows.shape[0], step)])
     far = ~(reach <= MAX_REWARD)
     if bool(far.any()):
         i = int(far.nonzero()[0])

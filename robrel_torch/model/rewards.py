@@ -34,7 +34,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from .device import check_device
-from .tensor_input import as_tensor
+from .tensor_input import as_tensor, is_real
 
 __all__ = ["RewardSpace", "REWARD_KINDS", "REWARD_DTYPES", "MAX_REWARD", "state_features", "stationary_features"]
 
@@ -257,15 +257,20 @@ class RewardSpace:
         return ((theta >= self.lower - tol) & (theta <= self.upper + tol)).all(-1)
 
     def reach(self) -> float:
-        """The largest reward magnitude ``max |r_h(s, a)|`` over the space: ``max(|lower|, |upper|)`` (tabular),
-        ``max_hsa sum_j |Phi_hsaj| max(|lower_j|, |upper_j|)`` (a feature box), ``radius max_hsa ||Phi_hsa||_2`` (a
-        ball)."""
+        """A bound on the reward magnitude ``max |r_h(s, a)|`` over the space, :meth:`linear_bound` of each
+        ``(h, s, a)``'s feature row: ``max(|lower|, |upper|)`` (tabular; exact), ``max_hsa sum_j |Phi_hsaj|
+        max(|lower_j|, |upper_j|)`` (a feature box), ``radius max_hsa ||Phi_hsa||_2`` (a ball; exact)."""
         if self.features is None:
             return float(torch.maximum(self.lower.abs(), self.upper.abs()).max())
+        return float(self.linear_bound(self.features).max())
+
+    def linear_bound(self, g: Tensor) -> Tensor:
+        """A bound on ``max_theta |<g, theta>|`` over the set, ``g (*B, k) -> (*B,)``: ``sum_j |g_j| max(|lower_j|,
+        |upper_j|)`` on a box (exact when every ``g_j lower_j`` and ``g_j upper_j`` has one sign), ``radius ||g||_2``
+        on a ball (exact)."""
         if self.radius is not None:
-            return self.radius * float(torch.linalg.vector_norm(self.features, dim=-1).max())
-        extent = torch.maximum(self.lower.abs(), self.upper.abs())
-        return float((self.features.abs() @ extent).max())
+            return self.radius * torch.linalg.vector_norm(g, dim=-1)
+        return g.abs() @ torch.maximum(self.lower.abs(), self.upper.abs()).to(g.device, g.dtype)
 
     def center(self) -> Tensor:
         """``(k,)`` midpoint of the box (the ball's centre, 0)."""
@@ -316,7 +321,7 @@ class RewardSpace:
 
 
 def _positive(x: object) -> bool:
-    return not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+    return is_real(x) and math.isfinite(x) and x > 0
 
 
 def state_features(phi: Tensor, horizon: int, actions: int) -> Tensor:

@@ -30,5 +30,6 @@ def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
 
 
 def is_real(v: object) -> bool:
-    """``v`` is a plain real number (``int`` or ``float``, not ``bool``): what a config's numeric field takes."""
+    """``v`` is a plain real number (``int`` or ``float``, not ``bool``): what a numeric parameter takes (the solver
+    configs' checks, a demonstration's sign, a ball's radius)."""
     return isinstance(v, (int, float)) and not isinstance(v, bool)

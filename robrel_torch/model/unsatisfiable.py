@@ -19,7 +19,7 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError
 from .feasible_set import FeasibleSet
 
-__all__ = ["UNSATISFIABLE_TOL", "unsatisfiable_rows", "unsatisfiable_error"]
+__all__ = ["UNSATISFIABLE_TOL", "unsatisfiable_rows", "unsatisfiable_error", "raise_if_unsatisfiable"]
 
 #: A threshold more than this below its constraint's least value cannot hold (the Slater slack's "empty" cut-off).
 UNSATISFIABLE_TOL = 1e-9
@@ -27,10 +27,12 @@ UNSATISFIABLE_TOL = 1e-9
 NAMED = 3
 
 
-def unsatisfiable_rows(fs: FeasibleSet, tol: float = UNSATISFIABLE_TOL) -> Tensor:
+def unsatisfiable_rows(fs: FeasibleSet, tol: float = UNSATISFIABLE_TOL, least: Tensor | None = None) -> Tensor:
     """``(*batch, n)`` bool: constraints whose threshold is below the least value of their left side by more than
-    :func:`_margin` (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values`); each makes its set empty."""
-    t, least = fs.tensors.thresholds(), fs.least_values()
+    :func:`_margin` (:meth:`~robrel_torch.model.feasible_set.FeasibleSet.least_values`, or ``least`` when the caller
+    has computed them); each makes its set empty."""
+    t = fs.tensors.thresholds()
+    least = fs.least_values() if least is None else least
     return t < least - _margin(fs, t, least, tol)
 
 
@@ -59,7 +61,7 @@ def unsatisfiable_error(fs: FeasibleSet, subjects: list[str] | None = None) -> I
     holds the labels of a single set's unsatisfiable constraints, ``elements`` the empty elements of a batch.
     """
     t, least = fs.tensors.thresholds(), fs.least_values()
-    bad = t < least - _margin(fs, t, least, UNSATISFIABLE_TOL)
+    bad = unsatisfiable_rows(fs, least=least)
     if not bool(bad.any()):
         return None
     hint = "; use feasibility='relax' to audit the smallest relaxation"
@@ -73,3 +75,10 @@ def unsatisfiable_error(fs: FeasibleSet, subjects: list[str] | None = None) -> I
         who = subjects[b] if subjects is not None else f"batch element {b}"
         clauses.append(f"{who}: {clause}")
     return InfeasibleFeedbackError(f"the feasible set is empty ({'; '.join(clauses)}){hint}", elements=elements)
+
+
+def raise_if_unsatisfiable(fs: FeasibleSet, subjects: list[str] | None = None) -> None:
+    """Raise :func:`unsatisfiable_error`'s error when ``fs`` has a constraint no reward satisfies on its own."""
+    error = unsatisfiable_error(fs, subjects)
+    if error is not None:
+        raise error

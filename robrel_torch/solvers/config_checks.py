@@ -12,6 +12,7 @@ import math
 from typing import Sequence
 
 from ..errors import InputDataError
+from ..model.tensor_input import is_real
 
 __all__ = ["check_int", "check_real", "check_flag", "check_choice"]
 
@@ -29,7 +30,7 @@ def check_real(value: object, name: str, *, low: float = 0.0, low_open: bool = T
     ``None`` passes when ``optional``."""
     if optional and value is None:
         return
-    ok = (not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+    ok = (is_real(value) and math.isfinite(value)
           and (value > low if low_open else value >= low) and (high is None or value <= high))
     if not ok:
         left = "(" if low_open else "["

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
-from ..model.unsatisfiable import unsatisfiable_error, unsatisfiable_rows
+from ..model.unsatisfiable import raise_if_unsatisfiable, unsatisfiable_rows
 from .config_checks import check_choice, check_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses
@@ -271,9 +271,7 @@ def _timed_build(fs: FeasibleSet) -> tuple[_LPData, float]:
     (:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error`: the set is empty, and a threshold beyond HiGHS'
     range, ``|t| >= 1e20``, would fail as a model error)."""
     t0 = time.perf_counter()
-    error = unsatisfiable_error(fs)
-    if error is not None:
-        raise error
+    raise_if_unsatisfiable(fs)
     return _build(fs), time.perf_counter() - t0
 
 
@@ -452,9 +450,9 @@ def _forced_relaxation(fs: FeasibleSet, data: _LPData) -> tuple[np.ndarray, np.n
     relaxation LP's right-hand side with those thresholds raised to ``least_i``.  The LP then solves for
     ``s_i - base_i >= 0``: exact, since ``s_i >= g_i(theta) - t_i >= base_i`` anyway, and a threshold beyond
     HiGHS' range (``t <= -1e20``) stays out of the LP."""
-    t = fs.tensors.thresholds().cpu().numpy()
-    least = fs.least_values().cpu().numpy()
-    base = np.where(unsatisfiable_rows(fs).cpu().numpy(), least - t, 0.0)
+    least = fs.least_values()
+    unsatisfiable = unsatisfiable_rows(fs, least=least)
+    base = torch.where(unsatisfiable, least - fs.tensors.thresholds(), 0.0).cpu().numpy()
     b = data.b.copy()
     b[data.n_bellman:] += base
     return base, b

@@ -42,7 +42,7 @@ from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
 from ..model.tensor_input import as_tensor
-from ..model.unsatisfiable import unsatisfiable_error
+from ..model.unsatisfiable import raise_if_unsatisfiable
 
 __all__ = ["RobustAuditor", "RoundCallback"]
 
@@ -111,9 +111,7 @@ class RobustAuditor(nn.Module):
         self.register_buffer("upper", space.upper.clone())
         self.register_buffer("features", None if space.features is None else space.features.clone())
         fs = FeasibleSet(space, demonstrations, trajectory_comparisons, policy_comparisons)
-        error = unsatisfiable_error(fs)
-        if error is not None:
-            raise error
+        raise_if_unsatisfiable(fs)
         for name in _FS_BUFFERS:
             self.register_buffer(name, getattr(fs.tensors, name).clone())
         self.labels: list[str] = list(fs.labels)
@@ -164,9 +162,7 @@ class RobustAuditor(nn.Module):
     def _append(self, extra: FeasibleSet) -> None:
         """Append ``extra``'s feedback; a constraint of it that no reward satisfies on its own is refused
         (:func:`~robrel_torch.model.unsatisfiable.unsatisfiable_error`) and the auditor is left as it was."""
-        error = unsatisfiable_error(extra)
-        if error is not None:
-            raise error
+        raise_if_unsatisfiable(extra)
         merged = self.feasible_set.concat(extra)
         for name in _FS_BUFFERS:
             setattr(self, name, getattr(merged.tensors, name))
