@@ -42,11 +42,13 @@ from ..model.constraint_tensors import BLOCKS, ConstraintTensors
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import PolicyComparison, TrajectoryComparisons, check_occupancy
 from ..model.rewards import RewardSpace
+from ..model.tensor_input import is_integer
 from ..model.trajectory_occupancy import trajectory_occupancy
+from ..solvers.config_checks import check_choice, check_flag, check_int, check_real
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..solvers.shared import check_objective
-from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
+from ..solvers.table import METHODS, SolverConfig, check_config, choose_method, solve_bounds
 from .feasibility import check_feasibility
 
 __all__ = ["QueryPool", "QueryRanking", "rank_queries", "suggest_queries", "true_answers", "with_answer",
@@ -97,7 +99,7 @@ class QueryRanking:
 
     def top(self, k: int) -> Tensor:
         """``(min(k, n),)`` the indices of the ``k`` best candidates."""
-        return self.order[: int(k)]
+        return self.order[: check_int(k, "k")]
 
 
 # ---------------------------------------------------------------------------------------- the pool
@@ -117,6 +119,11 @@ class _Pool:
         return int(self.t.shape[0])
 
 
+def _check_set(fs: object, where: str) -> None:
+    if not isinstance(fs, FeasibleSet):
+        raise InputDataError(f"{where}: feasible_set must be a FeasibleSet, got {type(fs).__name__}")
+
+
 def _pool(space: RewardSpace, pool: QueryPool) -> _Pool:
     dt, dev = space.dtype, space.device
     if isinstance(pool, TrajectoryComparisons):
@@ -127,6 +134,9 @@ def _pool(space: RewardSpace, pool: QueryPool) -> _Pool:
         d2 = trajectory_occupancy(pool.rejected_states, pool.rejected_actions, space.shape, dtype=dt, device=dev)
         first, second = pool.flat_indices(space.shape)
         return _Pool("trajectory", d1 - d2, pool.t.to(dev, dt), first.to(dev), second.to(dev))
+    if not isinstance(pool, (list, tuple)):
+        raise InputDataError(f"pool: expected TrajectoryComparisons or a list of PolicyComparison, got "
+                             f"{type(pool).__name__}")
     pool = list(pool)
     if not pool:
         raise InputDataError("pool: no candidate query")
@@ -257,11 +267,14 @@ def rank_queries(
         InputDataError: malformed inputs, a batch of feasible sets.
     """
     t0 = time.perf_counter()
+    _check_set(feasible_set, "rank_queries")
     fs = feasible_set if device is None else feasible_set.to(device)
     if fs.batch_shape != ():
         raise InputDataError("rank_queries: takes a single feasible set (the current feedback)")
-    if method not in METHODS:
-        raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
+    check_choice(method, "method", METHODS)
+    check_real(tolerance, "tolerance", low_open=False)
+    check_flag(warm_start, "warm_start")
+    check_config(config)
     c = check_objective(fs, c)
     cand = _pool(fs.space, pool)
     run = choose_method(fs, config) if method == "auto" else method
@@ -320,17 +333,21 @@ def suggest_queries(feasible_set: FeasibleSet, c: Tensor, pool: QueryPool, k: in
 def true_answers(space: RewardSpace, pool: QueryPool, theta: Tensor) -> Tensor:
     """``(n,)`` bool: candidate ``j``'s first element is preferred under the reward ``theta (k,)``
     (``G(w1) >= G(w2)``, or ``J^pi1 >= J^pi2``): the answers of an oracle knowing the target reward."""
+    if not isinstance(space, RewardSpace):
+        raise InputDataError(f"true_answers: space must be a RewardSpace, got {type(space).__name__}")
     cand = _pool(space, pool)
-    r = space.reward(torch.as_tensor(theta, dtype=space.dtype, device=space.device))
+    r = space.reward(space.read_theta(theta))
     return (cand.q * r).sum((-3, -2, -1)) >= 0
 
 
 def with_answer(feasible_set: FeasibleSet, pool: QueryPool, j: int, first_preferred: bool) -> FeasibleSet:
     """``F`` with candidate ``j``'s answer appended (``first_preferred``: ``w1 > w2``), labelled
     ``candidate j: ...``."""
+    _check_set(feasible_set, "with_answer")
+    check_flag(first_preferred, "first_preferred")
     cand = _pool(feasible_set.space, pool)
-    if not 0 <= int(j) < cand.n:
-        raise InputDataError(f"with_answer: candidate {j} out of range 0..{cand.n - 1}")
+    if not is_integer(j) or not 0 <= j < cand.n:
+        raise InputDataError(f"with_answer: candidate {j!r} out of range 0..{cand.n - 1}")
     dev = cand.t.device
     return _stacked(feasible_set, 1, cand, torch.tensor([int(j)], device=dev),
                     torch.tensor([not first_preferred], device=dev))[0]

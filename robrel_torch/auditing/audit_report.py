@@ -16,11 +16,12 @@ and ``M = max <c, r>`` over the feasible set:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import torch
 from torch import Tensor
 
+from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..solvers.result import BoundResult
 from .feasibility import Feasibility, reward_membership
@@ -34,8 +35,28 @@ __all__ = ["AuditReport", "RewardEstimate", "worst_case_loss", "reward_estimate"
 
 def worst_case_loss(x: Tensor | float, m: Tensor | float, M: Tensor | float) -> Tensor:
     """``max(x - m, M - x)``, broadcast over any shapes (differentiable in ``x``)."""
-    x = torch.as_tensor(x, dtype=torch.float64) if not torch.is_tensor(x) else x
+    x = x if torch.is_tensor(x) and x.dtype != torch.bool else _numbers(x)
     return torch.maximum(x - m, M - x)
+
+
+def _numbers(x: object, dtype: torch.dtype = torch.float64, device: torch.device | None = None) -> Tensor:
+    """Estimates ``x`` as a tensor (any shape), or an :class:`InputDataError` naming ``x``."""
+    if isinstance(x, (str, bytes, bool)) or (isinstance(x, Tensor) and x.dtype == torch.bool):
+        raise InputDataError(f"x: estimates must be numbers, got {x!r}")
+    try:
+        return torch.as_tensor(x, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError):
+        raise InputDataError(f"x: estimates must be a number or a sequence of numbers, got {x!r}") from None
+
+
+def read_estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
+    """The audited numbers as ``(q,)`` float64 (``q = 0`` for none)."""
+    if x is None:
+        return torch.zeros(0, dtype=torch.float64)
+    est = _numbers(x).reshape(-1)
+    if not torch.isfinite(est).all():
+        raise InputDataError("x: estimates must be finite")
+    return est
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +132,7 @@ class AuditReport:
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
         """``max(x - m, M - x)`` for a tensor of estimates ``x (*q)`` -> ``(*q, *batch)``; with a ``certificate``
         the certified (outer) loss ``max(x - m_lower, M_upper - x)``, as in ``estimate_losses``."""
-        x = torch.as_tensor(x, dtype=self.m.dtype, device=self.m.device)
+        x = _numbers(x, self.m.dtype, self.m.device)
         lower, upper = (self.m, self.M) if self.certificate is None else (self.certificate.m_lower,
                                                                           self.certificate.M_upper)
         return worst_case_loss(x.reshape(tuple(x.shape) + (1,) * self.m.dim()), lower, upper)

@@ -33,8 +33,9 @@ from ..model.feasible_set import FeasibleSet
 from ..model.feedback import check_occupancy
 from ..model.tensor_input import as_tensor
 from ..solvers.result import ProgressCallback
-from ..solvers.table import METHODS, SolverConfig, choose_method, solve_bounds
-from .audit_report import AuditReport, RewardEstimate, report_from_bounds, reward_estimate, worst_case_loss
+from ..solvers.table import METHODS, SolverConfig, check_config, choose_method, solve_bounds
+from .audit_report import (AuditReport, RewardEstimate, read_estimates, report_from_bounds, reward_estimate,
+                           worst_case_loss)
 from .certificate import LP_VALUE_TOLERANCE, Certificate, CertifiedBounds, certify_bounds
 from .certified_gap import CERTIFY_TOL, CertifiedGapRule, certified_config
 from .feasibility import (AUTO_LP_VARIABLES, FEASIBILITY_MODES, FEASIBILITY_TOLERANCE, SLATER_TOLERANCE,
@@ -155,7 +156,7 @@ def audit_objective(
     check_audit_arguments(feasible_set, rewards, certify, names, slater, config)
     fs = feasible_set if device is None else feasible_set.to(device)
     c = _objective(fs, c)
-    est = _estimates(x)
+    est = read_estimates(x)
     thetas = [reward_parameters(fs, rew, i) for i, rew in enumerate(rewards)]
     _check_names(fs, names)
     if method not in METHODS:
@@ -216,21 +217,6 @@ def _objective(fs: FeasibleSet, c: Tensor) -> Tensor:
     return c.to(space.device, space.dtype).expand(*batch, *shape).contiguous()
 
 
-def _estimates(x: Tensor | float | Sequence[float] | None) -> Tensor:
-    """The audited numbers as ``(q,)`` float64 (``q = 0`` for none)."""
-    if x is None:
-        return torch.zeros(0, dtype=torch.float64)
-    if isinstance(x, (str, bytes, bool)) or (isinstance(x, Tensor) and x.dtype == torch.bool):
-        raise InputDataError(f"x: estimates must be numbers, got {x!r}")
-    try:
-        est = torch.as_tensor(x, dtype=torch.float64).reshape(-1)
-    except (TypeError, ValueError, RuntimeError):
-        raise InputDataError(f"x: estimates must be a number or a sequence of numbers, got {x!r}") from None
-    if not torch.isfinite(est).all():
-        raise InputDataError("x: estimates must be finite")
-    return est
-
-
 def reward_parameters(fs: FeasibleSet, reward: Tensor, i: int) -> Tensor:
     """theta ``(*batch, k)`` of audited reward ``i``: ``(k,)`` / ``(H, S, A)`` shared by the batch, or one per element."""
     space, batch = fs.space, fs.batch_shape
@@ -263,9 +249,7 @@ def check_audit_arguments(fs: object, rewards: object = (), certify: object = Fa
         raise InputDataError(f"names: expected a list of strings, got {names!r}")
     if slater is not None and not isinstance(slater, SlaterPoint):
         raise InputDataError(f"slater: expected a SlaterPoint (e.g. report.slater), got {type(slater).__name__}")
-    if config is not None and not isinstance(config, SolverConfig.__args__):
-        raise InputDataError(f"config: expected an LPConfig, PDSMConfig, PDHGConfig or CuttingPlaneConfig, "
-                             f"got {type(config).__name__}")
+    check_config(config)
 
 
 def _check_names(fs: FeasibleSet, names: Sequence[str] | None) -> None:

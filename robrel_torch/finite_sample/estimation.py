@@ -26,6 +26,8 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.device import check_device
+from ..solvers.config_checks import check_float_dtype, check_int, check_shape
 from ..model.mdp import TabularMDP
 
 __all__ = [
@@ -199,10 +201,11 @@ def empirical_occupancy(
     Raises:
         InputDataError: zero trajectories, wrong length, indices outside ``S`` or ``A``.
     """
+    shape, dtype, device = check_shape(shape), check_float_dtype(dtype), check_device(device)
     d = as_trajectory_data(data, name)
-    d.check(tuple(shape))  # type: ignore[arg-type]
+    d.check(shape)
     d = d.to(device)
-    counts = _visit_counts(d.states, d.actions, tuple(shape))  # type: ignore[arg-type]
+    counts = _visit_counts(d.states, d.actions, shape)
     return OccupancyEstimate(occupancy=counts.to(dtype) / d.n, counts=counts, n=d.n)
 
 
@@ -238,8 +241,9 @@ def transition_counts(
     Step ``h < H-1`` contributes ``(s_h, a_h, s_{h+1})``; step ``H-1`` contributes
     ``(s_{H-1}, a_{H-1}, s_H)`` only when the dataset has ``final_states``.
     """
+    shape, device = check_shape(shape), check_device(device)
     d = as_trajectory_data(data, name)
-    d.check(tuple(shape))  # type: ignore[arg-type]
+    d.check(shape)
     d = d.to(device)
     H, S, A = shape
     s = d.states.reshape(-1, H)
@@ -259,6 +263,7 @@ def transition_counts(
 
 def estimate_transitions(counts: Tensor, *, dtype: torch.dtype = torch.float64) -> TransitionEstimate:
     """``p_hat = n_h(s, a, s') / n_h(s, a)`` from counts ``(H, S, A, S)``, uniform ``1/S`` where unvisited."""
+    dtype = check_float_dtype(dtype)
     c = _index(counts, "transition counts")
     if c.dim() != 4 or c.shape[1] != c.shape[3]:
         raise InputDataError(f"transition counts: expected shape (H, S, A, S), got {tuple(c.shape)}")
@@ -280,6 +285,7 @@ def estimate_initial(
     name: str = "dataset",
 ) -> Tensor:
     """Empirical law ``(S,)`` of ``s_0`` over the dataset's trajectories (batch dims are pooled)."""
+    n_states, dtype, device = check_int(n_states, "n_states"), check_float_dtype(dtype), check_device(device)
     d = as_trajectory_data(data, name)
     if d.n == 0:
         raise InputDataError(f"{name}: the dataset has zero trajectories")
@@ -300,6 +306,7 @@ def estimate_mdp(
     name: str = "dataset",
 ) -> TabularMDP:
     """A :class:`TabularMDP` with ``p_hat`` (uniform where unvisited) and the empirical initial law."""
+    shape = check_shape(shape)
     counts = transition_counts(data, shape=shape, device=device, name=name)
     p = estimate_transitions(counts, dtype=dtype).transitions
     mu = estimate_initial(data, n_states=shape[1], dtype=dtype, device=device, name=name)

@@ -42,8 +42,11 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.device import check_device
+from ..model.tensor_input import as_tensor, is_real
+from ..solvers.config_checks import check_choice, check_flag, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
-from .forward_model import ForwardModel
+from .forward_model import ForwardModel, model_shape
 from ..model.mdp import TabularMDP
 
 __all__ = ["SAMPLING_RULES", "ExplorationResult", "beta_threshold", "rf_express_bound", "stopping_value", "rf_express"]
@@ -51,21 +54,19 @@ __all__ = ["SAMPLING_RULES", "ExplorationResult", "beta_threshold", "rf_express_
 SAMPLING_RULES = ("unclipped", "clipped")
 
 
-def _check_delta(delta: float, name: str = "delta") -> float:
-    try:
-        d = float(delta)
-    except (TypeError, ValueError):
-        raise InputDataError(f"{name} must be a number in (0, 1), got {delta!r}") from None
+def check_delta(delta: float, name: str = "delta") -> float:
+    if not is_real(delta):
+        raise InputDataError(f"{name} must be a number in (0, 1), got {delta!r}")
+    d = float(delta)
     if not 0.0 < d < 1.0:
         raise InputDataError(f"{name} must lie in (0, 1), got {d}")
     return d
 
 
-def _check_epsilon(epsilon: float, upper: float | None = None, name: str = "epsilon") -> float:
-    try:
-        e = float(epsilon)
-    except (TypeError, ValueError):
-        raise InputDataError(f"{name} must be a positive number, got {epsilon!r}") from None
+def check_epsilon(epsilon: float, upper: float | None = None, name: str = "epsilon") -> float:
+    if not is_real(epsilon):
+        raise InputDataError(f"{name} must be a positive number, got {epsilon!r}")
+    e = float(epsilon)
     if not (math.isfinite(e) and e > 0):
         raise InputDataError(f"{name} must be a finite number > 0, got {e}")
     if upper is not None and e > upper:
@@ -75,9 +76,9 @@ def _check_epsilon(epsilon: float, upper: float | None = None, name: str = "epsi
 
 def beta_threshold(n: Tensor | float, *, delta: float, shape: tuple[int, int, int]) -> Tensor:
     """``beta(n, delta) = log(3 S A H / delta) + S log(8 e (n + 1))`` elementwise for counts ``n`` (any shape)."""
-    H, S, A = shape
-    delta = _check_delta(delta)
-    n = torch.as_tensor(n, dtype=torch.float64) if not torch.is_tensor(n) else n.to(torch.float64)
+    H, S, A = check_shape(shape)
+    delta = check_delta(delta)
+    n = as_tensor(n, "counts n", dtype=torch.float64) if not torch.is_tensor(n) else n.to(torch.float64)
     return math.log(3 * S * A * H / delta) + S * torch.log(8 * math.e * (n + 1))
 
 
@@ -92,10 +93,14 @@ def rf_express_bound(
     ``clip=True``: the paper's ``W`` (``min(H, .)``, ``H`` where unvisited).  ``clip=False``: the
     unclipped sampling bound (no ``min``, unvisited pairs get the bonus of ``n = 1``).
     """
-    H, S, A, _ = counts.shape
-    c = counts.to(torch.float64)
+    c = as_tensor(counts, "transition counts")
+    if c.dim() != 4 or c.shape[1] != c.shape[3] or c.is_complex() or c.dtype == torch.bool:
+        raise InputDataError(f"transition counts: expected real counts of shape (H, S, A, S), got {c.dtype} "
+                             f"{tuple(c.shape)}")
+    H, S, A, _ = c.shape
+    c = c.to(torch.float64)
     n = c.sum(-1)
-    log_term = math.log(3 * S * A * H / _check_delta(delta))
+    log_term = math.log(3 * S * A * H / check_delta(delta))
     visited = n > 0
     if clip:
         beta = log_term + S * torch.log(8 * math.e * (n + 1))
@@ -201,18 +206,21 @@ def rf_express(
     """
     from tqdm.auto import tqdm
 
-    delta, epsilon = _check_run(episodes, epsilon, delta, sampling)
+    H, S, A = model_shape(model, "rf_express: model")
+    delta, epsilon, episodes = _check_run(episodes, epsilon, delta, sampling)
+    check_flag(progress, "progress")
     if generator is None:
-        generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
-    H, S, A = model.horizon, model.n_states, model.n_actions
-    log = _EpisodeLog(H, S, A, torch.device(device) if device is not None else torch.device("cpu"))
+        generator = torch.Generator().manual_seed(0 if seed is None else check_seed(seed))
+    elif not isinstance(generator, torch.Generator):
+        raise InputDataError(f"generator must be a torch.Generator, got {type(generator).__name__}")
+    log = _EpisodeLog(H, S, A, check_device(device) or torch.device("cpu"))
     clip_sampling = sampling == "clipped"
     W_sample = torch.full((H, S, A), float(H), dtype=torch.float64, device=log.counts.device)
     history: list[float] = []
     stopped = False
     bar = tqdm(total=episodes, disable=not progress, desc="RF-Express", unit="ep", leave=False)
     try:
-        while episodes is None or log.episodes < int(episodes):
+        while episodes is None or log.episodes < episodes:
             log.add(*_episode(model, _greedy(W_sample, generator), generator, H, S))
             bar.update(1)
             W_sample = rf_express_bound(log.counts, delta=delta, clip=clip_sampling)
@@ -228,18 +236,18 @@ def rf_express(
                       history=torch.tensor(history, dtype=torch.float64) if epsilon is not None else None)
 
 
-def _check_run(episodes: int | None, epsilon: float | None, delta: float, sampling: str) -> tuple[float, float | None]:
-    """Validated ``(delta, epsilon)``; at least a budget or an accuracy."""
-    if sampling not in SAMPLING_RULES:
-        raise InputDataError(f"sampling must be one of {SAMPLING_RULES}, got {sampling!r}")
-    delta = _check_delta(delta)
+def _check_run(episodes: int | None, epsilon: float | None, delta: float, sampling: str
+               ) -> tuple[float, float | None, int | None]:
+    """Validated ``(delta, epsilon, episodes)``; at least a budget or an accuracy."""
+    check_choice(sampling, "sampling", SAMPLING_RULES)
+    delta = check_delta(delta)
     if epsilon is not None:
-        epsilon = _check_epsilon(epsilon)
+        epsilon = check_epsilon(epsilon)
     if episodes is None and epsilon is None:
         raise InputDataError("rf_express: give an episode budget (episodes=N), an accuracy (epsilon=...), or both")
-    if episodes is not None and int(episodes) < 1:
-        raise InputDataError(f"episodes must be >= 1, got {episodes}")
-    return delta, epsilon
+    if episodes is not None:
+        episodes = check_int(episodes, "episodes")
+    return delta, epsilon, episodes
 
 
 def _episode(model: ForwardModel, pol: list[list[int]], generator: torch.Generator, H: int,

@@ -45,13 +45,16 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.tensor_input import as_tensor
+from ..solvers.config_checks import check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from ..model.mdp import TabularMDP
 
 #: ``GymnasiumModel(terminal=...)``: what a terminated step returns (see the module docstring).
 TERMINAL_MODES = ("visit", "absorb")
 
-__all__ = ["ForwardModel", "TabularSimulator", "GymnasiumModel", "collect", "check_policy", "toy_text_mdp"]
+__all__ = ["ForwardModel", "TabularSimulator", "GymnasiumModel", "collect", "check_policy", "model_shape",
+           "toy_text_mdp"]
 
 
 @runtime_checkable
@@ -72,10 +75,20 @@ class ForwardModel(Protocol):
     def step(self, action: int) -> int: ...
 
 
+def model_shape(model: object, name: str = "model") -> tuple[int, int, int]:
+    """``(H, S, A)`` of a :class:`ForwardModel`, checked: the protocol's members and three positive integers."""
+    if not isinstance(model, ForwardModel):
+        raise InputDataError(f"{name}: expected a forward model (horizon, n_states, n_actions, reset(seed=), "
+                             f"step(action)), got {type(model).__name__}")
+    return check_shape((model.horizon, model.n_states, model.n_actions), f"{name}: (horizon, n_states, n_actions)")
+
+
 def check_policy(policy: Tensor, shape: tuple[int, int, int], name: str = "policy") -> Tensor:
     """A stochastic ``(H, S, A)`` policy (rows summing to 1), or a deterministic ``(H, S)`` one made one-hot."""
-    H, S, A = shape
-    p = torch.as_tensor(policy)
+    H, S, A = check_shape(shape)
+    p = as_tensor(policy, name)
+    if p.is_complex() or p.dtype == torch.bool:
+        raise InputDataError(f"{name}: expected action probabilities or action indices, got dtype {p.dtype}")
     if not p.is_floating_point():
         if p.shape != (H, S):
             raise InputDataError(f"{name}: a deterministic policy must have shape {(H, S)}, got {tuple(p.shape)}")
@@ -119,7 +132,7 @@ class TabularSimulator:
         return self.mdp.H
 
     def reset(self, *, seed: int) -> int:
-        self._gen.manual_seed(int(seed))
+        self._gen.manual_seed(check_seed(seed))
         self._s = int(torch.multinomial(self._mu, 1, generator=self._gen))
         self._h = 0
         return self._s
@@ -141,11 +154,11 @@ class TabularSimulator:
 
         Returns a :class:`TrajectoryData` with ``states, actions (n, H)`` and ``final_states (n,)``.
         """
-        if int(n) < 1:
-            raise InputDataError(f"{name}: the number of rollouts must be >= 1, got {n}")
+        n = check_int(n, f"{name}: the number of rollouts")
+        if not isinstance(generator, torch.Generator):
+            raise InputDataError(f"{name}: generator must be a torch.Generator, got {type(generator).__name__}")
         H, S, A = self.mdp.shape
         pol = check_policy(policy, (H, S, A)).cpu()
-        n = int(n)
         states = torch.empty(n, H, dtype=torch.int64)
         actions = torch.empty(n, H, dtype=torch.int64)
         s = torch.multinomial(self._mu.expand(n, S), 1, replacement=True, generator=generator).squeeze(-1)
@@ -297,11 +310,11 @@ def collect(
     Each episode is reset with a seed drawn from ``generator``; actions are drawn from
     ``generator`` too.  Returns ``states, actions (n, H)``, ``final_states (n,)``.
     """
-    if int(n) < 1:
-        raise InputDataError(f"{name}: the number of rollouts must be >= 1, got {n}")
-    H, S, A = model.horizon, model.n_states, model.n_actions
+    n = check_int(n, f"{name}: the number of rollouts")
+    if not isinstance(generator, torch.Generator):
+        raise InputDataError(f"{name}: generator must be a torch.Generator, got {type(generator).__name__}")
+    H, S, A = model_shape(model)
     pol = check_policy(policy, (H, S, A)).cpu()
-    n = int(n)
     seeds = torch.randint(0, 2**62, (n,), generator=generator).tolist()
     u = torch.rand(n, H, generator=generator, dtype=torch.float64)
     cdf = pol.cumsum(-1)

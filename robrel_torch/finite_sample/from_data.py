@@ -33,12 +33,13 @@ from torch import Tensor
 
 from ..auditing.pipeline import AuditReport, audit
 from ..errors import InputDataError
+from ..solvers.config_checks import check_flag, check_int, check_seed
 from .estimation import OccupancyEstimate, TrajectoryData, as_trajectory_data, empirical_occupancy
-from .exploration import ExplorationResult, rf_express
+from .exploration import ExplorationResult, check_delta, check_epsilon, rf_express
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryComparison, TrajectoryComparisons,
-                              feedback_label)
-from .forward_model import ForwardModel
+                              check_threshold, feedback_label)
+from .forward_model import ForwardModel, model_shape
 from ..model.mdp import TabularMDP
 from ..solvers.table import SolverConfig
 from ..model.rewards import RewardSpace
@@ -85,6 +86,18 @@ class DemonstrationData:
             )
         if self.model is not None and self.episodes is None and self.epsilon is None:
             raise InputDataError("demonstration data: a forward model needs an RF-Express budget episodes=N_D")
+        object.__setattr__(self, "t", check_threshold(self.t, "demonstration data"))
+        if self.episodes is not None:
+            object.__setattr__(self, "episodes", check_int(self.episodes, "demonstration data: episodes"))
+        if self.epsilon is not None:
+            object.__setattr__(self, "epsilon", check_epsilon(self.epsilon, name="demonstration data: epsilon"))
+        if self.model is not None:
+            model_shape(self.model, "demonstration data: model")
+        if self.exploration is not None and not isinstance(self.exploration, ExplorationResult):
+            raise InputDataError(f"demonstration data: exploration must be an ExplorationResult, got "
+                                 f"{type(self.exploration).__name__}")
+        if self.mdp is not None and not isinstance(self.mdp, TabularMDP):
+            raise InputDataError(f"demonstration data: mdp must be a TabularMDP, got {type(self.mdp).__name__}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,6 +107,9 @@ class PolicyComparisonData:
     preferred: TrajectoryData | tuple[Tensor, Tensor]
     rejected: TrajectoryData | tuple[Tensor, Tensor]
     t: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t", check_threshold(self.t, "policy comparison data"))
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,7 +163,7 @@ class DataAuditReport:
 
 
 def _seed_stream(seed: int) -> torch.Generator:
-    return torch.Generator().manual_seed(int(seed))
+    return torch.Generator().manual_seed(check_seed(seed))
 
 
 def feasible_set_from_data(
@@ -182,6 +198,10 @@ def feasible_set_from_data(
     """
     if not isinstance(space, RewardSpace):
         raise InputDataError(f"space: expected a RewardSpace, got {type(space).__name__}")
+    demonstrations = _sequence(demonstrations, "demonstrations")
+    policy_comparisons = _sequence(policy_comparisons, "policy_comparisons")
+    delta = check_delta(delta)
+    check_flag(progress, "progress")
     if device is not None:
         space = space.to(device)
     gen = _seed_stream(seed)
@@ -206,6 +226,13 @@ def feasible_set_from_data(
         explorations=tuple(explorations),
         policy_comparison_occupancies=tuple(pc_est),
     )
+
+
+def _sequence(items: object, name: str) -> list:
+    """A list or tuple of feedback data (a single item or a string is refused: it is not a sequence of them)."""
+    if not isinstance(items, (list, tuple)):
+        raise InputDataError(f"{name}: expected a list of data, got {type(items).__name__}")
+    return list(items)
 
 
 def _estimate_demonstration(i: int, dd: "DemonstrationData", space: RewardSpace, delta: float, run_seed: int,

@@ -30,6 +30,9 @@ import math
 from dataclasses import dataclass
 
 from ..errors import InputDataError
+from ..solvers.config_checks import check_int, check_real, check_shape
+from ..model.tensor_input import is_real
+from .exploration import check_delta
 from ..model.feasible_set import FeasibleSet
 from ..solvers.lp import SlackResult, slater_slack
 from ..solvers.pdsm import theorem_parameters
@@ -128,22 +131,15 @@ def sample_complexity(
     Raises:
         InputDataError: a parameter outside its range.
     """
-    try:
-        H, S, A = (int(v) for v in shape)
-    except (TypeError, ValueError):
-        raise InputDataError(f"shape must be (H, S, A), got {shape!r}") from None
-    if min(H, S, A) < 1:
-        raise InputDataError(f"shape: H, S, A must be >= 1, got {shape}")
-    eps, dlt, x = float(epsilon), float(delta), float(xi)
-    if not (math.isfinite(eps) and 0 < eps <= 2 * H):
-        raise InputDataError(f"epsilon must lie in (0, 2H] = (0, {2 * H}], got {epsilon}")
-    if not 0 < dlt < 1:
-        raise InputDataError(f"delta must lie in (0, 1), got {delta}")
-    if not (math.isfinite(x) and x > 0):
-        raise InputDataError(f"xi (Slater slack) must be a finite number > 0, got {xi}")
-    mD, mT, mP = (int(v) for v in (n_demonstrations, n_trajectory_comparisons, n_policy_comparisons))
-    if min(mD, mT, mP) < 0:
-        raise InputDataError("the numbers of feedback must be >= 0")
+    H, S, A = check_shape(shape)
+    if not (is_real(epsilon) and math.isfinite(epsilon) and 0 < epsilon <= 2 * H):
+        raise InputDataError(f"epsilon must lie in (0, 2H] = (0, {2 * H}], got {epsilon!r}")
+    eps = float(epsilon)
+    dlt = check_delta(delta)
+    x = check_real(xi, "xi (Slater slack)")
+    mD, mT, mP = (check_int(v, name, low=0) for v, name in (
+        (n_demonstrations, "n_demonstrations"), (n_trajectory_comparisons, "n_trajectory_comparisons"),
+        (n_policy_comparisons, "n_policy_comparisons")))
     eps_est = x * eps / (10 * H)
     log_term = math.log((mP + mD + 2) / dlt)
     base = S * A * H ** 3 / eps_est ** 2
@@ -176,4 +172,4 @@ def estimate_slater_slack(feasible_set: FeasibleSet, *, cap: float | None = None
         raise InputDataError(f"estimate_slater_slack: expected a FeasibleSet, got {type(feasible_set).__name__}")
     if feasible_set.batch_shape != ():
         raise InputDataError("estimate_slater_slack: takes a single feasible set (index a batch first)")
-    return slater_slack(feasible_set, cap=cap)
+    return slater_slack(feasible_set, cap=check_real(cap, "cap", optional=True))

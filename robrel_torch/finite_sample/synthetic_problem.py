@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
+from ..solvers.config_checks import check_int, check_real, check_seed
 from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
 from .forward_model import TabularSimulator
 from .from_data import DemonstrationData, PolicyComparisonData
@@ -67,7 +68,9 @@ class SyntheticProblem:
 
     def sample(self, n: int, *, episodes: int | None = None, seed: int = 0) -> SyntheticData:
         """``n`` rollouts per policy and, per demonstration, a forward model explored for ``episodes`` (default ``n``)."""
-        g = torch.Generator().manual_seed(int(seed))
+        n = check_int(n, "n")
+        episodes = n if episodes is None else check_int(episodes, "episodes")
+        g = torch.Generator().manual_seed(check_seed(seed))
         sim = TabularSimulator(self.mdp)
         d1 = sim.rollouts(self.pi1, n, generator=g, name="D1")
         d2 = sim.rollouts(self.pi2, n, generator=g, name="D2")
@@ -75,7 +78,7 @@ class SyntheticProblem:
         for i, (m, e, t) in enumerate(zip(self.demo_mdps, self.experts, self.demo_t)):
             s = TabularSimulator(m)
             demos.append(DemonstrationData(s.rollouts(e, n, generator=g, name=f"D_D,{i + 1}"), t, model=s,
-                                           episodes=int(episodes if episodes is not None else n)))
+                                           episodes=episodes))
         pcs = []
         for i, ((p, q), t) in enumerate(zip(self.pc_policies, self.pc_t)):
             pcs.append(PolicyComparisonData(sim.rollouts(p, n, generator=g, name=f"D2_PC,{i + 1}"),
@@ -95,7 +98,12 @@ def synthetic_problem(
     margin: float = 0.3,
 ) -> SyntheticProblem:
     """A random tabular problem (rewards in ``[0, 1]``) whose feedback ``theta_star`` satisfies with ``margin``."""
-    g = torch.Generator().manual_seed(int(seed))
+    S, A, H = (check_int(v, name) for v, name in ((S, "S"), (A, "A"), (H, "H")))
+    demonstrations, trajectory_comparisons, policy_comparisons = (check_int(v, name, low=0) for v, name in (
+        (demonstrations, "demonstrations"), (trajectory_comparisons, "trajectory_comparisons"),
+        (policy_comparisons, "policy_comparisons")))
+    margin = check_real(margin, "margin", low_open=False)
+    g = torch.Generator().manual_seed(check_seed(seed))
     space = RewardSpace.tabular(H, S, A)
     theta = torch.rand(space.dim, generator=g, dtype=torch.float64)
     r = space.reward(theta)

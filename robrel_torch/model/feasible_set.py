@@ -24,6 +24,7 @@ A feasible set is immutable: every method returns a new one (sharing unchanged t
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from functools import cached_property
 from typing import Sequence
@@ -39,6 +40,7 @@ from .feedback import Demonstration, LinearFeedback, PolicyComparison, Trajector
 from .mdp import occupancy, optimal_return
 from .rewards import MAX_REWARD, RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
+from .tensor_input import is_real
 
 __all__ = ["FeasibleSet", "LEAST_CHUNK"]
 
@@ -196,6 +198,8 @@ class FeasibleSet:
         lf = LinearFeedback.empty(space.dim) if linear_feedback is None else linear_feedback
         counts = (len(demonstrations), len(tc), len(policy_comparisons), len(lf))
         default = default_labels(counts)
+        if labels is not None and (not isinstance(labels, (list, tuple)) or not all(isinstance(x, str) for x in labels)):
+            raise InputDataError(f"labels: expected a list of strings, got {type(labels).__name__}")
         if labels is not None and len(labels) != len(default):
             raise InputDataError(f"labels: expected {len(default)} labels, got {len(labels)}")
         names = tuple(labels) if labels is not None else default
@@ -457,13 +461,15 @@ class FeasibleSet:
 
         Differentiable in ``theta (*E, *batch, k)`` (the demonstration term through
         :func:`~robrel_torch.model.mdp.optimal_return`), so ``relu(values).sum()`` is a usable
-        penalty in a training loop.
+        penalty in a training loop.  ``theta`` is cast to the space's dtype and device
+        (:meth:`~robrel_torch.model.rewards.RewardSpace.read_theta`).
         """
-        return self._evaluate(theta, None)
+        return self._evaluate(self.space.read_theta(theta), None)
 
     def jvp(self, theta: Tensor, w: Tensor) -> Tensor:
         """Jacobian-vector product ``J(theta) w (*E, *batch, n)``, the demonstration rows at theta's optimal policy."""
         H, S, A = self.space.shape
+        theta, w = self.space.read_theta(theta), self.space.read_theta(w, "w")
         occ = None
         if self.n_demonstrations:
             with torch.no_grad():
@@ -537,6 +543,9 @@ class FeasibleSet:
 
     def contains(self, theta: Tensor, tol: float = 1e-6) -> Tensor:
         """``(*E, *batch)`` bool: ``theta`` is in the box and every constraint holds, both up to ``tol``."""
+        theta = self.space.read_theta(theta)
+        if not (is_real(tol) and math.isfinite(tol) and tol >= 0):
+            raise InputDataError(f"tol must be a finite number >= 0, got {tol!r}")
         with torch.no_grad():
             return (self.violation(theta) <= tol) & self.space.contains(theta, tol)
 

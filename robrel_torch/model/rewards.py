@@ -231,6 +231,26 @@ class RewardSpace:
                            self.upper.to(device=device, dtype=dtype), f, self.radius)
 
     # ------------------------------------------------------------------ maps
+    def read_theta(self, theta: object, name: str = "theta") -> Tensor:
+        """A user's parameters ``theta (*B, k)`` in the space's dtype and on its device.
+
+        A float32 ``torch.rand(k)`` against a float64 space is cast (differentiably: gradients reach the
+        caller's tensor) rather than failing inside a matrix product with "expected scalar type Float but
+        found Double".  A tensor already in the space's dtype and device is returned as it is.
+
+        Raises:
+            InputDataError: not a tensor of real numbers, or a last dimension other than ``k``.
+        """
+        if not (isinstance(theta, Tensor) and theta.dtype == self.dtype and theta.device == self.device):
+            t = as_tensor(theta, name)
+            if t.is_complex() or t.dtype == torch.bool:
+                raise InputDataError(f"{name}: expected real parameters, got dtype {t.dtype}")
+            theta = t.to(self.device, self.dtype)
+        if theta.dim() == 0 or theta.shape[-1] != self.dim:
+            raise InputDataError(f"{name}: expected shape (*B, {self.dim}) (k = {self.dim} parameters), "
+                                 f"got {tuple(theta.shape)}")
+        return theta
+
     def reward(self, theta: Tensor) -> Tensor:
         """``theta (*B, k)`` -> reward ``(*B, H, S, A)``."""
         if self.features is None:

@@ -8,12 +8,14 @@ some of them (a ``str`` of digits as a byte tensor under some dtypes) into nonse
 
 from __future__ import annotations
 
+import numbers
+
 import torch
 from torch import Tensor
 
 from ..errors import InputDataError
 
-__all__ = ["as_tensor", "is_real"]
+__all__ = ["as_tensor", "is_real", "is_integer"]
 
 
 def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
@@ -30,6 +32,12 @@ def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
 
 
 def is_real(v: object) -> bool:
-    """``v`` is a plain real number (``int`` or ``float``, not ``bool``): what a numeric parameter takes (the solver
-    configs' checks, a demonstration's sign, a ball's radius)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
+    """``v`` is a real number: a Python ``int`` or ``float`` or a NumPy scalar such as ``np.float32(2)`` or
+    ``np.int64(3)``, not a ``bool`` (nor a tensor): what a numeric parameter takes (the solver configs' checks, a
+    demonstration's sign, a ball's radius)."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def is_integer(v: object) -> bool:
+    """``v`` is an integer: a Python ``int`` or a NumPy integer scalar, not a ``bool``."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)

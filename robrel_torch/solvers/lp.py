@@ -28,6 +28,7 @@ from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
 from ..model.unsatisfiable import raise_if_unsatisfiable, unsatisfiable_rows
 from .config_checks import check_choice, check_real
+from ..model.tensor_input import is_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses
 
@@ -184,10 +185,11 @@ class LPConfig:
 
     def __post_init__(self) -> None:
         check_choice(self.solver, "solver", LP_SOLVERS)
-        check_real(self.time_limit, "time_limit", optional=True)
+        object.__setattr__(self, "time_limit", check_real(self.time_limit, "time_limit", optional=True))
         tol = self.feasibility_tolerance
-        if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and math.isfinite(tol) and 0 < tol < 1):
+        if not (is_real(tol) and math.isfinite(tol) and 0 < tol < 1):
             raise InputDataError(f"feasibility_tolerance must be a number in (0, 1), got {tol!r}")
+        object.__setattr__(self, "feasibility_tolerance", float(tol))
 
 
 def _tolerances(tol: float = LP_FEASIBILITY_TOLERANCE) -> dict[str, float]:

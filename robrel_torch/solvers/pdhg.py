@@ -64,6 +64,7 @@ from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
 from .pdhg_precision import iteration_dtype, missing_members
 from .config_checks import check_choice, check_flag, check_int, check_real
+from ..model.tensor_input import is_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import (box_min, check_objective, check_senses, generic_start, power_iteration, restart_due,
                      tile_leading, update_primal_weight)
@@ -142,13 +143,12 @@ class PDHGConfig:
     warn: bool = True
 
     def __post_init__(self) -> None:
-        check_int(self.iterations, "iterations")
-        check_int(self.check_every, "check_every")
-        check_int(self.ruiz_iterations, "ruiz_iterations", low=0)
+        for name, low in (("iterations", 1), ("check_every", 1), ("ruiz_iterations", 0)):
+            object.__setattr__(self, name, check_int(getattr(self, name), name, low=low))
         for name in ("tol", "feasibility_tol"):
-            check_real(getattr(self, name), name)
+            object.__setattr__(self, name, check_real(getattr(self, name), name))
         check_choice(self.scheme, "scheme", ("halpern", "average"))
-        check_real(self.time_limit, "time_limit", optional=True)
+        object.__setattr__(self, "time_limit", check_real(self.time_limit, "time_limit", optional=True))
         check_choice(self.step, "step", ("adaptive", "constant"))
         for name in ("dual_repair", "polish", "warn"):
             check_flag(getattr(self, name), name)
@@ -159,11 +159,14 @@ class PDHGConfig:
         if isinstance(pw, str):
             if pw not in ("box", "rhs"):
                 raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
-        elif isinstance(pw, bool) or not (isinstance(pw, (int, float)) and math.isfinite(pw) and pw > 0):
+        elif not (is_real(pw) and math.isfinite(pw) and pw > 0):
             raise InputDataError(f"primal_weight must be 'box', 'rhs' or a positive number, got {pw!r}")
+        else:
+            object.__setattr__(self, "primal_weight", float(pw))
         check_choice(self.operator, "operator", ("auto", "explicit", "matrix_free"))
-        check_real(self.primal_weight_smoothing, "primal_weight_smoothing", high=1.0)
-        check_real(self.reflection, "reflection", low_open=False, high=1.0)
+        object.__setattr__(self, "primal_weight_smoothing",
+                           check_real(self.primal_weight_smoothing, "primal_weight_smoothing", high=1.0))
+        object.__setattr__(self, "reflection", check_real(self.reflection, "reflection", low_open=False, high=1.0))
 
 
 # ---------------------------------------------------------------------------------------- the scaled problem

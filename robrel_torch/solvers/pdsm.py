@@ -116,10 +116,10 @@ class PDSMConfig:
     def __post_init__(self) -> None:
         check_choice(self.schedule, "schedule", SCHEDULES)
         for name in ("iterations", "check_every", "record_every"):
-            check_int(getattr(self, name), name)
+            object.__setattr__(self, name, check_int(getattr(self, name), name))
         for name in ("step_size", "radius"):
-            check_real(getattr(self, name), name, optional=True)
-        check_real(self.tol, "tol")
+            object.__setattr__(self, name, check_real(getattr(self, name), name, optional=True))
+        object.__setattr__(self, "tol", check_real(self.tol, "tol"))
         for name in ("history", "restarts", "warn"):
             check_flag(getattr(self, name), name)
 

@@ -25,9 +25,16 @@ from . import cutting_plane, lp, pdhg, pdsm
 from .result import BoundResult, ProgressCallback
 
 __all__ = ["SOLVERS", "METHODS", "SolverEntry", "SolverConfig", "solve_bounds", "choose_method", "solver_entry",
-           "AUTO_LP_LIMIT", "AUTO_LP_NONZEROS", "AUTO_PDSM_PARAMETERS", "slack_of"]
+           "AUTO_LP_LIMIT", "AUTO_LP_NONZEROS", "AUTO_PDSM_PARAMETERS", "slack_of", "check_config"]
 
 SolverConfig = lp.LPConfig | pdsm.PDSMConfig | pdhg.PDHGConfig | cutting_plane.CuttingPlaneConfig
+
+
+def check_config(config: object) -> None:
+    """``config`` is ``None`` or one of the solvers' configs (:data:`SolverConfig`)."""
+    if config is not None and not isinstance(config, SolverConfig):
+        raise InputDataError(f"config: expected an LPConfig, PDSMConfig, PDHGConfig or CuttingPlaneConfig, "
+                             f"got {type(config).__name__}")
 
 
 @dataclass(frozen=True)

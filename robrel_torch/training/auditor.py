@@ -22,6 +22,7 @@ and computes a new one only where the new rows make it infeasible or cut most of
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Protocol, Sequence
 
@@ -29,7 +30,7 @@ import torch
 from torch import Tensor, nn
 
 from ..auditing.active_queries import QueryPool, QueryRanking, rank_queries
-from ..auditing.audit_report import AuditReport, report_from_bounds, worst_case_loss
+from ..auditing.audit_report import AuditReport, read_estimates, report_from_bounds, worst_case_loss
 from ..auditing.certificate import Certificate, CertifiedBounds, certify_bounds
 from ..auditing.certified_gap import CERTIFY_TOL, CertifiedGapRule, certified_config
 from ..auditing.slater_point import SLATER_POINT_METHODS, SlaterPoint, slater_point
@@ -41,7 +42,8 @@ from ..model.feedback import (Demonstration, PolicyComparison, TrajectoryCompari
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
-from ..model.tensor_input import as_tensor
+from ..model.tensor_input import as_tensor, is_real
+from ..solvers.config_checks import check_choice, check_flag, check_int
 from ..model.unsatisfiable import raise_if_unsatisfiable
 
 __all__ = ["RobustAuditor", "RoundCallback"]
@@ -57,6 +59,22 @@ class RoundCallback(Protocol):
     """What a user's training loop calls after each round of feedback."""
 
     def on_round(self, auditor: "RobustAuditor", round: int) -> None: ...
+
+
+def _listed(items: object, name: str) -> list:
+    """Feedback to append, as a list (a single item, a tensor or a string is refused)."""
+    if not isinstance(items, (list, tuple)):
+        raise InputDataError(f"{name}: expected a list, got {type(items).__name__}")
+    return list(items)
+
+
+def _labels(labels: object, default: list[str]) -> Sequence[str]:
+    """The appended constraints' labels: ``labels`` (a list of strings) or, when it is ``None`` or empty, ``default``."""
+    if labels is None:
+        return default
+    if not isinstance(labels, (list, tuple)) or not all(isinstance(x, str) for x in labels):
+        raise InputDataError(f"labels: expected a list of strings, got {type(labels).__name__}")
+    return labels or default
 
 
 class RobustAuditor(nn.Module):
@@ -96,11 +114,11 @@ class RobustAuditor(nn.Module):
         if config is not None and not isinstance(config, PDSMConfig):
             raise InputDataError(f"RobustAuditor: config must be a PDSMConfig, got {type(config).__name__}")
         self.config = config or PDSMConfig()
-        if slater_method not in SLATER_POINT_METHODS:
-            raise InputDataError(f"slater_method must be one of {SLATER_POINT_METHODS}, got {slater_method!r}")
-        if not (isinstance(certify_tol, (int, float)) and certify_tol > 0):
+        check_choice(slater_method, "slater_method", SLATER_POINT_METHODS)
+        check_flag(certify, "certify")
+        if not (is_real(certify_tol) and math.isfinite(certify_tol) and certify_tol > 0):
             raise InputDataError(f"certify_tol must be a positive number (units of H), got {certify_tol!r}")
-        self.certify, self.certify_tol, self.slater_method = bool(certify), float(certify_tol), slater_method
+        self.certify, self.certify_tol, self.slater_method = certify, float(certify_tol), slater_method
         if self.config.schedule != "adaptive":
             raise InputDataError("RobustAuditor warm-starts the adaptive PDSM schedule; use schedule='adaptive'")
         shape = tuple(space.shape)
@@ -189,17 +207,19 @@ class RobustAuditor(nn.Module):
             tc = TrajectoryComparisons(preferred_states, preferred_actions, rejected_states, rejected_actions,
                                        tt.expand(m) if tt.dim() == 0 else tt)
         n0 = self.tc_t.shape[0]
-        lab = labels or [feedback_label("trajectory_comparison", n0 + i) for i in range(len(tc))]
+        lab = _labels(labels, [feedback_label("trajectory_comparison", n0 + i) for i in range(len(tc))])
         self._append(FeasibleSet(self.space, (), tc, (), labels=lab))
 
     def add_policy_comparisons(self, comparisons: Sequence[PolicyComparison], labels: Sequence[str] | None = None) -> None:
         n0 = self.pc_t.shape[0]
-        lab = labels or [feedback_label("policy_comparison", n0 + i) for i in range(len(comparisons))]
+        comparisons = _listed(comparisons, "policy comparisons")
+        lab = _labels(labels, [feedback_label("policy_comparison", n0 + i) for i in range(len(comparisons))])
         self._append(FeasibleSet(self.space, (), (), comparisons, labels=lab))
 
     def add_demonstrations(self, demonstrations: Sequence[Demonstration], labels: Sequence[str] | None = None) -> None:
         n0 = self.demo_t.shape[0]
-        lab = labels or [feedback_label("demonstration", n0 + i) for i in range(len(demonstrations))]
+        demonstrations = _listed(demonstrations, "demonstrations")
+        lab = _labels(labels, [feedback_label("demonstration", n0 + i) for i in range(len(demonstrations))])
         self._append(FeasibleSet(self.space, demonstrations, (), (), labels=lab))
 
     # ------------------------------------------------------------------ solving
@@ -215,7 +235,8 @@ class RobustAuditor(nn.Module):
 
         With ``certify=True`` the solve stops on the certified gap and :attr:`certificate` is updated.
         """
-        cfg = self.config if iterations is None else replace(self.config, iterations=int(iterations))
+        check_flag(warm, "warm")
+        cfg = self.config if iterations is None else replace(self.config, iterations=check_int(iterations, "iterations"))
         fs = self.feasible_set
         c = self.d_pi1 - self.d_pi2
         state = self._state() if warm else None
@@ -270,15 +291,15 @@ class RobustAuditor(nn.Module):
 
     def penalty(self, theta: Tensor) -> Tensor:
         """``sum_i relu(g_i(theta))`` over the feedback constraints, for ``theta (*E, k)`` -> ``(*E,)``."""
-        vals = self.feasible_set.values(theta)
+        vals = self.feasible_set.values(self.space.read_theta(theta))
         return torch.relu(vals).sum(-1)
 
     def contains(self, theta: Tensor, tol: float = 1e-6) -> bool:
-        return bool(self.feasible_set.contains(theta, tol))
+        return bool(self.feasible_set.contains(self.space.read_theta(theta), tol))
 
     def implied_estimate(self, theta: Tensor) -> Tensor:
         """``x = <d^pi1 - d^pi2, r(theta)>``, differentiable in ``theta (*E, k)``."""
-        return (self.space.reward(theta) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
+        return (self.space.reward(self.space.read_theta(theta)) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
 
     def report(self, x: Tensor | Sequence[float] | None = None) -> AuditReport:
         """An :class:`~robrel_torch.auditing.audit_report.AuditReport` of the latest bounds, with the
@@ -287,7 +308,7 @@ class RobustAuditor(nn.Module):
         if self._results is None:  # after load_state_dict: solve again from the loaded warm state
             self.refresh()
         lo, hi = self._results  # type: ignore[misc]
-        est = torch.zeros(0, dtype=torch.float64) if x is None else torch.as_tensor(x, dtype=torch.float64)
+        est = read_estimates(x)
         return report_from_bounds(lo, hi, estimates=est, seconds=lo.seconds,
                                   certificate=self.certificate if self.certify else None)
 

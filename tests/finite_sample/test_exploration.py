@@ -113,7 +113,7 @@ def test_clipped_sampling_ties_are_random_not_action_zero():
     (dict(episodes=10, delta=1.5), "delta must lie in"),
     (dict(episodes=10, epsilon=-1.0), "epsilon must be a finite number > 0"),
     (dict(), "give an episode budget"),
-    (dict(episodes=0), "episodes must be >= 1"),
+    (dict(episodes=0), "episodes must be a positive integer"),
     (dict(episodes=5, sampling="greedy"), "sampling must be one of"),
 ])
 def test_bad_arguments(kw, match):

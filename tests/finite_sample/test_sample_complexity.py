@@ -45,7 +45,7 @@ def test_counts_without_demonstrations_or_comparisons():
     (dict(epsilon=7.0), r"epsilon must lie in \(0, 2H\] = \(0, 6\]"),
     (dict(delta=1.0), r"delta must lie in \(0, 1\)"),
     (dict(delta=0.0), r"delta must lie in \(0, 1\)"),
-    (dict(xi=0.0), "xi .* must be a finite number > 0"),
+    (dict(xi=0.0), r"xi \(Slater slack\) must be a positive finite number"),
 ])
 def test_bad_ranges(kw, match):
     args = dict(epsilon=1.0, delta=0.1, xi=0.5, shape=(3, 2, 2)) | kw

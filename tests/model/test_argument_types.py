@@ -97,3 +97,51 @@ def test_the_right_types_still_build():
     assert TrajectoryComparison(_traj(), _traj(), np.float32(0.5)).t == 0.5
     assert BTLTrajectoryComparison(_traj(), _traj(), torch.tensor(0.7)).probability == pytest.approx(0.7)
     assert FeasibleSet(RewardSpace.tabular(H, S, A), (), (), ()).n_constraints == 0
+
+
+def test_numpy_scalars_are_numbers():
+    """`np.int64(100)` or `np.float32(1e-3)` (what array arithmetic returns) are numbers; stop 36's checks took only
+    Python ints and floats and refused them ("iterations must be a positive integer, got np.int32(7)").  The configs
+    store them as Python numbers."""
+    import numpy as np
+
+    cfg = PDSMConfig(iterations=np.int64(100), tol=np.float32(1e-3), check_every=np.int32(10))
+    assert (cfg.iterations, cfg.check_every) == (100, 10) and type(cfg.iterations) is int
+    assert type(cfg.tol) is float and cfg.tol == pytest.approx(1e-3)
+    pd = PDHGConfig(iterations=np.int32(7), primal_weight=np.float32(2.0), ruiz_iterations=np.int64(0))
+    assert (pd.iterations, pd.primal_weight, pd.ruiz_iterations) == (7, 2.0, 0) and type(pd.primal_weight) is float
+    assert LPConfig(feasibility_tolerance=np.float32(1e-7)).feasibility_tolerance == pytest.approx(1e-7)
+    ball = RewardSpace.l2_ball(torch.ones(H, S, A, 2, dtype=torch.float64), np.float32(2.0))
+    assert ball.radius == 2.0
+    with pytest.raises(InputDataError, match="iterations must be a positive integer"):
+        PDSMConfig(iterations=np.float64(100.0))  # a float is not a count, in numpy as in Python
+    with pytest.raises(InputDataError, match="at most 2\\*\\*63 - 1"):
+        PDSMConfig(iterations=10 ** 30)
+
+
+def test_float32_parameters_against_a_float64_set():
+    """`torch.rand(k)` is float32; a float64 set evaluated it with "expected scalar type Float but found Double".  The
+    values equal those of the float64 cast, and gradients reach the float32 tensor."""
+    from robrel_torch.testing.random_problems import random_problem
+
+    fs = random_problem(4, 2, 3, seed=0).feasible_set
+    lin = FeasibleSet(RewardSpace.linear(torch.rand(3, 4, 2, 2, dtype=torch.float64)), [], [],
+                      [PolicyComparison(_occ_of(3, 4, 2), _occ_of(3, 4, 2), 0.5)])
+    for s in (fs, lin):
+        th = torch.rand(s.space.dim, requires_grad=True)
+        v = s.values(th)
+        assert v.dtype == torch.float64
+        torch.testing.assert_close(v, s.values(th.detach().double()), rtol=0, atol=0)
+        v.sum().backward()
+        assert th.grad is not None and th.grad.dtype == torch.float32
+        assert bool(s.contains(th.detach().double())) == bool(s.contains(th.detach()))
+    with pytest.raises(InputDataError, match="theta: expected shape"):
+        fs.values(torch.rand(fs.space.dim + 1))
+    with pytest.raises(InputDataError, match="theta: expected a tensor of numbers"):
+        fs.values("0.5")
+    with pytest.raises(InputDataError, match="tol must be a finite number >= 0"):
+        fs.contains(torch.rand(fs.space.dim), tol=None)
+
+
+def _occ_of(h, s, a):
+    return torch.full((h, s, a), 1.0 / (s * a), dtype=torch.float64)
