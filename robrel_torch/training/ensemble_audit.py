@@ -22,6 +22,7 @@ from ..auditing.audit_report import AuditReport, RewardEstimate
 from ..auditing.pipeline import audit
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
+from ..model.tensor_input import as_tensor
 from .reward_nets import EnsembleTables
 
 __all__ = ["EnsembleAudit", "audit_ensemble"]
@@ -75,9 +76,11 @@ def audit_ensemble(feasible_set: FeasibleSet, d_pi1: Tensor, d_pi2: Tensor, tabl
     Raises:
         InputDataError: a batch of feasible sets, or tables that are not ``(K, H, S, A)`` with ``K >= 1``.
     """
+    if not isinstance(feasible_set, FeasibleSet):
+        raise InputDataError(f"audit_ensemble: feasible_set must be a FeasibleSet, got {type(feasible_set).__name__}")
     if feasible_set.batch_shape != ():
         raise InputDataError("audit_ensemble: takes a single feasible set")
-    members = tables.members if isinstance(tables, EnsembleTables) else torch.as_tensor(tables)
+    members = tables.members if isinstance(tables, EnsembleTables) else as_tensor(tables, "tables")
     shape = tuple(feasible_set.space.shape)
     if members.dim() != 4 or tuple(members.shape[1:]) != shape or members.shape[0] < 1:
         raise InputDataError(f"audit_ensemble: member tables must have shape (K, {', '.join(map(str, shape))}), "

@@ -60,8 +60,9 @@ from torch import Tensor
 from ..errors import DataWarning, InputDataError
 from ..model.btl import band_labels, btl_thresholds, warn_equalities
 from ..model.feasible_set import FeasibleSet
-from ..model.feedback import LinearFeedback, TrajectoryComparisons
+from ..model.feedback import LinearFeedback, TrajectoryComparisons, check_threshold
 from ..model.rewards import RewardSpace
+from ..solvers.config_checks import check_flag, check_real, check_shape
 from .observations import ObservationEncoding, default_encoding
 
 __all__ = ["HARD_LABEL_CUTOFF", "LABEL_KINDS", "FragmentSummary", "ImitationFeedback", "feedback_from_imitation",
@@ -165,11 +166,18 @@ def _pairs_and_labels(pairs: Any, preferences: Any) -> tuple[list, np.ndarray]:
         frags = list(zip(pairs.fragments1, pairs.fragments2))
         if preferences is None:
             preferences = pairs.preferences
+    elif isinstance(pairs, Sequence) and not isinstance(pairs, (str, bytes)):
+        frags = []
+        for i, p in enumerate(pairs):
+            if not isinstance(p, Sequence) or isinstance(p, (str, bytes)):
+                raise InputDataError(f"pair {i}: expected two fragments, got {type(p).__name__}")
+            frags.append(tuple(p))
     else:
-        frags = [tuple(p) for p in pairs]
+        raise InputDataError(f"pairs: expected a PreferenceDataset or a list of (fragment1, fragment2) pairs, got "
+                             f"{type(pairs).__name__}")
     if preferences is None:
         raise InputDataError("preferences: give one probability per pair (or a PreferenceDataset)")
-    prefs = np.asarray(preferences, dtype=np.float64).reshape(-1)
+    prefs = _floats(preferences, "preferences")
     if len(prefs) != len(frags):
         raise InputDataError(f"preferences: {len(prefs)} values for {len(frags)} pairs")
     for i, p in enumerate(frags):
@@ -203,8 +211,20 @@ def label_kinds(preferences: np.ndarray, temperature: float) -> np.ndarray:
     return kind
 
 
+def _floats(values: Any, name: str) -> np.ndarray:
+    """``values`` as a flat float64 array, or an :class:`InputDataError` naming ``name``."""
+    if isinstance(values, (str, bytes, dict, bool)):
+        raise InputDataError(f"{name}: expected numbers, got {type(values).__name__}")
+    try:
+        return np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InputDataError(f"{name}: expected numbers ({str(exc).splitlines()[0]})") from None
+
+
 def _tolerances(tolerance: Any, m: int) -> np.ndarray:
-    tau = np.asarray(tolerance, dtype=np.float64).reshape(-1)
+    tau = _floats(tolerance, "tolerance")
+    if not (np.isfinite(tau).all() and (tau >= 0).all()):
+        raise InputDataError("tolerance must be a finite number >= 0 (each of them, one per pair)")
     if tau.size == 1:
         tau = np.full(m, float(tau[0]))
     elif tau.shape != (m,):
@@ -363,7 +383,12 @@ def _placement(lengths: list[tuple[int, int]], horizon: int, starts: Any, trajec
     """``(m, 2)`` start steps of the fragments (``None``: whole trajectories from step 0), and how they were found."""
     m = len(lengths)
     if starts is not None:
-        st = np.asarray(starts)
+        if isinstance(starts, (str, bytes, dict)):
+            raise InputDataError(f"starts: expected integer start steps of shape ({m}, 2), got {type(starts).__name__}")
+        try:
+            st = np.asarray(starts)
+        except ValueError:
+            raise InputDataError(f"starts: expected integer start steps of shape ({m}, 2) (a ragged list?)") from None
         if st.shape != (m, 2) or not np.issubdtype(st.dtype, np.integer):
             raise InputDataError(f"starts: expected integer start steps of shape ({m}, 2) (one per fragment), "
                                  f"got shape {st.shape} dtype {st.dtype}")
@@ -494,8 +519,14 @@ def feedback_from_imitation(
         InputDataError: a label that is no probability, a fragment or observation that fits nothing (the
             message names the pair, fragment and step), missing start steps.
     """
+    horizon, states, actions = check_shape((horizon, states, actions), "(horizon, states, actions)")
+    t = check_threshold(t, "t")
+    temperature = check_real(temperature, "temperature", low_open=False)
+    check_flag(stationary, "stationary")
+    if trajectories is not None and not isinstance(trajectories, Sequence):
+        raise InputDataError(f"trajectories: expected a list of episodes, got {type(trajectories).__name__}")
     frags, prefs = _pairs_and_labels(pairs, preferences)
-    kind = label_kinds(prefs, float(temperature))
+    kind = label_kinds(prefs, temperature)
     tau = _tolerances(tolerance, len(frags))
     read = _read_indices(_fragment_arrays(frags, horizon, stationary), observations, states, actions, action_index)
     lengths = [(len(read[2 * i][1]), len(read[2 * i + 1][1])) for i in range(len(frags))]

@@ -27,7 +27,10 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.device import check_device
 from ..model.feedback import TrajectoryComparisons
+from ..model.tensor_input import as_tensor
+from ..solvers.config_checks import check_float_dtype, check_shape
 from .imitation_data import HARD_LABEL_CUTOFF, feedback_from_imitation
 from .observations import ObservationEncoding
 from .reward_nets import tabulate_reward_net
@@ -85,10 +88,14 @@ def reward_from_module(fn: Callable[[Tensor, Tensor, Tensor], Tensor], horizon: 
 
     Returns the tabular reward ``(H, S, A)`` (detached), ready for ``audit(..., rewards=[...])``.
     """
+    horizon, states, actions = check_shape((horizon, states, actions), "(horizon, states, actions)")
+    if not callable(fn):
+        raise InputDataError(f"fn: expected a reward model fn(steps, states, actions), got {type(fn).__name__}")
+    dtype, device = check_float_dtype(dtype), check_device(device)
     h, s, a = torch.meshgrid(torch.arange(horizon), torch.arange(states), torch.arange(actions), indexing="ij")
     with torch.no_grad():
         out = fn(h.reshape(-1).to(device), s.reshape(-1).to(device), a.reshape(-1).to(device))
-    out = torch.as_tensor(out).reshape(-1)
+    out = as_tensor(out, "the reward module's output").reshape(-1)
     if out.shape[0] != horizon * states * actions:
         raise InputDataError(f"reward module returned {out.shape[0]} values, expected {horizon * states * actions}")
     if not torch.isfinite(out).all():

@@ -35,6 +35,8 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.tensor_input import as_tensor, is_integer
+from ..solvers.config_checks import check_choice, check_int, check_real
 
 __all__ = ["ENCODINGS", "ObservationEncoding", "default_encoding"]
 
@@ -82,9 +84,13 @@ class ObservationEncoding:
     to_observation: Callable[[int], Any] | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in ENCODINGS:
-            raise InputDataError(f"observation encoding: kind must be one of {ENCODINGS}, got {self.kind!r}")
-        if not 1 <= int(self.n_observed) <= int(self.n_states):
+        check_choice(self.kind, "observation encoding: kind", ENCODINGS)
+        for name in ("n_observed", "n_states"):
+            object.__setattr__(self, name, check_int(getattr(self, name), f"observation encoding: {name}"))
+        if not is_integer(self.start):
+            raise InputDataError(f"observation encoding: start must be an integer, got {self.start!r}")
+        object.__setattr__(self, "start", int(self.start))
+        if not 1 <= self.n_observed <= self.n_states:
             raise InputDataError(f"observation encoding: {self.n_observed} observed states for n_states="
                                  f"{self.n_states} (expected 1 <= n_observed <= n_states)")
 
@@ -92,13 +98,13 @@ class ObservationEncoding:
     @classmethod
     def integer(cls, n_observed: int, *, n_states: int | None = None, start: int = 0) -> ObservationEncoding:
         """Integer observations ``start .. start + n_observed - 1`` (a ``Discrete`` space) are states ``0 ..``."""
-        return cls("integer", int(n_states or n_observed), int(n_observed), start=int(start))
+        return cls("integer", n_observed if n_states is None else n_states, n_observed, start=start)
 
     @classmethod
     def one_hot(cls, n_observed: int, *, n_states: int | None = None) -> ObservationEncoding:
         """One-hot rows of ``n_observed`` entries (checked: one 1, the rest 0)."""
-        return cls("one-hot", int(n_states or n_observed), int(n_observed),
-                   matrix=torch.eye(int(n_observed), dtype=torch.float64))
+        n = check_int(n_observed, "observation encoding: n_observed")
+        return cls("one-hot", n if n_states is None else n_states, n, matrix=torch.eye(n, dtype=torch.float64))
 
     @classmethod
     def from_matrix(cls, matrix: Any, *, n_states: int | None = None, atol: float = 1e-6) -> ObservationEncoding:
@@ -108,17 +114,20 @@ class ObservationEncoding:
             InputDataError: the matrix is not finite 2-D, or two states' rows are within ``2 * atol``
                 (an observation would not name one state).
         """
-        m = torch.as_tensor(np.asarray(matrix, dtype=np.float64))
+        m = as_tensor(matrix, "observation matrix")
+        if m.is_complex() or m.dtype == torch.bool:
+            raise InputDataError(f"observation matrix: expected real numbers, got dtype {m.dtype}")
+        m = m.to(torch.float64)
         if m.dim() != 2 or m.shape[0] < 1 or m.shape[1] < 1 or not bool(torch.isfinite(m).all()):
             raise InputDataError(f"observation matrix: expected a finite (states, d) matrix, got {tuple(m.shape)}")
-        if not float(atol) >= 0:
-            raise InputDataError(f"observation matrix: atol must be >= 0, got {atol}")
+        atol = check_real(atol, "observation matrix: atol", low_open=False)
         gap = torch.cdist(m, m, p=float("inf")) + torch.diag(torch.full((m.shape[0],), float("inf"), dtype=m.dtype))
         if bool((gap <= 2 * float(atol)).any()):
             i, j = (int(v) for v in (gap <= 2 * float(atol)).nonzero()[0])
             raise InputDataError(f"observation matrix: states {i} and {j} have the same observation (max-abs "
                                  f"distance {float(gap[i, j]):.3g} <= 2 atol): an observation would not name one state")
-        return cls("matrix", int(n_states or m.shape[0]), int(m.shape[0]), matrix=m, atol=float(atol))
+        return cls("matrix", int(m.shape[0]) if n_states is None else n_states, int(m.shape[0]), matrix=m,
+                   atol=atol)
 
     @classmethod
     def from_function(cls, to_state: Callable[[Any], int], n_observed: int, *, n_states: int | None = None,
@@ -127,7 +136,7 @@ class ObservationEncoding:
         gives a state's observation (needed to evaluate a reward network on every state)."""
         if not callable(to_state) or (to_observation is not None and not callable(to_observation)):
             raise InputDataError("observation encoding: to_state (and to_observation) must be functions")
-        return cls("function", int(n_states or n_observed), int(n_observed), to_state=to_state,
+        return cls("function", n_observed if n_states is None else n_states, n_observed, to_state=to_state,
                    to_observation=to_observation)
 
     @classmethod

@@ -36,6 +36,7 @@ rewards=[table])``).  How:
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -46,7 +47,10 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.device import check_device
 from ..model.mdp import TabularMDP
+from ..model.tensor_input import as_tensor, is_real
+from ..solvers.config_checks import check_shape
 from .observations import ObservationEncoding
 
 __all__ = [
@@ -213,7 +217,7 @@ def _evaluator(net: Any, enc: ObservationEncoding, actions: int, shaping: str | 
 def _transitions(transitions: Any, horizon: int, states: int, actions: int) -> Tensor | None:
     if transitions is None:
         return None
-    p = transitions.transitions if isinstance(transitions, TabularMDP) else torch.as_tensor(transitions)
+    p = transitions.transitions if isinstance(transitions, TabularMDP) else as_tensor(transitions, "transitions")
     p = p.detach().to("cpu", torch.float64)
     if tuple(p.shape) == (states, actions, states):
         p = p.expand(horizon, states, actions, states)
@@ -234,7 +238,7 @@ def _done_mask(done: Any, horizon: int, states: int, actions: int) -> Tensor:
         if done == "last-step":
             m[-1] = True
         return m
-    d = torch.as_tensor(done)
+    d = as_tensor(done, "done")
     if d.dtype != torch.bool:
         raise InputDataError(f"done: a bool tensor broadcast to {shape}, got dtype {d.dtype}")
     try:
@@ -322,9 +326,17 @@ def tabulate_reward_net(
         InputDataError: a missing choice, a network that reads ``s'`` / ``done`` without transitions, shapes that
             do not fit, non-finite values.
     """
+    horizon, states, actions = check_shape((horizon, states, actions), "(horizon, states, actions)")
     for option, value, allowed in (("shaping", shaping, SHAPING), ("normalization", normalization, NORMALIZATION)):
-        if value is not None and value not in allowed:
+        if value is not None and not (isinstance(value, str) and value in allowed):
             raise InputDataError(f"{option}: one of {allowed} (or None), got {value!r}")
+    if not callable(net):
+        raise InputDataError(f"net: expected a reward network or a callable, got {type(net).__name__}")
+    if observations is not None and not isinstance(observations, ObservationEncoding):
+        raise InputDataError(f"observations: expected an ObservationEncoding, got {type(observations).__name__}")
+    if unobserved_reward is not None and not (is_real(unobserved_reward) and math.isfinite(unobserved_reward)):
+        raise InputDataError(f"unobserved_reward: expected a finite number or None, got {unobserved_reward!r}")
+    device = check_device(device)
     enc = _encoding(net, observations, states)
     n_obs = enc.n_observed
     if n_obs < states and unobserved_reward is None:

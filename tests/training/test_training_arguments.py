@@ -8,6 +8,9 @@ certified (``bool("no")`` is true).  And a float32 ``theta`` (``torch.rand(k)``)
 of a float64 auditor with "expected scalar type Float but found Double"; it is cast now.
 """
 
+from types import SimpleNamespace
+
+import numpy as np
 import pytest
 import torch
 
@@ -15,6 +18,11 @@ from robrel_torch import InputDataError, PolicyComparison, TrajectoryComparisons
 from robrel_torch.auditing.active_queries import rank_queries, suggest_queries, true_answers, with_answer
 from robrel_torch.testing.random_problems import random_problem
 from robrel_torch.training.auditor import RobustAuditor
+from robrel_torch.training.ensemble_audit import audit_ensemble
+from robrel_torch.training.imitation_data import feedback_from_imitation
+from robrel_torch.training.interop import reward_from_module
+from robrel_torch.training.observations import ObservationEncoding
+from robrel_torch.training.reward_nets import tabulate_reward_net
 
 H, S, A = 3, 4, 2
 
@@ -100,3 +108,99 @@ def test_float32_parameters_reach_a_float64_auditor(problem):
     assert aud.contains(th.detach()) == aud.contains(th.detach().double())
     answers = true_answers(aud.space, _pool(), th.detach())
     assert torch.equal(answers, true_answers(aud.space, _pool(), th.detach().double()))
+
+
+def _frag(states, actions):
+    return SimpleNamespace(obs=np.array(list(states) + [0]), acts=np.array(actions))
+
+
+def _pairs():
+    return [(_frag([0, 1, 2], [1, 0, 1]), _frag([2, 2, 2], [0, 0, 0]))]
+
+
+def _net(s, a, ns, done):
+    return s.sum(-1) + a.sum(-1)
+
+
+#: The readers of imitation's data and networks (the same fuzz, 80 calls per function, with a real FrozenLake
+#: PreferenceDataset and BasicRewardNet: every case raised a bare error before, and a negative size reached torch:
+#: `tabulate_reward_net(horizon=-5)` "Trying to create tensor with negative dimension -5").
+IMITATION_CASES = [
+    ("pairs: expected a PreferenceDataset or a list", lambda: feedback_from_imitation(3, [1.0], horizon=3, states=3,
+                                                                                      actions=2)),
+    ("pair 0: expected two fragments, got int", lambda: feedback_from_imitation([5], [1.0], horizon=3, states=3,
+                                                                                actions=2)),
+    ("preferences: expected numbers", lambda: feedback_from_imitation(_pairs(), {"q": 1}, horizon=3, states=3,
+                                                                      actions=2)),
+    ("(horizon, states, actions) must be (H, S, A), three positive integers",
+     lambda: feedback_from_imitation(_pairs(), [1.0], horizon=None, states=3, actions=2)),
+    ("(horizon, states, actions) must be (H, S, A)", lambda: feedback_from_imitation(_pairs(), [1.0], horizon=3,
+                                                                                     states=-5, actions=2)),
+    ("t: threshold t must be a number", lambda: feedback_from_imitation(_pairs(), [1.0], horizon=3, states=3,
+                                                                         actions=2, t="0")),
+    ("temperature must be a finite number >= 0", lambda: feedback_from_imitation(_pairs(), [0.7], horizon=3,
+                                                                                 states=3, actions=2,
+                                                                                 temperature=None)),
+    ("tolerance: expected numbers", lambda: feedback_from_imitation(_pairs(), [0.7], horizon=3, states=3, actions=2,
+                                                                    tolerance="0.1")),
+    ("tolerance must be a finite number >= 0", lambda: feedback_from_imitation(_pairs(), [0.7], horizon=3, states=3,
+                                                                               actions=2, tolerance=float("nan"))),
+    ("starts: expected integer start steps", lambda: feedback_from_imitation(_pairs(), [1.0], horizon=3, states=3,
+                                                                            actions=2, starts=[[0], [1, 2]])),
+    ("stationary must be true or false", lambda: feedback_from_imitation(_pairs(), [1.0], horizon=3, states=3,
+                                                                          actions=2, stationary=np.ones(3))),
+    ("trajectories: expected a list of episodes", lambda: feedback_from_imitation(_pairs(), [1.0], horizon=3,
+                                                                                  states=3, actions=2,
+                                                                                  trajectories=7)),
+    ("(horizon, states, actions) must be (H, S, A)", lambda: tabulate_reward_net(_net, horizon=-5, states=3,
+                                                                                 actions=2)),
+    ("net: expected a reward network or a callable", lambda: tabulate_reward_net(torch.ones(2), horizon=2, states=3,
+                                                                                 actions=2)),
+    ("unobserved_reward: expected a finite number or None",
+     lambda: tabulate_reward_net(_net, horizon=2, states=3, actions=2, unobserved_reward="0")),
+    ("shaping: one of", lambda: tabulate_reward_net(_net, horizon=2, states=3, actions=2, shaping=torch.ones(2))),
+    ("observations: expected an ObservationEncoding", lambda: tabulate_reward_net(_net, horizon=2, states=3,
+                                                                                  actions=2, observations=np.eye(3))),
+    ("not a torch device", lambda: tabulate_reward_net(_net, horizon=2, states=3, actions=2, device=[0])),
+    ("transitions: expected a tensor of numbers", lambda: tabulate_reward_net(_net, horizon=2, states=3, actions=2,
+                                                                             transitions="p")),
+    ("done: expected a tensor of numbers", lambda: tabulate_reward_net(
+        _net, horizon=2, states=3, actions=2, transitions=torch.full((3, 2, 3), 1 / 3, dtype=torch.float64),
+        done=None)),
+    ("fn: expected a reward model", lambda: reward_from_module(None, 2, 3, 2)),
+    ("(horizon, states, actions) must be (H, S, A)", lambda: reward_from_module(lambda h, s, a: h + s, 2, [3], 2)),
+    ("dtype must be torch.float32 or torch.float64", lambda: reward_from_module(lambda h, s, a: h + s, 2, 3, 2,
+                                                                                dtype=torch.int64)),
+    ("the reward module's output: expected a tensor of numbers", lambda: reward_from_module(lambda h, s, a: None,
+                                                                                            2, 3, 2)),
+    ("observation encoding: n_observed must be a positive integer", lambda: ObservationEncoding.one_hot(-5)),
+    ("observation encoding: n_observed must be a positive integer", lambda: ObservationEncoding.integer(None)),
+    ("observation encoding: n_states must be a positive integer", lambda: ObservationEncoding.integer(4, n_states=0)),
+    ("observation encoding: start must be an integer", lambda: ObservationEncoding.integer(4, start=0.5)),
+    ("observation matrix: expected a tensor of numbers", lambda: ObservationEncoding.from_matrix("eye")),
+    ("observation matrix: atol must be a finite number >= 0", lambda: ObservationEncoding.from_matrix(
+        np.eye(3), atol=None)),
+    ("audit_ensemble: feasible_set must be a FeasibleSet", lambda: audit_ensemble(None, None, None, None)),
+]
+
+
+@pytest.mark.parametrize("expected, build", IMITATION_CASES,
+                         ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(IMITATION_CASES)])
+def test_imitation_readers_name_a_wrong_argument(expected, build):
+    with pytest.raises(InputDataError) as info:
+        build()
+    assert expected in str(info.value)
+
+
+def test_imitation_readers_take_numpy_sizes(problem):
+    """What the checks pass: numpy sizes (`env.observation_space.n` is a numpy integer in some Gymnasium spaces)."""
+    fb = feedback_from_imitation(_pairs(), np.array([1.0]), horizon=np.int64(3), states=np.int64(3), actions=2)
+    assert len(fb.comparisons) == 1
+    enc = ObservationEncoding.integer(np.int64(4), start=np.int64(1))
+    assert (enc.n_states, enc.start) == (4, 1) and type(enc.n_states) is int
+    table = tabulate_reward_net(_net, horizon=np.int32(2), states=3, actions=2)
+    assert table.shape == (2, 3, 2)
+    fs = problem.feasible_set
+    ens = audit_ensemble(fs, problem.d_pi1, problem.d_pi2, torch.rand(2, H, S, A, dtype=torch.float64).tolist(),
+                         method="lp")
+    assert len(ens.members) == 2
