@@ -142,11 +142,19 @@ def sample_complexity(
         (n_policy_comparisons, "n_policy_comparisons")))
     eps_est = x * eps / (10 * H)
     log_term = math.log((mP + mD + 2) / dlt)
-    base = S * A * H ** 3 / eps_est ** 2
-    n = math.ceil(base * log_term)
-    N = math.ceil(base * (S + log_term))
     m = mD + mT + mP
-    tp = theorem_parameters(eps, x, (H, S, A), max(m, 0))
+    try:
+        base = S * A * H ** 3 / eps_est ** 2
+        n_float, N_float = base * log_term, base * (S + log_term)
+        tp = theorem_parameters(eps, x, (H, S, A), max(m, 0))
+        finite = all(math.isfinite(v) for v in (n_float, N_float, tp.iterations, tp.radius))
+    except (OverflowError, ZeroDivisionError):
+        finite = False
+    if not finite:
+        raise InputDataError(f"sample_complexity: the theorem's counts for epsilon={eps:g}, xi={x:g} are beyond "
+                             "float64's range (about 1e308): epsilon * xi is too small (the counts exceed any "
+                             "budget) or xi too large (xi**2 overflows; a slack above H says no more)")
+    n, N = math.ceil(n_float), math.ceil(N_float)
     return SampleComplexity(
         epsilon=eps, delta=dlt, xi=x, shape=(H, S, A),
         n_demonstrations=mD, n_trajectory_comparisons=mT, n_policy_comparisons=mP,

@@ -72,3 +72,19 @@ def test_slack_against_direct_lp():
     # variables (r, xi): maximise xi s.t. c.r + xi <= t
     res = linprog([0] * 6 + [-1], A_ub=[list(c) + [1]], b_ub=[-0.05], bounds=[(0, 1)] * 6 + [(None, 1.0)])
     assert estimate_slater_slack(fs).xi == pytest.approx(res.x[-1], abs=1e-8)
+
+
+@pytest.mark.parametrize("epsilon, xi", [(1e-300, 1e-300), (1e-200, 0.5), (1.0, 1e300)])
+def test_counts_beyond_float_range_are_refused(epsilon, xi):
+    """The counts grow like ``1 / (epsilon xi)^2``: for ``epsilon = 1e-200`` they overflowed into a
+    ``ZeroDivisionError`` (``eps_est ** 2`` underflows to 0), and ``xi = 1e300`` into an ``OverflowError`` from
+    ``xi ** 2``.  Either is now an ``InputDataError`` saying why; counts of 1e32 that a float still holds are
+    computed (next test)."""
+    with pytest.raises(InputDataError, match="beyond float64's range"):
+        sample_complexity(epsilon=epsilon, delta=1e-300, xi=xi, shape=(3, 2, 2), n_demonstrations=1)
+
+
+def test_huge_but_finite_counts_are_exact_integers():
+    sc = sample_complexity(epsilon=1e-5, delta=1e-300, xi=1e-5, shape=(3, 2, 2), n_demonstrations=1)
+    assert isinstance(sc.iterations, int) and sc.iterations > 10 ** 32
+    assert sc.n_application == math.ceil(2 * 2 * 27 / (1e-5 * 1e-5 / 30) ** 2 * math.log(3 / 1e-300))
