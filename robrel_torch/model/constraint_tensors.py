@@ -86,16 +86,15 @@ class ConstraintTensors:
     @staticmethod
     def field_names() -> tuple[str, ...]:
         """The tensors' names, in declaration order (the auditor's buffers)."""
-        return tuple(f.name for f in fields(ConstraintTensors))
+        return tuple(f.name for f in _FIELDS)
 
     def _threshold(self, block: Block) -> Tensor:
-        return next(getattr(self, f.name) for f in fields(self)
-                    if f.metadata["block"] == block.name and f.metadata["role"] == "threshold")
+        return getattr(self, _THRESHOLD_FIELD[block.name])
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
         """``*batch``: the leading shape of the batched blocks' thresholds."""
-        return tuple(self._threshold(next(b for b in BLOCKS if not b.shared)).shape[:-1])
+        return tuple(self._threshold(_FIRST_BATCHED).shape[:-1])
 
     def _axis(self, block: Block) -> int:
         """The constraint axis of a block's tensors (0 when shared, else after the batch axes)."""
@@ -117,7 +116,7 @@ class ConstraintTensors:
         size = {"H": H, "S": S, "A": A, "k": k}
         batch = self.batch_shape
         counts = dict(zip((b.name for b in BLOCKS), self.counts()))
-        for f in fields(self):
+        for f in _FIELDS:
             x, block = getattr(self, f.name), _block_of(f)
             lead = () if block.shared else batch
             want = (*lead, counts[block.name], *(size[d] for d in f.metadata["dims"]))
@@ -129,17 +128,17 @@ class ConstraintTensors:
 
     def same_storage(self, other: "ConstraintTensors") -> bool:
         """Whether both hold the very same tensor objects (no values compared)."""
-        return all(getattr(self, f.name) is getattr(other, f.name) for f in fields(self))
+        return all(getattr(self, f.name) is getattr(other, f.name) for f in _FIELDS)
 
     def same_shared(self, other: "ConstraintTensors") -> bool:
         """Whether the shared blocks (demonstrations) are equal in shape and values."""
-        return all(getattr(self, f.name).shape == getattr(other, f.name).shape
-                   and torch.equal(getattr(self, f.name), getattr(other, f.name))
-                   for f in fields(self) if _block_of(f).shared)
+        def equal(x: Tensor, y: Tensor) -> bool:
+            return x is y or (x.shape == y.shape and torch.equal(x, y))
+        return all(equal(getattr(self, f.name), getattr(other, f.name)) for f in _FIELDS if _block_of(f).shared)
 
     # ------------------------------------------------------------------ derived tensors
     def _map(self, fn: Callable[[Field, Block, Tensor], Tensor]) -> "ConstraintTensors":
-        return replace(self, **{f.name: fn(f, _block_of(f), getattr(self, f.name)) for f in fields(self)})
+        return replace(self, **{f.name: fn(f, _block_of(f), getattr(self, f.name)) for f in _FIELDS})
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "ConstraintTensors":
         """Moved to ``device``; floating tensors cast to ``dtype`` (indices keep theirs)."""
@@ -182,7 +181,8 @@ class ConstraintTensors:
         """A batch ``(B,)`` of single sets: shared blocks from the first (equal in all), batched blocks padded
         with null constraints (every tensor 0, so the value is exactly ``0 <= 0``) to the largest count."""
         first = items[0]
-        most = {b.name: max(t.counts()[i] for t in items) for i, b in enumerate(BLOCKS)}
+        counts = [t.counts() for t in items]
+        most = {b.name: max(c[i] for c in counts) for i, b in enumerate(BLOCKS)}
 
         def pad(x: Tensor, n: int) -> Tensor:
             extra = n - x.shape[0]
@@ -195,6 +195,13 @@ class ConstraintTensors:
             return out.to(index_dtype) if f.metadata["role"] == "index" else out
 
         return first._map(stacked)
+
+
+#: The fields in declaration order, each block's threshold field and the first batched block (looked up once: the
+#: batch solvers ask for counts and batch shapes thousands of times).
+_FIELDS: tuple[Field, ...] = fields(ConstraintTensors)
+_THRESHOLD_FIELD = {f.metadata["block"]: f.name for f in _FIELDS if f.metadata["role"] == "threshold"}
+_FIRST_BATCHED = next(b for b in BLOCKS if not b.shared)
 
 
 def default_labels(counts: Sequence[int]) -> tuple[str, ...]:

@@ -590,8 +590,13 @@ class FeasibleSet:
         not (an empirical occupancy against estimated transitions): a lower bound.
         A threshold below it (``t_i < least_i``) holds for no reward; the feasibility step and the exact LPs test
         this before solving (:mod:`~robrel_torch.model.unsatisfiable`).  The rows are formed densely in chunks of at
-        most :data:`LEAST_CHUNK` entries, so the memory is ``O(LEAST_CHUNK)`` whatever ``n k``.
+        most :data:`LEAST_CHUNK` entries, so the memory is ``O(LEAST_CHUNK)`` whatever ``n k``.  Computed once per set
+        (the feasibility step and the exact LP both ask): the tensor returned is shared, not to be written to.
         """
+        return self._least_values
+
+    @cached_property
+    def _least_values(self) -> Tensor:
         B, k = self._B, self.space.dim
         H, S, A = self.space.shape
         X = H * S * A
