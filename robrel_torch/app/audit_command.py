@@ -82,11 +82,15 @@ def run(args: argparse.Namespace) -> int:
     names = list(bundle.audits)
     chunks = [names[i:i + plan.chunk_size] for i in range(0, len(names), plan.chunk_size)]
     journal = _journal(args, root, plan, args.certify)
-    done = _resume(journal, chunks, args.resume)
-    by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
-    entries = [by_name[n] for n in names]
-    report = build_report(shown, entries, time.perf_counter() - t_start)
-    _write_outputs(args, report, journal)
+    try:
+        done = _resume(journal, chunks, args.resume)
+        by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
+        entries = [by_name[n] for n in names]
+        report = build_report(shown, entries, time.perf_counter() - t_start)
+        _write_outputs(args, report, journal)
+    finally:
+        if journal is not None:  # a failed run keeps its journal for --resume, and frees the report
+            journal.unlock()
     failed = [(e["audit"], e["error"]["type"], e["error"]["message"]) for e in entries if "error" in e]
     if failed:  # the last stderr line, whatever --json, --csv or --quiet send where
         print(failure_line(failed, len(entries)), file=sys.stderr)

@@ -11,6 +11,11 @@ over ``NAME``: a reader never sees a half-written report, and a failed write (di
 permission) leaves no file behind and raises :class:`OutputError` naming the file and the reason.
 The folder must exist (a missing folder is an error naming it, never created) and the files get
 the usual mode, ``0o666`` less the umask, like any file the user's shell would create.
+
+One run at a time writes a report: :meth:`Journal.lock` takes an exclusive ``flock`` on ``.FILE.lock`` beside it
+(held until :meth:`Journal.finish`, or until the process ends, however it ends).  A second ``robrel audit --json
+FILE`` started meanwhile fails at once (:class:`OutputError`) instead of replacing the first run's journal under it
+and deleting its temporary files.  Where ``fcntl`` does not exist (Windows) there is no lock.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from contextlib import suppress
 from pathlib import Path
 from typing import Sequence
 
@@ -128,6 +134,7 @@ class Journal:
     Usage::
 
         journal = Journal(Path("r.json"), bundle_sha256, settings)
+        journal.lock()                               # one run per report (load and start take it too)
         done = journal.load() if resume else {}      # audit name -> entry of a matching journal
         journal.start(kept_entries)                  # header + kept entries, then append mode
         journal.record(entry)                        # one line per finished entry (flushed)
@@ -140,13 +147,66 @@ class Journal:
         self.report = Path(report)
         self.path = self.report.with_name(self.report.name + ".partial.jsonl")
         self.header = {"journal": JOURNAL_FORMAT, "bundle_sha256": bundle_sha256, "settings": settings}
+        self.lock_path = self.report.with_name(f".{self.report.name}.lock")
         self._file = None
+        self._lock: int | None = None
+
+    def lock(self) -> None:
+        """Take the report's lock (see the module docstring); a no-op when held already.
+
+        Raises:
+            OutputError: another run holds it, or the lock file cannot be created.
+        """
+        if self._lock is not None:
+            return
+        try:
+            import fcntl
+        except ImportError:  # no flock on this platform: no lock
+            return
+        check_folder(self.report.parent, "the report", self.report)
+        for _ in range(100):  # the file may be removed by its holder between our open and our flock: retry
+            try:
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError as exc:
+                raise output_error("the report's lock", self.lock_path, exc) from exc
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise OutputError(f"cannot write the report {self.report}: another robrel run is writing it (it "
+                                  f"holds {self.lock_path}); wait for it to finish, or give another --json") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.lock_path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._lock = fd
+                return
+            os.close(fd)
+        raise OutputError(f"cannot write the report {self.report}: its lock {self.lock_path} keeps changing")
+
+    def unlock(self) -> None:
+        """Release the lock (removing its file first, while still held); safe to call twice."""
+        if self._lock is None:
+            return
+        with suppress(FileNotFoundError):
+            self.lock_path.unlink()
+        os.close(self._lock)
+        self._lock = None
 
     def load(self) -> dict[str, dict]:
         """The entries of the journal on disk by audit name (``{}`` when there is none).
 
         Raises :class:`JournalError` when it is corrupted or was started for another bundle or settings.
         """
+        self.lock()
+        try:
+            return self._entries()
+        except JournalError:
+            self.unlock()  # this run stops here
+            raise
+
+    def _entries(self) -> dict[str, dict]:
         if not self.path.exists():
             return {}
         try:
@@ -176,6 +236,7 @@ class Journal:
 
     def start(self, entries: Sequence[dict] = ()) -> None:
         """(Re)write the journal as the header and ``entries`` (atomically), then open it for :meth:`record`."""
+        self.lock()
         clean_temps(self.report)
         clean_temps(self.path)
         lines = [json.dumps(self.header)] + [json.dumps({"entry": e}) for e in entries]
@@ -207,12 +268,13 @@ class Journal:
         atomic_write(self.report, text, "the report")
 
     def finish(self) -> None:
-        """Remove the journal: the report is written."""
+        """Remove the journal: the report is written; then release the lock."""
         self.close()
         try:
             self.path.unlink()
         except FileNotFoundError:
             pass
+        self.unlock()
 
 
 def _parse_lines(text: str, path: Path) -> list:

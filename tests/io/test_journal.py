@@ -32,6 +32,7 @@ def test_on_disk_format_and_resume(tmp_path):
     j.record(E1)
     j.record(E2)
     j.close()
+    j.unlock()  # the run ends (its process exits): the next run may take the report
     lines = j.path.read_text().split("\n")
     assert lines == [json.dumps({"journal": JOURNAL_FORMAT, "bundle_sha256": "abc", "settings": SETTINGS}),
                      json.dumps({"entry": E1}), json.dumps({"entry": E2}), ""]
@@ -46,6 +47,7 @@ def test_refuses_another_bundle_or_other_settings(tmp_path):
     j = _journal(tmp_path)
     j.start([E1])
     j.close()
+    j.unlock()
     with pytest.raises(JournalError, match="refusing to resume: the bundle changed since the journal"):
         _journal(tmp_path, digest="other").load()
     with pytest.raises(JournalError, match=r'settings changed .*journal \{"method": "lp", .*now \{"method": "pdsm"'):
@@ -62,6 +64,7 @@ def test_torn_last_line(tmp_path, tail, kept):
     j = _journal(tmp_path)
     j.start([E1])
     j.close()
+    j.unlock()
     with open(j.path, "a") as f:
         f.write(tail)
     assert set(_journal(tmp_path).load()) == kept
@@ -176,3 +179,48 @@ def test_reports_get_the_usual_mode(tmp_path, umask):
         os.umask(old)
     mode = (tmp_path / "r.json").stat().st_mode & 0o777
     assert mode == 0o666 & ~umask == (tmp_path / "plain").stat().st_mode & 0o777
+
+
+def test_one_run_at_a_time_writes_a_report(tmp_path):
+    """A second run on the same report fails at once (it would replace the first's journal under it and delete its
+    temporary files); the lock goes with finish() or unlock(), and with a failed load."""
+    first = _journal(tmp_path)
+    first.start([E1])
+    second = _journal(tmp_path)
+    with pytest.raises(OutputError, match="another robrel run is writing it"):
+        second.load()
+    with pytest.raises(OutputError, match="another robrel run is writing it"):
+        second.start()
+    assert first.load() == {"a": E1}  # the holder itself goes on
+    first.close()
+    first.write_report("{}\n")
+    first.finish()
+    assert not first.lock_path.exists() and not first.path.exists()
+    second.start([E2])  # now free
+    second.close()
+    second.unlock()
+    bad = _journal(tmp_path, digest="other")
+    with pytest.raises(JournalError):
+        bad.load()
+    _journal(tmp_path).start()  # the failed load released the lock
+
+
+def test_a_second_command_on_the_same_report_exits_2(tmp_path):
+    """Two `robrel audit --json FILE` at once: the second exits 2 with one line, the first's journal untouched."""
+    import subprocess
+    import sys
+
+    from robrel_torch.app.cli import main
+
+    holder = _journal(tmp_path)  # stands for a run in progress on out/r.json
+    holder.start([E1])
+    out = tmp_path / "out" / "r.json"
+    code = subprocess.run([sys.executable, "-m", "robrel_torch", "audit", "--json", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=300)
+    assert code.returncode == 2 and "Traceback" not in code.stderr
+    assert code.stderr.strip().splitlines()[-1].endswith("wait for it to finish, or give another --json")
+    assert holder.load() == {"a": E1} and not out.exists()
+    holder.close()
+    holder.unlock()
+    assert main(["audit", "--json", str(out), "--quiet"]) == 0 and out.exists()
+    assert not holder.lock_path.exists()
