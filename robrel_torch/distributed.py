@@ -23,6 +23,7 @@ from typing import Any, Callable, Sequence
 import torch
 
 from .errors import InputDataError
+from .model.tensor_input import is_integer
 
 __all__ = ["audit_bundle_distributed", "cluster_client", "solve_chunks", "audit_chunk", "audit_prefs_chunk",
            "max_local_workers"]
@@ -84,10 +85,18 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.bundle_read import read_bundle
     from .io.named_audits import solve_audits
 
+    from .solvers.config_checks import check_choice, check_flag, check_int
+    from .solvers.table import METHODS, check_config
+
     cpus = max_local_workers()
-    if client is None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or not 1 <= n_workers <= cpus):
+    if client is None and not (is_integer(n_workers) and 1 <= n_workers <= cpus):
         raise InputDataError(f"audit_bundle_distributed: n_workers must be an integer in 1..{cpus} (a worker "
                              f"process per CPU of this machine), got {n_workers!r}")
+    check_choice(method, "method", METHODS)  # checked here, not on a worker
+    check_config(config)
+    check_flag(certify, "certify")
+    if npartitions is not None:
+        npartitions = check_int(npartitions, "npartitions")
     bundle = read_bundle(path, preferences=False)
     if bundle.application == "reward":
         raise InputDataError('audit_bundle_distributed: [application] kind = "reward" is not distributed; '

@@ -39,3 +39,25 @@ def test_core_does_not_import_dask():
     code = ("import sys, robrel_torch, robrel_torch.app.cli, robrel_torch.io, robrel_torch.io.named_audits; "
             "assert not any(m == 'dask' or m.startswith('dask.') for m in sys.modules)")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"method": "simplex"}, "method must be one of"),
+    ({"config": {"iterations": 10}}, "config: expected an LPConfig"),
+    ({"certify": "yes"}, "certify must be true or false"),
+    ({"npartitions": 0}, "npartitions must be a positive integer"),
+])
+def test_arguments_are_checked_before_any_worker_starts(tmp_path, monkeypatch, kw, match):
+    """A wrong method or config had reached the workers, and came back as an exception from a task."""
+    import dask.distributed
+
+    from robrel_torch import InputDataError
+    from robrel_torch.distributed import audit_bundle_distributed
+
+    def no_cluster(*args, **kwargs):
+        raise AssertionError("a cluster was started")
+
+    monkeypatch.setattr(dask.distributed, "LocalCluster", no_cluster)
+    p = Problem(tmp_path / "b", audits=("a", "b"))
+    with pytest.raises(InputDataError, match=match):
+        audit_bundle_distributed(p.path, n_workers=1, **kw)
