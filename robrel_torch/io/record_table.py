@@ -152,6 +152,37 @@ def _jsonl(path: Path, name: str) -> tuple[list[str], list[dict]]:
     return labels, rows
 
 
+def _lone_surrogate(value: object) -> tuple[str, int] | None:
+    """The first string in ``value`` (nested lists and objects too) holding a lone UTF-16 surrogate, and where
+    (``str.encode`` finds it at C speed: a string costs one encode)."""
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            return value, exc.start
+        return None
+    items = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+    for v in items:
+        found = _lone_surrogate(v)
+        if found is not None:
+            return found
+    return None
+
+
+def _refuse_lone_surrogates(obj: dict, columns: Iterable[str], where: str) -> None:
+    """JSON may spell half of a UTF-16 pair (``"\\ud800"``, a text cut between the two halves of an emoji); Python
+    reads it into a string that no UTF-8 file, hash or tokenizer takes.  Refused in the ``columns`` read, naming
+    the column (the ignored columns may hold anything)."""
+    for column in columns:
+        found = _lone_surrogate(obj.get(column))
+        if found is not None:
+            text, i = found
+            raise InputDataError(
+                f"{where}, column '{column}': character {i} of {text[max(0, i - 20):i]!r}... is a lone UTF-16 "
+                f"surrogate \\u{ord(text[i]):04x} (half of a pair: the text was cut or mis-encoded); expected "
+                "Unicode text")
+
+
 def _csv(path: Path, name: str) -> tuple[list[str], list[dict]]:
     text = _text(_read_bytes(path, name), name, "row")
     if "\x00" in text:
@@ -198,9 +229,24 @@ def _parquet(path: Path, name: str, vector_columns: Iterable[str]) -> tuple[list
             flat = np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64)
             cols[col] = list(flat.reshape(len(arr), -1))
         else:
-            cols[col] = arr.to_pylist()
+            cols[col] = _pylist(arr, name, col)
     n = table.num_rows
     return [f"{name} row {i + 1}" for i in range(n)], [{c: cols[c][i] for c in cols} for i in range(n)]
+
+
+def _pylist(arr, name: str, col: str) -> list:
+    """A column's cells as Python values; a text cell that is not UTF-8 (Parquet writers that skip Arrow's check
+    can store one) is an :class:`InputDataError` naming its row, not a ``UnicodeDecodeError``."""
+    try:
+        return arr.to_pylist()
+    except UnicodeDecodeError:
+        for i in range(len(arr)):
+            try:
+                arr[i].as_py()
+            except UnicodeDecodeError as exc:
+                raise InputDataError(f"{name} row {i + 1}, column '{col}': text that is not UTF-8 (invalid byte "
+                                     f"0x{exc.object[exc.start]:02x} at byte {exc.start})") from None
+        raise
 
 
 def _uniform(arr) -> bool:
@@ -248,6 +294,9 @@ def read_records(path: str | Path, required: Sequence[str], optional: Sequence[s
                 if c not in r:
                     raise InputDataError(f"{labels[i]}, column '{c}': missing key")
     known = set(required) | set(optional)
+    if fmt == "jsonl":  # only JSON's escapes can spell a lone surrogate
+        for i, r in enumerate(rows):
+            _refuse_lone_surrogates(r, known, labels[i])
     return Records(name, fmt, tuple(c for c in present if c in known), tuple(labels), tuple(rows),
                    tuple(c for c in present if c not in known))
 

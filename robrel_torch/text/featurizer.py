@@ -180,12 +180,26 @@ class LookupFeaturizer:
         return self.vectors[torch.as_tensor(idx, dtype=torch.long)]
 
 
+def _check_texts(distinct: Sequence[object], texts: Sequence[object]) -> None:
+    """Every text is a ``str`` that UTF-8 can encode (a lone UTF-16 surrogate cannot be hashed for the cache, nor
+    tokenized); the error gives the text's position in ``texts``."""
+    for s in distinct:
+        if not isinstance(s, str):
+            raise InputDataError(f"texts[{list(texts).index(s)}]: expected a string, got {type(s).__name__}")
+        try:
+            s.encode("utf-8")
+        except UnicodeEncodeError as exc:
+            raise InputDataError(f"texts[{list(texts).index(s)}]: character {exc.start} is a lone UTF-16 surrogate "
+                                 f"\\u{ord(s[exc.start]):04x} (half of a pair); expected Unicode text") from None
+
+
 def embed_texts(featurizer: Featurizer, texts: Sequence[str], *, cache: EmbeddingCache | None = None,
                 batch_size: int = DEFAULT_BATCH, progress: Callable[[int, int], None] | None = None) -> Tensor:
     """``(n, k)`` float64 features of ``texts``: each distinct text embedded once, in batches of ``batch_size``;
     with a ``cache``, only the texts it does not hold yet (and those are stored).  ``progress(done, total)``
     after each batch, counting distinct texts."""
     distinct = list(dict.fromkeys(texts))
+    _check_texts(distinct, texts)
     found = cache.get(featurizer.id, distinct) if cache is not None else {}
     todo = [s for s in distinct if s not in found]
     total, done = len(distinct), len(distinct) - len(todo)

@@ -145,3 +145,38 @@ def test_formats_and_has_value():
     assert FORMATS[".jsonl"] == FORMATS[".json"] == "jsonl"
     assert not has_value([{"s": ""}, {"s": None}, {}], "s")
     assert has_value([{"s": ""}, {"s": 0}], "s")
+
+
+def test_a_lone_surrogate_is_named_in_the_columns_read(tmp_path):
+    """JSON can spell half of a UTF-16 pair ("\\ud83d", an emoji cut in two by a tool that counts UTF-16 units);
+    Python reads it into a string that no UTF-8 file, hash or tokenizer takes: `robrel audit-prefs` ended in
+    "internal error UnicodeEncodeError: ... surrogates not allowed" at the embedding cache.  A whole pair is one
+    character (kept), and an ignored column may hold anything."""
+    p = tmp_path / "log.jsonl"
+    rows = [{"prompt": "fine \U0001F600", "chosen": "a", "rejected": "b", "source": "cut \ud83d"},
+            {"prompt": "q", "chosen": [{"role": "user", "content": "emoji \ud83d cut"}], "rejected": "b"}]
+    p.write_text("\n".join(json.dumps(r) for r in rows) + "\n")  # json.dumps writes the \\ud83d escape
+    assert "\\ud83d" in p.read_text()
+    with pytest.raises(InputDataError) as info:
+        read_records(p, ("prompt", "chosen", "rejected"))
+    assert str(info.value) == (f"{p} line 2, column 'chosen': character 6 of 'emoji '... is a lone UTF-16 "
+                               "surrogate \\ud83d (half of a pair: the text was cut or mis-encoded); expected "
+                               "Unicode text")
+    p.write_text(json.dumps(rows[0]) + "\n")
+    t = read_records(p, ("prompt", "chosen", "rejected"))
+    assert t.rows[0]["prompt"] == "fine \U0001F600" and t.ignored == ("source",)
+
+
+def test_parquet_text_that_is_not_utf8_is_named(tmp_path):
+    """Arrow checks UTF-8 when it builds a string array, not when it reads one: a file whose writer skipped the
+    check raised a bare UnicodeDecodeError."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    offsets = np.array([0, 1, 3], dtype=np.int32).tobytes()
+    bad = pa.Array.from_buffers(pa.string(), 2, [None, pa.py_buffer(offsets), pa.py_buffer(b"a\xff\xfe")])
+    p = tmp_path / "log.parquet"
+    pq.write_table(pa.table({"prompt": bad, "chosen": ["x", "y"], "rejected": ["u", "v"]}), p)
+    with pytest.raises(InputDataError, match=r"log\.parquet row 2, column 'prompt': text that is not UTF-8 "
+                                             r"\(invalid byte 0xff at byte 0\)"):
+        read_records(p, ("prompt", "chosen", "rejected"))

@@ -113,3 +113,15 @@ def test_minilm_loads_offline_and_embeds_unit_vectors(monkeypatch, tmp_path):
     assert v.shape == (3, MINILM_DIM) and torch.allclose(v.norm(dim=-1), torch.ones(3, dtype=torch.float64), atol=1e-5)
     assert float(v[0] @ v[1]) > float(v[0] @ v[2]) + 0.3  # paraphrases are closer than unrelated sentences
     assert not (tmp_path / "hf").exists()  # nothing was downloaded into the hub cache
+
+
+def test_texts_must_be_unicode_strings(tmp_path):
+    """A lone surrogate ("\\ud800", half of a UTF-16 pair) cannot be hashed for the cache (`str.encode` raised a bare
+    UnicodeEncodeError) nor tokenized; a non-string text is named too.  The position is the one in `texts`."""
+    f = CallableFeaturizer(lambda batch: np.ones((len(batch), 2)), "ones")
+    cache = EmbeddingCache(tmp_path / "cache")
+    with pytest.raises(InputDataError, match=r"texts\[2\]: character 3 is a lone UTF-16 surrogate \\ud800"):
+        embed_texts(f, ["a", "b", "cut\ud800"], cache=cache)
+    with pytest.raises(InputDataError, match=r"texts\[1\]: expected a string, got int"):
+        embed_texts(f, ["a", 3])
+    assert embed_texts(f, ["a", "\U0001F600"], cache=cache).shape == (2, 2)  # a whole pair is one character
