@@ -265,3 +265,18 @@ def quiet(tmp_path_factory):
     from imitation.util import logger
 
     return logger.configure(tmp_path_factory.mktemp("imitation-logs"), format_strs=[])
+
+
+def wrong_argument_cases(cases):
+    """Parametrize a test over a table of ``(expected message part, call)`` cases of wrong arguments (the
+    ``test_*_arguments`` files); each case's id is its index and the start of its message."""
+    return pytest.mark.parametrize("expected, build", cases, ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(cases)])
+
+
+def assert_names_argument(expected, build, *args):
+    """``build(*args)`` raises an ``InputDataError`` whose message contains ``expected``."""
+    from robrel_torch.errors import InputDataError
+
+    with pytest.raises(InputDataError) as info:
+        build(*args)
+    assert expected in str(info.value)

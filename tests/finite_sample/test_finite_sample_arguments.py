@@ -9,10 +9,9 @@ when unpacking long long", `synthetic_problem(S=2.5)` "'float' object cannot be 
 """
 
 import numpy as np
-import pytest
 import torch
 
-from robrel_torch import FeasibleSet, InputDataError, PolicyComparison, RewardSpace, TabularMDP
+from robrel_torch import FeasibleSet, PolicyComparison, RewardSpace, TabularMDP
 from robrel_torch.finite_sample.estimation import (TrajectoryData, empirical_occupancy, estimate_initial,
                                                    estimate_transitions, transition_counts)
 from robrel_torch.finite_sample.exploration import beta_threshold, rf_express, rf_express_bound
@@ -21,6 +20,8 @@ from robrel_torch.finite_sample.from_data import (DemonstrationData, PolicyCompa
                                                   feasible_set_from_data)
 from robrel_torch.finite_sample.sample_complexity import estimate_slater_slack, sample_complexity
 from robrel_torch.finite_sample.synthetic_problem import synthetic_problem
+
+from conftest import assert_names_argument, wrong_argument_cases
 
 H, S, A = 3, 4, 2
 SHAPE = (H, S, A)
@@ -144,11 +145,9 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("expected, build", CASES, ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(CASES)])
+@wrong_argument_cases(CASES)
 def test_a_wrong_type_is_an_input_data_error_naming_the_argument(expected, build):
-    with pytest.raises(InputDataError) as info:
-        build()
-    assert expected in str(info.value)
+    assert_names_argument(expected, build)
 
 
 def test_the_right_types_still_run():

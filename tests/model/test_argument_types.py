@@ -14,6 +14,8 @@ from robrel_torch import (BTLPolicyComparison, BTLTrajectoryComparison, Demonstr
                           LinearFeedback, LPConfig, PDHGConfig, PDSMConfig, PolicyComparison, RewardSpace, TabularMDP,
                           Trajectory, TrajectoryComparison, TrajectoryComparisons)
 
+from conftest import assert_names_argument, wrong_argument_cases
+
 H, S, A = 3, 4, 2
 
 
@@ -79,11 +81,9 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("expected, build", CASES, ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(CASES)])
+@wrong_argument_cases(CASES)
 def test_a_wrong_type_is_an_input_data_error_naming_the_argument(expected, build):
-    with pytest.raises(InputDataError) as info:
-        build()
-    assert expected in str(info.value)
+    assert_names_argument(expected, build)
 
 
 def test_the_right_types_still_build():

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from robrel_torch import InputDataError, PolicyComparison, TrajectoryComparisons
+from robrel_torch import PolicyComparison, TrajectoryComparisons
 from robrel_torch.auditing.active_queries import rank_queries, suggest_queries, true_answers, with_answer
 from robrel_torch.testing.random_problems import random_problem
 from robrel_torch.training.auditor import RobustAuditor
@@ -23,6 +23,8 @@ from robrel_torch.training.imitation_data import feedback_from_imitation
 from robrel_torch.training.interop import reward_from_module
 from robrel_torch.training.observations import ObservationEncoding
 from robrel_torch.training.reward_nets import tabulate_reward_net
+
+from conftest import assert_names_argument, wrong_argument_cases
 
 H, S, A = 3, 4, 2
 
@@ -87,11 +89,9 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("expected, build", CASES, ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(CASES)])
+@wrong_argument_cases(CASES)
 def test_a_wrong_type_is_an_input_data_error_naming_the_argument(problem, expected, build):
-    with pytest.raises(InputDataError) as info:
-        build(problem)
-    assert expected in str(info.value)
+    assert_names_argument(expected, build, problem)
 
 
 def test_float32_parameters_reach_a_float64_auditor(problem):
@@ -184,12 +184,9 @@ IMITATION_CASES = [
 ]
 
 
-@pytest.mark.parametrize("expected, build", IMITATION_CASES,
-                         ids=[f"{i}-{c[0][:30]}" for i, c in enumerate(IMITATION_CASES)])
+@wrong_argument_cases(IMITATION_CASES)
 def test_imitation_readers_name_a_wrong_argument(expected, build):
-    with pytest.raises(InputDataError) as info:
-        build()
-    assert expected in str(info.value)
+    assert_names_argument(expected, build)
 
 
 def test_imitation_readers_take_numpy_sizes(problem):
