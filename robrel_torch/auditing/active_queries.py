@@ -39,7 +39,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.constraint_tensors import BLOCKS, ConstraintTensors
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
 from ..model.feedback import PolicyComparison, TrajectoryComparisons, check_occupancy
 from ..model.rewards import RewardSpace
 from ..model.tensor_input import is_integer
@@ -117,11 +117,6 @@ class _Pool:
     @property
     def n(self) -> int:
         return int(self.t.shape[0])
-
-
-def _check_set(fs: object, where: str) -> None:
-    if not isinstance(fs, FeasibleSet):
-        raise InputDataError(f"{where}: feasible_set must be a FeasibleSet, got {type(fs).__name__}")
 
 
 def _pool(space: RewardSpace, pool: QueryPool) -> _Pool:
@@ -267,7 +262,7 @@ def rank_queries(
         InputDataError: malformed inputs, a batch of feasible sets.
     """
     t0 = time.perf_counter()
-    _check_set(feasible_set, "rank_queries")
+    require_feasible_set(feasible_set, "rank_queries")
     fs = feasible_set if device is None else feasible_set.to(device)
     if fs.batch_shape != ():
         raise InputDataError("rank_queries: takes a single feasible set (the current feedback)")
@@ -343,7 +338,7 @@ def true_answers(space: RewardSpace, pool: QueryPool, theta: Tensor) -> Tensor:
 def with_answer(feasible_set: FeasibleSet, pool: QueryPool, j: int, first_preferred: bool) -> FeasibleSet:
     """``F`` with candidate ``j``'s answer appended (``first_preferred``: ``w1 > w2``), labelled
     ``candidate j: ...``."""
-    _check_set(feasible_set, "with_answer")
+    require_feasible_set(feasible_set, "with_answer")
     check_flag(first_preferred, "first_preferred")
     cand = _pool(feasible_set.space, pool)
     if not is_integer(j) or not 0 <= j < cand.n:

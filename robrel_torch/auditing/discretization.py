@@ -20,7 +20,9 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
+from ..solvers.config_checks import check_flag, check_int, check_real
+from ..solvers.shared import check_objective
 
 __all__ = ["GridBounds", "grid_bounds", "grid_points"]
 
@@ -78,19 +80,22 @@ def grid_bounds(fs: FeasibleSet, c: Tensor, *, step: float = 0.01, tol: float = 
     Raises:
         InputDataError: the space is too large for a grid, or no grid point is feasible.
     """
-    space = fs.space
+    space = require_feasible_set(fs, "grid_bounds").space
     k = space.dim
     if fs.batch_shape != ():
         raise InputDataError("grid_bounds: takes a single feasible set")
+    step = check_real(step, "grid_bounds: step")
+    tol = check_real(tol, "grid_bounds: tol", low_open=False)
+    chunk = check_int(chunk, "grid_bounds: chunk")
+    check_flag(keep_points, "grid_bounds: keep_points")
+    c = check_objective(fs, c)
     if k > 4:
         raise InputDataError(f"grid_bounds: a grid over k={k} parameters is too large (at most 4)")
-    if not step > 0:
-        raise InputDataError(f"grid_bounds: step must be positive, got {step}")
     sizes = [int(math.floor((float(h) - float(lo)) / step + 1e-9)) + 2 for lo, h in zip(space.lower, space.upper)]
     if math.prod(sizes) > MAX_POINTS:
         raise InputDataError(f"grid_bounds: {math.prod(sizes)} points exceed {MAX_POINTS}; use a larger step")
     pts = grid_points(space.lower, space.upper, step)
-    ctheta = space.pullback(torch.as_tensor(c, dtype=space.dtype, device=space.device))
+    ctheta = space.pullback(c)
     best_lo, best_hi = math.inf, -math.inf
     th_lo = th_hi = None
     kept = []

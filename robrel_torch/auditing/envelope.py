@@ -17,9 +17,10 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from ..solvers.table import SolverConfig, solve_bounds
+from ..solvers.config_checks import check_choice
+from ..solvers.table import METHODS, SolverConfig, check_config, solve_bounds
 from ..errors import InputDataError
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
 
 __all__ = ["differentiable_bounds"]
 
@@ -67,8 +68,14 @@ def differentiable_bounds(
     supergradient of the concave ``m`` / subgradient of the convex ``M`` where the optimum is
     not unique).
     """
+    require_feasible_set(fs, "differentiable_bounds")
+    check_choice(method, "method", METHODS)
+    check_config(config)
     shape = fs.batch_shape + tuple(fs.space.shape)
     for name, d in (("d_pi1", d_pi1), ("d_pi2", d_pi2)):
+        if not isinstance(d, Tensor) or not d.is_floating_point():
+            raise InputDataError(f"{name}: expected a floating tensor (it may require grad), got "
+                                 f"{type(d).__name__ if not isinstance(d, Tensor) else d.dtype}")
         if tuple(d.shape) != shape:
             raise InputDataError(f"{name}: expected shape {shape}, got {tuple(d.shape)}")
     m, M, _, _ = _Bounds.apply(d_pi1, d_pi2, fs, method, config)

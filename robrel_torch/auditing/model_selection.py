@@ -32,8 +32,11 @@ from torch import Tensor
 
 from ..errors import InputDataError, RobrelError
 from ..model.btl import BTL_SIDES, btl_offset
-from ..model.feasible_set import FeasibleSet
-from ..solvers.table import SolverConfig, choose_method
+from ..model.feasible_set import FeasibleSet, require_feasible_set
+from ..model.tensor_input import is_real
+from ..solvers.config_checks import check_choice, check_real
+from ..solvers.shared import check_objective
+from ..solvers.table import METHODS, SolverConfig, check_config, choose_method
 from .feasibility import EMPTY_SLACK, slater_slacks
 from .pipeline import audit_objective
 
@@ -117,18 +120,18 @@ def btl_comparisons(probability: float = 0.75, temperature: float = 1.0) -> Asse
     ``P(preferred > rejected) = sigmoid((G(preferred) - G(rejected)) / beta) >= q`` holds exactly when
     ``G(preferred) - G(rejected) >= beta * logit(q)``, a margin of ``beta logit(q)`` (``beta`` the temperature).
     Rows that already are BTL bands keep their own thresholds."""
-    q = float(probability)
-    if not 0.5 < q < 1:
+    if not (is_real(probability) and 0.5 < probability < 1):
         raise InputDataError(f"btl_comparisons: probability must be in (0.5, 1), got {probability!r}")
+    q = float(probability)
+    check_real(temperature, "btl_comparisons: temperature")
     margin = float(btl_offset(torch.tensor([q], dtype=torch.float64), temperature)[0])
     return Assertion(f"BTL comparisons, P >= {q:.12g}", lambda data: _set_thresholds(data, comparisons=-margin))
 
 
 def _non_negative(x: float, name: str) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise InputDataError(f"{name}: expected a number, got {x!r}") from None
+    if not is_real(x):
+        raise InputDataError(f"{name}: expected a number, got {x!r}")
+    v = float(x)
     if not (math.isfinite(v) and v >= 0):
         raise InputDataError(f"{name}: expected a finite number >= 0, got {x!r}")
     return v
@@ -142,6 +145,11 @@ def default_assertions(data: FeasibleSet, *, suboptimal: Sequence[float] | None 
     the return range ``H * (upper - lower)``); with comparisons, hard ones, with a margin (default 0.05 of the
     range), relaxed (default 0.1 of the range) and as Bradley-Terry labels of probability at least ``btl``
     (default 0.75, temperature 1)."""
+    require_feasible_set(data, "default_assertions")
+    for name, values in (("suboptimal", suboptimal), ("margins", margins), ("relaxations", relaxations),
+                         ("btl", btl)):
+        if values is not None and not isinstance(values, (list, tuple)):
+            raise InputDataError(f"default_assertions: {name} must be a list of numbers, got {type(values).__name__}")
     scale = float(data.space.shape[0] * (data.space.upper - data.space.lower).max())
     out = [as_recorded()]
     if data.n_demonstrations:
@@ -221,6 +229,13 @@ def compare_assertions(
     Raises:
         InputDataError: no assertion, two with the same name, or a malformed ``c``.
     """
+    require_feasible_set(data, "compare_assertions")
+    if not isinstance(assertions, (list, tuple)) or not all(isinstance(a, Assertion) for a in assertions):
+        raise InputDataError("compare_assertions: assertions must be a list of Assertion (as_recorded(), "
+                             "suboptimal_expert(t), ..., or default_assertions(data))")
+    if method != "auto":
+        check_choice(method, "method", METHODS)
+    check_config(config)
     if not assertions:
         raise InputDataError("compare_assertions: give at least one assertion")
     names = [a.name for a in assertions]
@@ -228,6 +243,7 @@ def compare_assertions(
     if dup is not None:
         raise InputDataError(f"compare_assertions: two assertions are named {dup!r}")
     data = data if device is None else data.to(device)
+    c = check_objective(data, c)
     t0 = time.perf_counter()
     sets = [a.build(data) for a in assertions]
     slacks = [float(slater_slacks(fs)[0]) + 0.0 for fs in sets]  # + 0.0: no "-0" in the table

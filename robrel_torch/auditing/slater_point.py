@@ -24,13 +24,15 @@ point stays feasible only while it satisfies the new rows), computing a new one 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
 
 from ..errors import InputDataError
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
+from ..model.tensor_input import is_real
 from ..solvers.lp import lp_size
 from ..solvers.table import slack_of
 from ..solvers.slack_problem import exact_slack
@@ -113,8 +115,13 @@ def slater_point(fs: FeasibleSet, method: str = "auto", *, previous: SlaterPoint
             are computed.
         floor: a first-order solve stops an element whose upper bound falls below this.
     """
-    if method not in SLATER_POINT_METHODS:
+    require_feasible_set(fs, "slater point")
+    if not isinstance(method, str) or method not in SLATER_POINT_METHODS:
         raise InputDataError(f"slater point: method must be one of {SLATER_POINT_METHODS}, got {method!r}")
+    if previous is not None and not isinstance(previous, SlaterPoint):
+        raise InputDataError(f"slater point: previous must be a SlaterPoint, got {type(previous).__name__}")
+    if not (is_real(floor) and math.isfinite(floor)):
+        raise InputDataError(f"slater point: floor must be a finite number, got {floor!r}")
     if previous is not None:
         reused = verify_slater_point(fs, previous)
         keep = (reused.slack > 0) & (reused.slack >= REUSE_FRACTION * previous.slack.to(reused.slack.device))

@@ -42,7 +42,7 @@ from .rewards import MAX_REWARD, RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
 from .tensor_input import is_real
 
-__all__ = ["FeasibleSet", "LEAST_CHUNK"]
+__all__ = ["FeasibleSet", "LEAST_CHUNK", "require_feasible_set"]
 
 #: :meth:`FeasibleSet.least_values` and the linear-feedback reach check form their dense rows in chunks of at most
 #: this many entries (2 MB in float64): on 10^5 rows of 384 (a preference log's embeddings) chunks of 1,024 rows
@@ -152,6 +152,14 @@ def _check_row_reach(space: RewardSpace, rows: Tensor, labels: Sequence[str]) ->
         i = int(far.nonzero()[0])
         raise InputDataError(f"{labels[i]}: its left side reaches {float(reach[i]):.4g} over the reward space, "
                              f"beyond {MAX_REWARD:g}; rescale the row and its threshold")
+
+
+def require_feasible_set(fs: object, where: str) -> "FeasibleSet":
+    """``fs`` itself when it is a :class:`FeasibleSet`, else an :class:`InputDataError` naming ``where`` (the public
+    functions that take one: not an ``AttributeError`` on ``batch_shape`` from deep inside)."""
+    if not isinstance(fs, FeasibleSet):
+        raise InputDataError(f"{where}: feasible_set must be a FeasibleSet, got {type(fs).__name__}")
+    return fs
 
 
 def _same_space(a: RewardSpace, b: RewardSpace) -> bool:

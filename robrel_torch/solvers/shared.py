@@ -13,6 +13,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
+from ..model.tensor_input import as_tensor
 
 __all__ = ["SENSES", "check_senses", "check_objective", "sense_signs", "box_min", "generic_start", "power_iteration",
            "top_singular_pair", "update_primal_weight", "restart_due", "tile_leading", "RESTART_SUFFICIENT",
@@ -51,7 +52,7 @@ def check_objective(fs: FeasibleSet, c: object, dtype: torch.dtype | None = None
     space = fs.space
     shape = tuple(space.shape)
     full = tuple(fs.batch_shape) + shape
-    c = torch.as_tensor(c, dtype=dtype or space.dtype, device=space.device)
+    c = as_tensor(c, "c", dtype or space.dtype, space.device)
     if tuple(c.shape) not in (full, shape):
         raise InputDataError(f"c: expected shape {full}" + (f" or {shape}" if full != shape else "")
                              + f", got {tuple(c.shape)}")

@@ -63,7 +63,7 @@ def test_grid_bounds_errors():
     fs = pr.feasible_set
     with pytest.raises(InputDataError, match="single feasible set"):
         grid_bounds(FeasibleSet.stack([fs, fs]), pr.c)
-    with pytest.raises(InputDataError, match="step must be positive, got 0"):
+    with pytest.raises(InputDataError, match="step must be a positive finite number, got 0"):
         grid_bounds(fs, pr.c, step=0)
     big = random_problem(3, 2, 2, seed=0, features=5, demonstrations=0, trajectory_comparisons=1, policy_comparisons=0)
     with pytest.raises(InputDataError, match="k=5 parameters is too large"):
