@@ -11,7 +11,6 @@ header, ``[reward]``, ``[environment.*]``, ``trajectories.csv`` and ``policies.c
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 from torch import Tensor
 
@@ -20,6 +19,8 @@ from ..model.btl import BTLPolicyComparison, band_labels, warn_equalities
 from ..model.feedback import Demonstration, PolicyComparison, feedback_label
 from .bundle import MAX_REWARD_ENTRIES, MAX_TRANSITION_ENTRIES, POLICIES, TRAJECTORIES, Bundle
 from .bundle_paths import fixed_file
+from .path_input import as_path
+from ..solvers.config_checks import check_flag
 from .manifest import as_int, as_number, check_keys, load_manifest, manifest_error
 from .preferences import read_audits
 from .read_environments import read_environments
@@ -38,7 +39,8 @@ def read_bundle(path: str | os.PathLike, *, preferences: bool = True) -> Bundle:
     ``preferences=False`` skips ``preferences.csv`` (the one audit ``default`` then has no
     trajectory comparison): used by :mod:`robrel_torch.distributed`, which reads it with dask.
     """
-    root = Path(path)
+    root = as_path(path, "read_bundle: path")
+    check_flag(preferences, "read_bundle: preferences")
     man = load_manifest(root)
     H, S, A = _read_shape(man)
     space = read_reward_space(man, root, H, S, A)

@@ -21,6 +21,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.mdp import TabularMDP
 from .bundle import FORMAT, MANIFEST, POLICIES, PREFERENCES, TRAJECTORIES
+from .path_input import as_path
 from .toml_text import toml_key, toml_table, toml_value
 
 __all__ = ["BundleSpec", "write_bundle", "trajectory_id"]
@@ -83,7 +84,9 @@ def trajectory_id(dataset: str, i: int) -> str:
 
 def write_bundle(path: str | os.PathLike, spec: BundleSpec) -> Path:
     """Write the bundle ``spec`` into the directory ``path`` (created if needed); return its path."""
-    root = Path(path)
+    root = as_path(path, "write_bundle: path")
+    if not isinstance(spec, BundleSpec):
+        raise InputDataError(f"write_bundle: spec must be a BundleSpec, got {type(spec).__name__}")
     root.mkdir(parents=True, exist_ok=True)
     H, S, A = spec.resolved_shape()
     lines = [f'format = "{FORMAT}"', f"horizon = {H}", f"states = {S}", f"actions = {A}", ""]

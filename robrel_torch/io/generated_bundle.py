@@ -23,6 +23,9 @@ import torch
 
 from ..errors import InputDataError
 from ..model.mdp import backward_induction
+from ..model.tensor_input import is_integer
+from ..solvers.config_checks import check_int, check_real, check_seed
+from .path_input import as_path
 from .bundle_write import BundleSpec, trajectory_id, write_bundle
 
 __all__ = ["write_many_audits", "audit_name"]
@@ -53,8 +56,19 @@ def write_many_audits(path: str | Path, n_audits: int, *, S: int = 6, A: int = 3
     """
     from ..testing import random_mdp, random_policy, sample_trajectories
 
-    lo, hi = comparisons
-    if n_audits < 1 or not 1 <= lo <= hi:
+    path = as_path(path, "write_many_audits: path")
+    if not (isinstance(comparisons, (tuple, list)) and len(comparisons) == 2 and all(is_integer(v) for v in comparisons)):
+        raise InputDataError(f"write_many_audits: comparisons must be (lo, hi), two integers, got {comparisons!r}")
+    lo, hi = (int(v) for v in comparisons)
+    n_audits = check_int(n_audits, "write_many_audits: n_audits")
+    S, A, H, trajectories = (check_int(v, f"write_many_audits: {name}")
+                             for v, name in ((S, "S"), (A, "A"), (H, "H"), (trajectories, "trajectories")))
+    demonstrations, policy_comparisons = (check_int(v, f"write_many_audits: {name}", low=0) for v, name in
+                                          ((demonstrations, "demonstrations"), (policy_comparisons, "policy_comparisons")))
+    slack = check_real(slack, "write_many_audits: slack", low_open=False)
+    expert_noise = check_real(expert_noise, "write_many_audits: expert_noise", low_open=False, high=1.0)
+    seed = check_seed(seed, "write_many_audits: seed")
+    if not 1 <= lo <= hi:
         raise InputDataError(f"write_many_audits: need n_audits >= 1 and 1 <= lo <= hi, got {n_audits}, {comparisons}")
     g = torch.Generator().manual_seed(seed)
     rng = random.Random(seed)

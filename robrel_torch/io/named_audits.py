@@ -18,6 +18,7 @@ the report format).
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -28,6 +29,8 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .report_format import RELAX_MODES, audit_entries, error_entry, relaxation_entry, reward_entries
 from ..model.feasible_set import FeasibleSet
+from ..model.tensor_input import is_integer, is_real
+from ..solvers.config_checks import check_flag
 from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry
@@ -106,7 +109,12 @@ def solve_audits(
             ``chunk_size``, ``relax`` without ``check_feasibility``.
     """
     chunk = _chunk(chunk_size)
-    if relax is not None and relax not in RELAX_MODES:
+    _check_audits(audits)
+    check_flag(certify, "certify")
+    check_flag(check_feasibility, "check_feasibility")
+    if not isinstance(estimates, (list, tuple)) or not all(is_real(x) and math.isfinite(x) for x in estimates):
+        raise InputDataError(f"estimates: expected a list of finite numbers, got {estimates!r:.80}")
+    if relax is not None and (not isinstance(relax, str) or relax not in RELAX_MODES):
         raise InputDataError(f"relax: expected one of {', '.join(RELAX_MODES)}, got {relax!r}")
     if relax is not None and not check_feasibility:
         raise InputDataError("relax: needs the feasibility check (check_feasibility=True) to find the empty sets")
@@ -149,11 +157,22 @@ def solve_reward_audits(
     return _solve_all(audits, run, on_entry, chunk)
 
 
+def _check_audits(audits: object) -> None:
+    """``audits`` is a list of ``(name, FeasibleSet)`` pairs."""
+    if not isinstance(audits, (list, tuple)):
+        raise InputDataError(f"audits: expected a list of (name, FeasibleSet) pairs, got {type(audits).__name__}")
+    for i, item in enumerate(audits):
+        if not (isinstance(item, (tuple, list)) and len(item) == 2 and isinstance(item[0], str)
+                and isinstance(item[1], FeasibleSet)):
+            raise InputDataError(f"audits[{i}]: expected a (name, FeasibleSet) pair, got {item!r:.80}")
+
+
 def _chunk(chunk_size: int | None) -> int:
-    chunk = MAX_BATCH if chunk_size is None else int(chunk_size)
-    if chunk < 1:
+    if chunk_size is None:
+        return MAX_BATCH
+    if not (is_integer(chunk_size) and chunk_size >= 1):
         raise InputDataError(f"chunk_size: expected a positive integer, got {chunk_size!r}")
-    return chunk
+    return int(chunk_size)
 
 
 def _solve_all(audits: Sequence[tuple[str, FeasibleSet]], run: _Run, on_entry: Callable[[dict], None] | None,
@@ -171,7 +190,7 @@ def _solve_all(audits: Sequence[tuple[str, FeasibleSet]], run: _Run, on_entry: C
 
 def _resolve_method(audits: Sequence[tuple[str, FeasibleSet]], method: str, config: SolverConfig | None) -> str:
     """The solver of every chunk; a bad method or config is a usage error, raised before anything is solved."""
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
         largest = max((fs for _, fs in audits), key=lambda fs: fs.n_constraints)

@@ -70,6 +70,13 @@ def read_policy_samples(path: str | Path) -> PolicySamples:
 def pick_policies(samples: PolicySamples, names: tuple[str, str] | None) -> tuple[str, str]:
     """The compared policies ``(P1, P2)``: ``names`` (each must have samples), else the first two in file order;
     with scores, every sample of both needs one."""
+    if not isinstance(samples, PolicySamples):
+        raise InputDataError(f"pick_policies: samples must be PolicySamples (read_policy_samples), got "
+                             f"{type(samples).__name__}")
+    if names is not None and not (isinstance(names, (tuple, list)) and len(names) == 2
+                                  and all(isinstance(n, str) for n in names)):
+        raise InputDataError(f"--policies: expected two policy names P1,P2, got {names!r}")
+    names = None if names is None else (names[0], names[1])
     if names is None:
         if len(samples.policies) < 2:
             raise InputDataError(f"{samples.name}: samples of {len(samples.policies)} policy "

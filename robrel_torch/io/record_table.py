@@ -25,6 +25,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import InputDataError
+from .path_input import as_path
 
 __all__ = ["Records", "read_records", "FORMATS"]
 
@@ -263,7 +264,7 @@ def read_records(path: str | Path, required: Sequence[str], optional: Sequence[s
 
     ``vector_columns``: list-of-float columns, read as arrays (fast for Parquet).
     """
-    p = Path(path)
+    p = as_path(path, "path")
     name = str(path)
     fmt = FORMATS.get(p.suffix.lower())
     if fmt is None:

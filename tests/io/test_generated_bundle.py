@@ -87,7 +87,31 @@ def test_deterministic_in_seed(tmp_path):
     assert bundle_digest(a) == bundle_digest(b) != bundle_digest(c)
 
 
-@pytest.mark.parametrize("n,comparisons", [(0, (1, 2)), (2, (0, 2)), (2, (3, 2))])
-def test_bad_arguments(tmp_path, n, comparisons):
-    with pytest.raises(InputDataError, match="need n_audits >= 1 and 1 <= lo <= hi"):
+@pytest.mark.parametrize("n,comparisons,match", [
+    (0, (1, 2), "n_audits must be a positive integer, got 0"),
+    (2, (0, 2), "need n_audits >= 1 and 1 <= lo <= hi"),
+    (2, (3, 2), "need n_audits >= 1 and 1 <= lo <= hi"),
+    (2.5, (1, 2), "n_audits must be a positive integer, got 2.5"),
+    (2, (1.0, 2), r"comparisons must be \(lo, hi\), two integers"),
+    (2, 3, r"comparisons must be \(lo, hi\), two integers"),
+])
+def test_bad_arguments(tmp_path, n, comparisons, match):
+    with pytest.raises(InputDataError, match=match):
         write_many_audits(tmp_path / "x", n, comparisons=comparisons)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"S": 0}, "write_many_audits: S must be a positive integer"),
+    ({"H": None}, "write_many_audits: H must be a positive integer"),
+    ({"demonstrations": -1}, "write_many_audits: demonstrations must be an integer >= 0"),
+    ({"slack": float("nan")}, "write_many_audits: slack must be a finite number >= 0"),
+    ({"expert_noise": 2.0}, r"write_many_audits: expert_noise must be a finite number in \[0, 1\]"),
+    ({"seed": "0"}, "write_many_audits: seed must be an integer in"),
+])
+def test_bad_sizes_and_seeds(tmp_path, kw, match):
+    """A negative size reached torch ("Trying to create tensor with negative dimension -1"), a string seed
+    `manual_seed` ("expected a long, but got str")."""
+    with pytest.raises(InputDataError, match=match):
+        write_many_audits(tmp_path / "x", 2, **kw)
+    with pytest.raises(InputDataError, match="write_many_audits: path: expected a path"):
+        write_many_audits(None, 2)
