@@ -68,6 +68,8 @@ def default_bundle() -> Path:
 def bundle_root(arg: str | None) -> tuple[Path, str]:
     """``(directory, name shown in the report)`` of the ``BUNDLE`` argument; ``None``: the bundled example."""
     if arg is not None:
+        if not arg.strip():
+            raise UsageError("BUNDLE: an empty path; give the bundle directory (or none: the bundled example)")
         return Path(arg), arg
     root = default_bundle()
     return root, str(root)

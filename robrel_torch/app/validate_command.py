@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_debug, failure_line
+from .common import add_debug, bundle_root, failure_line
 
 __all__ = ["add_parser", "run"]
 
@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     (the last stderr line names those audits and why)."""
     from ..io.bundle_read import read_bundle
 
-    b = read_bundle(args.bundle)
+    b = read_bundle(bundle_root(args.bundle)[0])
     sp = b.space
     print(f"bundle {args.bundle}: valid (robrel-bundle/1)")
     print(f"  horizon H={b.H}, states S={b.S}, actions A={b.A}")

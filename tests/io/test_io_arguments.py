@@ -58,3 +58,13 @@ def test_the_right_arguments_still_run():
     entries = solve_audits(AUDITS, B.c, method="lp", chunk_size=np.int64(2), estimates=[np.float64(0.5)])
     assert len(entries) == len(AUDITS) and "error" not in entries[0]
     assert pick_policies(SAMPLES, ["rlhf-v2", "sft"]) == ("rlhf-v2", "sft")
+
+
+def test_an_empty_bundle_argument_is_a_usage_error(capsys):
+    """`robrel validate ""` had read the current folder (an empty path is `Path(".")`)."""
+    from robrel_torch.app.cli import main
+
+    for command in ("validate", "audit"):
+        assert main([command, " "]) == 2
+        assert capsys.readouterr().err.strip().splitlines()[-1].endswith(
+            "BUNDLE: an empty path; give the bundle directory (or none: the bundled example)")
