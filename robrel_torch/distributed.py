@@ -85,7 +85,7 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
     from .io.bundle_read import read_bundle
     from .io.named_audits import solve_audits
 
-    from .solvers.config_checks import check_choice, check_flag, check_int
+    from .model.scalar_input import check_choice, check_flag, check_int
     from .solvers.table import METHODS, check_config
 
     cpus = max_local_workers()

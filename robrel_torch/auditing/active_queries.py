@@ -44,7 +44,7 @@ from ..model.feedback import PolicyComparison, TrajectoryComparisons, check_occu
 from ..model.rewards import RewardSpace
 from ..model.tensor_input import is_integer
 from ..model.trajectory_occupancy import trajectory_occupancy
-from ..solvers.config_checks import check_choice, check_flag, check_int, check_real
+from ..model.scalar_input import check_choice, check_flag, check_int, check_real
 from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..solvers.shared import check_objective

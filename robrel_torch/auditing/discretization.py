@@ -21,7 +21,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet, require_feasible_set
-from ..solvers.config_checks import check_flag, check_int, check_real
+from ..model.scalar_input import check_flag, check_int, check_real
 from ..solvers.shared import check_objective
 
 __all__ = ["GridBounds", "grid_bounds", "grid_points"]

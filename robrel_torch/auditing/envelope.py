@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from ..solvers.config_checks import check_choice
+from ..model.scalar_input import check_choice
 from ..solvers.table import METHODS, SolverConfig, check_config, solve_bounds
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet, require_feasible_set

@@ -34,7 +34,7 @@ from ..errors import InputDataError, RobrelError
 from ..model.btl import BTL_SIDES, btl_offset
 from ..model.feasible_set import FeasibleSet, require_feasible_set
 from ..model.tensor_input import is_real
-from ..solvers.config_checks import check_choice, check_real
+from ..model.scalar_input import check_choice, check_real
 from ..solvers.shared import check_objective
 from ..solvers.table import METHODS, SolverConfig, check_config, choose_method
 from .feasibility import EMPTY_SLACK, slater_slacks

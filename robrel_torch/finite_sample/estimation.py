@@ -27,7 +27,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.device import check_device
-from ..solvers.config_checks import check_float_dtype, check_int, check_shape
+from ..model.scalar_input import check_float_dtype, check_int, check_shape
 from ..model.mdp import TabularMDP
 
 __all__ = [

@@ -44,7 +44,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.device import check_device
 from ..model.tensor_input import as_tensor, is_real
-from ..solvers.config_checks import check_choice, check_flag, check_int, check_seed, check_shape
+from ..model.scalar_input import check_choice, check_flag, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from .forward_model import ForwardModel, model_shape
 from ..model.mdp import TabularMDP

@@ -46,7 +46,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.tensor_input import as_tensor
-from ..solvers.config_checks import check_int, check_seed, check_shape
+from ..model.scalar_input import check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from ..model.mdp import TabularMDP
 

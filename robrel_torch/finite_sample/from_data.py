@@ -33,7 +33,7 @@ from torch import Tensor
 
 from ..auditing.pipeline import AuditReport, audit
 from ..errors import InputDataError
-from ..solvers.config_checks import check_flag, check_int, check_seed
+from ..model.scalar_input import check_flag, check_int, check_seed
 from .estimation import OccupancyEstimate, TrajectoryData, as_trajectory_data, empirical_occupancy
 from .exploration import ExplorationResult, check_delta, check_epsilon, rf_express
 from ..model.feasible_set import FeasibleSet

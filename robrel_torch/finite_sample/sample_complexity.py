@@ -30,7 +30,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import InputDataError
-from ..solvers.config_checks import check_int, check_real, check_shape
+from ..model.scalar_input import check_int, check_real, check_shape
 from ..model.tensor_input import is_real
 from .exploration import check_delta
 from ..model.feasible_set import FeasibleSet

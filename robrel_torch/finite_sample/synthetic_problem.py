@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from ..model.feasible_set import FeasibleSet
-from ..solvers.config_checks import check_int, check_real, check_seed
+from ..model.scalar_input import check_int, check_real, check_seed
 from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
 from .forward_model import TabularSimulator
 from .from_data import DemonstrationData, PolicyComparisonData

@@ -24,7 +24,7 @@ import torch
 from ..errors import InputDataError
 from ..model.mdp import backward_induction
 from ..model.tensor_input import is_integer
-from ..solvers.config_checks import check_int, check_real, check_seed
+from ..model.scalar_input import check_int, check_real, check_seed
 from .path_input import as_path
 from .bundle_write import BundleSpec, trajectory_id, write_bundle
 

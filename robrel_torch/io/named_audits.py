@@ -30,7 +30,7 @@ from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from .report_format import RELAX_MODES, audit_entries, error_entry, relaxation_entry, reward_entries
 from ..model.feasible_set import FeasibleSet
 from ..model.tensor_input import is_integer, is_real
-from ..solvers.config_checks import check_flag
+from ..model.scalar_input import check_flag
 from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import ProgressCallback
 from ..solvers.table import METHODS, SolverConfig, choose_method, solver_entry

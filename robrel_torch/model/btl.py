@@ -40,7 +40,7 @@ from torch import Tensor
 
 from ..errors import InputDataError, SlaterWarning
 from .feedback import PolicyComparison, Trajectory, TrajectoryComparison, TrajectoryComparisons
-from .tensor_input import as_tensor
+from .tensor_input import as_tensor, is_real
 
 __all__ = ["BTL_SIDES", "btl_offset", "btl_thresholds", "band_labels", "hoeffding_tolerance", "label_band",
            "BTLTrajectoryComparison", "BTLPolicyComparison", "btl_trajectory_rows", "warn_equalities"]
@@ -126,6 +126,14 @@ def warn_equalities(count: int, where: str, stacklevel: int = 3) -> None:
                       SlaterWarning, stacklevel=stacklevel)
 
 
+def _per_item(labels: Tensor, m: int, where: str) -> Tensor:
+    """Label counts ``(m,)``: one per item, or one number for all."""
+    n = labels.reshape(-1)
+    if n.shape[0] not in (1, m):
+        raise InputDataError(f"{where}: labels must be one count, or one per item ({m}), got {n.shape[0]} values")
+    return n.expand(m)
+
+
 def hoeffding_tolerance(probability: Tensor | float, labels: Tensor | int, *, confidence: float = 0.95,
                         temperature: float = 1.0, clip: float = 1e-6) -> Tensor:
     """The band half-width ``tau (m,)`` for ``q_hat (m,)`` estimated from ``labels (m,)`` labels each (module docstring).
@@ -134,12 +142,12 @@ def hoeffding_tolerance(probability: Tensor | float, labels: Tensor | int, *, co
     ``lo, hi = clip(q_hat -+ sqrt(log(2 / (1 - confidence)) / (2 n)))``, clipped to ``[clip, 1 - clip]``.
     """
     beta = _check_temperature(temperature)
-    if not 0.0 < float(confidence) < 1.0:
-        raise InputDataError(f"hoeffding_tolerance: confidence must be in (0, 1), got {confidence}")
-    if not 0.0 < float(clip) < 0.5:
-        raise InputDataError(f"hoeffding_tolerance: clip must be in (0, 0.5), got {clip}")
+    if not (is_real(confidence) and 0.0 < confidence < 1.0):
+        raise InputDataError(f"hoeffding_tolerance: confidence must be in (0, 1), got {confidence!r}")
+    if not (is_real(clip) and 0.0 < clip < 0.5):
+        raise InputDataError(f"hoeffding_tolerance: clip must be in (0, 0.5), got {clip!r}")
     q = as_tensor(probability, "hoeffding_tolerance: q_hat", torch.float64).reshape(-1)
-    n = as_tensor(labels, "hoeffding_tolerance: labels", torch.float64).reshape(-1).expand(q.shape)
+    n = _per_item(as_tensor(labels, "hoeffding_tolerance: labels", torch.float64), q.shape[0], "hoeffding_tolerance")
     if bool(((q < 0) | (q > 1) | ~torch.isfinite(q)).any()):
         raise InputDataError("hoeffding_tolerance: q_hat must be frequencies in [0, 1]")
     if bool(((n < 1) | (n != n.round())).any()):
@@ -156,7 +164,7 @@ def label_band(wins: Tensor | int, labels: Tensor | int, *, confidence: float = 
     preferring the first item: ``q_hat = wins / labels`` clipped to ``[clip, 1 - clip]`` (so that it is a
     valid BTL probability even when every label agrees) and :func:`hoeffding_tolerance`."""
     w = as_tensor(wins, "label_band: wins", torch.float64).reshape(-1)
-    n = as_tensor(labels, "label_band: labels", torch.float64).reshape(-1).expand(w.shape)
+    n = _per_item(as_tensor(labels, "label_band: labels", torch.float64), w.shape[0], "label_band")
     if bool(((w < 0) | (w > n) | (w != w.round())).any()):
         raise InputDataError("label_band: wins must be integers between 0 and the label count")
     tau = hoeffding_tolerance(w / n, n, confidence=confidence, temperature=temperature, clip=clip)

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from .device import check_device
+from .scalar_input import check_int
 from .tensor_input import as_tensor, is_real
 
 __all__ = ["RewardSpace", "REWARD_KINDS", "REWARD_DTYPES", "MAX_REWARD", "state_features", "stationary_features"]
@@ -353,6 +354,7 @@ def state_features(phi: Tensor, horizon: int, actions: int) -> Tensor:
     if phi.dim() != 2:
         raise InputDataError(f"state features: expected shape (S, k), got {tuple(phi.shape)}")
     S, k = phi.shape
+    horizon, actions = check_int(horizon, "state features: horizon"), check_int(actions, "state features: actions")
     return phi[None, :, None, :].expand(horizon, S, actions, k).contiguous()
 
 
@@ -364,4 +366,5 @@ def stationary_features(phi: Tensor, horizon: int) -> Tensor:
     phi = as_tensor(phi, "stationary features")
     if phi.dim() != 3:
         raise InputDataError(f"stationary features: expected shape (S, A, k), got {tuple(phi.shape)}")
+    horizon = check_int(horizon, "stationary features: horizon")
     return phi.unsqueeze(0).expand(horizon, *phi.shape).contiguous()

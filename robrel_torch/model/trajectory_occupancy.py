@@ -11,6 +11,8 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from .scalar_input import check_shape
+from .tensor_input import as_tensor
 
 __all__ = ["trajectory_occupancy"]
 
@@ -24,8 +26,8 @@ def trajectory_occupancy(states: Tensor, actions: Tensor, shape: tuple[int, int,
     Built by one ``scatter`` (no loop over trajectories).  ``name`` is used in the error of an
     out-of-range index or a wrong length.
     """
-    H, S, A = shape
-    st, ac = torch.as_tensor(states), torch.as_tensor(actions)
+    H, S, A = check_shape(shape)
+    st, ac = as_tensor(states, f"{name}: states"), as_tensor(actions, f"{name}: actions")
     for what, x in (("states", st), ("actions", ac)):
         if x.is_floating_point() or x.is_complex() or x.dtype == torch.bool:
             raise InputDataError(f"{name}: {what} must be integer indices, got dtype {x.dtype}")

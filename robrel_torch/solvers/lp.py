@@ -27,7 +27,7 @@ from torch import Tensor
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
 from ..model.unsatisfiable import raise_if_unsatisfiable, unsatisfiable_rows
-from .config_checks import check_choice, check_real
+from ..model.scalar_input import check_choice, check_real
 from ..model.tensor_input import is_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses

@@ -63,7 +63,7 @@ from .compaction import select_blocks
 from .lp_operator import LPOperator, value_box
 from .pdhg_members import Outcome, columns
 from .pdhg_precision import iteration_dtype, missing_members
-from .config_checks import check_choice, check_flag, check_int, check_real
+from ..model.scalar_input import check_choice, check_flag, check_int, check_real
 from ..model.tensor_input import is_real
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import (box_min, check_objective, check_senses, generic_start, power_iteration, restart_due,

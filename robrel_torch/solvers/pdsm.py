@@ -64,7 +64,7 @@ from torch import Tensor
 from ..errors import ConvergenceWarning, InputDataError
 from ..model.feasible_set import FeasibleSet
 from .pdsm_adaptive import PDSMState, adaptive_schedule, project_dual, violation
-from .config_checks import check_choice, check_flag, check_int, check_real
+from ..model.scalar_input import check_choice, check_flag, check_int, check_real
 from .result import BoundResult, HistoryRecorder, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses, sense_signs
 

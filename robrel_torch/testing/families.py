@@ -31,6 +31,7 @@ from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
 from ..model.mdp import TabularMDP, backward_induction, occupancy
+from ..model.scalar_input import check_seed, check_shape
 from ..model.rewards import RewardSpace
 from .random_problems import RandomProblem, random_mdp, random_policy
 
@@ -195,9 +196,10 @@ def family_problem(family: str | Family, S: int, A: int, H: int, *, seed: int = 
     application MDP (``RandomProblem.c``, ``(H, S, A)``).  Deterministic in ``seed``.
     """
     fam = FAMILIES.get(family) if isinstance(family, str) else family
-    if fam is None:
-        raise InputDataError(f"family must be one of {tuple(FAMILIES)}, got {family!r}")
-    g = torch.Generator().manual_seed(seed)
+    if not isinstance(fam, Family):
+        raise InputDataError(f"family must be one of {tuple(FAMILIES)} or a Family, got {family!r}")
+    H, S, A = check_shape((H, S, A), "family_problem: (H, S, A)")
+    g = torch.Generator().manual_seed(check_seed(seed, "family_problem: seed"))
     space, theta_star = _space(fam, S, A, H, g)
     r_star = space.reward(theta_star)
     mdp = _mdp(fam, S, A, H, g)

@@ -7,12 +7,16 @@ set), as in the paper's experiment.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
+from ..model.scalar_input import check_int, check_seed, check_shape
+from ..model.tensor_input import is_real
 from ..model.feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparisons
 from ..model.mdp import TabularMDP, backward_induction, occupancy
 from ..model.rewards import RewardSpace
@@ -20,9 +24,18 @@ from ..model.rewards import RewardSpace
 __all__ = ["random_mdp", "random_policy", "sample_trajectories", "RandomProblem", "random_problem", "chain_mdp"]
 
 
+def _check_generator(generator: object) -> None:
+    if not isinstance(generator, torch.Generator):
+        raise InputDataError(f"generator must be a torch.Generator, got {type(generator).__name__}")
+
+
 def random_mdp(S: int, A: int, H: int, *, generator: torch.Generator, successors: int | None = None,
                dtype: torch.dtype = torch.float64) -> TabularMDP:
     """Stage-dependent random MDP; ``successors`` limits each ``(h, s, a)`` to that many next states."""
+    H, S, A = check_shape((H, S, A), "random_mdp: (H, S, A)")
+    _check_generator(generator)
+    if successors is not None:
+        successors = check_int(successors, "random_mdp: successors")
     logits = torch.rand(H, S, A, S, generator=generator, dtype=dtype) ** 2
     if successors is not None and successors < S:
         keep = torch.rand(H, S, A, S, generator=generator, dtype=torch.float32).argsort(-1)[..., :successors]
@@ -53,6 +66,8 @@ def chain_mdp(K: int) -> TabularMDP:
 def random_policy(S: int, A: int, H: int, *, generator: torch.Generator, dtype: torch.dtype = torch.float64,
                   deterministic: bool = False) -> Tensor:
     """A random stochastic policy ``(H, S, A)`` (one-hot when ``deterministic``)."""
+    H, S, A = check_shape((H, S, A), "random_policy: (H, S, A)")
+    _check_generator(generator)
     if deterministic:
         idx = torch.randint(A, (H, S), generator=generator)
         return torch.nn.functional.one_hot(idx, A).to(dtype)
@@ -115,7 +130,15 @@ def random_problem(
     ``features=k`` gives linear rewards with ``k`` random features in ``[0, 1]`` and
     ``theta in [0, 1]^k``; otherwise tabular rewards in ``[0, 1]``.
     """
-    g = torch.Generator().manual_seed(seed)
+    H, S, A = check_shape((H, S, A), "random_problem: (H, S, A)")
+    for value, what in ((demonstrations, "demonstrations"), (trajectory_comparisons, "trajectory_comparisons"),
+                        (policy_comparisons, "policy_comparisons"), (linear_feedback, "linear_feedback")):
+        check_int(value, f"random_problem: {what}", low=0)
+    if features is not None:
+        features = check_int(features, "random_problem: features")
+    if not (is_real(slack) and math.isfinite(slack)):  # negative: a set that may be empty (tests use it)
+        raise InputDataError(f"random_problem: slack must be a finite number, got {slack!r}")
+    g = torch.Generator().manual_seed(check_seed(seed, "random_problem: seed"))
     if features is None:
         space = RewardSpace.tabular(H, S, A)
         theta_star = torch.rand(space.dim, generator=g, dtype=torch.float64)

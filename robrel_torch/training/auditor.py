@@ -43,7 +43,7 @@ from ..solvers.pdsm import PDSMConfig, PDSMState, pdsm_solve
 from ..solvers.result import BoundResult
 from ..model.rewards import RewardSpace
 from ..model.tensor_input import as_tensor, is_real
-from ..solvers.config_checks import check_choice, check_flag, check_int
+from ..model.scalar_input import check_choice, check_flag, check_int
 from ..model.unsatisfiable import raise_if_unsatisfiable
 
 __all__ = ["RobustAuditor", "RoundCallback"]

@@ -62,7 +62,7 @@ from ..model.btl import band_labels, btl_thresholds, warn_equalities
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import LinearFeedback, TrajectoryComparisons, check_threshold
 from ..model.rewards import RewardSpace
-from ..solvers.config_checks import check_flag, check_real, check_shape
+from ..model.scalar_input import check_flag, check_real, check_shape
 from .observations import ObservationEncoding, default_encoding
 
 __all__ = ["HARD_LABEL_CUTOFF", "LABEL_KINDS", "FragmentSummary", "ImitationFeedback", "feedback_from_imitation",

@@ -30,7 +30,7 @@ from ..errors import InputDataError
 from ..model.device import check_device
 from ..model.feedback import TrajectoryComparisons
 from ..model.tensor_input import as_tensor
-from ..solvers.config_checks import check_float_dtype, check_shape
+from ..model.scalar_input import check_float_dtype, check_shape
 from .imitation_data import HARD_LABEL_CUTOFF, feedback_from_imitation
 from .observations import ObservationEncoding
 from .reward_nets import tabulate_reward_net

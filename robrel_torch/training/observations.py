@@ -36,7 +36,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.tensor_input import as_tensor, is_integer
-from ..solvers.config_checks import check_choice, check_int, check_real
+from ..model.scalar_input import check_choice, check_int, check_real
 
 __all__ = ["ENCODINGS", "ObservationEncoding", "default_encoding"]
 

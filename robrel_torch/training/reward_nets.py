@@ -50,7 +50,7 @@ from ..errors import InputDataError
 from ..model.device import check_device
 from ..model.mdp import TabularMDP
 from ..model.tensor_input import as_tensor, is_real
-from ..solvers.config_checks import check_shape
+from ..model.scalar_input import check_shape
 from .observations import ObservationEncoding
 
 __all__ = [

@@ -1,5 +1,5 @@
 """Arguments of the wrong type are `InputDataError`s that name the argument, never a bare TypeError, RuntimeError or
-AttributeError from deep inside torch (`model/tensor_input.py`, `solvers/config_checks.py`).
+AttributeError from deep inside torch (`model/tensor_input.py`, `model/scalar_input.py`).
 
 Each case below raised one of those before (found by calling every public constructor with random wrong values:
 None, strings, dicts, lists, bools, tensors of the wrong shape): e.g. `TrajectoryComparison(tensor, tensor)` gave
@@ -13,6 +13,11 @@ import torch
 from robrel_torch import (BTLPolicyComparison, BTLTrajectoryComparison, Demonstration, FeasibleSet, InputDataError,
                           LinearFeedback, LPConfig, PDHGConfig, PDSMConfig, PolicyComparison, RewardSpace, TabularMDP,
                           Trajectory, TrajectoryComparison, TrajectoryComparisons)
+from robrel_torch.model.btl import hoeffding_tolerance, label_band
+from robrel_torch.model.rewards import state_features, stationary_features
+from robrel_torch.model.trajectory_occupancy import trajectory_occupancy
+from robrel_torch.testing import random_mdp, random_policy, random_problem
+from robrel_torch.testing.families import family_problem
 
 from conftest import assert_names_argument, wrong_argument_cases
 
@@ -145,3 +150,36 @@ def test_float32_parameters_against_a_float64_set():
 
 def _occ_of(h, s, a):
     return torch.full((h, s, a), 1.0 / (s * a), dtype=torch.float64)
+
+
+#: The model's helpers and the seeded generators of `robrel_torch.testing` (40 random wrong values each): a wrong
+#: shape reached torch ("cannot unpack non-iterable NoneType object", "Trying to create tensor with negative
+#: dimension -1"), labels of another length an `expand` ("The expanded size of the tensor (2) must match..."), a
+#: string seed `manual_seed` ("expected a long, but got str").
+HELPER_CASES = [
+    ("shape must be (H, S, A)", lambda: trajectory_occupancy(torch.zeros(2, 3, dtype=torch.int64),
+                                                             torch.zeros(2, 3, dtype=torch.int64), None)),
+    ("trajectory: states: expected a tensor of numbers", lambda: trajectory_occupancy(None, None, (H, S, A))),
+    ("state features: horizon must be a positive integer", lambda: state_features(torch.eye(S), [3], A)),
+    ("stationary features: horizon must be a positive integer", lambda: stationary_features(torch.ones(S, A, 2), -1)),
+    ("hoeffding_tolerance: confidence must be in (0, 1), got 'high'",
+     lambda: hoeffding_tolerance(torch.tensor([0.7]), 10, confidence="high")),
+    ("hoeffding_tolerance: clip must be in (0, 0.5)", lambda: hoeffding_tolerance(torch.tensor([0.7]), 10, clip=None)),
+    ("label_band: labels must be one count, or one per item (2), got 3 values",
+     lambda: label_band(torch.tensor([7, 6]), torch.tensor([10, 10, 10]))),
+    ("random_problem: (H, S, A) must be (H, S, A), three positive integers", lambda: random_problem(-1, 2, 3)),
+    ("random_problem: seed must be an integer in", lambda: random_problem(seed="0")),
+    ("random_problem: features must be a positive integer", lambda: random_problem(features=0)),
+    ("random_problem: slack must be a finite number", lambda: random_problem(slack=None)),
+    ("generator must be a torch.Generator", lambda: random_mdp(3, 2, 2, generator=0)),
+    ("random_policy: (H, S, A) must be (H, S, A)", lambda: random_policy(3, None, 2, generator=torch.Generator())),
+    ("family_problem: (H, S, A) must be (H, S, A)", lambda: family_problem("random_experts", 10 ** 30, 2, 3)),
+    ("family_problem: seed must be an integer in",
+     lambda: family_problem("random_experts", 4, 2, 3, seed=torch.ones(2))),
+    ("family must be one of", lambda: family_problem(3, 4, 2, 3)),
+]
+
+
+@wrong_argument_cases(HELPER_CASES)
+def test_the_model_helpers_and_generators_name_a_wrong_argument(expected, build):
+    assert_names_argument(expected, build)

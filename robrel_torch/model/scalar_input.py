@@ -1,6 +1,7 @@
-"""Validation of scalar arguments: the solver configs' fields (:class:`~robrel_torch.solvers.pdsm.PDSMConfig`,
-:class:`~robrel_torch.solvers.pdhg.PDHGConfig`, :class:`~robrel_torch.solvers.lp.LPConfig`) and the finite-sample
-API's sizes, budgets, seeds and confidences (:mod:`robrel_torch.finite_sample`).
+"""Validation of scalar arguments, for every layer (this is the lowest): the solver configs' fields
+(:class:`~robrel_torch.solvers.pdsm.PDSMConfig`, :class:`~robrel_torch.solvers.pdhg.PDHGConfig`,
+:class:`~robrel_torch.solvers.lp.LPConfig`), and the sizes, budgets, seeds, dtypes and flags of the public functions
+(the finite-sample API, the training loop, the readers, the auditing helpers).
 
 Each check tests the value's type before comparing it, so that a wrong type (``tol="x"``, ``tol=torch.ones(2)``,
 ``check_every=None``) is an :class:`~robrel_torch.errors.InputDataError` naming the argument, not a ``TypeError``
@@ -14,10 +15,10 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from ..errors import InputDataError
 import torch
 
-from ..model.tensor_input import is_integer, is_real
+from ..errors import InputDataError
+from .tensor_input import is_integer, is_real
 
 __all__ = ["check_int", "check_real", "check_flag", "check_choice", "check_shape", "check_seed", "check_float_dtype",
            "SEED_RANGE", "INT64_MAX"]
@@ -76,7 +77,8 @@ def check_shape(shape: object, name: str = "shape") -> tuple[int, int, int]:
         parts = tuple(shape)  # type: ignore[arg-type]
     except TypeError:
         parts = ()
-    if isinstance(shape, (str, bytes, dict)) or len(parts) != 3 or not all(is_integer(v) and v >= 1 for v in parts):
+    if (isinstance(shape, (str, bytes, dict)) or len(parts) != 3
+            or not all(is_integer(v) and 1 <= v <= INT64_MAX for v in parts)):
         raise InputDataError(f"{name} must be (H, S, A), three positive integers, got {shape!r}")
     return tuple(int(v) for v in parts)  # type: ignore[return-value]
 
