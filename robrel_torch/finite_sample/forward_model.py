@@ -46,7 +46,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.tensor_input import as_tensor
-from ..model.scalar_input import check_int, check_seed, check_shape
+from ..model.scalar_input import check_choice, check_flag, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from ..model.mdp import TabularMDP
 
@@ -203,15 +203,13 @@ class GymnasiumModel:
     def __init__(self, env: Any, *, horizon: int, absorbing_state: bool = True, terminal: str = "visit") -> None:
         n_obs, self._obs_start = _discrete_size(getattr(env, "observation_space", None), "observation", env)
         n_act, self._act_start = _discrete_size(getattr(env, "action_space", None), "action", env)
-        if int(horizon) < 1:
-            raise InputDataError(f"GymnasiumModel: horizon must be >= 1, got {horizon}")
+        self._horizon = check_int(horizon, "GymnasiumModel: horizon")
+        check_flag(absorbing_state, "GymnasiumModel: absorbing_state")
+        check_choice(terminal, "GymnasiumModel: terminal", TERMINAL_MODES)
         self.env = env
         self.n_obs = n_obs
         self._n_actions = n_act
-        self._horizon = int(horizon)
-        self.absorbing_state = bool(absorbing_state)
-        if terminal not in TERMINAL_MODES:
-            raise InputDataError(f"GymnasiumModel: terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
+        self.absorbing_state = absorbing_state
         self.terminal = terminal
         self._h: int | None = None
         self._done = False
@@ -348,8 +346,8 @@ def toy_text_mdp(env: Any, horizon: int, *, terminal: str = "visit") -> tuple[Ta
             both with and without ``terminated`` (then "terminal" is not a property of the state and
             only ``terminal="absorb"`` is Markov).
     """
-    if terminal not in TERMINAL_MODES:
-        raise InputDataError(f"toy_text_mdp: terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
+    check_choice(terminal, "toy_text_mdp: terminal", TERMINAL_MODES)
+    horizon = check_int(horizon, "toy_text_mdp: horizon")
     u = getattr(env, "unwrapped", env)
     P = getattr(u, "P", None)
     if not isinstance(P, dict):

@@ -140,10 +140,10 @@ class PDSMConfig:
         it selects the ``"paper"`` schedule with ``K = iterations`` (default 1200, the paper's
         experiment).  Without them the adaptive schedule runs, ``iterations`` being its maximum.
         """
-        if step_size is not None or radius is not None:
-            return cls.paper(iterations=1200 if iterations is None else int(iterations),
-                             step_size=0.01 if step_size is None else float(step_size), radius=radius)
-        return cls() if iterations is None else cls(iterations=int(iterations))
+        if step_size is not None or radius is not None:  # the fields' checks refuse 2.5 or "7" (int() truncated)
+            return cls.paper(iterations=1200 if iterations is None else iterations,
+                             step_size=0.01 if step_size is None else step_size, radius=radius)
+        return cls() if iterations is None else cls(iterations=iterations)
 
     @classmethod
     def paper(cls, iterations: int = 1200, step_size: float = 0.01, radius: float | None = None) -> "PDSMConfig":

@@ -49,6 +49,7 @@ from ..auditing.feasibility import EMPTY_SLACK, SLATER_TOLERANCE
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
+from ..model.tensor_input import is_integer, is_real
 from ..solvers.lp import slater_slack
 from ..solvers.table import slack_of
 from .imitation_data import ImitationFeedback
@@ -60,13 +61,13 @@ def sampled_label_threshold(temperature: float, pairs: int, *, confidence: float
     """``t = beta log(m / delta - 1)``: with it every hard row of ``m`` labels sampled from a BTL judge of
     temperature ``beta`` holds for the judge's reward with probability ``>= confidence = 1 - delta`` (module
     docstring)."""
+    if not (is_real(temperature) and math.isfinite(temperature) and temperature > 0):
+        raise InputDataError(f"sampled_label_threshold: temperature must be a positive number, got {temperature!r}")
+    if not (is_integer(pairs) and pairs >= 1):
+        raise InputDataError(f"sampled_label_threshold: pairs must be an integer >= 1, got {pairs!r}")
+    if not (is_real(confidence) and 0.0 < confidence < 1.0):
+        raise InputDataError(f"sampled_label_threshold: confidence must be in (0, 1), got {confidence!r}")
     beta, m = float(temperature), int(pairs)
-    if not (math.isfinite(beta) and beta > 0):
-        raise InputDataError(f"sampled_label_threshold: temperature must be a positive number, got {temperature}")
-    if m < 1:
-        raise InputDataError(f"sampled_label_threshold: pairs must be >= 1, got {pairs}")
-    if not 0.0 < float(confidence) < 1.0:
-        raise InputDataError(f"sampled_label_threshold: confidence must be in (0, 1), got {confidence}")
     return beta * math.log(m / (1.0 - float(confidence)) - 1.0)
 
 

@@ -129,5 +129,12 @@ def test_gymnasium_bad_spaces_and_observations():
     model.reset(seed=0)
     with pytest.raises(InputDataError, match="observation 17, outside the observation space"):
         model.step(1)
-    with pytest.raises(InputDataError, match="horizon must be >= 1"):
+    with pytest.raises(InputDataError, match="GymnasiumModel: horizon must be a positive integer, got 0"):
         GymnasiumModel(Corridor(), horizon=0)
+    # wrong types: int("x") and bool("no") had passed or raised bare errors
+    with pytest.raises(InputDataError, match="GymnasiumModel: horizon must be a positive integer, got 'x'"):
+        GymnasiumModel(Corridor(), horizon="x")
+    with pytest.raises(InputDataError, match="GymnasiumModel: absorbing_state must be true or false"):
+        GymnasiumModel(Corridor(), horizon=3, absorbing_state="no")
+    with pytest.raises(InputDataError, match="GymnasiumModel: terminal must be one of"):
+        GymnasiumModel(Corridor(), horizon=3, terminal=["visit"])

@@ -52,6 +52,10 @@ def test_taxi_needs_the_absorbing_terminal_convention():
 
     with pytest.raises(InputDataError, match="use terminal='absorb'"):
         toy_text_mdp(gym.make("Taxi-v3"), 5)
+    with pytest.raises(InputDataError, match="toy_text_mdp: horizon must be a positive integer, got 2.5"):
+        toy_text_mdp(gym.make("FrozenLake-v1"), 2.5)  # int(2.5) had made it 2
+    with pytest.raises(InputDataError, match="toy_text_mdp: terminal must be one of"):
+        toy_text_mdp(gym.make("FrozenLake-v1"), 5, terminal=None)
 
 
 def test_frozenlake_terminal_states_lead_to_the_absorbing_state():

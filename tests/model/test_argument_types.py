@@ -7,6 +7,8 @@ None, strings, dicts, lists, bools, tensors of the wrong shape): e.g. `Trajector
 than one value is ambiguous", `FeasibleSet(space, 1.5)` "object of type 'float' has no len()".
 """
 
+import math
+
 import pytest
 import torch
 
@@ -183,3 +185,20 @@ HELPER_CASES = [
 @wrong_argument_cases(HELPER_CASES)
 def test_the_model_helpers_and_generators_name_a_wrong_argument(expected, build):
     assert_names_argument(expected, build)
+
+
+def test_no_silent_truncation_of_a_count():
+    """`int(2.5)` is 2: `PDSMConfig.from_options(iterations=2.5)` ran 2 iterations, `GymnasiumModel(env,
+    horizon=2.5)` and `toy_text_mdp(env, 2.5)` built horizon 2, and `sampled_label_threshold(1.0, 2.5)` counted 2
+    pairs, each without a word.  A count must be an integer."""
+    from robrel_torch.training.sampled_labels import sampled_label_threshold
+
+    for kw in ({"iterations": 2.5}, {"iterations": 2.5, "step_size": 0.1}, {"iterations": "7"}):
+        with pytest.raises(InputDataError, match="iterations must be a positive integer"):
+            PDSMConfig.from_options(**kw)
+    assert PDSMConfig.from_options(iterations=7, step_size=0.1).iterations == 7
+    with pytest.raises(InputDataError, match="pairs must be an integer >= 1, got 2.5"):
+        sampled_label_threshold(1.0, 2.5)
+    with pytest.raises(InputDataError, match="confidence must be in"):
+        sampled_label_threshold(1.0, 3, confidence="0.9")
+    assert sampled_label_threshold(1.0, 3) == pytest.approx(math.log(3 / 0.05 - 1.0))
