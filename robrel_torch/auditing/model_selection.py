@@ -233,8 +233,7 @@ def compare_assertions(
     if not isinstance(assertions, (list, tuple)) or not all(isinstance(a, Assertion) for a in assertions):
         raise InputDataError("compare_assertions: assertions must be a list of Assertion (as_recorded(), "
                              "suboptimal_expert(t), ..., or default_assertions(data))")
-    if method != "auto":
-        check_choice(method, "method", METHODS)
+    check_choice(method, "method", METHODS)
     check_config(config)
     if not assertions:
         raise InputDataError("compare_assertions: give at least one assertion")

@@ -44,7 +44,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.device import check_device
 from ..model.tensor_input import as_tensor, is_real
-from ..model.scalar_input import check_choice, check_flag, check_int, check_seed, check_shape
+from ..model.scalar_input import check_choice, check_flag, check_generator, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from .forward_model import ForwardModel, model_shape
 from ..model.mdp import TabularMDP
@@ -211,8 +211,8 @@ def rf_express(
     check_flag(progress, "progress")
     if generator is None:
         generator = torch.Generator().manual_seed(0 if seed is None else check_seed(seed))
-    elif not isinstance(generator, torch.Generator):
-        raise InputDataError(f"generator must be a torch.Generator, got {type(generator).__name__}")
+    else:
+        check_generator(generator)
     log = _EpisodeLog(H, S, A, check_device(device) or torch.device("cpu"))
     clip_sampling = sampling == "clipped"
     W_sample = torch.full((H, S, A), float(H), dtype=torch.float64, device=log.counts.device)

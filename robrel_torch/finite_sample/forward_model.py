@@ -46,7 +46,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.tensor_input import as_tensor
-from ..model.scalar_input import check_choice, check_flag, check_int, check_seed, check_shape
+from ..model.scalar_input import check_choice, check_flag, check_generator, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
 from ..model.mdp import TabularMDP
 
@@ -155,8 +155,7 @@ class TabularSimulator:
         Returns a :class:`TrajectoryData` with ``states, actions (n, H)`` and ``final_states (n,)``.
         """
         n = check_int(n, f"{name}: the number of rollouts")
-        if not isinstance(generator, torch.Generator):
-            raise InputDataError(f"{name}: generator must be a torch.Generator, got {type(generator).__name__}")
+        check_generator(generator, f"{name}: generator")
         H, S, A = self.mdp.shape
         pol = check_policy(policy, (H, S, A)).cpu()
         states = torch.empty(n, H, dtype=torch.int64)
@@ -309,8 +308,7 @@ def collect(
     ``generator`` too.  Returns ``states, actions (n, H)``, ``final_states (n,)``.
     """
     n = check_int(n, f"{name}: the number of rollouts")
-    if not isinstance(generator, torch.Generator):
-        raise InputDataError(f"{name}: generator must be a torch.Generator, got {type(generator).__name__}")
+    check_generator(generator, f"{name}: generator")
     H, S, A = model_shape(model)
     pol = check_policy(policy, (H, S, A)).cpu()
     seeds = torch.randint(0, 2**62, (n,), generator=generator).tolist()

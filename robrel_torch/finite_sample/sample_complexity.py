@@ -146,7 +146,7 @@ def sample_complexity(
     try:
         base = S * A * H ** 3 / eps_est ** 2
         n_float, N_float = base * log_term, base * (S + log_term)
-        tp = theorem_parameters(eps, x, (H, S, A), max(m, 0))
+        tp = theorem_parameters(eps, x, (H, S, A), m)
         finite = all(math.isfinite(v) for v in (n_float, N_float, tp.iterations, tp.radius))
     except (OverflowError, ZeroDivisionError):
         finite = False

@@ -24,7 +24,6 @@ A feasible set is immutable: every method returns a new one (sharing unchanged t
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from functools import cached_property
 from typing import Sequence
@@ -40,7 +39,7 @@ from .feedback import Demonstration, LinearFeedback, PolicyComparison, Trajector
 from .mdp import occupancy, optimal_return
 from .rewards import MAX_REWARD, RewardSpace
 from .sparse_dynamics import SparseTransitions, auto_dynamics
-from .tensor_input import is_real
+from .scalar_input import check_real
 
 __all__ = ["FeasibleSet", "LEAST_CHUNK", "require_feasible_set"]
 
@@ -552,8 +551,7 @@ class FeasibleSet:
     def contains(self, theta: Tensor, tol: float = 1e-6) -> Tensor:
         """``(*E, *batch)`` bool: ``theta`` is in the box and every constraint holds, both up to ``tol``."""
         theta = self.space.read_theta(theta)
-        if not (is_real(tol) and math.isfinite(tol) and tol >= 0):
-            raise InputDataError(f"tol must be a finite number >= 0, got {tol!r}")
+        check_real(tol, "tol", low_open=False)
         with torch.no_grad():
             return (self.violation(theta) <= tol) & self.space.contains(theta, tol)
 

@@ -21,7 +21,7 @@ from ..errors import InputDataError
 from .tensor_input import is_integer, is_real
 
 __all__ = ["check_int", "check_real", "check_flag", "check_choice", "check_shape", "check_seed", "check_float_dtype",
-           "SEED_RANGE", "INT64_MAX"]
+           "check_generator", "SEED_RANGE", "INT64_MAX"]
 
 #: What ``torch.Generator.manual_seed`` takes: a 64-bit integer, signed or unsigned.
 SEED_RANGE = (-(2 ** 63), 2 ** 64 - 1)
@@ -86,6 +86,13 @@ def check_shape(shape: object, name: str = "shape") -> tuple[int, int, int]:
 def check_seed(seed: object, name: str = "seed") -> int:
     """``seed`` is an integer that ``torch.Generator.manual_seed`` takes (:data:`SEED_RANGE`)."""
     return check_int(seed, name, low=SEED_RANGE[0], high=SEED_RANGE[1])
+
+
+def check_generator(generator: object, name: str = "generator") -> torch.Generator:
+    """``generator`` is a ``torch.Generator`` (the seeded draws of the samplers and generators)."""
+    if not isinstance(generator, torch.Generator):
+        raise InputDataError(f"{name} must be a torch.Generator, got {type(generator).__name__}")
+    return generator
 
 
 def check_float_dtype(dtype: object, name: str = "dtype") -> torch.dtype:

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
-from ..model.scalar_input import check_int, check_seed, check_shape
+from ..model.scalar_input import check_generator, check_int, check_seed, check_shape
 from ..model.tensor_input import is_real
 from ..model.feedback import Demonstration, LinearFeedback, PolicyComparison, TrajectoryComparisons
 from ..model.mdp import TabularMDP, backward_induction, occupancy
@@ -24,16 +24,11 @@ from ..model.rewards import RewardSpace
 __all__ = ["random_mdp", "random_policy", "sample_trajectories", "RandomProblem", "random_problem", "chain_mdp"]
 
 
-def _check_generator(generator: object) -> None:
-    if not isinstance(generator, torch.Generator):
-        raise InputDataError(f"generator must be a torch.Generator, got {type(generator).__name__}")
-
-
 def random_mdp(S: int, A: int, H: int, *, generator: torch.Generator, successors: int | None = None,
                dtype: torch.dtype = torch.float64) -> TabularMDP:
     """Stage-dependent random MDP; ``successors`` limits each ``(h, s, a)`` to that many next states."""
     H, S, A = check_shape((H, S, A), "random_mdp: (H, S, A)")
-    _check_generator(generator)
+    check_generator(generator)
     if successors is not None:
         successors = check_int(successors, "random_mdp: successors")
     logits = torch.rand(H, S, A, S, generator=generator, dtype=dtype) ** 2
@@ -67,7 +62,7 @@ def random_policy(S: int, A: int, H: int, *, generator: torch.Generator, dtype: 
                   deterministic: bool = False) -> Tensor:
     """A random stochastic policy ``(H, S, A)`` (one-hot when ``deterministic``)."""
     H, S, A = check_shape((H, S, A), "random_policy: (H, S, A)")
-    _check_generator(generator)
+    check_generator(generator)
     if deterministic:
         idx = torch.randint(A, (H, S), generator=generator)
         return torch.nn.functional.one_hot(idx, A).to(dtype)

@@ -291,15 +291,16 @@ class RobustAuditor(nn.Module):
 
     def penalty(self, theta: Tensor) -> Tensor:
         """``sum_i relu(g_i(theta))`` over the feedback constraints, for ``theta (*E, k)`` -> ``(*E,)``."""
-        vals = self.feasible_set.values(self.space.read_theta(theta))
+        vals = self.feasible_set.values(theta)
         return torch.relu(vals).sum(-1)
 
     def contains(self, theta: Tensor, tol: float = 1e-6) -> bool:
-        return bool(self.feasible_set.contains(self.space.read_theta(theta), tol))
+        return bool(self.feasible_set.contains(theta, tol))
 
     def implied_estimate(self, theta: Tensor) -> Tensor:
         """``x = <d^pi1 - d^pi2, r(theta)>``, differentiable in ``theta (*E, k)``."""
-        return (self.space.reward(self.space.read_theta(theta)) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
+        space = self.feasible_set.space
+        return (space.reward(space.read_theta(theta)) * (self.d_pi1 - self.d_pi2)).sum((-3, -2, -1))
 
     def report(self, x: Tensor | Sequence[float] | None = None) -> AuditReport:
         """An :class:`~robrel_torch.auditing.audit_report.AuditReport` of the latest bounds, with the

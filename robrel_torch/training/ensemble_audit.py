@@ -21,7 +21,7 @@ from torch import Tensor
 from ..auditing.audit_report import AuditReport, RewardEstimate
 from ..auditing.pipeline import audit
 from ..errors import InputDataError
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
 from ..model.tensor_input import as_tensor
 from .reward_nets import EnsembleTables
 
@@ -76,8 +76,7 @@ def audit_ensemble(feasible_set: FeasibleSet, d_pi1: Tensor, d_pi2: Tensor, tabl
     Raises:
         InputDataError: a batch of feasible sets, or tables that are not ``(K, H, S, A)`` with ``K >= 1``.
     """
-    if not isinstance(feasible_set, FeasibleSet):
-        raise InputDataError(f"audit_ensemble: feasible_set must be a FeasibleSet, got {type(feasible_set).__name__}")
+    require_feasible_set(feasible_set, "audit_ensemble")
     if feasible_set.batch_shape != ():
         raise InputDataError("audit_ensemble: takes a single feasible set")
     members = tables.members if isinstance(tables, EnsembleTables) else as_tensor(tables, "tables")
