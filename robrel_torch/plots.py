@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping as MappingABC
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -19,6 +20,10 @@ import torch
 from torch import Tensor
 
 from .errors import InputDataError
+from .io.csv_table import read_table
+from .io.path_input import as_path
+from .model.scalar_input import check_int
+from .model.tensor_input import as_tensor
 from .solvers.result import BoundResult
 
 __all__ = ["plot_feasible_set", "feasible_set_figure", "plot_item_maps", "plot_pdsm_trajectories", "plot_assertions",
@@ -26,6 +31,69 @@ __all__ = ["plot_feasible_set", "feasible_set_figure", "plot_item_maps", "plot_p
 
 ITEM_LETTERS = ("B", "S", "T", "N")
 LANE_LETTERS = ("L", "C", "R")
+#: The most steps :func:`read_item_maps` reads without a ``horizon`` (one text cell per step and lane is drawn).
+MAX_MAP_STEPS = 1000
+
+
+# ---------------------------------------------------------------------- argument checks
+def _where(function: str, name: str) -> str:
+    return f"{function}: {name}"
+
+
+def _text(value: object, function: str, name: str) -> str:
+    if not isinstance(value, str):
+        raise InputDataError(f"{_where(function, name)}: expected a string, got {type(value).__name__}")
+    return value
+
+
+def _names(value: object, function: str, name: str, count: int | None = None) -> list[str]:
+    """A sequence of strings (``count`` of them when given); a bare string is not one."""
+    ok = isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value)
+    if not ok or (count is not None and len(value) != count):  # type: ignore[arg-type]
+        what = f"{count} strings" if count is not None else "a list of strings"
+        raise InputDataError(f"{_where(function, name)}: expected {what}, got {value!r}")
+    return list(value)  # type: ignore[arg-type]
+
+
+def _mapping(value: object, function: str, name: str, *, empty: bool = False) -> Mapping:
+    if not isinstance(value, MappingABC) or not all(isinstance(k, str) for k in value):
+        raise InputDataError(f"{_where(function, name)}: expected a mapping from names (strings), got "
+                             f"{type(value).__name__}")
+    if not value and not empty:
+        raise InputDataError(f"{_where(function, name)}: expected at least one entry, got none")
+    return value
+
+
+def _finite(values: object, function: str, name: str, shape: tuple[int, ...] | None = None) -> Tensor:
+    """Finite numbers as a float64 CPU tensor (of ``shape`` when given; ``-1`` is any length)."""
+    t = as_tensor(values, _where(function, name))
+    if t.dtype == torch.bool or t.is_complex() or (t.numel() and not bool(torch.isfinite(t.double()).all())):
+        raise InputDataError(f"{_where(function, name)}: expected finite real numbers")
+    t = t.detach().to("cpu", torch.float64)
+    if shape is not None and (t.dim() != len(shape) or any(w not in (-1, n) for n, w in zip(t.shape, shape))):
+        want = "(" + ", ".join("n" if w == -1 else str(w) for w in shape) + ("," if len(shape) == 1 else "") + ")"
+        raise InputDataError(f"{_where(function, name)}: expected shape {want}, got {tuple(t.shape)}")
+    return t
+
+
+def _limits(limits: object, function: str) -> tuple[list[float], list[float]]:
+    """``(lower, upper)``, three finite numbers each, ``lower < upper``."""
+    if not (isinstance(limits, (list, tuple)) and len(limits) == 2):
+        raise InputDataError(f"{function}: limits: expected (lower, upper), three numbers each, got {limits!r}")
+    lower, upper = (_finite(v, function, f"limits[{i}]", (3,)) for i, v in enumerate(limits))
+    if not bool((lower < upper).all()):
+        raise InputDataError(f"{function}: limits: expected lower < upper on every axis, got {lower.tolist()} and "
+                             f"{upper.tolist()}")
+    return lower.tolist(), upper.tolist()
+
+
+def _bound_result(value: object, function: str, name: str) -> BoundResult:
+    if not isinstance(value, BoundResult):
+        raise InputDataError(f"{_where(function, name)}: expected a BoundResult, got {type(value).__name__}")
+    if value.value.numel() != 1:
+        raise InputDataError(f"{_where(function, name)}: expected the result of a single audit, got a batch of "
+                             f"shape {tuple(value.value.shape)}")
+    return value
 
 
 def _pyplot():
@@ -37,6 +105,44 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _item_grids(maps: object) -> dict[str, Tensor]:
+    """``{environment: (H, 3)}`` integer grids with items in ``0..3`` (B, S, T, N), at least one step each."""
+    fn = "plot_item_maps"
+    grids = {}
+    for name, grid in _mapping(maps, fn, "maps").items():
+        g = _finite(grid, fn, f"maps[{name!r}]", (-1, 3))
+        if g.shape[0] == 0 or not bool(((g == g.round()) & (g >= 0) & (g <= 3)).all()):
+            raise InputDataError(f"{fn}: maps[{name!r}]: expected at least one step of items 0..3 (B, S, T, N)")
+        grids[name] = g.to(torch.int64)
+    return grids
+
+
+def _start_lanes(starts: object) -> dict[str, int]:
+    """``{environment: lane}``, lanes ``0..2`` (L, C, R); ``None`` is none."""
+    if starts is None:
+        return {}
+    return {n: check_int(lane, f"plot_item_maps: starts[{n!r}]", low=0, high=2)
+            for n, lane in _mapping(starts, "plot_item_maps", "starts", empty=True).items()}
+
+
+def _bands(bands: object, lines: Mapping[str, list[float]]) -> dict[str, tuple[list[float], list[float]]]:
+    """``{strategy: (low, high)}`` for strategies of ``lines``, two equally long sequences each; ``None`` is none."""
+    fn = "plot_query_curves"
+    if bands is None:
+        return {}
+    out = {}
+    for name, band in _mapping(bands, fn, "bands", empty=True).items():
+        if name not in lines:
+            raise InputDataError(f"{fn}: bands[{name!r}]: no such curve (curves: {', '.join(lines)})")
+        if not (isinstance(band, (list, tuple)) and len(band) == 2):
+            raise InputDataError(f"{fn}: bands[{name!r}]: expected (low, high), got {type(band).__name__}")
+        lo, hi = (_finite(v, fn, f"bands[{name!r}][{i}]", (-1,)).tolist() for i, v in enumerate(band))
+        if len(lo) != len(hi):
+            raise InputDataError(f"{fn}: bands[{name!r}]: low has {len(lo)} values and high {len(hi)}")
+        out[name] = (lo, hi)
+    return out
 
 
 #: How :func:`plot_feasible_set` marks a reward: colour, marker, size.  Markers are drawn above the point
@@ -55,10 +161,10 @@ def plot_feasible_set(feasible: Tensor, markers: Mapping[str, Tensor], path: str
     The markers (:data:`MARKER_STYLES`) are drawn on top of the cloud, the robust reward last, so a
     reward inside the feasible set stays visible.
     """
+    out = as_path(path, "plot_feasible_set: path")
     plt = _pyplot()
     fig, _ = feasible_set_figure(feasible, markers, axis_names=axis_names, title=title, max_points=max_points,
                                  limits=limits)
-    out = Path(path)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -68,10 +174,18 @@ def feasible_set_figure(feasible: Tensor, markers: Mapping[str, Tensor], *, axis
                         title: str = "feasible set", max_points: int = 20000,
                         limits: tuple[Sequence[float], Sequence[float]] = ((0, 0, 0), (1, 1, 1))):
     """The figure of :func:`plot_feasible_set`: ``(figure, 3-D axes)`` (the caller closes it)."""
-    if feasible.dim() != 2 or feasible.shape[1] != 3:
-        raise InputDataError(f"plot_feasible_set: needs points of shape (F, 3), got {tuple(feasible.shape)}")
+    fn = "plot_feasible_set"
+    pts = _finite(feasible, fn, "feasible", (-1, 3))
+    points = {n: _finite(v, fn, f"markers[{n!r}]").reshape(-1) for n, v in _mapping(markers, fn, "markers",
+                                                                                     empty=True).items()}
+    for n, th in points.items():
+        if th.numel() != 3:
+            raise InputDataError(f"{fn}: markers[{n!r}]: expected 3 reward parameters, got {th.numel()}")
+    axis_names = _names(axis_names, fn, "axis_names", 3)
+    title = _text(title, fn, "title")
+    max_points = check_int(max_points, f"{fn}: max_points")
+    (x0, y0, z0), (x1, y1, z1) = _limits(limits, fn)
     plt = _pyplot()
-    pts = feasible.detach().cpu()
     if pts.shape[0] > max_points:
         idx = torch.randperm(pts.shape[0], generator=torch.Generator().manual_seed(0))[:max_points]
         pts = pts[idx]
@@ -81,14 +195,13 @@ def feasible_set_figure(feasible: Tensor, markers: Mapping[str, Tensor], *, axis
     ax = fig.add_subplot(projection="3d", computed_zorder=False)
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=6, alpha=0.25, color="orange", label="feasible set",
                depthshade=False, zorder=1)
-    order = sorted(markers, key=lambda n: n == "robust")  # the robust reward last, on top
+    order = sorted(points, key=lambda n: n == "robust")  # the robust reward last, on top
     for z, name in enumerate(order, start=3):
         color, marker, size = MARKER_STYLES.get(name, (None, "D", 70))
-        th = torch.as_tensor(markers[name]).reshape(-1).cpu()
+        th = points[name]
         ax.scatter([th[0]], [th[1]], [th[2]], s=size, color=color, marker=marker, label=name, depthshade=False,
                    edgecolors="white", linewidths=1.0, zorder=z)
     ax.set_xlabel(axis_names[0]); ax.set_ylabel(axis_names[1]); ax.set_zlabel(axis_names[2])
-    (x0, y0, z0), (x1, y1, z1) = limits
     ax.set_xlim(x0, x1); ax.set_ylim(y0, y1); ax.set_zlim(z0, z1)
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
@@ -98,14 +211,17 @@ def feasible_set_figure(feasible: Tensor, markers: Mapping[str, Tensor], *, axis
 
 def plot_item_maps(maps: Mapping[str, Tensor], path: str | Path, *, starts: Mapping[str, int] | None = None) -> Path:
     """One panel per environment: items ``(H, 3)`` (step x lane, values 0..3 = B, S, T, N); ``starts`` marks the start lane."""
+    out = as_path(path, "plot_item_maps: path")
+    grids = _item_grids(maps)
+    starts = _start_lanes(starts)
     plt = _pyplot()
-    names = list(maps)
+    names = list(grids)
     fig, axes = plt.subplots(1, len(names), figsize=(3.2 * len(names), 3.4), squeeze=False)
     palette = ["#d62728", "#1f77b4", "#2ca02c", "#f0f0f0"]
     from matplotlib.colors import ListedColormap
 
     for ax, name in zip(axes[0], names):
-        grid = torch.as_tensor(maps[name]).to(torch.int64)
+        grid = grids[name]
         H = grid.shape[0]
         ax.imshow(grid.flip(0).numpy(), cmap=ListedColormap(palette), vmin=0, vmax=3, aspect="auto")
         for h in range(H):
@@ -118,7 +234,6 @@ def plot_item_maps(maps: Mapping[str, Tensor], path: str | Path, *, starts: Mapp
         ax.set_ylabel("step")
         ax.set_title(name)
     fig.tight_layout()
-    out = Path(path)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -127,6 +242,11 @@ def plot_item_maps(maps: Mapping[str, Tensor], path: str | Path, *, starts: Mapp
 def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *,
                            names: Sequence[str] | None = None) -> Path:
     """Iterates ``theta_k`` and objective over iterations for both bounds (2 x 2 panels)."""
+    fn = "plot_pdsm_trajectories"
+    lo, hi = _bound_result(lo, fn, "lo"), _bound_result(hi, fn, "hi")
+    out = as_path(path, f"{fn}: path")
+    if names is not None:
+        names = _names(names, fn, "names")
     if lo.history is None or hi.history is None:
         raise InputDataError("plot_pdsm_trajectories: the results carry no history (LP results)")
     plt = _pyplot()
@@ -136,7 +256,7 @@ def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *
         th = h.theta.reshape(h.theta.shape[0], -1)
         k = th.shape[1]
         for j in range(min(k, 10)):
-            axes[0, col].plot(h.iteration, th[:, j], label=(names[j] if names else f"theta[{j}]"))
+            axes[0, col].plot(h.iteration, th[:, j], label=(names[j] if names and j < len(names) else f"theta[{j}]"))
         axes[0, col].set_title(f"iterates r_hat_{label},k ({res.method}, {res.iterations} iterations)")
         axes[0, col].legend(fontsize=8)
         axes[1, col].plot(h.iteration, h.objective, color="k")
@@ -145,7 +265,6 @@ def plot_pdsm_trajectories(lo: BoundResult, hi: BoundResult, path: str | Path, *
         axes[1, col].set_ylabel("objective ΔJ")
         axes[1, col].legend(fontsize=8)
     fig.tight_layout()
-    out = Path(path)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -155,6 +274,14 @@ def plot_assertions(selection, path: str | Path, *, title: str = "model selectio
                     xlabel: str = "J^pi1 - J^pi2") -> Path:
     """One row per assertion of a :class:`~robrel_torch.auditing.model_selection.ModelSelection`: the interval
     ``[m, M]``, the robust estimate, the uninformativeness as text; an empty feasible set is marked ``empty``."""
+    from .auditing.model_selection import ModelSelection
+
+    fn = "plot_assertions"
+    if not isinstance(selection, ModelSelection):
+        raise InputDataError(f"{fn}: selection: expected a ModelSelection (compare_assertions' result), got "
+                             f"{type(selection).__name__}")
+    out = as_path(path, f"{fn}: path")
+    title, xlabel = _text(title, fn, "title"), _text(xlabel, fn, "xlabel")
     plt = _pyplot()
     rows = list(selection.rows)
     fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(rows) + 1.4))
@@ -173,7 +300,6 @@ def plot_assertions(selection, path: str | Path, *, title: str = "model selectio
     ax.margins(x=0.15)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
-    out = Path(path)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -185,43 +311,58 @@ def plot_query_curves(curves: Mapping[str, Sequence[float]], path: str | Path, *
                       ylabel: str = "uninformativeness (M - m) / 2") -> Path:
     """The uninformativeness ``I`` after ``0, 1, 2, ...`` answered queries, one line per strategy (``bands``:
     optional ``(low, high)`` per strategy, drawn shaded, e.g. the spread over random seeds)."""
+    fn = "plot_query_curves"
+    out = as_path(path, f"{fn}: path")
+    lines = {n: _finite(ys, fn, f"curves[{n!r}]", (-1,)).tolist() for n, ys in _mapping(curves, fn, "curves").items()}
+    shades = _bands(bands, lines)
+    title, ylabel = _text(title, fn, "title"), _text(ylabel, fn, "ylabel")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name, ys in curves.items():
-        line, = ax.plot(range(len(ys)), list(ys), marker="o", ms=3, label=name)
-        if bands and name in bands:
-            lo, hi = bands[name]
-            ax.fill_between(range(len(lo)), list(lo), list(hi), color=line.get_color(), alpha=0.15)
+    for name, ys in lines.items():
+        line, = ax.plot(range(len(ys)), ys, marker="o", ms=3, label=name)
+        if name in shades:
+            lo, hi = shades[name]
+            ax.fill_between(range(len(lo)), lo, hi, color=line.get_color(), alpha=0.15)
     ax.set_xlabel("queries answered")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    out = Path(path)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
 
 
-def read_item_maps(path: str | Path) -> dict[str, Tensor]:
-    """``maps.csv`` (columns ``environment, step, lane, item``; the road bundle's extra file) -> ``{env: (H, 3)}``."""
-    import pandas as pd
+def read_item_maps(path: str | Path, *, horizon: int | None = None) -> dict[str, Tensor]:
+    """``maps.csv`` (columns ``environment, step, lane, item``; the road bundle's extra file) -> ``{env: (H, 3)}``.
 
-    try:
-        df = pd.read_csv(path)
-    except (OSError, ValueError) as exc:
-        raise InputDataError(f"{path}: cannot read item maps ({exc})") from None
-    missing = {"environment", "step", "lane", "item"} - set(df.columns)
-    if missing:
-        raise InputDataError(f"{path}: missing column(s) {sorted(missing)}")
+    Each row gives the item (``0..3`` = B, S, T, N) at one step and lane (``0..2`` = L, C, R); a cell no row gives
+    is ``N`` (no item), and a map has ``H`` = its last step + 1 steps.  Steps are ``0..horizon - 1`` (at most
+    :data:`MAX_MAP_STEPS` without a ``horizon``); a cell given twice, an empty file, or a cell that is not an
+    integer in its range is an :class:`~robrel_torch.errors.InputDataError` naming the file, row and column.
+    """
+    where = as_path(path, "read_item_maps: path")
+    steps = MAX_MAP_STEPS if horizon is None else check_int(horizon, "read_item_maps: horizon")
+    table = read_table(where, str(where), ("environment", "step", "lane", "item"))
+    if not len(table):
+        raise InputDataError(f"{where}: no rows; expected one row per environment, step and lane")
+    cells: dict[str, dict[tuple[int, int], tuple[int, int]]] = {}
+    for row, c in table.rows:
+        env = table.text(row, c, "environment")
+        key = (table.integer(row, c, "step", upper=steps, what="step"),
+               table.integer(row, c, "lane", upper=3, what="lane"))
+        item = table.integer(row, c, "item", upper=4, what="item")
+        if key in cells.setdefault(env, {}):
+            raise table.error(row, None, f"environment {env!r}, step {key[0]}, lane {key[1]} is given twice "
+                                         f"(first at row {cells[env][key][0]})")
+        cells[env][key] = (row, item)
     out = {}
-    for env, g in df.groupby("environment", sort=False):
-        H = int(g["step"].max()) + 1
-        grid = torch.full((H, 3), 3, dtype=torch.int64)
-        for s, lane, item in zip(g["step"], g["lane"], g["item"]):
-            grid[int(s), int(lane)] = int(item)
-        out[str(env)] = grid
+    for env, given in cells.items():
+        grid = torch.full((max(s for s, _ in given) + 1, 3), 3, dtype=torch.int64)
+        for (step, lane), (_, item) in given.items():
+            grid[step, lane] = item
+        out[env] = grid
     return out
 
 
@@ -259,6 +400,8 @@ def _audit_figures(bundle, fs, out: Path, method: str, config, grid_step: float)
     c = bundle.d1 - bundle.d2
     if bundle.application == "reward":
         return _reward_figures(bundle, fs, out, method, config, grid_step)
+    maps_csv = Path(bundle.path) / "maps.csv"
+    maps = read_item_maps(maps_csv, horizon=fs.space.shape[0]) if maps_csv.is_file() else None  # read before solving
     lo, hi = solve_bounds(fs, c, method=method, config=config)
     written = []
     if lo.history is not None and hi.history is not None:
@@ -272,10 +415,9 @@ def _audit_figures(bundle, fs, out: Path, method: str, config, grid_step: float)
         written.append(plot_feasible_set(grid.feasible, markers, out / "feasible_set.png",
                                          title=f"feasible set (grid step {grid_step}), m={float(lo.value):.3f}, "
                                                f"M={float(hi.value):.3f}"))
-    maps_csv = Path(bundle.path) / "maps.csv"
-    if maps_csv.is_file():
-        maps = read_item_maps(maps_csv)
+    if maps is not None:
         starts = {n: int(bundle.environments[n].initial.argmax()) // 4 for n in maps if n in bundle.environments}
+        starts = {n: lane for n, lane in starts.items() if lane < 3}  # the road's encoding: state = 4 * lane + item
         written.append(plot_item_maps(maps, out / "maps.png", starts=starts))
     return written
 

@@ -44,11 +44,14 @@ def run(args: argparse.Namespace) -> int:
     bundle = read_bundle(root)
     plan = command_plan(bundle, args.settings, {"method": args.method, "iterations": args.iterations,
                                                 "step_size": args.step_size})
-    paths = bundle_figures(bundle, out, audit=args.audit, method=plan.method, config=plan.config,
-                           grid_step=args.grid_step, threads=args.threads)
+    try:
+        paths = bundle_figures(bundle, out, audit=args.audit, method=plan.method, config=plan.config,
+                               grid_step=args.grid_step, threads=args.threads)
+    except BaseException:
+        _remove_if_new_and_empty(out, existed)  # e.g. a bad maps.csv, found before any figure is drawn
+        raise
     if not paths:
-        if not existed and out.is_dir() and not any(out.iterdir()):
-            out.rmdir()  # created for figures that none of which applies: leave nothing behind
+        _remove_if_new_and_empty(out, existed)  # created for figures none of which applies: leave nothing behind
         raise UsageError(_nothing_to_plot(bundle, plan.method))
     if not any(Path(p).name == "pdsm_trajectories.png" for p in paths):
         print(f"robrel: note: no pdsm_trajectories.png: method {plan.method} records no iterates (--method pdsm "
@@ -56,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     for path in paths:
         print(path)
     return 0
+
+
+def _remove_if_new_and_empty(out: Path, existed: bool) -> None:
+    if not existed and out.is_dir() and not any(out.iterdir()):
+        out.rmdir()
 
 
 def _nothing_to_plot(bundle, method: str) -> str:

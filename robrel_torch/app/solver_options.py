@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Mapping, Sequence
 
 from ..errors import InputDataError
+from ..model.scalar_input import is_choice
 
 __all__ = ["METHODS", "METHOD_OPTIONS", "DEFAULT_CHUNK", "SolverPlan", "Option", "option_layer", "plan_solver",
            "make_config", "command_plan"]
@@ -83,7 +84,7 @@ def plan_solver(layers: Sequence[tuple[str | None, dict[str, Option]]], audits: 
     for method, layer in layers:
         requested = method or requested
         options.update(layer)
-    if requested not in METHODS:
+    if not is_choice(requested, METHODS):
         raise InputDataError(f"method must be one of {METHODS}, got {requested!r}")
     method = requested if requested != "auto" else _auto(audits)
     config = make_config(method, options, chosen=requested == "auto")

@@ -24,7 +24,9 @@ def run(args: argparse.Namespace) -> int:
     (the last stderr line names those audits and why)."""
     from ..io.bundle_read import read_bundle
 
-    b = read_bundle(bundle_root(args.bundle)[0])
+    root = bundle_root(args.bundle)[0]
+    b = read_bundle(root)
+    maps = _maps(root, b.H)
     sp = b.space
     print(f"bundle {args.bundle}: valid (robrel-bundle/1)")
     print(f"  horizon H={b.H}, states S={b.S}, actions A={b.A}")
@@ -35,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
                              or "none"))
     print(f"  policies: {', '.join(b.policies) or 'none'}")
     print(f"  application: {_application(b)}, {len(b.estimates)} estimate(s), {len(b.reward_models)} reward model(s)")
+    if maps is not None:
+        print(f"  maps (maps.csv, for robrel plot): {', '.join(maps)}")
     print(f"  audits: {len(b.audits)}")
     failed = []
     for name, fs in b.audits.items():
@@ -45,6 +49,15 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(failure_line(failed, len(b.audits), "failed the feasibility check"), file=sys.stderr)
     return 1 if failed else 0
+
+
+def _maps(root, horizon: int) -> dict | None:
+    """The road bundle's extra ``maps.csv`` (only ``robrel plot`` draws it), read as the plot reads it; ``None``
+    when the bundle has none."""
+    from ..plots import read_item_maps
+
+    path = root / "maps.csv"
+    return read_item_maps(path, horizon=horizon) if path.is_file() else None
 
 
 def _application(b) -> str:

@@ -30,6 +30,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InfeasibleFeedbackError, InputDataError, SlaterWarning
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.unsatisfiable import raise_if_unsatisfiable
 from ..solvers.lp import lp_size, minimum_total_violation
@@ -148,7 +149,7 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
         InfeasibleFeedbackError: some element is empty (``elements`` lists them) and ``mode``
             does not relax.
     """
-    if mode not in FEASIBILITY_MODES:
+    if not is_choice(mode, FEASIBILITY_MODES):
         raise InputDataError(f"feasibility must be one of {FEASIBILITY_MODES}, got {mode!r}")
     if mode in ("relax", "relax-total"):
         _require_relaxable(fs)

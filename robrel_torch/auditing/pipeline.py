@@ -29,6 +29,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ConvergenceWarning, InputDataError
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import check_occupancy
 from ..model.tensor_input import as_tensor
@@ -159,7 +160,7 @@ def audit_objective(
     est = read_estimates(x)
     thetas = [reward_parameters(fs, rew, i) for i, rew in enumerate(rewards)]
     _check_names(fs, names)
-    if method not in METHODS:
+    if not is_choice(method, METHODS):
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
     if not (isinstance(certify_tol, (int, float)) and certify_tol > 0):
         raise InputDataError(f"certify_tol must be a positive number (units of H), got {certify_tol!r}")

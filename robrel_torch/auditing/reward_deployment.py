@@ -36,8 +36,10 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
+from ..model.tensor_input import as_tensor
 from ..solvers.pdhg import PDHGConfig
 from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import BoundResult, ProgressCallback
@@ -71,7 +73,25 @@ DEPLOYMENT_PDHG_FEASIBILITY_TOL = 5e-4
 def linf_worst_case_loss(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
     """``max_i max(theta_i - lower_i, upper_i - theta_i)``: ``theta (..., k)`` against ranges ``(..., k)``
     (broadcast) -> ``(...)``."""
+    parts = [_real_tensor(v, f"linf_worst_case_loss: {n}") for n, v in
+             (("theta", theta), ("lower", lower), ("upper", upper))]
+    try:
+        shape = torch.broadcast_shapes(*(t.shape for t in parts))
+    except RuntimeError:
+        shape = None
+    if not shape or shape[-1] == 0:
+        raise InputDataError("linf_worst_case_loss: theta, lower and upper must broadcast to (..., k), k >= 1, got shapes "
+                             + ", ".join(str(tuple(t.shape)) for t in parts))
+    theta, lower, upper = parts
     return torch.maximum(theta - lower, upper - theta).amax(-1)
+
+
+def _real_tensor(x: object, name: str) -> Tensor:
+    """``x`` as a tensor of real numbers (integers become float64: a loss is a real number)."""
+    t = as_tensor(x, name)
+    if t.dtype == torch.bool or t.is_complex():
+        raise InputDataError(f"{name}: expected real numbers, got a {t.dtype} tensor")
+    return t if t.is_floating_point() else t.to(torch.float64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,7 +161,7 @@ class RewardDeployment:
         """Worst-case ``L_inf`` loss of rewards ``theta (*q, k)`` (one for every batch element) -> ``(*q, *batch)``;
         with a certificate the certified upper bound (outer ranges)."""
         lower, upper = self._ranges()
-        theta = torch.as_tensor(theta, dtype=lower.dtype, device=lower.device)
+        theta = as_tensor(theta, "theta", dtype=lower.dtype, device=lower.device)
         if theta.dim() == 0 or theta.shape[-1] != lower.shape[-1]:
             raise InputDataError(f"theta: expected shape (*q, {lower.shape[-1]}), got {tuple(theta.shape)}")
         nb = lower.dim() - 1
@@ -163,6 +183,8 @@ def coordinate_objectives(space: RewardSpace) -> Tensor:
     features are linearly independent; otherwise some ``theta_i`` is not determined by the reward and
     cannot be an objective of the bound solvers (an :class:`InputDataError`).
     """
+    if not isinstance(space, RewardSpace):
+        raise InputDataError(f"coordinate_objectives: space must be a RewardSpace, got {type(space).__name__}")
     H, S, A = space.shape
     k = space.dim
     eye = torch.eye(k, dtype=space.dtype, device=space.device)
@@ -259,10 +281,10 @@ def deploy_reward(
     """
     check_audit_arguments(feasible_set, rewards, certify, names, config=config)
     fs = feasible_set if device is None else feasible_set.to(device)
-    if loss not in LOSSES:
+    if not is_choice(loss, LOSSES):
         raise InputDataError(f"loss must be one of {LOSSES}, got {loss!r} (L2 and the trajectory loss L_TR are not "
                              "implemented: the paper gives no method for their Chebyshev centre)")
-    if method not in METHODS:
+    if not is_choice(method, METHODS):
         raise InputDataError(f"method must be one of {METHODS}, got {method!r}")
     thetas = [reward_parameters(fs, rew, i) for i, rew in enumerate(rewards)]
     coords = coordinate_objectives(fs.space)

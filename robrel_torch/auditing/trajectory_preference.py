@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
-from ..model.feasible_set import FeasibleSet
+from ..model.feasible_set import FeasibleSet, require_feasible_set
 from ..model.feedback import Trajectory
 from ..model.tensor_input import as_tensor
 from ..model.trajectory_occupancy import trajectory_occupancy
@@ -44,7 +44,7 @@ def _indices(omega: TrajectoryLike, name: str) -> tuple[Tensor, Tensor]:
 def trajectory_objective(fs: FeasibleSet, omega1: TrajectoryLike, omega2: TrajectoryLike) -> Tensor:
     """``c = d^omega1 - d^omega2``: ``(H, S, A)`` for single trajectories, ``(B, H, S, A)`` for ``(B, H)`` ones
     (which need a batch ``(B,)`` of feasible sets), in the space's dtype and device."""
-    space = fs.space
+    space = require_feasible_set(fs, "trajectory_objective").space
     parts = []
     for name, omega in (("omega1", omega1), ("omega2", omega2)):
         st, ac = _indices(omega, name)

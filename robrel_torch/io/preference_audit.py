@@ -35,6 +35,7 @@ from ..auditing.feasibility import EMPTY_SLACK, warn_if_not_strictly_feasible
 from ..auditing.pipeline import audit_objective
 from ..auditing.row_conflicts import drop_conflicts, row_conflict
 from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError, SlaterWarning
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.btl import band_labels, btl_thresholds, warn_equalities
 from ..model.feedback import LinearFeedback
@@ -70,7 +71,7 @@ class RewardClass:
     radius: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("box", "l2"):
+        if not is_choice(self.kind, ("box", "l2")):
             raise InputDataError(f"--reward must be 'box' or 'l2', got {self.kind!r}")
         if self.kind == "box" and not self.lower < self.upper:
             raise InputDataError(f"--lower {self.lower:g} must be below --upper {self.upper:g}")
@@ -280,7 +281,7 @@ def audit_preferences(log: PreferenceLog, samples: PolicySamples, features: Pair
     Raises:
         InputDataError: bad input (policies, shapes).
     """
-    if relax not in RELAX_MODES:
+    if not is_choice(relax, RELAX_MODES):
         raise InputDataError(f"--relax must be one of {', '.join(RELAX_MODES)}, got {relax!r}")
     p1, p2 = pick_policies(samples, policies)
     s1, s2 = samples.rows_of(p1), samples.rows_of(p2)

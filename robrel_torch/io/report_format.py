@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.scalar_input import is_choice
 from ..model.rewards import RewardSpace
 
 if TYPE_CHECKING:
@@ -172,7 +173,7 @@ def relaxation_entry(mode: str, delta: Tensor, labels: Sequence[str]) -> dict:
     ``{"mode", "total": sum(delta), "relaxed": [{"constraint": label, "delta": d}, ...]}``, the
     constraints raised by more than :data:`RELAXED_ABOVE`, in constraint order.
     """
-    if mode not in RELAX_MODES:
+    if not is_choice(mode, RELAX_MODES):
         raise InputDataError(f"relax: expected one of {', '.join(RELAX_MODES)}, got {mode!r}")
     values = delta.detach().to("cpu", torch.float64).reshape(-1).tolist()
     if len(values) != len(labels):

@@ -37,6 +37,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from .scalar_input import is_choice
 from .mdp import PROBABILITY_TOLERANCE, TabularMDP
 from .rewards import RewardSpace
 from .tensor_input import as_tensor, is_real
@@ -63,7 +64,7 @@ FEEDBACK_NAMES = {"demonstration": "demonstration", "trajectory_comparison": "tr
 def feedback_label(kind: str, index: int) -> str:
     """The default label of the constraint ``index`` (0-based) of a kind: ``feedback_label("policy_comparison", 0)``
     is ``"policy comparison 1"``."""
-    if kind not in FEEDBACK_NAMES:
+    if not is_choice(kind, FEEDBACK_NAMES):
         raise InputDataError(f"feedback kind must be one of {tuple(FEEDBACK_NAMES)}, got {kind!r}")
     return f"{FEEDBACK_NAMES[kind]} {int(index) + 1}"
 

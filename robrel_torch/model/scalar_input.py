@@ -20,8 +20,8 @@ import torch
 from ..errors import InputDataError
 from .tensor_input import is_integer, is_real
 
-__all__ = ["check_int", "check_real", "check_flag", "check_choice", "check_shape", "check_seed", "check_float_dtype",
-           "check_generator", "SEED_RANGE", "INT64_MAX"]
+__all__ = ["check_int", "check_real", "check_flag", "is_choice", "check_choice", "check_shape", "check_seed",
+           "check_float_dtype", "check_generator", "SEED_RANGE", "INT64_MAX"]
 
 #: What ``torch.Generator.manual_seed`` takes: a 64-bit integer, signed or unsigned.
 SEED_RANGE = (-(2 ** 63), 2 ** 64 - 1)
@@ -65,9 +65,15 @@ def check_flag(value: object, name: str, optional: bool = False) -> None:
         raise InputDataError(f"{name} must be true or false{' or None' if optional else ''}, got {value!r}")
 
 
+def is_choice(value: object, choices: Sequence[str]) -> bool:
+    """``value`` is one of the strings ``choices``; a non-string is not (``np.ones(3) in ("a",)`` would raise an
+    "ambiguous truth value" error, and a tensor compares element-wise)."""
+    return isinstance(value, str) and value in choices
+
+
 def check_choice(value: object, name: str, choices: Sequence[str]) -> None:
     """``value`` is one of the strings ``choices``."""
-    if not isinstance(value, str) or value not in choices:
+    if not is_choice(value, choices):
         raise InputDataError(f"{name} must be one of {tuple(choices)}, got {value!r}")
 
 

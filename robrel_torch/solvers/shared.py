@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.tensor_input import as_tensor
 
@@ -33,7 +34,7 @@ def check_senses(senses: Sequence[str]) -> tuple[str, ...]:
     if not senses:
         raise InputDataError("senses: ask for at least one of 'min', 'max'")
     for s in senses:
-        if s not in SENSES:
+        if not is_choice(s, SENSES):
             raise InputDataError(f"sense must be 'min' or 'max', got {s!r}")
     return senses
 

@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from .pdhg import PDHGConfig
 from .pdsm import PDSMConfig
@@ -122,7 +123,7 @@ class _Watch:
 def _config(method: str, config: PDSMConfig | PDHGConfig | None) -> PDSMConfig | PDHGConfig:
     """The slack problem's config: the given one (or the default with :data:`SLATER_ITERATIONS`), its own
     stopping rule and warning off (the watch decides)."""
-    if method not in SLATER_METHODS:
+    if not is_choice(method, SLATER_METHODS):
         raise InputDataError(f"slater_solve: method must be one of {SLATER_METHODS}, got {method!r}")
     if method == "pdsm":
         cfg = config if isinstance(config, PDSMConfig) else PDSMConfig(iterations=SLATER_ITERATIONS)

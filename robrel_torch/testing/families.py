@@ -31,7 +31,7 @@ from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.feedback import Demonstration, PolicyComparison, TrajectoryComparisons
 from ..model.mdp import TabularMDP, backward_induction, occupancy
-from ..model.scalar_input import check_seed, check_shape
+from ..model.scalar_input import check_seed, check_shape, is_choice
 from ..model.rewards import RewardSpace
 from .random_problems import RandomProblem, random_mdp, random_policy
 
@@ -72,9 +72,9 @@ class Family:
     policy_comparisons: int = 10
 
     def __post_init__(self) -> None:
-        if self.expert not in EXPERTS:
+        if not is_choice(self.expert, EXPERTS):
             raise InputDataError(f"family {self.name}: expert must be one of {EXPERTS}, got {self.expert!r}")
-        if self.comparisons not in COMPARISONS:
+        if not is_choice(self.comparisons, COMPARISONS):
             raise InputDataError(f"family {self.name}: comparisons must be one of {COMPARISONS}, "
                                  f"got {self.comparisons!r}")
         if not self.margin > 0:

@@ -50,7 +50,7 @@ from ..errors import InputDataError
 from ..model.device import check_device
 from ..model.mdp import TabularMDP
 from ..model.tensor_input import as_tensor, is_real
-from ..model.scalar_input import check_shape
+from ..model.scalar_input import check_shape, is_choice
 from .observations import ObservationEncoding
 
 __all__ = [
@@ -185,7 +185,7 @@ def _evaluator(net: Any, enc: ObservationEncoding, actions: int, shaping: str | 
         members = [_evaluator(m, enc, actions, shaping, normalization, device) for m in ens.members]
         return lambda *x: torch.stack([ev(*x) for ev in members]).mean(0)
     if _imitation_type(net, "NormalizedRewardNet"):
-        if normalization not in NORMALIZATION:
+        if not is_choice(normalization, NORMALIZATION):
             raise InputDataError(f"{type(net).__name__}: choose normalization='raw' (what predict returns, the base "
                                  "network's output) or 'normalized' (predict_processed with the current running "
                                  f"statistics, not updated); got {normalization!r}")
@@ -201,7 +201,7 @@ def _evaluator(net: Any, enc: ObservationEncoding, actions: int, shaping: str | 
 
         return normalized
     if _imitation_type(net, "ShapedRewardNet"):
-        if shaping not in SHAPING:
+        if not is_choice(shaping, SHAPING):
             raise InputDataError(f"{type(net).__name__}: choose shaping='base' (the base reward network alone) or "
                                  "'shaped' (base + gamma (1 - done) phi(s') - phi(s), an expectation over "
                                  f"transitions=); got {shaping!r}")
@@ -272,7 +272,7 @@ def _table_without_transitions(ev: Evaluator, horizon: int, n_obs: int, actions:
     if not isinstance(done, str):
         raise InputDataError(f"{name}: its output depends on done, and a done tensor depends on the next state: give "
                              "transitions=")
-    if done not in DONE_MODES:
+    if not is_choice(done, DONE_MODES):
         raise InputDataError(f"done: one of {DONE_MODES} or a bool tensor, got {done!r}")
     if done == "last-step":
         table[-1] = at_end

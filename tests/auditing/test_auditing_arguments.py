@@ -4,7 +4,11 @@
 Found by calling each 40 times with one argument replaced by a random wrong value: each case below raised a bare
 `AttributeError`, `TypeError`, `ValueError` or `RuntimeError` before, e.g. `differentiable_bounds(fs, 1, 2)` "'int'
 object has no attribute 'shape'", `grid_bounds(fs, c, chunk=0)` "range() arg 3 must not be zero",
-`compare_assertions(fs, c, ["as recorded"])` "'str' object has no attribute 'name'".
+`compare_assertions(fs, c, ["as recorded"])` "'str' object has no attribute 'name'".  Stop 38 added the reward
+deployment's helpers and the trajectory objective (`linf_worst_case_loss(theta, None, upper)` "unsupported operand
+type(s) for -", `coordinate_objectives(fs)` "'FeasibleSet' object has no attribute 'shape'"), and a NumPy array given
+where a choice is expected (`deploy_reward(fs, loss=np.ones(5))`: "The truth value of an array with more than one
+element is ambiguous").
 """
 
 import numpy as np
@@ -12,8 +16,12 @@ import torch
 
 from robrel_torch.auditing.discretization import grid_bounds
 from robrel_torch.auditing.envelope import differentiable_bounds
+from robrel_torch.auditing.feasibility import check_feasibility
 from robrel_torch.auditing.model_selection import (btl_comparisons, compare_assertions, default_assertions,
                                                    suboptimal_expert)
+from robrel_torch.auditing.pipeline import audit
+from robrel_torch.auditing.reward_deployment import coordinate_objectives, deploy_reward, linf_worst_case_loss
+from robrel_torch.auditing.trajectory_preference import trajectory_objective
 from robrel_torch.auditing.slater_point import slater_point
 from robrel_torch.testing.random_problems import random_problem
 
@@ -51,6 +59,23 @@ CASES = [
     ("slater point: method must be one of", lambda: slater_point(FS, ["lp"])),
     ("slater point: previous must be a SlaterPoint", lambda: slater_point(FS, previous=torch.ones(2))),
     ("slater point: floor must be a finite number", lambda: slater_point(FS, floor=None)),
+    # a NumPy array where a choice is expected raised "The truth value of an array ... is ambiguous"
+    ("loss must be one of", lambda: deploy_reward(FS, loss=np.ones(5))),
+    ("method must be one of", lambda: deploy_reward(FS, method=np.ones(2))),
+    ("feasibility must be one of", lambda: deploy_reward(FS, method="lp", feasibility=np.ones(5))),
+    ("feasibility must be one of", lambda: check_feasibility(FS, torch.ones(2))),
+    ("method must be one of", lambda: audit(FS, P.d_pi1, P.d_pi2, method=np.ones(3))),
+    ("linf_worst_case_loss: lower: expected a tensor of numbers", lambda: linf_worst_case_loss(torch.ones(3), None,
+                                                                                                torch.ones(3))),
+    ("linf_worst_case_loss: theta: expected real numbers", lambda: linf_worst_case_loss(torch.ones(3).bool(),
+                                                                                         torch.zeros(3),
+                                                                                         torch.ones(3))),
+    ("must broadcast to (..., k)", lambda: linf_worst_case_loss(torch.ones(3), torch.zeros(5), torch.ones(3))),
+    ("must broadcast to (..., k), k >= 1", lambda: linf_worst_case_loss(torch.ones(0), torch.zeros(0),
+                                                                         torch.ones(0))),
+    ("coordinate_objectives: space must be a RewardSpace", lambda: coordinate_objectives(FS)),
+    ("trajectory_objective: feasible_set must be a FeasibleSet",
+     lambda: trajectory_objective(None, P.d_pi1, P.d_pi2)),
 ]
 
 

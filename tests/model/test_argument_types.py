@@ -202,3 +202,25 @@ def test_no_silent_truncation_of_a_count():
     with pytest.raises(InputDataError, match="confidence must be in"):
         sampled_label_threshold(1.0, 3, confidence="0.9")
     assert sampled_label_threshold(1.0, 3) == pytest.approx(math.log(3 / 0.05 - 1.0))
+
+
+def test_a_non_string_where_a_choice_is_expected():
+    """`x not in ("min", "max")` with a NumPy array raised "The truth value of an array ... is ambiguous" (NumPy
+    compares element-wise); `model/scalar_input.is_choice` tests the type first, and every choice goes through it."""
+    import numpy as np
+
+    from robrel_torch.model.scalar_input import check_choice, is_choice
+    from robrel_torch.solvers.shared import check_senses
+    from robrel_torch.solvers.slater import slater_solve
+    from robrel_torch.testing.families import Family
+
+    assert is_choice("max", ("min", "max")) and not is_choice(np.array(["max"]), ("min", "max"))
+    assert not is_choice(torch.ones(2), ("min",)) and not is_choice(None, ("min",))
+    fs = random_problem(3, 2, 2, seed=0).feasible_set
+    for build, expected in [
+        (lambda: check_choice(np.ones(3), "mode", ("a", "b")), "mode must be one of ('a', 'b')"),
+        (lambda: check_senses([np.ones(3)]), "sense must be 'min' or 'max'"),
+        (lambda: slater_solve(fs, np.ones(2)), "slater_solve: method must be one of"),
+        (lambda: Family("f", "a family", expert=np.ones(2)), "family f: expert must be one of"),
+    ]:
+        assert_names_argument(expected, build)
