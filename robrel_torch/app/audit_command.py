@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                                                 "time_limit": args.time_limit}, args.chunk_size)
     names = list(bundle.audits)
     chunks = [names[i:i + plan.chunk_size] for i in range(0, len(names), plan.chunk_size)]
-    journal = _journal(args, root, plan, args.certify)
+    journal = _journal(args, root, plan, args.certify, bundle.application)
     try:
         done = _resume(journal, chunks, args.resume)
         by_name = {**done, **_solve(bundle, chunks, done, plan, journal, args)}
@@ -122,17 +122,22 @@ def _check_outputs(args: argparse.Namespace, root: Path) -> None:
         check_writable(Path(val), "the report" if opt == "--json" else "the CSV report")
 
 
-def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan, certify: bool):
-    """The journal of ``--json FILE`` (``None`` without one); ``--certify`` is part of its settings."""
+def _journal(args: argparse.Namespace, root: Path, plan: SolverPlan, certify: bool, application: str):
+    """The journal of ``--json FILE`` (``None`` without one); ``--certify`` is part of its settings, and its
+    entries are checked as report entries of the bundle's ``application`` when resumed."""
+    from functools import partial
+
     from ..io.bundle_paths import bundle_digest
     from ..io.journal import Journal
+    from ..io.report_entry import entry_problem
 
     if args.json in (None, "-"):
         return None
     settings = plan.settings() if args.relax is None else {**plan.settings(), "relax": args.relax}
     if certify:
         settings = {**settings, "certify": True}
-    journal = Journal(Path(args.json), bundle_digest(root), settings)
+    journal = Journal(Path(args.json), bundle_digest(root), settings,
+                      check_entry=partial(entry_problem, application=application))
     if inside(journal.path, root):
         raise UsageError(f"journal {journal.path}: refusing to write inside the bundle directory {root}")
     return journal

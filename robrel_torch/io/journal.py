@@ -25,7 +25,7 @@ import os
 import secrets
 from contextlib import suppress
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 from ..errors import InputDataError
 
@@ -143,8 +143,12 @@ class Journal:
         journal.finish()                             # the journal is removed
     """
 
-    def __init__(self, report: Path, bundle_sha256: str, settings: dict) -> None:
+    def __init__(self, report: Path, bundle_sha256: str, settings: dict, *,
+                 check_entry: Callable[[dict], str | None] | None = None) -> None:
+        """``check_entry``: what is wrong with an entry read back (``None``: nothing), e.g.
+        :func:`~robrel_torch.io.report_entry.entry_problem`; a journal holding such an entry is not resumed."""
         self.report = Path(report)
+        self.check_entry = check_entry
         self.path = self.report.with_name(self.report.name + ".partial.jsonl")
         self.header = {"journal": JOURNAL_FORMAT, "bundle_sha256": bundle_sha256, "settings": settings}
         self.lock_path = self.report.with_name(f".{self.report.name}.lock")
@@ -217,9 +221,17 @@ class Journal:
         records = _parse_lines(text, self.path)
         if not records:
             return {}
-        self._check_header(records[0])
-        return {rec["entry"]["audit"]: rec["entry"] for rec in records[1:]
-                if isinstance(rec, dict) and isinstance(rec.get("entry"), dict) and "audit" in rec["entry"]}
+        self._check_header(records[0][1])
+        entries = {}
+        for line, rec in records[1:]:
+            if not (isinstance(rec, dict) and isinstance(rec.get("entry"), dict) and "audit" in rec["entry"]):
+                continue  # not an entry line: its audit is solved again
+            problem = None if self.check_entry is None else self.check_entry(rec["entry"])
+            if problem:
+                raise JournalError(f"{self.path} line {line}: not a report entry ({problem}; corrupted journal; "
+                                   "delete it or run without --resume)")
+            entries[rec["entry"]["audit"]] = rec["entry"]
+        return entries
 
     def _check_header(self, head) -> None:
         if not isinstance(head, dict) or head.get("journal") != JOURNAL_FORMAT:
@@ -277,8 +289,9 @@ class Journal:
         self.unlock()
 
 
-def _parse_lines(text: str, path: Path) -> list:
-    """The JSON records of a journal's text; a torn last line is dropped (the header never is)."""
+def _parse_lines(text: str, path: Path) -> list[tuple[int, object]]:
+    """The JSON records of a journal's text with their 1-based line numbers; a torn last line is dropped (the
+    header never is)."""
     lines = text.split("\n")
     complete = text.endswith("\n")
     body = lines[:-1] if complete else lines  # the last piece is torn when there is no final newline
@@ -287,7 +300,7 @@ def _parse_lines(text: str, path: Path) -> list:
         if not line.strip():
             continue
         try:
-            parsed.append(json.loads(line))
+            parsed.append((i + 1, json.loads(line)))
         except json.JSONDecodeError:
             if i == len(body) - 1:
                 break  # a torn last line is redone

@@ -84,7 +84,7 @@ class RewardSpace:
     def __post_init__(self) -> None:
         if self.radius is not None:
             r = self.radius
-            if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+            if not _positive(r):  # NumPy scalars are numbers too (``l2_ball`` took them; this had not)
                 raise InputDataError(f"reward space: radius must be a positive finite number, got {r!r}")
             object.__setattr__(self, "radius", float(r))
         if self.lower.dtype not in REWARD_DTYPES or self.upper.dtype != self.lower.dtype:

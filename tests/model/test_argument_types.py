@@ -120,6 +120,10 @@ def test_numpy_scalars_are_numbers():
     assert LPConfig(feasibility_tolerance=np.float32(1e-7)).feasibility_tolerance == pytest.approx(1e-7)
     ball = RewardSpace.l2_ball(torch.ones(H, S, A, 2, dtype=torch.float64), np.float32(2.0))
     assert ball.radius == 2.0
+    direct = RewardSpace(ball.shape, ball.lower, ball.upper, ball.features, np.float32(2.0))  # refused until stop 38
+    assert direct.radius == 2.0 and type(direct.radius) is float
+    with pytest.raises(InputDataError, match="radius must be a positive finite number"):
+        RewardSpace(ball.shape, ball.lower, ball.upper, ball.features, np.float64("nan"))
     with pytest.raises(InputDataError, match="iterations must be a positive integer"):
         PDSMConfig(iterations=np.float64(100.0))  # a float is not a count, in numpy as in Python
     with pytest.raises(InputDataError, match="at most 2\\*\\*63 - 1"):
