@@ -40,6 +40,9 @@ def test_a_failed_audit_ends_stderr_with_one_line(bad, tmp_path, capsys, outputs
     rc2, js, _ = run(capsys, "audit", bad.path, "--method", "lp", "--json", "-")
     entries = json.loads(js)["audits"]
     assert [("error" in e) for e in entries] == [False, True]
+    from robrel_torch.io.report_entry import entry_problem
+
+    assert [entry_problem(e, "policy") for e in entries] == [None, None]
     last = err.strip().splitlines()[-1]
     assert last == _expected_line(entries, 2)
     assert last.startswith("robrel: 1 of 2 audits failed: b (InfeasibleFeedbackError: the feasible set is empty")
@@ -123,4 +126,8 @@ def test_relax_is_part_of_the_journal_settings(bad, tmp_path, capsys, monkeypatc
     assert rc == 2 and "refusing to resume: the settings changed" in err.strip().splitlines()[-1]
     assert run(capsys, "audit", bad.path, "--quiet", "--json", out, "--method", "lp", "--relax", "uniform",
                "--resume")[0] == 0
-    assert "relaxation" in json.loads(out.read_text())["audits"][1]
+    entries = json.loads(out.read_text())["audits"]
+    assert "relaxation" in entries[1]
+    from robrel_torch.io.report_entry import entry_problem
+
+    assert [entry_problem(e, "policy") for e in entries] == [None, None]  # what a resumed journal's lines must be
