@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Sequence
@@ -26,6 +27,9 @@ from torch import Tensor
 from ..errors import InputDataError
 
 __all__ = ["EmbeddingCache", "default_cache_dir", "text_key"]
+
+#: A shard's file name, as :meth:`EmbeddingCache.put` writes it (``00003-4711.npy``; older caches ``00003.npy``).
+_SHARD_NAME = re.compile(r"[0-9]+(-[0-9]+)?\.npy")
 
 
 def default_cache_dir() -> Path:
@@ -52,6 +56,25 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def _index_problem(index: object) -> str | None:
+    """What is wrong with a loaded index (``None``: nothing): ``{"featurizer": str, "shards": [names], "keys": {hash:
+    [shard, row]}}``, shard names plain ``.npy`` file names (never a path), ``0 <= shard < len(shards)``, ``row >= 0``."""
+    if not isinstance(index, dict):
+        return f"expected an object, got {type(index).__name__}"
+    shards, keys = index.get("shards"), index.get("keys")
+    if not isinstance(shards, list) or not all(isinstance(n, str) and _SHARD_NAME.fullmatch(n) for n in shards):
+        return "'shards': expected a list of .npy file names"
+    if not isinstance(keys, dict):
+        return "'keys': expected an object"
+    for key, hit in keys.items():
+        ok = (isinstance(hit, list) and len(hit) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
+                                                               for v in hit) and 0 <= hit[0] < len(shards)
+              and hit[1] >= 0)
+        if not ok:
+            return f"'keys': entry {key[:16]}... is {hit!r}, expected [shard, row] with shard in 0..{len(shards) - 1}"
+    return None
+
+
 class EmbeddingCache:
     """Embeddings on disk under ``root`` (created on the first put); :meth:`get` and :meth:`put` by featurizer id."""
 
@@ -71,6 +94,9 @@ class EmbeddingCache:
             index = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise InputDataError(f"embedding cache {path}: unreadable index ({exc}); delete the folder to rebuild it") from None
+        problem = _index_problem(index)
+        if problem:
+            raise InputDataError(f"embedding cache {path}: damaged index ({problem}); delete the folder to rebuild it")
         if index.get("featurizer") != featurizer_id:
             raise InputDataError(f"embedding cache {path}: belongs to featurizer {index.get('featurizer')!r}, "
                                  f"expected {featurizer_id!r}")
@@ -81,10 +107,14 @@ class EmbeddingCache:
         if key not in self._shards:
             path = self._folder(featurizer_id) / name
             try:
-                self._shards[key] = np.load(path, allow_pickle=False, mmap_mode="r")
+                array = np.load(path, allow_pickle=False, mmap_mode="r")
             except (OSError, ValueError) as exc:
                 raise InputDataError(f"embedding cache {path}: unreadable shard ({exc}); delete the folder "
                                      "to rebuild it") from None
+            if array.ndim != 2 or not np.issubdtype(array.dtype, np.floating):
+                raise InputDataError(f"embedding cache {path}: damaged shard (an array {array.dtype} of shape "
+                                     f"{array.shape}, expected floating vectors (n, k)); delete the folder to rebuild it")
+            self._shards[key] = array
         return self._shards[key]
 
     def get(self, featurizer_id: str, texts: Sequence[str]) -> dict[str, Tensor]:
@@ -96,7 +126,12 @@ class EmbeddingCache:
             hit = index["keys"].get(text_key(featurizer_id, text))
             if hit is not None:
                 shard, row = hit
-                out[text] = torch.from_numpy(np.array(self._shard(featurizer_id, index["shards"][shard])[row]))
+                vectors = self._shard(featurizer_id, index["shards"][shard])
+                if row >= vectors.shape[0]:
+                    raise InputDataError(f"embedding cache {self._folder(featurizer_id) / 'index.json'}: damaged index "
+                                         f"(row {row} of shard {index['shards'][shard]}, which has "
+                                         f"{vectors.shape[0]}); delete the folder to rebuild it")
+                out[text] = torch.from_numpy(np.array(vectors[row]))
         return out
 
     def put(self, featurizer_id: str, texts: Sequence[str], vectors: Tensor) -> None:
@@ -107,7 +142,10 @@ class EmbeddingCache:
         folder.mkdir(parents=True, exist_ok=True)
         index = self._load_index(featurizer_id)
         name = f"{len(index['shards']):05d}-{os.getpid()}.npy"
-        array = np.ascontiguousarray(vectors.detach().cpu().numpy())
+        vectors = vectors.detach().cpu()
+        if vectors.dtype == torch.bfloat16:  # NumPy has no bfloat16; float32 holds every bfloat16 exactly
+            vectors = vectors.to(torch.float32)
+        array = np.ascontiguousarray(vectors.numpy())
         _atomic(folder / name, lambda f: np.save(f, array, allow_pickle=False))
         shard = len(index["shards"])
         index["shards"].append(name)

@@ -90,3 +90,50 @@ def test_object_arrays_are_refused_never_unpickled(tmp_path):
     np.save(shard, np.array([{"x": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(InputDataError, match="unreadable shard"):
         EmbeddingCache(tmp_path).get("f", ["a"])
+
+
+def _one_entry_cache(tmp_path):
+    EmbeddingCache(tmp_path).put("f", ["a", "b"], torch.tensor([[1.0, 2.0], [3.0, 4.0]], dtype=torch.float64))
+    folder = tmp_path / hashlib.sha256(b"f").hexdigest()[:16]
+    index = json.loads((folder / "index.json").read_text())
+    return folder, index
+
+
+@pytest.mark.parametrize("edit,needle", [
+    # each raised a bare AttributeError, IndexError, TypeError or ValueError, or (row -1) served b's vector for a
+    (lambda i, k: [], "damaged index (expected an object, got list)"),
+    (lambda i, k: {**i, "keys": []}, "damaged index ('keys': expected an object)"),
+    (lambda i, k: {**i, "shards": "abc"}, "damaged index ('shards': expected a list of .npy file names)"),
+    (lambda i, k: {**i, "shards": ["../../elsewhere.npy"]}, "damaged index ('shards': expected a list of .npy file"),
+    (lambda i, k: {**i, "keys": {k: [9, 0]}}, "is [9, 0], expected [shard, row] with shard in 0..0"),
+    (lambda i, k: {**i, "keys": {k: [0, -1]}}, "is [0, -1], expected [shard, row]"),
+    (lambda i, k: {**i, "keys": {k: "zz"}}, "is 'zz', expected [shard, row]"),
+    (lambda i, k: {**i, "keys": {k: [0, 0, 0]}}, "is [0, 0, 0], expected [shard, row]"),
+    (lambda i, k: {**i, "keys": {k: [0, 7]}}, "damaged index (row 7 of shard"),
+])
+def test_a_damaged_index_is_named_and_never_serves_a_wrong_vector(tmp_path, edit, needle):
+    folder, index = _one_entry_cache(tmp_path)
+    (folder / "index.json").write_text(json.dumps(edit(index, text_key("f", "a"))))
+    with pytest.raises(InputDataError) as info:
+        EmbeddingCache(tmp_path).get("f", ["a"])
+    assert needle in str(info.value) and "delete the folder to rebuild it" in str(info.value)
+
+
+@pytest.mark.parametrize("array", [np.array([1.0, 2.0]), np.ones((2, 2, 2)), np.ones((2, 2), dtype=np.int64),
+                                   np.ones((2, 2), dtype=complex), np.ones((2, 2), dtype=bool),
+                                   np.array([["a", "b"], ["c", "d"]])])
+def test_a_shard_that_is_not_floating_vectors_is_named(tmp_path, array):
+    """A complex shard had been served as its real part, a bool or int one as numbers, a 1-D one raised IndexError."""
+    folder, index = _one_entry_cache(tmp_path)
+    np.save(folder / index["shards"][0], array)
+    with pytest.raises(InputDataError, match=r"damaged shard \(an array .* expected floating vectors \(n, k\)\)"):
+        EmbeddingCache(tmp_path).get("f", ["a"])
+
+
+def test_bfloat16_vectors_are_cached_exactly(tmp_path):
+    """NumPy has no bfloat16: a featurizer returning bfloat16 ended in "TypeError: Got unsupported ScalarType
+    BFloat16" on the cache's put; the shard is float32, which holds every bfloat16 exactly."""
+    v = torch.tensor([[1.5, -2.25]], dtype=torch.bfloat16)
+    EmbeddingCache(tmp_path).put("f", ["a"], v)
+    got = EmbeddingCache(tmp_path).get("f", ["a"])["a"]
+    assert got.dtype == torch.float32 and torch.equal(got, v[0].float())
