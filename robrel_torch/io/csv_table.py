@@ -111,6 +111,8 @@ class Table:
 
 def _decode(path: Path, name: str) -> str:
     try:
+        if not path.is_dir() and path.exists() and not path.is_file():  # reading a FIFO with no writer never ends
+            raise InputDataError(f"{name}: not a regular file (a FIFO, socket or device), expected a CSV file")
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputDataError(f"{name}: file not found") from None

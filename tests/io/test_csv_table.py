@@ -37,3 +37,18 @@ def test_the_command_shows_the_hint(problem, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.strip().splitlines()[-1].startswith("robrel: error: preferences.csv row 1: missing column")
     assert "separated by semicolons" in err
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "mkfifo"), reason="no FIFOs on this platform")
+def test_a_fifo_is_refused_not_read_forever(tmp_path):
+    """A FIFO named preferences.csv (no writer) made `robrel validate` wait forever in read_bytes."""
+    import os
+
+    os.mkfifo(tmp_path / "preferences.csv")
+    with pytest.raises(InputDataError) as info:
+        read_table(tmp_path / "preferences.csv", "preferences.csv", ("preferred", "rejected"))
+    assert str(info.value) == ("preferences.csv: not a regular file (a FIFO, socket or device), expected a CSV "
+                               "file")
+    (tmp_path / "d.csv").mkdir()
+    with pytest.raises(InputDataError, match="^d.csv: is a directory, expected a CSV file$"):
+        read_table(tmp_path / "d.csv", "d.csv", ("a",))
