@@ -104,7 +104,8 @@ def audit(
             the problem's size (one where the work per iteration is small, see
             :func:`~robrel_torch.auditing.threads.choose_threads`; a set ``OMP_NUM_THREADS`` is
             kept).  The caller's setting is restored afterwards.
-        certify_tol: the certified-gap target, in units of ``H`` (default :data:`CERTIFY_TOL`).
+        certify_tol: the certified-gap target, in units of ``H`` (default :data:`CERTIFY_TOL`; the unit is
+            ``fs.space.tolerance_unit()``, ``H * min(1, spread)``, as for the solvers' tolerances).
         slater: a :class:`SlaterPoint` of an earlier audit of the same feedback (or of less feedback,
             e.g. ``report.slater``): re-verified exactly on this set and reused where it is still
             strictly feasible, instead of computing a new one.
@@ -173,7 +174,7 @@ def audit_objective(
         seconds = time.perf_counter() - t0
         certificate = certify_bounds(fs, c, lo, hi, feas.slater, bounds) if certify else None
         if bounds is not None and getattr(config, "warn", True):
-            _warn_if_wide(certificate, certify_tol * fs.space.shape[0], lo)
+            _warn_if_wide(certificate, certify_tol * fs.space.tolerance_unit(), lo)
         # the audited rewards' worst-case losses: the certified (outer) ones when certifying, as for the numbers x
         m, M = (lo.value, hi.value) if certificate is None else (certificate.m_lower, certificate.M_upper)
         audited = tuple(reward_estimate(fs, c, theta, m, M) for theta in thetas)
@@ -191,7 +192,7 @@ def _solve(fs: FeasibleSet, c: Tensor, run: str, config: SolverConfig | None, ca
         lo, hi = solve_bounds(fs, c, method=run, config=config, callback=callback)
         return lo, hi, None
     bounds = CertifiedBounds(fs, c, certify.slater)
-    rule = CertifiedGapRule(bounds, tol * fs.space.shape[0], callback)
+    rule = CertifiedGapRule(bounds, tol * fs.space.tolerance_unit(), callback)
     lo, hi = solve_bounds(fs, c, method=run, config=certified_config(run, config), callback=rule)
     return lo, hi, bounds
 
@@ -203,7 +204,7 @@ def _warn_if_wide(certificate: Certificate, target: float, lo) -> None:
     worst_m, worst_M = float(certificate.m_width.max()), float(certificate.M_width.max())
     warnings.warn(f"certify: {lo.method} stopped ({lo.status}) after {lo.iterations} iterations with certified "
                   f"intervals up to {worst_m:.3g} (m) and {worst_M:.3g} (M) wide, above the target {target:.3g} "
-                  f"(certify_tol * H); raise the iteration budget", ConvergenceWarning, stacklevel=4)
+                  f"(certify_tol x the tolerance unit); raise the iteration budget", ConvergenceWarning, stacklevel=4)
 
 
 def _objective(fs: FeasibleSet, c: Tensor) -> Tensor:

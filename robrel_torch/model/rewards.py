@@ -285,6 +285,29 @@ class RewardSpace:
             return float(torch.maximum(self.lower.abs(), self.upper.abs()).max())
         return float(self.linear_bound(self.features).max())
 
+    def spread(self) -> float:
+        """The largest range of one reward entry over the space, ``max_hsa (max r_h(s, a) - min r_h(s, a))``, exact:
+        ``max(upper - lower)`` (tabular), ``max_hsa sum_j |Phi_hsaj| (upper_j - lower_j)`` (a feature box), ``2 radius
+        max_hsa ||Phi_hsa||_2`` (a ball)."""
+        if self.features is None:
+            return float((self.upper - self.lower).max())
+        rows = self.features.reshape(-1, self.dim)
+        if self.radius is not None:
+            return float(2 * self.radius * torch.linalg.vector_norm(rows, dim=-1).max())
+        return float((rows.abs() @ (self.upper - self.lower)).max())
+
+    def tolerance_unit(self) -> float:
+        """What the first-order solvers' tolerances (``tol``, ``feasibility_tol``, ``certify_tol``) are in units of:
+        ``H * min(1, spread)`` (:meth:`spread`; ``H`` when the spread is 0).
+
+        Returns and constraint values are sums of ``H`` rewards, so ``H`` is their scale for rewards of range 1 (the
+        default box ``[0, 1]``).  For a narrower range the unit shrinks with it: the bounds of a problem whose
+        rewards are scaled by ``L < 1`` are then found to the same relative accuracy, where an absolute ``0.01 H``
+        could exceed the whole interval ``[m, M]``.  A wider range keeps ``H``: tolerances are never loosened.
+        """
+        spread = self.spread()
+        return self.shape[0] * (min(1.0, spread) if spread > 0 else 1.0)
+
     def linear_bound(self, g: Tensor) -> Tensor:
         """A bound on ``max_theta |<g, theta>|`` over the set, ``g (*B, k) -> (*B,)``: ``sum_j |g_j| max(|lower_j|,
         |upper_j|)`` on a box (exact when every ``g_j lower_j`` and ``g_j upper_j`` has one sign), ``radius ||g||_2``

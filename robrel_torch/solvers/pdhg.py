@@ -80,7 +80,8 @@ class PDHGConfig:
         iterations: maximum number of iterations.
         tol: a problem of the batch stops when its returned reward's weak-duality
             gap ``|value - dual_bound|`` is below ``tol * H`` ...
-        feasibility_tol: ... and its exact maximum constraint violation below ``feasibility_tol * H``.
+        feasibility_tol: ... and its exact maximum constraint violation below ``feasibility_tol * H``.  ``H``
+            here and below is ``fs.space.tolerance_unit()``: ``H * min(1, spread)``, ``H`` for rewards in ``[0, 1]``.
         check_every: iterations between two checks (stopping rule, restarts).
         ruiz_iterations: l2 Ruiz equilibration passes before Pock-Chambolle scaling.
         sparse: ``True`` / ``False`` force the transition storage; ``None`` chooses from the density.
@@ -624,7 +625,7 @@ class _Candidates:
     def __init__(self, lp: _ScaledLP, x0: Tensor, cfg: PDHGConfig) -> None:
         n, B = lp.shape
         dt, dev = x0.dtype, x0.device
-        H = lp.fs.space.shape[0]
+        unit = lp.fs.space.tolerance_unit()
         self.lp = lp
         self.db = torch.full((n, B), -float("inf"), dtype=dt, device=dev)
         self.y = torch.zeros(n, B, lp.op.ny, dtype=dt, device=dev)
@@ -633,7 +634,7 @@ class _Candidates:
         self.viol = torch.full((n, B), float("inf"), dtype=dt, device=dev)
         self.done = torch.zeros(n, B, dtype=torch.bool, device=dev)
         self.done_at = torch.zeros(n, B, dtype=torch.int64, device=dev)
-        self.tol_gap, self.tol_feas = cfg.tol * H, cfg.feasibility_tol * H
+        self.tol_gap, self.tol_feas = cfg.tol * unit, cfg.feasibility_tol * unit
         self.dual_repair = cfg.dual_repair and lp.op.mD > 0
 
     def select(self, local: Tensor, lp: _ScaledLP) -> "_Candidates":
@@ -1131,7 +1132,7 @@ def pdhg_bounds(fs: FeasibleSet, c: Tensor, config: PDHGConfig | None = None, *,
     checked = cfg.dtype is None and dt != own  # the default's float32: its float64 figures must meet the rule
     if not checked:
         return results
-    miss = missing_members(results, fs.space.shape[0], cfg.tol, cfg.feasibility_tol)
+    miss = missing_members(results, fs.space.tolerance_unit(), cfg.tol, cfg.feasibility_tol)
     if not bool(miss.any()):
         return results
     # float32's answer missed a tolerance in float64's figures: solve those members again in float64

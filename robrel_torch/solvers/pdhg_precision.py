@@ -49,9 +49,10 @@ def iteration_dtype(fs: FeasibleSet, dtype: torch.dtype | None) -> torch.dtype:
     return own
 
 
-def missing_members(results: Sequence[BoundResult], H: int, tol: float, feasibility_tol: float) -> torch.Tensor:
+def missing_members(results: Sequence[BoundResult], unit: float, tol: float, feasibility_tol: float) -> torch.Tensor:
     """``(*batch,)`` bool: the members where some converged bound's float64 figures miss the stopping rule,
-    weak-duality gap ``|value - dual_bound| <= tol H`` or exact violation ``<= feasibility_tol H``.
+    weak-duality gap ``|value - dual_bound| <= tol unit`` or exact violation ``<= feasibility_tol unit``
+    (``unit``: :meth:`~robrel_torch.model.rewards.RewardSpace.tolerance_unit`).
 
     A bound that did not converge (iteration or time limit) is not missing: solving it again would not
     change the limit it stopped at.
@@ -61,6 +62,6 @@ def missing_members(results: Sequence[BoundResult], H: int, tol: float, feasibil
         if res.status != Status.CONVERGED:
             continue
         gap = (res.value - res.dual_bound).abs()
-        miss = miss | (gap > tol * H) | (res.max_violation > feasibility_tol * H)
+        miss = miss | (gap > tol * unit) | (res.max_violation > feasibility_tol * unit)
     return miss
 

@@ -86,9 +86,10 @@ class PDSMConfig:
             ``tau sigma ||J||^2 = eta^2 < 1``).
         radius: ``s``, the bound on ``||lambda||_2``.  ``"paper"``: default ``1e3``.
             ``"adaptive"``: on the rescaled multipliers, default ``1e6`` (in effect unbounded).
-        tol: tolerance, in units of ``H``, on the returned reward's exact violation and its
-            weak-duality gap: the adaptive schedule stops when both are below ``tol * H``; the
-            paper's (no stopping rule) warns when either is above it.
+        tol: tolerance, in units of ``H`` (``fs.space.tolerance_unit()``: ``H * min(1, spread)``, ``H`` for
+            rewards in ``[0, 1]``), on the returned reward's exact violation and its weak-duality gap: the
+            adaptive schedule stops when both are below ``tol * H``; the paper's (no stopping rule) warns when
+            either is above it.
         check_every: iterations between two checks (stopping rule, new cuts, restarts); 50 by default: on the
             seven families of :mod:`robrel_torch.testing.families` at (50, 4, 10) it converged on all, where 100
             missed two in 50,000 iterations, in 0.77 of 100's time (median; ``benchmarks/bench_pdsm_checks.py``);
@@ -240,13 +241,14 @@ def pdsm_solve(
     vio = violation(fs, theta)
     if cfg.schedule == "adaptive" and status != Status.CONVERGED and cfg.warn:
         warnings.warn(
-            f"PDSM stopped after {iterations} iterations without meeting tol={cfg.tol}*H "
+            f"PDSM stopped after {iterations} iterations without meeting tol={cfg.tol} x {fs.space.tolerance_unit():g} "
+            f"(the tolerance unit, H = {fs.space.shape[0]} times min(1, reward spread)) "
             f"(max violation {float(vio.max()):.3g}); the bounds may be inaccurate",
             ConvergenceWarning,
             stacklevel=2,
         )
     if cfg.schedule == "paper" and cfg.warn:
-        _warn_unconverged_paper(obj, theta, dual, vio, cfg, fs.space.shape[0], iterations)
+        _warn_unconverged_paper(obj, theta, dual, vio, cfg, fs.space.tolerance_unit(), iterations)
     value = (c_theta.unsqueeze(0) * theta).sum(-1)
     seconds = time.perf_counter() - t0
     results = tuple(BoundResult(
@@ -330,17 +332,18 @@ def _paper(fs: FeasibleSet, obj: Tensor, c_theta: Tensor, cfg: PDSMConfig, repor
     return avg_theta, avg_lam, dual, status, K
 
 
-def _warn_unconverged_paper(obj: Tensor, theta: Tensor, dual: Tensor, vio: Tensor, cfg: PDSMConfig, H: int,
+def _warn_unconverged_paper(obj: Tensor, theta: Tensor, dual: Tensor, vio: Tensor, cfg: PDSMConfig, unit: float,
                             iterations: int) -> None:
     """A :class:`ConvergenceWarning` when the paper schedule's averaged reward ``theta (P, *batch, k)`` misses
-    ``tol * H``: its exact violation ``vio (P, *batch)`` or its gap to the weak-duality bound ``dual``
-    of the minimisation ``min <obj, theta>``."""
+    ``tol * unit`` (:meth:`~robrel_torch.model.rewards.RewardSpace.tolerance_unit`): its exact violation
+    ``vio (P, *batch)`` or its gap to the weak-duality bound ``dual`` of the minimisation ``min <obj, theta>``."""
     gap = (obj * theta).sum(-1) - dual
-    worst_violation, worst_gap, tolerance = float(vio.max()), float(gap.max()), cfg.tol * H
+    worst_violation, worst_gap, tolerance = float(vio.max()), float(gap.max()), cfg.tol * unit
     if not max(worst_violation, worst_gap) <= tolerance:
         warnings.warn(
             f"PDSM (paper schedule, fixed step) after {iterations} iterations: max violation "
-            f"{worst_violation:.3g}, duality gap {worst_gap:.3g}, above tol={cfg.tol}*H = {tolerance:.3g}; "
+            f"{worst_violation:.3g}, duality gap {worst_gap:.3g}, above tol={cfg.tol} x the tolerance unit = "
+            f"{tolerance:.3g}; "
             "the bounds may be inaccurate", ConvergenceWarning, stacklevel=3)
 
 

@@ -686,7 +686,7 @@ def adaptive_schedule(fs: FeasibleSet, lin: FeasibleSet, obj: Tensor, c_theta: T
     out = Outcome(pb)
     eta = 0.9 if cfg.step_size is None else float(cfg.step_size)
     radius = 1e6 if cfg.radius is None else float(cfg.radius)
-    tolerance = cfg.tol * fs.space.shape[0]
+    tolerance = cfg.tol * fs.space.tolerance_unit()
     nan = torch.full(lead, math.nan, dtype=obj.dtype, device=obj.device)
     status, K, it = Status.MAX_ITERATIONS, cfg.iterations, 0
     while it < K:

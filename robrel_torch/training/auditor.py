@@ -88,7 +88,7 @@ class RobustAuditor(nn.Module):
             ``PDSMConfig()``).
         certify: certify the bounds at every refresh (:attr:`certificate`); the losses are then the
             certified ones (``max(x - m_lower, M_upper - x)``).
-        certify_tol: the certified-gap target of the refreshes, in units of ``H``.
+        certify_tol: the certified-gap target of the refreshes, in units of ``H`` (``tolerance_unit()``).
         slater_method: how a Slater point is computed when one is needed (``"auto"``, ``"lp"``,
             ``"pdsm"``, ``"pdhg"``; see :func:`~robrel_torch.auditing.slater_point.slater_point`).
     """
@@ -243,7 +243,7 @@ class RobustAuditor(nn.Module):
         if self.certify:
             point = self._slater_point(fs)
             bounds = CertifiedBounds(fs, c, point)
-            rule = CertifiedGapRule(bounds, self.certify_tol * fs.space.shape[0])
+            rule = CertifiedGapRule(bounds, self.certify_tol * fs.space.tolerance_unit())
             (lo, hi), state = pdsm_solve(fs, c, certified_config("pdsm", cfg), state=state, callback=rule)
             self.certificate = certify_bounds(fs, c, lo, hi, point, bounds)
         else:

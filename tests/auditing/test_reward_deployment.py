@@ -130,11 +130,13 @@ def test_pdsm_batch_and_certificate_agree_with_the_lp():
         assert float(dep.certified_radius[b]) >= float(one.radius) - 1e-9
 
 
-@pytest.mark.parametrize("method,seed,config", [("pdsm", 3, PDSMConfig(warn=False)), ("pdhg", 1, PDHGConfig())])
+@pytest.mark.parametrize("method,seed,config", [("pdsm", 4, PDSMConfig(warn=False)), ("pdhg", 3, PDHGConfig())])
 def test_first_order_deployment_stays_within_001H_on_a_tight_feature_set(method, seed, config):
     """Unit objectives in a tight feature set magnify a small violation: at the solver's default config this
-    problem's ranges end 0.012-0.02 H from the LP's, past the 0.01 H accuracy; ``deploy_reward`` without a config
-    tightens the stopping rule (``deployment_config``) and stays within it."""
+    problem's ranges end 0.011-0.015 H from the LP's, past the 0.01 H accuracy; ``deploy_reward`` without a config
+    tightens the stopping rule (``deployment_config``) and stays within it.  (Seeds 3 and 1 until stop 38: their
+    features' spread is 0.76 and 0.72, and the tolerance unit ``H * min(1, spread)`` brought their default-config
+    errors inside 0.01 H.)"""
     H = 6
     pr = random_problem(10, 3, H, seed=seed, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
                         features=8, slack=0.02)

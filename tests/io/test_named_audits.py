@@ -194,8 +194,8 @@ def test_reward_audits_run_pdsm_with_the_deployment_tolerance():
     from robrel_torch.testing import random_problem
 
     H = 6
-    fs = random_problem(10, 3, H, seed=3, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
-                        features=8, slack=0.02).feasible_set
+    fs = random_problem(10, 3, H, seed=4, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
+                        features=8, slack=0.02).feasible_set  # seed 3 until stop 38's tolerance unit
     exact = deploy_reward(fs, method="lp")
 
     def error(entry):

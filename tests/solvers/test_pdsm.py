@@ -199,6 +199,7 @@ def test_paper_schedule_warns_exactly_when_it_misses_the_tolerance(tol):
     pr = random_problem(6, 3, 4, seed=0, demonstrations=2, trajectory_comparisons=20, policy_comparisons=4)
     fs, c = pr.feasible_set, pr.c
     H = fs.space.shape[0]
+    assert fs.space.tolerance_unit() == H  # rewards in [0, 1]: the unit is H
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         rm, rM = pdsm_bounds(fs, c, PDSMConfig(iterations=150, schedule="paper", step_size=0.01, tol=tol))
@@ -207,7 +208,7 @@ def test_paper_schedule_warns_exactly_when_it_misses_the_tolerance(tol):
     said = [w for w in caught if issubclass(w.category, ConvergenceWarning)]
     assert len(said) == (1 if worst > tol * H else 0), (worst, tol * H)
     if said:
-        assert "paper schedule" in str(said[0].message) and f"tol={tol}*H" in str(said[0].message)
+        assert "paper schedule" in str(said[0].message) and f"tol={tol} x the tolerance unit" in str(said[0].message)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         pdsm_bounds(fs, c, PDSMConfig(iterations=150, schedule="paper", step_size=0.01, tol=tol, warn=False))
