@@ -197,6 +197,32 @@ def _tolerances(tol: float = LP_FEASIBILITY_TOLERANCE) -> dict[str, float]:
     return {"primal_feasibility_tolerance": float(tol), "dual_feasibility_tolerance": float(tol)}
 
 
+#: ``scipy.optimize.linprog``'s status for HiGHS' numerical difficulties.
+NUMERICAL_DIFFICULTIES = 4
+
+
+def _highs(obj: np.ndarray, A, b: np.ndarray, bounds, solver: str, options: dict):
+    """``linprog`` by HiGHS; where it reports numerical difficulties (status 4), the other algorithm (interior point
+    for simplex, dual simplex for interior point), then both at ten times the feasibility tolerances.
+
+    At the tolerances of :data:`LP_FEASIBILITY_TOLERANCE` HiGHS' simplex can stop with status 4 ("Not Set") on a
+    nearly degenerate LP: one of the 2 x 16 coordinate bounds of ``random_problem(12, 3, 8, seed=2, features=16,
+    slack=0.02, ...)`` did, with the data built under one torch thread, and ``deploy_reward(method="lp")`` failed;
+    interior point with crossover solves it to the same vertex (violation 1e-15).  Every answer is still an
+    optimal vertex, and its violation is measured exactly afterwards.
+    """
+    from scipy.optimize import linprog
+
+    other = "highs-ds" if solver == "highs-ipm" else "highs-ipm"
+    tol = options.get("primal_feasibility_tolerance", LP_FEASIBILITY_TOLERANCE)
+    for method, scale in ((solver, 1.0), (other, 1.0), (solver, 10.0), (other, 10.0)):
+        res = linprog(obj, A_ub=A, b_ub=b, bounds=bounds, method=method,
+                      options={**options, **_tolerances(tol * scale)})
+        if res.status != NUMERICAL_DIFFICULTIES:
+            return res
+    return res
+
+
 def lp_bounds(fs: FeasibleSet, c: Tensor, config: LPConfig | None = None, *,
               senses: Sequence[str] = ("min", "max"),
               callback: ProgressCallback | None = None) -> tuple[BoundResult, ...]:
@@ -282,7 +308,6 @@ def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig, built: tup
     """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set, ``c (H, S, A)``, from its LP ``built``
     once for every sense (:func:`_timed_build`: the data and the seconds it took, counted in the
     ``first`` sense's ``seconds``)."""
-    from scipy.optimize import linprog
 
     data, build_seconds = built
     t0 = time.perf_counter() - (build_seconds if first else 0.0)
@@ -296,7 +321,7 @@ def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig, built: tup
     solver = cfg.solver
     if solver == "auto":
         solver = "highs-ipm" if data.n_vars > LP_IPM_VARIABLES else "highs"
-    res = linprog(obj, A_ub=data.A, b_ub=data.b, bounds=_bounds(fs, data.n_vars), method=solver, options=options)
+    res = _highs(obj, data.A, data.b, _bounds(fs, data.n_vars), solver, options)
     if res.status == 2:
         raise InfeasibleFeedbackError(_infeasible_message(fs))
     if res.status != 0:
@@ -346,7 +371,6 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
     constraints the slack is ``cap`` (default ``H``, the scale of every constraint).
     """
     import scipy.sparse as sp
-    from scipy.optimize import linprog
 
     H = fs.space.shape[0]
     cap = float(H if cap is None else cap)
@@ -358,7 +382,7 @@ def slater_slack(fs: FeasibleSet, *, cap: float | None = None) -> SlackResult:
     obj[-1] = -1.0
     shift, b = _slack_shift(data)
     bounds = _bounds(fs, data.n_vars) + [(None, cap - shift)]
-    res = linprog(obj, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=_tolerances())
+    res = _highs(obj, A, b, bounds, "highs", _tolerances())
     if res.status != 0:
         raise RobrelError(f"slack LP failed (HiGHS status {res.status}: {res.message})")
     theta = torch.as_tensor(res.x[: data.k], dtype=fs.space.dtype, device=fs.space.device)
@@ -430,7 +454,6 @@ def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
     Returns ``(sum_i s_i, s)``; ``t_i + s_i`` is then the smallest relaxation in total.
     """
     import scipy.sparse as sp
-    from scipy.optimize import linprog
 
     data = _build(fs)
     n = data.A.shape[0] - data.n_bellman
@@ -439,7 +462,7 @@ def minimum_total_violation(fs: FeasibleSet) -> tuple[float, Tensor]:
     obj = np.concatenate([np.zeros(data.n_vars), np.ones(n)])
     bounds = _bounds(fs, data.n_vars) + [(0.0, None)] * n
     base, b = _forced_relaxation(fs, data)
-    res = linprog(obj, A_ub=A, b_ub=b, bounds=bounds, method="highs", options=_tolerances())
+    res = _highs(obj, A, b, bounds, "highs", _tolerances())
     if res.status != 0:
         raise RobrelError(f"relaxation LP failed (HiGHS status {res.status}: {res.message})")
     s = torch.as_tensor(base + res.x[data.n_vars:], dtype=fs.space.dtype, device=fs.space.device).clamp_min(0)

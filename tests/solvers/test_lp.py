@@ -1,10 +1,13 @@
 """The exact LP against brute force: a fine grid over a small feature box."""
 
+import types
+
 import pytest
 import torch
 
 from robrel_torch import FeasibleSet, InfeasibleFeedbackError, InputDataError
-from robrel_torch.solvers.lp import LPConfig, lp_bound, slater_slack
+from robrel_torch.errors import RobrelError
+from robrel_torch.solvers.lp import LPConfig, lp_bound, lp_bounds, slater_slack
 from robrel_torch.solvers.pdsm import pdsm_bounds
 from robrel_torch.model.feedback import TrajectoryComparisons
 from robrel_torch.testing import random_problem
@@ -187,3 +190,50 @@ def test_a_set_with_an_empty_interior_gets_its_exact_minimum_not_a_tolerance_art
 def test_the_feasibility_tolerance_is_checked(bad):
     with pytest.raises(InputDataError, match="feasibility_tolerance"):
         LPConfig(feasibility_tolerance=bad)
+
+
+def test_numerical_difficulties_fall_back_to_the_other_algorithm(monkeypatch):
+    """HiGHS status 4 ("numerical difficulties") had ended the audit in "LP solver stopped without an optimal
+    solution"; the LP now tries the other algorithm, then both at ten times the tolerances, and keeps the first
+    answer that is not status 4."""
+    import scipy.optimize
+
+    real = scipy.optimize.linprog
+    calls = []
+
+    def flaky(*args, method, options, **kw):
+        calls.append((method, options["primal_feasibility_tolerance"]))
+        if len(calls) % 3 != 0:  # the first two tries of each solve fail
+            return types.SimpleNamespace(status=4, message="(HiGHS Status 0: Not Set)")
+        return real(*args, method=method, options=options, **kw)
+
+    pr = random_problem(4, 2, 3, seed=0, features=3)
+    exact = lp_bounds(pr.feasible_set, pr.c)
+    monkeypatch.setattr(scipy.optimize, "linprog", flaky)
+    lo, hi = lp_bounds(pr.feasible_set, pr.c)
+    assert calls[:3] == [("highs", 1e-10), ("highs-ipm", 1e-10), ("highs", 1e-9)]
+    assert float(lo.value) == pytest.approx(float(exact[0].value), abs=1e-9)
+    assert float(hi.value) == pytest.approx(float(exact[1].value), abs=1e-9)
+    calls.clear()
+    monkeypatch.setattr(scipy.optimize, "linprog", lambda *a, method, options, **kw: (
+        calls.append(method), types.SimpleNamespace(status=4, message="(HiGHS Status 0: Not Set)"))[1])
+    with pytest.raises(RobrelError, match="HiGHS status 4"):
+        lp_bounds(pr.feasible_set, pr.c)
+    assert calls == ["highs", "highs-ipm", "highs", "highs-ipm"]  # four tries, then the error
+
+
+def test_the_coordinate_bound_that_stopped_highs_simplex():
+    """The LP of stop 38's `bench_deployment_accuracy.py` run: under one torch thread one of the 32 coordinate bounds
+    of this deployment stopped HiGHS' simplex with status 4; with the fallback every bound is optimal."""
+    from robrel_torch.auditing.reward_deployment import deploy_reward
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # the data are built as in the benchmark (the summation order moves the last bits)
+    try:
+        pr = random_problem(12, 3, 8, seed=2, demonstrations=1, trajectory_comparisons=60, policy_comparisons=2,
+                            features=16, slack=0.02)
+        dep = deploy_reward(pr.feasible_set, method="lp")
+    finally:
+        torch.set_num_threads(before)
+    assert dep.lower_result.status == "optimal" and float(dep.max_violation) <= 1e-12
+    assert bool((dep.lower <= dep.upper + 1e-12).all())
