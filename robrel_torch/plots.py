@@ -21,7 +21,7 @@ from torch import Tensor
 
 from .errors import InputDataError
 from .io.csv_table import read_table
-from .io.path_input import as_path
+from .model.path_input import as_path
 from .model.scalar_input import check_int
 from .model.tensor_input import as_tensor
 from .solvers.result import BoundResult

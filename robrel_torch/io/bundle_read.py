@@ -19,7 +19,7 @@ from ..model.btl import BTLPolicyComparison, band_labels, warn_equalities
 from ..model.feedback import Demonstration, PolicyComparison, feedback_label
 from .bundle import MAX_REWARD_ENTRIES, MAX_TRANSITION_ENTRIES, POLICIES, TRAJECTORIES, Bundle
 from .bundle_paths import fixed_file
-from .path_input import as_path
+from ..model.path_input import as_path
 from ..model.scalar_input import check_flag
 from .manifest import as_int, as_number, check_keys, load_manifest, manifest_error
 from .preferences import read_audits

@@ -21,7 +21,7 @@ from torch import Tensor
 from ..errors import InputDataError
 from ..model.mdp import TabularMDP
 from .bundle import FORMAT, MANIFEST, POLICIES, PREFERENCES, TRAJECTORIES
-from .path_input import as_path
+from ..model.path_input import as_path
 from .toml_text import toml_key, toml_table, toml_value
 
 __all__ = ["BundleSpec", "write_bundle", "trajectory_id"]

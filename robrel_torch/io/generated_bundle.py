@@ -25,7 +25,7 @@ from ..errors import InputDataError
 from ..model.mdp import backward_induction
 from ..model.tensor_input import is_integer
 from ..model.scalar_input import check_int, check_real, check_seed
-from .path_input import as_path
+from ..model.path_input import as_path
 from .bundle_write import BundleSpec, trajectory_id, write_bundle
 
 __all__ = ["write_many_audits", "audit_name"]

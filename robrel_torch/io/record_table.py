@@ -25,7 +25,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from ..errors import InputDataError
-from .path_input import as_path
+from ..model.path_input import as_path
 
 __all__ = ["Records", "read_records", "FORMATS"]
 

@@ -11,6 +11,9 @@ import csv
 from pathlib import Path
 from typing import Callable
 
+from ..errors import InputDataError
+from ..model.path_input import as_path
+from ..model.scalar_input import check_int
 from .auditor import RobustAuditor
 
 __all__ = ["CSVRoundLogger"]
@@ -30,16 +33,21 @@ class CSVRoundLogger:
 
     def __init__(self, path: str | Path, estimate: Callable[[], float],
                  labels: Callable[[], int] | None = None) -> None:
-        self.path = Path(path)
+        self.path = as_path(path, "CSVRoundLogger: path")
+        for name, fn, optional in (("estimate", estimate, False), ("labels", labels, True)):
+            if not (callable(fn) or (optional and fn is None)):
+                raise InputDataError(f"CSVRoundLogger: {name} must be a function of no arguments"
+                                     f"{' or None' if optional else ''}, got {type(fn).__name__}")
         self.estimate = estimate
         self.labels = labels
         with self.path.open("w", newline="") as f:
             csv.writer(f).writerow(self.columns)
 
     def on_round(self, auditor: RobustAuditor, round: int) -> None:
-        x = float(self.estimate())
-        rep = auditor.report(x=[x])
-        n = auditor.feasible_set.n_constraints if self.labels is None else int(self.labels())
+        rep = auditor.report(x=[self.estimate()])  # checks the estimate (a finite number)
+        x = float(rep.estimates[0])
+        n = auditor.feasible_set.n_constraints if self.labels is None else \
+            check_int(self.labels(), "CSVRoundLogger: labels()", low=0)
         row = (round, n, repr(float(rep.m)), repr(float(rep.M)), repr(x),
                repr(float(rep.estimate_losses[0])), repr(float(rep.uninformativeness)), rep.min_result.iterations)
         with self.path.open("a", newline="") as f:

@@ -67,8 +67,10 @@ def sampled_label_threshold(temperature: float, pairs: int, *, confidence: float
         raise InputDataError(f"sampled_label_threshold: pairs must be an integer >= 1, got {pairs!r}")
     if not (is_real(confidence) and 0.0 < confidence < 1.0):
         raise InputDataError(f"sampled_label_threshold: confidence must be in (0, 1), got {confidence!r}")
-    beta, m = float(temperature), int(pairs)
-    return beta * math.log(m / (1.0 - float(confidence)) - 1.0)
+    beta, m, conf = float(temperature), int(pairs), float(confidence)
+    # log(m / delta - 1) = log((m - 1) + confidence) - log(delta), delta = 1 - confidence: exact where delta rounds
+    # to 1 (m = 1 and confidence = 1e-17 had raised "math domain error" from log(0))
+    return beta * (math.log((m - 1) + conf) - math.log1p(-conf))
 
 
 @dataclass(frozen=True)

@@ -40,3 +40,29 @@ def test_header_then_one_row_per_round_matching_report(tmp_path):
     rows2 = list(csv.DictReader((tmp_path / "l2.csv").open()))
     assert [(x["round"], x["labels"], x["x"]) for x in rows2] == [("3", "7", "-0.5"), ("4", "9", "-0.5")]
     assert torch.isfinite(torch.tensor([float(rows2[0]["m"]), float(rows2[0]["M"])])).all()
+
+
+def test_wrong_arguments_and_estimates_are_named(tmp_path):
+    """`CSVRoundLogger(None, ...)` raised "expected str, bytes or os.PathLike object", a non-callable estimate failed
+    only at the first round ("'float' object is not callable"), and an estimate of two numbers or a NaN reached
+    `float()` or the report unnamed."""
+    import pytest
+
+    from robrel_torch.errors import InputDataError
+
+    prob = synthetic_problem(S=3, A=2, H=2, seed=1, trajectory_comparisons=2, policy_comparisons=1)
+    d1, d2 = prob.exact_occupancies()
+    aud = RobustAuditor(prob.space, d1, d2, trajectory_comparisons=prob.trajectory_comparisons)
+    with pytest.raises(InputDataError, match="CSVRoundLogger: path: expected a path"):
+        CSVRoundLogger(None, estimate=lambda: 0.0)
+    with pytest.raises(InputDataError, match="CSVRoundLogger: estimate must be a function of no arguments, got float"):
+        CSVRoundLogger(tmp_path / "a.csv", estimate=0.25)
+    with pytest.raises(InputDataError, match="CSVRoundLogger: labels must be a function of no arguments or None"):
+        CSVRoundLogger(tmp_path / "a.csv", estimate=lambda: 0.0, labels=3)
+    for bad in (torch.ones(2), float("nan"), "0.5"):
+        with pytest.raises(InputDataError):
+            CSVRoundLogger(tmp_path / "b.csv", estimate=lambda: bad).on_round(aud, 0)
+    with pytest.raises(InputDataError, match=r"CSVRoundLogger: labels\(\) must be an integer >= 0, got 2.5"):
+        CSVRoundLogger(tmp_path / "c.csv", estimate=lambda: 0.0, labels=lambda: 2.5).on_round(aud, 0)
+    CSVRoundLogger(tmp_path / "d.csv", estimate=lambda: torch.tensor(0.5)).on_round(aud, 1)  # a 0-dim tensor is a number
+    assert (tmp_path / "d.csv").read_text().splitlines()[1].split(",")[4] == "0.5"

@@ -162,3 +162,17 @@ def test_sampled_labels_of_frozen_lake_tie_in_cycles(frozen_lake, quiet):
     assert float(values.max()) <= 1e-9  # feasible: it ties on every conflict
     for c in lc.conflicts:
         assert all(abs(float(values[int((fb.pairs == i).nonzero())])) <= 1e-9 for i in c)
+
+
+def test_the_threshold_is_exact_where_delta_rounds_to_one():
+    """`beta log(m / delta - 1)` with `delta = 1 - confidence`: for one pair and `confidence = 1e-17`, `delta` rounds
+    to 1 and `log(0)` raised "math domain error"; the closed form is `beta log(confidence / (1 - confidence))`."""
+    import math
+
+    from robrel_torch.training.sampled_labels import sampled_label_threshold
+
+    assert sampled_label_threshold(2.0, 1, confidence=1e-17) == pytest.approx(2.0 * math.log(1e-17), rel=1e-15)
+    assert sampled_label_threshold(1.0, 1, confidence=0.5) == 0.0
+    for m, conf in ((1, 0.95), (7, 0.95), (1000, 0.999999)):  # against the formula where it is exact
+        assert sampled_label_threshold(1.5, m, confidence=conf) == pytest.approx(
+            1.5 * math.log(m / (1 - conf) - 1), rel=1e-12)
