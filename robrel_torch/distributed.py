@@ -138,13 +138,13 @@ def audit_bundle_distributed(path: str | os.PathLike, *, method: str = "auto", c
 
 def _numbered_preferences(dd, pref: Path, blocksize: str | int):
     """``preferences.csv`` as a dask frame of text cells, its columns checked, with ``audit`` (empty when
-    absent) and ``_row``, the spreadsheet row number (header = row 1; assumes no blank lines or quoted
-    newlines)."""
+    absent) and ``_row``, the spreadsheet row number (header = row 1; blank lines are counted, then dropped, as
+    the bundle reader does; assumes no quoted newlines).  A file that does not parse (bytes that are not UTF-8, a
+    row of the wrong length) is read again by the bundle's strict reader for its error, which names the row."""
     from .io.bundle import PREFERENCES
     from .io.preferences import PREFERENCE_COLUMNS
 
-    df = dd.read_csv(str(pref), dtype=str, keep_default_na=False, encoding="utf-8-sig", blocksize=blocksize,
-                     skipinitialspace=True)
+    df, lengths = _read_csv(dd, pref, blocksize)
     df.columns = [c.strip() for c in df.columns]
     for col in ("preferred", "rejected"):
         if col not in df.columns:
@@ -154,17 +154,38 @@ def _numbered_preferences(dd, pref: Path, blocksize: str | int):
         raise InputDataError(f"{PREFERENCES} row 1, column '{extra[0]}': unknown column")
     if "audit" not in df.columns:
         df["audit"] = ""
-    lengths = df.map_partitions(len).compute().tolist()
     offsets = [2 + sum(lengths[:i]) for i in range(len(lengths))]
 
     def number(pdf, partition_info=None):
         i = partition_info["number"] if partition_info else 0
-        pdf = pdf.copy()
+        pdf = pdf.fillna("")  # a blank line: a row of missing cells
         pdf["_row"] = range(offsets[i], offsets[i] + len(pdf))
+        cells = [c for c in pdf.columns if c != "_row"]
+        pdf = pdf[(pdf[cells].astype(str).apply(lambda col: col.str.strip()) != "").any(axis=1)]
         pdf["audit"] = pdf["audit"].astype(str).str.strip()
         return pdf
 
     return df.map_partitions(number, meta=df._meta.assign(_row=0))
+
+
+def _read_csv(dd, pref: Path, blocksize: str | int):
+    """``(frame, rows per partition)`` of ``pref`` read as text cells (the length is the first full read); where it
+    does not parse, the bundle reader's error for the same file (file, row and what was expected), else one naming
+    the file and pandas' reason."""
+    import pandas as pd
+
+    from .io.bundle import PREFERENCES
+    from .io.csv_table import read_table
+    from .io.preferences import PREFERENCE_COLUMNS
+
+    try:
+        df = dd.read_csv(str(pref), dtype=str, keep_default_na=False, encoding="utf-8-sig", blocksize=blocksize,
+                         skipinitialspace=True, skip_blank_lines=False)
+        return df, df.map_partitions(len).compute().tolist()
+    except (UnicodeDecodeError, pd.errors.ParserError, ValueError) as exc:
+        read_table(pref, PREFERENCES, ("preferred", "rejected"), PREFERENCE_COLUMNS)  # raises the named error
+        reason = str(exc).strip().splitlines()[-1]
+        raise InputDataError(f"{PREFERENCES}: cannot be read as CSV ({type(exc).__name__}: {reason})") from None
 
 
 def _common_preferences(df, bundle):

@@ -61,3 +61,53 @@ def test_arguments_are_checked_before_any_worker_starts(tmp_path, monkeypatch, k
     p = Problem(tmp_path / "b", audits=("a", "b"))
     with pytest.raises(InputDataError, match=match):
         audit_bundle_distributed(p.path, n_workers=1, **kw)
+
+
+@pytest.fixture(scope="module")
+def inproc_client():
+    from dask.distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None)
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
+
+
+def _edited(tmp_path, edit):
+    p = Problem(tmp_path / "b", audits=("a", "b"))
+    prefs = p.path / "preferences.csv"
+    prefs.write_bytes(edit(prefs.read_bytes().split(b"\n")))
+    return p.path
+
+
+@pytest.mark.parametrize("edit", [
+    lambda L: b"\n".join(L[:3] + [L[3] + b"\xff"] + L[4:]),  # bytes that are not UTF-8
+    lambda L: b"\n".join(L[:3] + [L[3] + b",extra"] + L[4:]),  # a row with a cell too many
+    lambda L: b"",  # an empty file
+    lambda L: b"\n".join(L[:2] + [b""] + L[2:4] + [L[4].replace(b"logs-", b"nowhere-", 1)] + L[5:]),  # blank line
+], ids=["not-utf8", "ragged", "empty", "blank-line-then-unknown-id"])
+def test_a_bad_preferences_file_gets_the_bundle_readers_error(tmp_path, inproc_client, edit):
+    """The dask path read preferences.csv with pandas: bytes that are not UTF-8 raised a bare UnicodeDecodeError, a
+    ragged row a ParserError, an empty file an EmptyDataError, and a blank line shifted every later row number by
+    one.  Each error is now the bundle reader's, the same line naming the same row."""
+    from robrel_torch.distributed import audit_bundle_distributed
+    from robrel_torch.errors import InputDataError
+
+    path = _edited(tmp_path, edit)
+    with pytest.raises(InputDataError) as expected:
+        read_bundle(path)
+    with pytest.raises(InputDataError) as got:
+        audit_bundle_distributed(path, method="lp", client=inproc_client)
+    assert str(got.value) == str(expected.value)
+
+
+def test_blank_lines_are_skipped_as_the_reader_skips_them(tmp_path, inproc_client):
+    from robrel_torch.distributed import audit_bundle_distributed
+
+    path = _edited(tmp_path, lambda L: b"\n".join(L[:2] + [b"", b"  ,  ,"] + L[2:]))
+    b = read_bundle(path)
+    local = solve_audits(list(b.audits.items()), b.c, method="lp")
+    dist = audit_bundle_distributed(path, method="lp", client=inproc_client)
+    assert [e["audit"] for e in dist] == [e["audit"] for e in local]
+    assert all(abs(x["m"] - y["m"]) <= 1e-9 and abs(x["M"] - y["M"]) <= 1e-9 for x, y in zip(local, dist))
