@@ -127,9 +127,8 @@ class RewardSpace:
         device: torch.device | str | None = None,
     ) -> "RewardSpace":
         """The box ``[lower, upper]^{H x S x A}`` (bounds scalars or ``(H, S, A)`` tensors)."""
-        for name, n in (("horizon", horizon), ("states", states), ("actions", actions)):
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise InputDataError(f"reward space: {name} must be a positive integer, got {n!r}")
+        horizon, states, actions = (check_int(n, f"reward space: {name}") for name, n in
+                                    (("horizon", horizon), ("states", states), ("actions", actions)))
         k = horizon * states * actions
         dev = check_device(device) or torch.device("cpu")
         return cls(

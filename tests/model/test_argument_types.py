@@ -121,6 +121,8 @@ def test_numpy_scalars_are_numbers():
     ball = RewardSpace.l2_ball(torch.ones(H, S, A, 2, dtype=torch.float64), np.float32(2.0))
     assert ball.radius == 2.0
     direct = RewardSpace(ball.shape, ball.lower, ball.upper, ball.features, np.float32(2.0))  # refused until stop 38
+    tab = RewardSpace.tabular(np.int64(3), np.int32(4), np.int64(2))  # refused until stop 38 ("must be a positive
+    assert tab.shape == (3, 4, 2) and all(type(n) is int for n in tab.shape)  # integer, got np.int64(3)")
     assert direct.radius == 2.0 and type(direct.radius) is float
     with pytest.raises(InputDataError, match="radius must be a positive finite number"):
         RewardSpace(ball.shape, ball.lower, ball.upper, ball.features, np.float64("nan"))
