@@ -161,7 +161,7 @@ def _numbered_preferences(dd, pref: Path, blocksize: str | int):
         pdf = pdf.fillna("")  # a blank line: a row of missing cells
         pdf["_row"] = range(offsets[i], offsets[i] + len(pdf))
         cells = [c for c in pdf.columns if c != "_row"]
-        pdf = pdf[(pdf[cells].astype(str).apply(lambda col: col.str.strip()) != "").any(axis=1)]
+        pdf = pdf[(pdf[cells].astype(str).apply(lambda col: col.str.strip()) != "").any(axis=1)].copy()
         pdf["audit"] = pdf["audit"].astype(str).str.strip()
         return pdf
 
