@@ -1,7 +1,8 @@
 """The first-order solvers' tolerances are in units of `RewardSpace.tolerance_unit()` = `H * min(1, spread)`.
 
 Before stop 38 the unit was `H` whatever the rewards' scale: for rewards in `[0, 1e-3]` the whole interval
-`[m, M]` was narrower than `0.01 H`, and PDSM stopped after 50 iterations with `m` 31% off (PDHG after 64, 6% off).
+`[m, M]` was narrower than `0.01 H`, and PDSM stopped after 50 iterations with `m` 18% off (PDHG after 64, `M` 7%
+off).
 Every constraint is positively homogeneous in the reward, so scaling the box and the thresholds by `L` scales the
 feasible set and `m`, `M` by `L` exactly: the reference here is the exact LP of the unscaled problem, times `L`.
 """
