@@ -23,7 +23,7 @@ from .errors import InputDataError
 from .io.csv_table import read_table
 from .model.path_input import as_path
 from .model.scalar_input import check_int
-from .model.tensor_input import as_tensor
+from .model.tensor_input import as_real_tensor
 from .solvers.result import BoundResult
 
 __all__ = ["plot_feasible_set", "feasible_set_figure", "plot_item_maps", "plot_pdsm_trajectories", "plot_assertions",
@@ -66,8 +66,8 @@ def _mapping(value: object, function: str, name: str, *, empty: bool = False) ->
 
 def _finite(values: object, function: str, name: str, shape: tuple[int, ...] | None = None) -> Tensor:
     """Finite numbers as a float64 CPU tensor (of ``shape`` when given; ``-1`` is any length)."""
-    t = as_tensor(values, _where(function, name))
-    if t.dtype == torch.bool or t.is_complex() or (t.numel() and not bool(torch.isfinite(t.double()).all())):
+    t = as_real_tensor(values, _where(function, name))
+    if not bool(torch.isfinite(t).all()):
         raise InputDataError(f"{_where(function, name)}: expected finite real numbers")
     t = t.detach().to("cpu", torch.float64)
     if shape is not None and (t.dim() != len(shape) or any(w not in (-1, n) for n, w in zip(t.shape, shape))):
@@ -366,6 +366,13 @@ def read_item_maps(path: str | Path, *, horizon: int | None = None) -> dict[str,
     return out
 
 
+def bundle_item_maps(root: str | Path, horizon: int) -> dict[str, Tensor] | None:
+    """The item maps of the bundle at ``root`` (its extra ``maps.csv``, :func:`read_item_maps` with the bundle's
+    ``horizon``); ``None`` when it has none."""
+    path = Path(root) / "maps.csv"
+    return read_item_maps(path, horizon=horizon) if path.is_file() else None
+
+
 def bundle_figures(bundle, out: str | Path, *, audit: str | None = None, method: str = "auto", config=None,
                    grid_step: float = 0.02, threads: int | None = None) -> list[Path]:
     """Write the figures of one audit of a read bundle into ``out``; returns the PNG paths.
@@ -400,8 +407,7 @@ def _audit_figures(bundle, fs, out: Path, method: str, config, grid_step: float)
     c = bundle.d1 - bundle.d2
     if bundle.application == "reward":
         return _reward_figures(bundle, fs, out, method, config, grid_step)
-    maps_csv = Path(bundle.path) / "maps.csv"
-    maps = read_item_maps(maps_csv, horizon=fs.space.shape[0]) if maps_csv.is_file() else None  # read before solving
+    maps = bundle_item_maps(bundle.path, fs.space.shape[0])  # read before solving
     lo, hi = solve_bounds(fs, c, method=method, config=config)
     written = []
     if lo.history is not None and hi.history is not None:

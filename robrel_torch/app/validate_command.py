@@ -23,10 +23,11 @@ def run(args: argparse.Namespace) -> int:
     """0: valid (and, with ``--feasibility``, every feasible set non-empty); 1: some feasible set is empty
     (the last stderr line names those audits and why)."""
     from ..io.bundle_read import read_bundle
+    from ..plots import bundle_item_maps  # the road bundle's extra maps.csv, read as robrel plot reads it
 
     root = bundle_root(args.bundle)[0]
     b = read_bundle(root)
-    maps = _maps(root, b.H)
+    maps = bundle_item_maps(root, b.H)
     sp = b.space
     print(f"bundle {args.bundle}: valid (robrel-bundle/1)")
     print(f"  horizon H={b.H}, states S={b.S}, actions A={b.A}")
@@ -49,15 +50,6 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(failure_line(failed, len(b.audits), "failed the feasibility check"), file=sys.stderr)
     return 1 if failed else 0
-
-
-def _maps(root, horizon: int) -> dict | None:
-    """The road bundle's extra ``maps.csv`` (only ``robrel plot`` draws it), read as the plot reads it; ``None``
-    when the bundle has none."""
-    from ..plots import read_item_maps
-
-    path = root / "maps.csv"
-    return read_item_maps(path, horizon=horizon) if path.is_file() else None
 
 
 def _application(b) -> str:

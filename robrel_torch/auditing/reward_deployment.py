@@ -39,7 +39,7 @@ from ..errors import InputDataError
 from ..model.scalar_input import is_choice
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
-from ..model.tensor_input import as_tensor
+from ..model.tensor_input import as_real_tensor, as_tensor
 from ..solvers.pdhg import PDHGConfig
 from ..solvers.pdsm import PDSMConfig
 from ..solvers.result import BoundResult, ProgressCallback
@@ -73,7 +73,7 @@ DEPLOYMENT_PDHG_FEASIBILITY_TOL = 5e-4
 def linf_worst_case_loss(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
     """``max_i max(theta_i - lower_i, upper_i - theta_i)``: ``theta (..., k)`` against ranges ``(..., k)``
     (broadcast) -> ``(...)``."""
-    parts = [_real_tensor(v, f"linf_worst_case_loss: {n}") for n, v in
+    parts = [as_real_tensor(v, f"linf_worst_case_loss: {n}") for n, v in
              (("theta", theta), ("lower", lower), ("upper", upper))]
     try:
         shape = torch.broadcast_shapes(*(t.shape for t in parts))
@@ -84,14 +84,6 @@ def linf_worst_case_loss(theta: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
                              + ", ".join(str(tuple(t.shape)) for t in parts))
     theta, lower, upper = parts
     return torch.maximum(theta - lower, upper - theta).amax(-1)
-
-
-def _real_tensor(x: object, name: str) -> Tensor:
-    """``x`` as a tensor of real numbers (integers become float64: a loss is a real number)."""
-    t = as_tensor(x, name)
-    if t.dtype == torch.bool or t.is_complex():
-        raise InputDataError(f"{name}: expected real numbers, got a {t.dtype} tensor")
-    return t if t.is_floating_point() else t.to(torch.float64)
 
 
 @dataclass(frozen=True, eq=False)

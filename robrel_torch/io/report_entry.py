@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+from ..model.tensor_input import is_integer, is_real
 from .report_format import CERTIFICATE_KEYS, RELAX_MODES
 
 __all__ = ["entry_problem"]
@@ -21,8 +22,7 @@ Check = Callable[[object], "str | None"]
 
 
 def _finite(v: object) -> str | None:
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-    return None if ok else f"expected a finite number, got {v!r}"
+    return None if is_real(v) and math.isfinite(v) else f"expected a finite number, got {v!r}"
 
 
 def _finite_or_null(v: object) -> str | None:
@@ -42,8 +42,7 @@ def _flag_or_null(v: object) -> str | None:
 
 
 def _count_or_null(v: object) -> str | None:
-    ok = v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 0)
-    return None if ok else f"expected a count or null, got {v!r}"
+    return None if v is None or (is_integer(v) and v >= 0) else f"expected a count or null, got {v!r}"
 
 
 def _numbers(v: object) -> str | None:

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 
-__all__ = ["as_tensor", "is_real", "is_integer"]
+__all__ = ["as_tensor", "as_real_tensor", "is_real", "is_integer"]
 
 
 def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
@@ -29,6 +29,15 @@ def as_tensor(x: object, name: str, dtype: torch.dtype | None = None,
     except (TypeError, ValueError, RuntimeError) as exc:
         raise InputDataError(f"{name}: expected a tensor of numbers, got {type(x).__name__} "
                              f"({str(exc).splitlines()[0]})") from None
+
+
+def as_real_tensor(x: object, name: str) -> Tensor:
+    """:func:`as_tensor` of real numbers: a ``bool`` or complex tensor is an :class:`InputDataError` naming ``name``,
+    and integers become float64 (a loss or a coordinate is a real number)."""
+    t = as_tensor(x, name)
+    if t.dtype == torch.bool or t.is_complex():
+        raise InputDataError(f"{name}: expected real numbers, got a {t.dtype} tensor")
+    return t if t.is_floating_point() else t.to(torch.float64)
 
 
 def is_real(v: object) -> bool:

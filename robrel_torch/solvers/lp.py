@@ -308,7 +308,6 @@ def _solve_one(fs: FeasibleSet, c: Tensor, sense: str, cfg: LPConfig, built: tup
     """Exact ``min`` / ``max`` of ``<c, r>`` over a single feasible set, ``c (H, S, A)``, from its LP ``built``
     once for every sense (:func:`_timed_build`: the data and the seconds it took, counted in the
     ``first`` sense's ``seconds``)."""
-
     data, build_seconds = built
     t0 = time.perf_counter() - (build_seconds if first else 0.0)
     ctheta = fs.space.pullback(c.to(fs.space.device, fs.space.dtype)).cpu().numpy()

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputDataError
+from ..model.tensor_input import is_integer
 
 __all__ = ["EmbeddingCache", "default_cache_dir", "text_key"]
 
@@ -56,6 +57,11 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def _broken(path: Path, what: str) -> InputDataError:
+    """The error of a cache file that cannot be used: ``embedding cache PATH: WHAT; delete the folder to rebuild it``."""
+    return InputDataError(f"embedding cache {path}: {what}; delete the folder to rebuild it")
+
+
 def _index_problem(index: object) -> str | None:
     """What is wrong with a loaded index (``None``: nothing): ``{"featurizer": str, "shards": [names], "keys": {hash:
     [shard, row]}}``, shard names plain ``.npy`` file names (never a path), ``0 <= shard < len(shards)``, ``row >= 0``."""
@@ -67,9 +73,8 @@ def _index_problem(index: object) -> str | None:
     if not isinstance(keys, dict):
         return "'keys': expected an object"
     for key, hit in keys.items():
-        ok = (isinstance(hit, list) and len(hit) == 2 and all(isinstance(v, int) and not isinstance(v, bool)
-                                                               for v in hit) and 0 <= hit[0] < len(shards)
-              and hit[1] >= 0)
+        ok = (isinstance(hit, list) and len(hit) == 2 and all(is_integer(v) for v in hit)
+              and 0 <= hit[0] < len(shards) and hit[1] >= 0)
         if not ok:
             return f"'keys': entry {key[:16]}... is {hit!r}, expected [shard, row] with shard in 0..{len(shards) - 1}"
     return None
@@ -93,10 +98,10 @@ class EmbeddingCache:
         try:
             index = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise InputDataError(f"embedding cache {path}: unreadable index ({exc}); delete the folder to rebuild it") from None
+            raise _broken(path, f"unreadable index ({exc})") from None
         problem = _index_problem(index)
         if problem:
-            raise InputDataError(f"embedding cache {path}: damaged index ({problem}); delete the folder to rebuild it")
+            raise _broken(path, f"damaged index ({problem})")
         if index.get("featurizer") != featurizer_id:
             raise InputDataError(f"embedding cache {path}: belongs to featurizer {index.get('featurizer')!r}, "
                                  f"expected {featurizer_id!r}")
@@ -109,11 +114,10 @@ class EmbeddingCache:
             try:
                 array = np.load(path, allow_pickle=False, mmap_mode="r")
             except (OSError, ValueError) as exc:
-                raise InputDataError(f"embedding cache {path}: unreadable shard ({exc}); delete the folder "
-                                     "to rebuild it") from None
+                raise _broken(path, f"unreadable shard ({exc})") from None
             if array.ndim != 2 or not np.issubdtype(array.dtype, np.floating):
-                raise InputDataError(f"embedding cache {path}: damaged shard (an array {array.dtype} of shape "
-                                     f"{array.shape}, expected floating vectors (n, k)); delete the folder to rebuild it")
+                raise _broken(path, f"damaged shard (an array {array.dtype} of shape {array.shape}, expected "
+                                    "floating vectors (n, k))")
             self._shards[key] = array
         return self._shards[key]
 
@@ -128,9 +132,8 @@ class EmbeddingCache:
                 shard, row = hit
                 vectors = self._shard(featurizer_id, index["shards"][shard])
                 if row >= vectors.shape[0]:
-                    raise InputDataError(f"embedding cache {self._folder(featurizer_id) / 'index.json'}: damaged index "
-                                         f"(row {row} of shard {index['shards'][shard]}, which has "
-                                         f"{vectors.shape[0]}); delete the folder to rebuild it")
+                    raise _broken(self._folder(featurizer_id) / "index.json", f"damaged index (row {row} of shard "
+                                  f"{index['shards'][shard]}, which has {vectors.shape[0]})")
                 out[text] = torch.from_numpy(np.array(vectors[row]))
         return out
 
