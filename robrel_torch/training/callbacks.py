@@ -40,8 +40,7 @@ class CSVRoundLogger:
                                      f"{' or None' if optional else ''}, got {type(fn).__name__}")
         self.estimate = estimate
         self.labels = labels
-        with self.path.open("w", newline="") as f:
-            csv.writer(f).writerow(self.columns)
+        self._write("w", self.columns)
 
     def on_round(self, auditor: RobustAuditor, round: int) -> None:
         rep = auditor.report(x=[self.estimate()])  # checks the estimate (a finite number)
@@ -50,5 +49,14 @@ class CSVRoundLogger:
             check_int(self.labels(), "CSVRoundLogger: labels()", low=0)
         row = (round, n, repr(float(rep.m)), repr(float(rep.M)), repr(x),
                repr(float(rep.estimate_losses[0])), repr(float(rep.uninformativeness)), rep.min_result.iterations)
-        with self.path.open("a", newline="") as f:
-            csv.writer(f).writerow(row)
+        self._write("a", row)
+
+    def _write(self, mode: str, row: tuple) -> None:
+        """Write one CSV row (``mode`` ``"w"``: replace the file); an :class:`OSError` (a missing folder, no
+        permission) becomes an :class:`InputDataError` naming the file."""
+        try:
+            with self.path.open(mode, newline="") as f:
+                csv.writer(f).writerow(row)
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+            raise InputDataError(f"CSVRoundLogger: cannot write {self.path}: {reason}") from exc

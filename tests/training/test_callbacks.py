@@ -66,3 +66,25 @@ def test_wrong_arguments_and_estimates_are_named(tmp_path):
         CSVRoundLogger(tmp_path / "c.csv", estimate=lambda: 0.0, labels=lambda: 2.5).on_round(aud, 0)
     CSVRoundLogger(tmp_path / "d.csv", estimate=lambda: torch.tensor(0.5)).on_round(aud, 1)  # a 0-dim tensor is a number
     assert (tmp_path / "d.csv").read_text().splitlines()[1].split(",")[4] == "0.5"
+
+
+def test_a_file_that_cannot_be_written_is_named(tmp_path):
+    """`CSVRoundLogger` in a missing folder raised Python's bare `FileNotFoundError`; a log file removed and replaced
+    by a folder between rounds raised `IsADirectoryError` from `on_round`."""
+    import pytest
+
+    from robrel_torch.errors import InputDataError
+
+    missing = tmp_path / "no_such_folder" / "log.csv"
+    with pytest.raises(InputDataError, match=r"CSVRoundLogger: cannot write .*no_such_folder.*log\.csv: No such file"):
+        CSVRoundLogger(missing, estimate=lambda: 0.0)
+    assert not missing.parent.exists()  # never created
+    prob = synthetic_problem(S=3, A=2, H=2, seed=1, trajectory_comparisons=2, policy_comparisons=1)
+    d1, d2 = prob.exact_occupancies()
+    aud = RobustAuditor(prob.space, d1, d2, trajectory_comparisons=prob.trajectory_comparisons)
+    path = tmp_path / "log.csv"
+    log = CSVRoundLogger(path, estimate=lambda: 0.0)
+    path.unlink()
+    path.mkdir()
+    with pytest.raises(InputDataError, match=r"CSVRoundLogger: cannot write .*log\.csv: Is a directory"):
+        log.on_round(aud, 0)
