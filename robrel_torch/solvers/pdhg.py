@@ -98,6 +98,14 @@ class PDHGConfig:
             ``log omega <- s log(dy / dx) + (1 - s) log omega`` (PDLP's is 0.5; 0.85 took 24% fewer
             iterations over the 28 instances of the seven families at (50, 4, 10) and (100, 5, 20),
             seeds 0 and 1: 36,224 vs 47,488; 1.0 took 35,968 with a larger worst error).
+        primal_weight_max_change: a restart moves the primal weight by at most this factor either way
+            (``None``: unbounded, PDLP's).  Unbounded, two restarts took one problem's weight from 10 to
+            6.8e5 after its primal iterate had stopped at a box corner: the primal step ``eta / omega``
+            then moved nothing, so no later restart could correct the weight (a primal move below
+            ``1e-10`` keeps it) and the run went to its iteration cap.  The largest move measured on
+            #18's seven families (42 instances, all four sizes) was 95x, the first update from the
+            ``"box"`` weight; on 4,000 random small problems a bound of 100 took 1.5% fewer iterations
+            than none, 30 0.3% fewer, 10 2.5% more.
         dual_repair: at every check also offer, for each dual candidate, its flow-conserving repair
             (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
             of the policy they imply), whose bound pays nothing for the width of the value box; its
@@ -136,6 +144,7 @@ class PDHGConfig:
     step: str = "adaptive"
     primal_weight: str | float = "box"
     primal_weight_smoothing: float = 0.85
+    primal_weight_max_change: float | None = 100.0
     dual_repair: bool = True
     polish: bool = True
     operator: str = "auto"
@@ -167,6 +176,8 @@ class PDHGConfig:
         check_choice(self.operator, "operator", ("auto", "explicit", "matrix_free"))
         object.__setattr__(self, "primal_weight_smoothing",
                            check_real(self.primal_weight_smoothing, "primal_weight_smoothing", high=1.0))
+        object.__setattr__(self, "primal_weight_max_change", check_real(
+            self.primal_weight_max_change, "primal_weight_max_change", low=1.0, low_open=False, optional=True))
         object.__setattr__(self, "reflection", check_real(self.reflection, "reflection", low_open=False, high=1.0))
 
 
@@ -894,7 +905,7 @@ def _average_check(lp: _ScaledLP, st: _AverageState, best: _Candidates) -> _Aver
 
 
 def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates, it: int,
-                     smoothing: float) -> None:
+                     smoothing: float, max_change: float | None = None) -> None:
     """cuPDLP's restarts, masked per problem, to the better candidate; the primal weight is updated there."""
     use_avg = cand.kkt_a < cand.kkt_c
     kkt_cand = torch.where(use_avg, cand.kkt_a, cand.kkt_c)
@@ -909,7 +920,7 @@ def _average_restart(lp: _ScaledLP, st: _AverageState, cand: _AverageCandidates,
     yc = torch.where(ua, cand.y_avg, st.y)
     dx = torch.linalg.vector_norm(xc - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yc - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing, max_change)
     # the KKT error weighs the residual by omega: re-measure the restart point (and the previous
     # candidate) in the new weight, or a growing omega blocks every later restart
     st.kkt_prev = _kkt_error(pres_cand, gap_cand, st.omega)
@@ -1008,7 +1019,7 @@ def _average_scheme(run: _Run, cfg: PDHGConfig, check: _Checks) -> tuple[Status,
         if stop is not None:
             run.finish(it)
             return stop, total
-        _average_restart(lp, st, cand, it, cfg.primal_weight_smoothing)
+        _average_restart(lp, st, cand, it, cfg.primal_weight_smoothing, cfg.primal_weight_max_change)
         run.compact(it)
     run.finish(it)
     return Status.MAX_ITERATIONS, it + (run.polish.total if run.polish is not None else 0)
@@ -1058,7 +1069,7 @@ def _halpern_steps(lp: _ScaledLP, st: _HalpernState, steps: int, eta: Tensor, rh
 
 
 def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp: Tensor, yp: Tensor,
-                     it: int, smoothing: float) -> None:
+                     it: int, smoothing: float, max_change: float | None = None) -> None:
     """Restarts on the fixed-point residual ``||z - T(z)||`` in the primal-weighted norm, to ``T(z)``."""
     om = st.omega.squeeze(-1)
     res = torch.sqrt(om * torch.linalg.vector_norm(xh - xp, dim=-1) ** 2
@@ -1070,7 +1081,7 @@ def _halpern_restart(st: _HalpernState, xh: Tensor, Kxh: Tensor, yh: Tensor, xp:
     rs = restart.unsqueeze(-1)
     dx = torch.linalg.vector_norm(xh - st.x_last, dim=-1, keepdim=True)
     dy = torch.linalg.vector_norm(yh - st.y_last, dim=-1, keepdim=True)
-    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing)
+    st.omega = update_primal_weight(st.omega, dx, dy, rs, smoothing, max_change)
     st.x, st.y, st.Kx = torch.where(rs, xh, st.x), torch.where(rs, yh, st.y), torch.where(rs, Kxh, st.Kx)
     st.x0, st.y0, st.Kx0 = torch.where(rs, xh, st.x0), torch.where(rs, yh, st.y0), torch.where(rs, Kxh, st.Kx0)
     st.x_last, st.y_last = torch.where(rs, xh, st.x_last), torch.where(rs, yh, st.y_last)
@@ -1096,7 +1107,8 @@ def _halpern_scheme(run: _Run, cfg: PDHGConfig, check: _Checks) -> tuple[Status,
         if stop is not None:
             run.finish(it)
             return stop, it
-        _halpern_restart(st, xh, Kxh, yh, xp, yp, it, cfg.primal_weight_smoothing)
+        _halpern_restart(st, xh, Kxh, yh, xp, yp, it, cfg.primal_weight_smoothing,
+                         cfg.primal_weight_max_change)
         run.compact(it)
     run.finish(it)
     return Status.MAX_ITERATIONS, it

@@ -109,18 +109,21 @@ def top_singular_pair(normal: Callable[[Tensor], Tensor], v: Tensor, iterations:
 
 
 def update_primal_weight(omega: Tensor, d_primal: Tensor, d_dual: Tensor, mask: Tensor | None = None,
-                         smoothing: float = 0.5) -> Tensor:
+                         smoothing: float = 0.5, max_change: float | None = None) -> Tensor:
     """PDLP's primal-weight update at a restart: ``log omega <- s log(d_dual / d_primal) + (1 - s) log omega``.
 
     ``d_primal``, ``d_dual``: the distances ``(*L, 1)`` the primal and dual iterates moved since the
     last restart; ``s = smoothing`` (PDLP's 0.5: ``omega <- sqrt(omega * d_dual / d_primal)``);
-    problems where either distance is ~0 (or where ``mask`` is false) keep their weight.
+    problems where either distance is ~0 (or where ``mask`` is false) keep their weight.  ``max_change``:
+    the new weight stays within ``[omega / max_change, omega * max_change]`` (``None``: unbounded, PDLP's).
     """
     ok = (d_primal > 1e-10) & (d_dual > 1e-10)
     if mask is not None:
         ok = ok & mask
     new = torch.exp(smoothing * torch.log(d_dual.clamp_min(1e-300) / d_primal.clamp_min(1e-300))
                     + (1 - smoothing) * torch.log(omega))
+    if max_change is not None:
+        new = torch.minimum(torch.maximum(new, omega / max_change), omega * max_change)
     return torch.where(ok, new, omega)
 
 

@@ -81,6 +81,8 @@ CASES = [
     ("time_limit must be a positive finite number or None", lambda: PDHGConfig(time_limit={"s": 1})),
     ("primal_weight_smoothing must be a finite number in (0, 1]", lambda: PDHGConfig(primal_weight_smoothing=None)),
     ("reflection must be a finite number in [0, 1]", lambda: PDHGConfig(reflection=1.5)),
+    ("primal_weight_max_change must be a finite number >= 1 or None", lambda: PDHGConfig(primal_weight_max_change=0.5)),
+    ("primal_weight_max_change must be a finite number >= 1 or None", lambda: PDHGConfig(primal_weight_max_change="10")),
     ("dtype must be torch.float32, torch.float64 or None", lambda: PDHGConfig(dtype="float16")),
     ("sparse must be true or false or None", lambda: PDHGConfig(sparse="yes")),
     ("solver must be one of", lambda: LPConfig(solver=None)),

@@ -428,9 +428,29 @@ def test_pdhg_converges_where_every_row_is_orthogonal_to_the_ones_vector():
     assert lo.iterations <= 2000  # it stalled at the 100,000-iteration budget before
 
 
+#: A set on which two unbounded primal-weight updates took the weight from 10 to 6.8e5: the primal step then moved
+#: nothing, so no later restart could correct it, and the run went to its iteration cap.
+FROZEN_WEIGHT = dict(S=4, A=2, H=7, seed=425434, demonstrations=1, trajectory_comparisons=26, policy_comparisons=1,
+                     slack=0.5, features=3)
+
+
+def test_a_bounded_primal_weight_move_keeps_pdhg_from_freezing():
+    """With the default ``primal_weight_max_change`` (100) both bounds converge to the LP in a few thousand
+    iterations; unbounded (PDLP's update), the min bound freezes and is still unconverged after 8,000."""
+    pr = random_problem(**FROZEN_WEIGHT)
+    fs = pr.feasible_set
+    lo, hi = pdhg_bounds(fs, pr.c)
+    _check(fs, pr.c, lo, hi, FROZEN_WEIGHT["H"])
+    assert lo.iterations <= 5000
+    (free,) = pdhg_bounds(fs, pr.c, PDHGConfig(iterations=8000, primal_weight_max_change=None, warn=False),
+                          senses=("min",))
+    assert free.status == "max_iterations"
+
+
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(pr=small_random_problems)
 @example(pr=random_problem(**ORTHOGONAL_TO_ONES))
+@example(pr=random_problem(**FROZEN_WEIGHT))
 def test_pdhg_converges_to_the_lp_on_small_random_problems(pr):
     """PDHG's defaults on every kind of small set (features or tabular, with or without demonstrations, comparisons
     or none): converged, within 0.01 H of the LP, dual bounds valid (the checks of :func:`_check`)."""

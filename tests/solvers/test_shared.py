@@ -98,6 +98,21 @@ def test_update_primal_weight_is_pdlp_smoothed_geometric_mean():
     assert math.isclose(float(s), 4.0 ** 0.2 * 1.0 ** 0.8, rel_tol=1e-14)
 
 
+def test_update_primal_weight_bounded_change():
+    """``max_change`` bounds the move of one update both ways; a move inside the bound is the unbounded one to the
+    bit (so the bound changes no iteration path where it does not bind)."""
+    omega = torch.tensor([[1.0], [1.0], [2.0], [3.0]], dtype=torch.float64)
+    dp = torch.tensor([[1e-4], [1e4], [1.0], [0.0]], dtype=torch.float64)
+    dd = torch.tensor([[1e4], [1e-4], [3.0], [1e6]], dtype=torch.float64)
+    free = update_primal_weight(omega, dp, dd, smoothing=0.85)
+    out = update_primal_weight(omega, dp, dd, smoothing=0.85, max_change=100.0)
+    assert float(free[0]) > 1e6 and float(free[1]) < 1e-6  # 1e8 ** 0.85 either way
+    assert out[:2, 0].tolist() == [100.0, 0.01]  # bounded at 100x and 1/100x
+    assert torch.equal(out[2:], free[2:])  # a move of (3 / 2) ** 0.85 and a zero primal move: unchanged, bitwise
+    assert float(out[3]) == 3.0
+    assert update_primal_weight(omega, dp, dd, smoothing=0.85, max_change=1.0).tolist() == omega.tolist()
+
+
 def test_restart_due_criteria():
     last = torch.tensor([1.0, 1.0, 1.0, 1.0, 1.0])
     error = torch.tensor([0.1, 0.5, 0.5, 0.9, 0.9])
