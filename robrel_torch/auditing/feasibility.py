@@ -13,8 +13,11 @@ Sets of many linear rows and L2 balls use constraint generation
 - ``xi < EMPTY_SLACK``: the set is empty.  An :class:`InfeasibleFeedbackError` whose
   ``elements`` are the empty batch elements, or, under ``feasibility="relax"`` /
   ``"relax-total"``, the smallest relaxation of the thresholds is audited instead;
-- ``xi < SLATER_TOLERANCE * H``: feasible, but no reward is strictly feasible: a
-  :class:`SlaterWarning`, since the theorem's guarantees for PDSM need Slater's condition.
+- ``xi < SLATER_TOLERANCE * unit``: feasible, but no reward is strictly feasible: a
+  :class:`SlaterWarning`, since the theorem's guarantees for PDSM need Slater's condition.  ``unit`` is
+  ``fs.space.tolerance_unit()`` (``H * min(1, spread)``, as for the solvers' tolerances), so the test is
+  relative to the rewards' scale below range 1: rewards in ``[0, 1e-3]`` with the slack of rewards in ``[0, 1]``
+  scaled by ``1e-3`` are as strictly feasible.
 
 :func:`reward_membership` is the test "this reward lies in the feasible set" applied to
 audited rewards, to :data:`FEASIBILITY_TOLERANCE`.
@@ -38,8 +41,8 @@ from ..solvers.table import slack_of
 from .slater_point import SlaterPoint, exact_point, slater_point
 
 __all__ = ["FEASIBILITY_MODES", "AUTO_LP_VARIABLES", "EMPTY_SLACK", "SLATER_TOLERANCE", "FEASIBILITY_TOLERANCE",
-           "Feasibility", "slater_slacks", "check_feasibility", "empty_error", "warn_if_not_strictly_feasible",
-           "reward_membership"]
+           "Feasibility", "slater_slacks", "strict_slack", "check_feasibility", "empty_error",
+           "warn_if_not_strictly_feasible", "reward_membership"]
 
 #: ``feasibility=`` modes of :func:`~robrel_torch.auditing.pipeline.audit`.
 FEASIBILITY_MODES = ("auto", "check", "skip", "relax", "relax-total")
@@ -47,7 +50,7 @@ FEASIBILITY_MODES = ("auto", "check", "skip", "relax", "relax-total")
 AUTO_LP_VARIABLES = 20_000
 #: A Slater slack below this means the feasible set is empty.
 EMPTY_SLACK = -1e-9
-#: Slack below ``SLATER_TOLERANCE * H`` counts as "no strictly feasible reward".
+#: Slack below ``SLATER_TOLERANCE * fs.space.tolerance_unit()`` counts as "no strictly feasible reward".
 SLATER_TOLERANCE = 1e-6
 #: Tolerance of "lies in the feasible set" for audited rewards (box and every constraint).
 FEASIBILITY_TOLERANCE = 1e-6
@@ -105,9 +108,14 @@ def empty_error(fs: FeasibleSet, xi: Tensor, names: Sequence[str] | None = None)
         elements=() if fs.batch_shape == () else bad)
 
 
+def strict_slack(fs: FeasibleSet) -> float:
+    """The least Slater slack of a strictly feasible set: ``SLATER_TOLERANCE * fs.space.tolerance_unit()``."""
+    return SLATER_TOLERANCE * fs.space.tolerance_unit()
+
+
 def warn_if_not_strictly_feasible(fs: FeasibleSet, xi: Tensor, names: Sequence[str] | None = None) -> None:
-    """One :class:`SlaterWarning` per element whose slack ``xi (*batch,)`` is below ``SLATER_TOLERANCE * H``."""
-    limit = SLATER_TOLERANCE * fs.space.shape[0]
+    """One :class:`SlaterWarning` per element whose slack ``xi (*batch,)`` is below :func:`strict_slack`."""
+    limit = strict_slack(fs)
     flat = xi.reshape(-1).tolist()
     low = [i for i, v in enumerate(flat) if v < limit]
     for i, subject in zip(low, _subjects(fs, names, low)):
@@ -141,8 +149,8 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
 
     The Slater point comes from :func:`~robrel_torch.auditing.slater_point.slater_point` (the exact LP on
     small sets, a first-order solve on large ones).  An element is decided by it when its verified
-    slack is ``>= SLATER_TOLERANCE * H`` (strictly feasible) or its upper bound is below
-    ``SLATER_TOLERANCE * H`` (no strictly feasible reward; empty below :data:`EMPTY_SLACK`); the
+    slack is ``>= strict_slack(fs)`` (strictly feasible) or its upper bound is below
+    it (no strictly feasible reward; empty below :data:`EMPTY_SLACK`); the
     exact LP decides the others.  The relaxation modes run the exact LP throughout.
 
     Raises:
@@ -158,7 +166,7 @@ def check_feasibility(fs: FeasibleSet, mode: str = "check", *, certify: bool = F
         _raise_if_unsatisfiable(fs, names)
     if not certify and (mode == "skip" or (mode == "auto" and lp_size(fs) > AUTO_LP_VARIABLES)):
         return Feasibility(fs)
-    limit = SLATER_TOLERANCE * fs.space.shape[0]
+    limit = strict_slack(fs)
     point = slater_point(fs, previous=slater, floor=limit)
     point = _decided(fs, point, limit)
     xi = point.xi

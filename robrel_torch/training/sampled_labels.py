@@ -45,7 +45,7 @@ from ..auditing.diagnosis import (
     deletion_filter,
     trajectory_nodes,
 )
-from ..auditing.feasibility import EMPTY_SLACK, SLATER_TOLERANCE
+from ..auditing.feasibility import EMPTY_SLACK, strict_slack
 from ..errors import InputDataError
 from ..model.feasible_set import FeasibleSet
 from ..model.rewards import RewardSpace
@@ -155,7 +155,8 @@ def label_conflicts(feedback: ImitationFeedback, space: RewardSpace, *, temperat
         space: the reward space of the audit.
         temperature: the judge's BTL temperature (for the suggested threshold).
         confidence: of the suggested threshold.
-        margin: slack below which the rows contradict each other (default ``SLATER_TOLERANCE * H``).
+        margin: slack below which the rows contradict each other (default: the audit's Slater test,
+            :func:`~robrel_torch.auditing.feasibility.strict_slack`).
         max_conflicts: stop after naming this many.
     """
     fs = feedback.feasible_set(space).select(feedback.hard)
@@ -163,7 +164,7 @@ def label_conflicts(feedback: ImitationFeedback, space: RewardSpace, *, temperat
     thr = sampled_label_threshold(temperature, m, confidence=confidence) if temperature and m else None
     if m == 0:
         return LabelConflicts(float("inf"), (), (), 0, thr, confidence)
-    eps = SLATER_TOLERANCE * space.shape[0] if margin is None else float(margin)
+    eps = strict_slack(fs) if margin is None else float(margin)
     xi = float(slack_of(fs).xi)
     if xi > eps:
         return LabelConflicts(xi, (), (), m, thr, confidence)

@@ -76,3 +76,23 @@ def test_bounds_of_rewards_scaled_down_keep_their_relative_accuracy(seed, featur
             assert float(ce.gap.max()) <= 0.01 * H * L  # certify_tol in the same unit
     lp_small = audit(small, problem.d_pi1, problem.d_pi2, method="lp")
     assert float(lp_small.m) == pytest.approx(float(exact.m) * L, rel=1e-6, abs=1e-12)
+
+
+@pytest.mark.parametrize("L", [1e-3, 1e-5])
+def test_the_slater_test_is_relative_to_the_scale(L):
+    """The Slater test (``xi < SLATER_TOLERANCE * unit``: "no strictly feasible reward") was absolute, ``1e-6 H``:
+    a set with slack 0.002 (its Slater slack 3.7e-3, about 1e-3 H) scaled by ``1e-3`` warned, its slack 3.7e-6 below
+    4e-6.  The slack scales with the set; the test now does too."""
+    import warnings
+
+    from robrel_torch import SlaterWarning
+
+    pr = random_problem(5, 3, 4, seed=1, slack=0.002)
+    base = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp", feasibility="check")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SlaterWarning)
+        scaled = audit(_scaled(pr, L), pr.d_pi1, pr.d_pi2, method="lp", feasibility="check")
+    assert float(scaled.slater_slack) == pytest.approx(L * float(base.slater_slack), rel=1e-6)
+    thin = random_problem(5, 3, 4, seed=1, slack=0.0)  # the true reward on every constraint's boundary: still warns
+    with pytest.warns(SlaterWarning, match="no strictly feasible reward"):
+        audit(_scaled(thin, L), thin.d_pi1, thin.d_pi2, method="lp", feasibility="check")
