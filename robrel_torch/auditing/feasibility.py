@@ -15,9 +15,8 @@ Sets of many linear rows and L2 balls use constraint generation
   ``"relax-total"``, the smallest relaxation of the thresholds is audited instead;
 - ``xi < SLATER_TOLERANCE * unit``: feasible, but no reward is strictly feasible: a
   :class:`SlaterWarning`, since the theorem's guarantees for PDSM need Slater's condition.  ``unit`` is
-  ``fs.space.tolerance_unit()`` (``H * min(1, spread)``, as for the solvers' tolerances), so the test is
-  relative to the rewards' scale below range 1: rewards in ``[0, 1e-3]`` with the slack of rewards in ``[0, 1]``
-  scaled by ``1e-3`` are as strictly feasible.
+  ``fs.space.tolerance_unit()`` (``H * min(1, spread)``, as for the solvers' tolerances): a set and its copy
+  with the box and thresholds scaled by ``1e-3`` pass or fail the test together.
 
 :func:`reward_membership` is the test "this reward lies in the feasible set" applied to
 audited rewards, to :data:`FEASIBILITY_TOLERANCE`.

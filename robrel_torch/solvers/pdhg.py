@@ -103,9 +103,9 @@ class PDHGConfig:
             6.8e5 after its primal iterate had stopped at a box corner: the primal step ``eta / omega``
             then moved nothing, so no later restart could correct the weight (a primal move below
             ``1e-10`` keeps it) and the run went to its iteration cap.  The largest move measured on
-            #18's seven families (42 instances, all four sizes) was 95x, the first update from the
-            ``"box"`` weight; on 4,000 random small problems a bound of 100 took 1.5% fewer iterations
-            than none, 30 0.3% fewer, 10 2.5% more.
+            the seven families of ``benchmarks/bench_families.py`` (42 instances, all four sizes) was
+            95x, the first update from the ``"box"`` weight; on 4,000 random small problems a bound of
+            100 took 1.5% fewer iterations than none, 30 0.3% fewer, 10 2.5% more.
         dual_repair: at every check also offer, for each dual candidate, its flow-conserving repair
             (:meth:`_ScaledLP.flow_repair`: the Bellman multipliers replaced by ``yD`` times the occupancy
             of the policy they imply), whose bound pays nothing for the width of the value box; its
