@@ -13,6 +13,9 @@ value is exact up to the solution's violation, at most ``tol``.
 ``dual_bound`` is a weak-duality bound valid for the whole set whatever the accuracy: with the
 master's multipliers ``z >= 0`` (0 for every other row), ``min_theta <c + G^T z, theta> - <t, z>``
 over the reward set, in closed form (:meth:`~robrel_torch.model.rewards.RewardSpace.min_linear`).
+A bound whose rows all hold is ``status="optimal"`` only when its value also meets that bound to
+:data:`EXACT_GAP`: a master problem stopped short of its optimum leaves a feasible but not minimal
+reward, reported as ``"max_iterations"``.
 
 :func:`slater_slack` is the same loop on the Slater problem ``max xi`` s.t. ``<g_i, theta> + xi <= t_i``
 (``xi <= cap``): the feasibility step of an audit at this scale, for a box or a ball.
@@ -22,19 +25,26 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
 import torch
 from torch import Tensor
 
-from ..errors import InfeasibleFeedbackError, InputDataError, RobrelError
+from ..errors import ConvergenceWarning, InfeasibleFeedbackError, InputDataError, RobrelError
 from ..model.feasible_set import FeasibleSet
 from .master_problems import solve_master
 from .result import BoundResult, ProgressCallback, SolverProgress, Status
 from .shared import check_objective, check_senses, sense_signs
 
-__all__ = ["CuttingPlaneConfig", "cutting_plane_bounds", "slater_slack", "linear_rows"]
+__all__ = ["CuttingPlaneConfig", "cutting_plane_bounds", "slater_slack", "linear_rows", "EXACT_GAP"]
+
+#: A bound is exact (``"optimal"``) when its value and its weak-duality bound differ by at most this, relative to
+#: ``1 + |value|`` (at least 100 rounding units of the set's dtype).  Before this test a float32 set's master
+#: problems, solved in float32 then, stopped short of their optimum, and one box bound was reported "optimal"
+#: 0.016 above ``m``.
+EXACT_GAP = 1e-7
 
 
 @dataclass(frozen=True)
@@ -119,7 +129,15 @@ def _generate(fs: FeasibleSet, G: Tensor, t: Tensor, q: Tensor, x: Tensor, cap: 
     z_full = torch.zeros(n, dtype=G.dtype, device=G.device)
     z_full[active] = z
     dual = float(space.min_linear(q[:k] + G[active].T @ z) - (t[active] * z).sum()) if cap is None else math.nan
+    if status == Status.OPTIMAL and cap is None and not _exact(float(q @ x), dual, G.dtype):
+        status = Status.MAX_ITERATIONS  # every row holds, but the master's answer is not its optimum
     return _Outcome(x=x, z=z_full, rounds=rounds, status=status, dual_bound=dual)
+
+
+def _exact(value: float, dual: float, dtype: torch.dtype) -> bool:
+    """Whether ``value`` meets its weak-duality bound ``dual`` to :data:`EXACT_GAP` (relative to ``1 + |value|``;
+    at least 100 rounding units of ``dtype``)."""
+    return abs(value - dual) <= max(EXACT_GAP, 100 * torch.finfo(dtype).eps) * (1.0 + abs(value))
 
 
 class _Progress:
@@ -214,6 +232,11 @@ def _result(fs: FeasibleSet, sense: str, sign: float, c_theta: Tensor, outs: lis
     statuses = {o.status for o in outs}
     status = next(s for s in (Status.STOPPED, Status.TIME_LIMIT, Status.MAX_ITERATIONS, Status.OPTIMAL)
                   if s in statuses)
+    if status in (Status.TIME_LIMIT, Status.MAX_ITERATIONS):
+        inexact = sum(o.status in (Status.TIME_LIMIT, Status.MAX_ITERATIONS) for o in outs)
+        warnings.warn(f"cutting-plane: the {sense} bound of {inexact} of {len(outs)} problem(s) is not exact "
+                      f"({status}); its value is a feasible reward's, its dual_bound still a valid bound",
+                      ConvergenceWarning, stacklevel=4)
     return BoundResult(
         sense=sense, value=(c_theta * theta).sum(-1), theta=theta, reward=fs.space.reward(theta),
         multipliers=torch.stack([o.z for o in outs]).reshape(*batch, -1), max_violation=fs.violation(theta),

@@ -5,7 +5,10 @@ be infinite) for a few thousand dense rows over a few hundred variables: the mas
 :mod:`~robrel_torch.solvers.cutting_plane`.  Each iteration forms the normal matrix
 ``A^T W A + D`` (``k x k``, one matrix product of cost ``m k^2``) and solves it by Cholesky, so the
 cost does not depend on how many rows are dense (HiGHS' simplex pays ``O(m k)`` per pivot on dense
-rows, and takes thousands of pivots).  Same code on CPU and CUDA; float64 throughout.
+rows, and takes thousands of pivots).  Same code on CPU and CUDA; float64 throughout, whatever the inputs'
+dtype (a float32 master problem cannot reach the default ``tol = 1e-10``: its normal matrix turned non-finite on
+the way and ``torch.linalg.lstsq`` failed with an internal assertion); ``x`` and ``z`` are returned in the dtype of
+``c``.
 
 Infeasible start: ``x`` at the middle of its bounds, every slack at least 1, every multiplier 1;
 separate primal and dual step lengths (0.99 of the way to the boundary).  Stops when the relative
@@ -14,6 +17,7 @@ primal and dual residuals and the relative duality gap are all below ``tol``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -27,6 +31,12 @@ __all__ = ["DenseLPResult", "dense_lp"]
 MAX_ITERATIONS = 200
 #: Multipliers above this (relative to ``1 + ||c||``) mean the rows admit no point: ``status="infeasible"``.
 DIVERGED = 1e13
+#: A run whose best residual (the largest of the relative primal and dual residuals and gap, over ``tol``) has not
+#: improved for this many iterations stops with ``status="max_iterations"`` and returns its best iterate.  A
+#: tolerance near float64's reach (``1e-10`` on a master problem with zero-cost columns no row touches) was met
+#: within a factor of 2.2 by the 14th iteration; the iterates then wandered as ``mu`` fell 100x an iteration, the
+#: normal matrix overflowed at the 160th, and ``torch.linalg.lstsq`` failed with an internal assertion.
+STALL_ITERATIONS = 10
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +129,8 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
                              f"bounds {tuple(lower.shape)} / {tuple(upper.shape)} do not match")
     if bool((lower > upper).any()):
         raise InputDataError("dense_lp: a lower bound exceeds its upper bound")
+    out_dtype = c.dtype
+    c, A, b, lower, upper = (v.to(torch.float64) for v in (c, A, b, lower, upper))
     lo_idx = torch.isfinite(lower).nonzero().reshape(-1)
     hi_idx = torch.isfinite(upper).nonzero().reshape(-1)
     G = _Blocks(A, b, lo_idx, lower[lo_idx], hi_idx, upper[hi_idx])
@@ -130,6 +142,7 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
     h_scale = 1.0 + max((float(v.abs().max()) for v in h if v.numel()), default=0.0)
     c_scale = 1.0 + float(c.abs().max())
     status, it = "max_iterations", 0
+    best, best_score, since_best = (x, z), math.inf, 0
     for it in range(1, max_iterations + 1):
         r_d = c + G.adjoint(*z, k)
         r_p = [gx + sv - hb for gx, sv, hb in zip(G.apply(x), s, h)]
@@ -139,17 +152,24 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
         dual_value = -sum(float((hb * zv).sum()) for hb, zv in zip(h, z))
         p_res = max((float(v.abs().max()) for v in r_p if v.numel()), default=0.0) / h_scale
         d_res = float(r_d.abs().max()) / c_scale
-        if p_res <= tol and d_res <= tol and abs(value - dual_value) <= tol * (1.0 + abs(value)):
+        score = max(p_res, d_res, abs(value - dual_value) / (1.0 + abs(value))) / tol
+        if score <= 1.0:
             status = "optimal"
             break
         if max(float(zv.abs().max()) for zv in z if zv.numel()) > DIVERGED * c_scale:
             status = "infeasible"
             break
+        if score < best_score:
+            best, best_score, since_best = (x, z), score, 0
+        else:
+            since_best += 1
         w = [zv / sv for zv, sv in zip(z, s)]
         M = (A.T * w[0]) @ A
         diag = torch.zeros(k, dtype=c.dtype, device=c.device)
         diag = diag.index_add(0, lo_idx, w[1]).index_add(0, hi_idx, w[2])
         M = M + torch.diag(diag)
+        if since_best >= STALL_ITERATIONS or not bool(torch.isfinite(M).all()):
+            break
 
         def direction(r_c: list[Tensor]) -> tuple[Tensor, list[Tensor], list[Tensor]]:
             # dz = (-r_c + z r_p) / s + w G dx;  G^T W G dx = -r_d - G^T ((-r_c + z r_p) / s)
@@ -173,6 +193,9 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
         x = x + a_p * dx
         s = [sv + a_p * d for sv, d in zip(s, ds)]
         z = [zv + a_d * d for zv, d in zip(z, dz)]
+    if status == "max_iterations":  # the best iterate seen, not the last (the run may have wandered off)
+        x, z = best
     value = float(c @ x)
     dual_value = -sum(float((hb * zv).sum()) for hb, zv in zip(h, z))
-    return DenseLPResult(x=x, z=z[0], value=value, dual_value=dual_value, iterations=it, status=status)
+    return DenseLPResult(x=x.to(out_dtype), z=z[0].to(out_dtype), value=value, dual_value=dual_value, iterations=it,
+                         status=status)

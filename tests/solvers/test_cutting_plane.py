@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from robrel_torch import ConvergenceWarning
 from robrel_torch.errors import InfeasibleFeedbackError, InputDataError
 from robrel_torch.model.feasible_set import FeasibleSet
 from robrel_torch.model.feedback import LinearFeedback
@@ -222,3 +223,46 @@ def test_config_rejects_bad_values():
         CuttingPlaneConfig(rows_per_round=0)
     with pytest.raises(InputDataError):
         CuttingPlaneConfig(tol=-1.0)
+
+
+def test_a_master_stopped_short_is_not_called_optimal(monkeypatch):
+    """A master problem that stops before its optimum returns a reward every row may accept, but not the minimal
+    one: the loop ended "optimal" with that value (a float32 set's box bound was 0.016 above ``m`` so).  Now the
+    value must meet its weak-duality bound (``EXACT_GAP``) to be optimal; the bound stays valid either way."""
+    import robrel_torch.solvers.cutting_plane as cp
+    from robrel_torch.solvers.master_problems import MasterSolution, solve_master
+
+    G, t, c, _ = _problem(6, 200, 12, 0.05)
+    fs = _fs(G, t, RewardSpace.parameters(12, lower=-1.0, upper=1.0))
+    exact, far = lp_bounds(fs, _c(c))
+    feasible = far.theta.reshape(-1)  # every row holds there (the maximum's reward)
+
+    def short(*args):  # halfway between the master's optimum and a feasible reward, "not converged"
+        sol = solve_master(*args)
+        return MasterSolution(0.5 * (sol.x + feasible), sol.z, "max_iterations", sol.iterations)
+
+    monkeypatch.setattr(cp, "solve_master", short)
+    with pytest.warns(ConvergenceWarning, match="cutting-plane: the min bound of 1 of 1 problem"):
+        (lo,) = cutting_plane_bounds(fs, _c(c), senses=("min",))
+    assert float(lo.max_violation) <= CuttingPlaneConfig().tol  # every row holds ...
+    assert float(lo.value) > float(exact.value) + 1e-3  # ... at a reward that is not the minimum
+    assert lo.status == Status.MAX_ITERATIONS
+    assert float(lo.dual_bound) <= float(exact.value) + 1e-9
+
+
+def test_a_float32_set_gets_float64_master_problems():
+    """A float32 set's master problems are solved in float64 (``dense_lp``): in float32 they could not reach their
+    tolerance, and on some sets the normal matrix overflowed and ``torch.linalg.lstsq`` failed with an internal
+    assertion (``random_problem(4, 3, 2, seed=8411, ...)``, tabular, 12 trajectory comparisons)."""
+    from robrel_torch.auditing.pipeline import audit
+    from robrel_torch.testing import random_problem
+
+    for seed, (S, A, H), tc in [(8411, (4, 3, 2), 12), (816519, (2, 3, 5), 29), (39634, (8, 2, 3), 31)]:
+        pr = random_problem(S, A, H, seed=seed, demonstrations=0, trajectory_comparisons=tc, policy_comparisons=0,
+                            slack=0.5, features=None)
+        exact = audit(pr.feasible_set, pr.d_pi1, pr.d_pi2, method="lp")
+        f32 = pr.feasible_set.to(dtype=torch.float32)
+        got = audit(f32, pr.d_pi1.float(), pr.d_pi2.float(), method="cutting-plane")
+        assert got.min_result.status == "optimal" and got.max_result.status == "optimal"
+        # the float32 rounding of the data and of the value
+        assert abs(float(got.m) - float(exact.m)) <= 1e-5 and abs(float(got.M) - float(exact.M)) <= 1e-5

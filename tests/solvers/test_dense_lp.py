@@ -68,6 +68,31 @@ def test_dense_lp_max_iterations_status():
     assert out.status == "max_iterations" and out.iterations == 2
 
 
+def test_dense_lp_stops_on_a_stall_with_its_best_iterate():
+    """A tolerance it cannot reach (1e-18, below float64's) ran all 200 iterations; on some master problems the
+    normal matrix overflowed first and ``torch.linalg.lstsq`` failed with an internal assertion.  Now the run stops
+    10 iterations after its best residual and returns that iterate."""
+    from robrel_torch.solvers.dense_lp import MAX_ITERATIONS, STALL_ITERATIONS
+
+    c, A, b, lo, hi = _random_lp(1, 80, 8)
+    ref = _highs(c, A, b, lo, hi).fun
+    out = dense_lp(c, A, b, lo, hi, tol=1e-18)
+    assert out.status == "max_iterations" and out.iterations < MAX_ITERATIONS // 4
+    assert STALL_ITERATIONS == 10
+    assert abs(out.value - ref) <= 1e-12 and bool((A @ out.x <= b + 1e-12).all())
+    assert bool(((out.x >= lo - 1e-12) & (out.x <= hi + 1e-12)).all()) and bool((out.z >= -1e-12).all())
+
+
+def test_dense_lp_solves_float32_input_in_float64():
+    """Float32 data (a float32 feasible set's master problem) is solved in float64 and returned in float32; in
+    float32 the run could not reach ``tol = 1e-10`` and took all 200 iterations."""
+    c, A, b, lo, hi = _random_lp(1, 80, 8)
+    ref = _highs(c, A, b, lo, hi).fun
+    out = dense_lp(c.float(), A.float(), b.float(), lo.float(), hi.float())
+    assert out.status == "optimal" and out.x.dtype == torch.float32 and out.z.dtype == torch.float32
+    assert abs(out.value - ref) <= 1e-6  # the data's float32 rounding
+
+
 def test_dense_lp_rejects_bad_shapes_and_bounds():
     c, A, b, lo, hi = _random_lp(0, 5, 3)
     with pytest.raises(InputDataError, match=r"dense_lp: shapes c \(3,\), A \(5, 3\), b \(4,\)"):
