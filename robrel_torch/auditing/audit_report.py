@@ -30,7 +30,8 @@ if TYPE_CHECKING:
     from .certificate import Certificate
     from .slater_point import SlaterPoint
 
-__all__ = ["AuditReport", "RewardEstimate", "worst_case_loss", "reward_estimate", "report_from_bounds"]
+__all__ = ["AuditReport", "RewardEstimate", "worst_case_loss", "reward_estimate", "report_from_bounds",
+           "certified_estimates"]
 
 
 def worst_case_loss(x: Tensor | float, m: Tensor | float, M: Tensor | float) -> Tensor:
@@ -89,10 +90,13 @@ class AuditReport:
     (``()`` for one audit).
 
     Attributes:
-        m, M: the bounds ``m_hat``, ``M_hat``.
+        m, M: the bounds ``m_hat``, ``M_hat``: the solver's values; with a ``certificate``, moved into the certified
+            intervals (:meth:`~robrel_torch.auditing.certificate.Certificate.clamp`: a first-order solver stopped by
+            the certified gap may return a value outside them, and the interval contains the exact bound).
         x_robust: ``(M + m) / 2``.
         uninformativeness: ``(M - m) / 2``.
-        reward_min, reward_max: ``(*batch, k)`` parameters of the rewards attaining ``m`` and ``M``.
+        reward_min, reward_max: ``(*batch, k)`` parameters of the rewards attaining ``m`` and ``M`` (the certified
+            feasible reward where ``m`` came down to the certificate's inner bound).
         min_result, max_result: the solver results (diagnostics, multipliers, history).
         estimates: ``(q,)`` the audited numbers ``x``.
         estimate_losses: ``(q, *batch)`` their worst-case losses.
@@ -148,6 +152,23 @@ def reward_estimate(fs: FeasibleSet, c: Tensor, theta: Tensor, m: Tensor, M: Ten
                           worst_case_loss=loss)
 
 
+def certified_estimates(lo: BoundResult, hi: BoundResult, certificate: Certificate | None
+                        ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """``(m, M, reward_min, reward_max, max_violation)`` of solved bounds: the solvers' values (float64), rewards
+    and the larger violation; with a ``certificate``, each value moved into its certified interval and, where it
+    came down to the inner bound, the certified feasible reward (violation 0) in place of the solver's."""
+    if certificate is None:
+        violation = torch.maximum(lo.max_violation, hi.max_violation).to(torch.float64)
+        return lo.value.to(torch.float64), hi.value.to(torch.float64), lo.theta, hi.theta, violation
+    m, inner_m = certificate.clamp(lo.value, "min")
+    M, inner_M = certificate.clamp(hi.value, "max")
+    reward_min = torch.where(inner_m.unsqueeze(-1), certificate.theta_min.to(lo.theta), lo.theta)
+    reward_max = torch.where(inner_M.unsqueeze(-1), certificate.theta_max.to(hi.theta), hi.theta)
+    violation = torch.maximum(torch.where(inner_m, 0.0, lo.max_violation.to(torch.float64)),
+                              torch.where(inner_M, 0.0, hi.max_violation.to(torch.float64)))
+    return m, M, reward_min, reward_max, violation
+
+
 def report_from_bounds(
     lo: BoundResult,
     hi: BoundResult,
@@ -163,7 +184,7 @@ def report_from_bounds(
     ``estimates (q,)`` float64 get their worst-case losses ``(q, *batch)`` (the certified ones
     when a ``certificate`` is given); ``feasibility`` supplies the Slater slack and relaxation.
     """
-    m, M = lo.value.to(torch.float64), hi.value.to(torch.float64)
+    m, M, reward_min, reward_max, violation = certified_estimates(lo, hi, certificate)
     est = estimates.to(device=m.device, dtype=torch.float64).reshape(-1)
     lower, upper = (m, M) if certificate is None else (certificate.m_lower, certificate.M_upper)
     losses = worst_case_loss(est.reshape((-1,) + (1,) * m.dim()), lower, upper)
@@ -172,15 +193,15 @@ def report_from_bounds(
         M=M,
         x_robust=(M + m) / 2,
         uninformativeness=(M - m) / 2,
-        reward_min=lo.theta,
-        reward_max=hi.theta,
+        reward_min=reward_min,
+        reward_max=reward_max,
         min_result=lo,
         max_result=hi,
         estimates=est,
         estimate_losses=losses,
         reward_estimates=tuple(rewards),
         method=lo.method,
-        max_violation=torch.maximum(lo.max_violation, hi.max_violation).to(torch.float64),
+        max_violation=violation,
         seconds=float(seconds),
         certificate=certificate,
         slater_slack=None if feasibility is None else feasibility.slack,

@@ -64,6 +64,16 @@ class Certificate:
         """``(*batch,)`` the width ``M_upper - M_lower`` of the certified interval of ``M``."""
         return self.M_upper - self.M_lower
 
+    def clamp(self, value: Tensor, sense: str) -> tuple[Tensor, Tensor]:
+        """A solver's ``value (*batch,)`` of the ``sense`` bound (``"min"``: of ``m``) moved into its certified
+        interval, float64, and where it came down to the inner bound (``m_upper``; ``M_lower`` for ``"max"``): there
+        the certified reward (``theta_min``, ``theta_max``) attains it.  Never further from the exact bound than
+        ``value``, since the interval contains it."""
+        low, high = (self.m_lower, self.m_upper) if sense == "min" else (self.M_lower, self.M_upper)
+        v = value.to(torch.float64)
+        inner = v > high if sense == "min" else v < low
+        return torch.minimum(torch.maximum(v, low), high), inner
+
     def worst_case_loss(self, x: Tensor | float) -> Tensor:
         """A certified upper bound on the worst-case loss: ``max(x - m_lower, M_upper - x)``, ``(*q, *batch)``."""
         x = torch.as_tensor(x, dtype=self.m_lower.dtype, device=self.m_lower.device)

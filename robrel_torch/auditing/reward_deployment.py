@@ -302,6 +302,8 @@ def _deployment(fs: FeasibleSet, lo: BoundResult, hi: BoundResult, thetas: Seque
     batch, k = fs.batch_shape, fs.space.dim
     lower = lo.value.to(torch.float64).reshape(*batch, k)
     upper = hi.value.to(torch.float64).reshape(*batch, k)
+    if certificate is not None:  # each coordinate's bounds moved into their certified intervals (Certificate.clamp)
+        lower, upper = certificate.clamp(lower, "min")[0], certificate.clamp(upper, "max")[0]
     width = (upper - lower).amax(-1)
     center = (lower + upper) / 2
     _, _, center_inside = reward_membership(fs, center.to(fs.space.dtype))

@@ -30,7 +30,8 @@ import torch
 from torch import Tensor, nn
 
 from ..auditing.active_queries import QueryPool, QueryRanking, rank_queries
-from ..auditing.audit_report import AuditReport, read_estimates, report_from_bounds, worst_case_loss
+from ..auditing.audit_report import (AuditReport, certified_estimates, read_estimates, report_from_bounds,
+                                     worst_case_loss)
 from ..auditing.certificate import Certificate, CertifiedBounds, certify_bounds
 from ..auditing.certified_gap import CERTIFY_TOL, CertifiedGapRule, certified_config
 from ..auditing.slater_point import SLATER_POINT_METHODS, SlaterPoint, slater_point
@@ -252,8 +253,9 @@ class RobustAuditor(nn.Module):
             setattr(self, f"pdsm_{name}", getattr(state, name))
         self.pdsm_counts = torch.tensor([state.n_tc, state.n_pc, state.iterations], dtype=torch.int64,
                                         device=self.pdsm_counts.device)
-        self.m_hat, self.M_hat = lo.value.detach().clone(), hi.value.detach().clone()
-        self.reward_min, self.reward_max = lo.theta.detach().clone(), hi.theta.detach().clone()
+        m, M, r_min, r_max, _ = certified_estimates(lo, hi, self.certificate if self.certify else None)
+        self.m_hat, self.M_hat = m.to(lo.value.dtype).detach().clone(), M.to(hi.value.dtype).detach().clone()
+        self.reward_min, self.reward_max = r_min.detach().clone(), r_max.detach().clone()
         self._results = (lo, hi)
         self._stale = False
         self.last_iterations = int(lo.iterations or 0)

@@ -43,6 +43,8 @@ def test_certified_interval_contains_the_exact_bounds(pr, iterations):
 # power iteration used to start (it stalled at 100,000 iterations, m's interval 0.060 wide against 0.03)
 @example(pr=random_problem(2, 3, 3, seed=1400, features=None, demonstrations=0, trajectory_comparisons=4,
                            policy_comparisons=0), method="pdhg")
+@example(pr=random_problem(2, 2, 5, seed=643443, demonstrations=2, trajectory_comparisons=7, policy_comparisons=0,
+                           slack=0.5, features=3), method="pdhg")  # the report's m was outside its certificate
 def test_first_order_certificates_contain_the_exact_bounds_and_are_narrow(pr, method):
     """The first-order Slater point (PDSM on the slack problem) and the default certified-gap rule: every interval
     contains the LP's bound and is at most 0.01 H wide (measured: 160 of 160 such audits, 80 problems x 2 methods)."""
@@ -63,6 +65,32 @@ def test_first_order_certificates_contain_the_exact_bounds_and_are_narrow(pr, me
     assert float(ce.m_width) <= 0.01 * H and float(ce.M_width) <= 0.01 * H
     assert not [w for w in caught if issubclass(w.category, ConvergenceWarning)]
     assert bool(fs.contains(ce.theta_min, 0.0)) and bool(fs.contains(ce.theta_max, 0.0))
+    # the report's own m and M lie in their certificate (so within its width of the exact ones), x_robust with them;
+    # 1e-12: a certificate whose two ends meet can come out inverted by a rounding unit (m_lower > m_upper)
+    assert float(ce.m_lower) - 1e-12 <= float(rep.m) <= float(ce.m_upper) + 1e-12
+    assert float(ce.M_lower) - 1e-12 <= float(rep.M) <= float(ce.M_upper) + 1e-12
+    assert float(rep.x_robust) == pytest.approx((float(rep.m) + float(rep.M)) / 2, abs=1e-15)
+    for value, inner, reward in ((rep.m, ce.m_upper, rep.reward_min), (rep.M, ce.M_lower, rep.reward_max)):
+        if float(value) == float(inner):  # came down to the inner bound: the certified reward attains it
+            assert bool(fs.contains(reward, 0.0))
+            assert float((fs.space.pullback(pr.c) * reward).sum()) == pytest.approx(float(value), abs=1e-12)
+
+
+def test_a_certified_first_order_report_keeps_m_and_M_in_their_certificate():
+    """With the solver's own stopping rule off, PDHG's returned reward at ``seed=643443`` was a feasible one of value
+    -0.2897, worse than the certified inner bound -0.3274 found at a check: the report said ``m = -0.2897`` beside
+    ``m in [-0.3474, -0.3274]`` (0.0146 tolerance units from the LP's -0.3425).  In 150 random certified audits 54
+    (PDSM) and 56 (PDHG) reports had a value outside its own certificate, PDHG's up to 0.0215 units off."""
+    pr = random_problem(2, 2, 5, seed=643443, demonstrations=2, trajectory_comparisons=7, policy_comparisons=0,
+                        slack=0.5, features=3)
+    fs = pr.feasible_set
+    rep = audit(fs, pr.d_pi1, pr.d_pi2, method="pdhg", certify=True)
+    ce = rep.certificate
+    assert float(rep.min_result.value) > float(ce.m_upper) + 0.01  # the case: the solver's value is outside
+    assert float(rep.m) == float(ce.m_upper)
+    assert torch.equal(rep.reward_min, ce.theta_min.to(rep.reward_min))
+    m = float(lp_bound(fs, pr.c, "min").value)
+    assert abs(float(rep.m) - m) <= float(ce.m_width) <= 0.01 * fs.space.tolerance_unit()
 
 
 def test_certified_gap_shrinks_with_iterations():

@@ -122,6 +122,9 @@ def test_pdsm_batch_and_certificate_agree_with_the_lp():
         assert torch.allclose(dep.lower[b], one.lower, atol=6e-3) and torch.allclose(dep.upper[b], one.upper, atol=6e-3)
         # certified intervals contain the exact ranges; the certified loss bounds the exact one from above
         assert bool((cert.m_lower[b] <= one.lower + 1e-9).all()) and bool((cert.M_upper[b] >= one.upper - 1e-9).all())
+        # and the ranges reported lie in them (Certificate.clamp)
+        assert bool(((cert.m_lower[b] <= dep.lower[b]) & (dep.lower[b] <= cert.m_upper[b])).all())
+        assert bool(((cert.M_lower[b] <= dep.upper[b]) & (dep.upper[b] <= cert.M_upper[b])).all())
         exact = float(one.reward_estimates[0].worst_case_loss)
         got = float(dep.reward_estimates[0].worst_case_loss[b])
         assert got >= exact - 1e-9

@@ -252,6 +252,9 @@ def test_certified_refreshes_reuse_the_slater_point_until_new_feedback_cuts_it(s
         tol = 1e-7 * (1 + abs(m) + abs(M))
         assert float(ce.m_lower) <= m + tol and float(ce.m_upper) >= m - tol
         assert float(ce.M_lower) <= M + tol and float(ce.M_upper) >= M - tol
+        m_hat, M_hat = auditor.bounds()  # in their certificate (Certificate.clamp), as the report's are
+        assert float(ce.m_lower) <= float(m_hat) <= float(ce.m_upper)
+        assert float(ce.M_lower) <= float(M_hat) <= float(ce.M_upper)
         assert float(auditor.slater_slack) == pytest.approx(
             float(-full.values(auditor.slater_theta).max()), abs=1e-12) and float(auditor.slater_slack) > 0
         assert float(auditor(torch.tensor(0.0))) == pytest.approx(max(-float(ce.m_lower), float(ce.M_upper)))
