@@ -55,7 +55,8 @@ __all__ = ["LOSSES", "RewardDeployment", "DeployedReward", "deploy_reward", "coo
 
 #: The losses :func:`deploy_reward` implements (``loss=`` and the bundle's ``[application] loss``).
 LOSSES = ("linf",)
-#: Largest entry of ``Phi^T C - I`` accepted for the coordinate objectives of feature rewards.
+#: Largest entry of ``Phi^T C - I`` accepted for the coordinate objectives of feature rewards (computed in float64:
+#: in a float32 space's own dtype the rounding alone, about 3e-7, had refused every feature set).
 RANK_TOLERANCE = 1e-8
 
 #: PDSM's stopping tolerance (units of ``H``) for the ``2 k`` coordinate bounds when no config is given.  Its
@@ -182,16 +183,18 @@ def coordinate_objectives(space: RewardSpace) -> Tensor:
     eye = torch.eye(k, dtype=space.dtype, device=space.device)
     if space.features is None:
         return eye.reshape(k, H, S, A)
-    phi = space.features.reshape(H * S * A, k)
+    phi = space.features.reshape(H * S * A, k).to(torch.float64)  # float64 whatever the space's dtype
     C = torch.linalg.pinv(phi.T)  # (X, k)
-    err = (phi.T @ C - eye).abs().amax(0)  # per coordinate
+    err = (phi.T @ C - eye.to(torch.float64)).abs().amax(0)  # per coordinate
     if bool((err > RANK_TOLERANCE).any()):
         rank = int(torch.linalg.matrix_rank(phi))
         i = int((err > RANK_TOLERANCE).nonzero()[0])
-        raise InputDataError(f"reward deployment: the {k} features are linearly dependent (rank {rank}): the weight "
+        what = f"linearly dependent (rank {rank})" if rank < k else \
+            f"nearly linearly dependent (condition number {float(torch.linalg.cond(phi)):.3g})"
+        raise InputDataError(f"reward deployment: the {k} features are {what}: the weight "
                              f"theta[{i}] is not determined by the reward, so its range cannot be solved for; "
                              "use linearly independent features")
-    return C.T.reshape(k, H, S, A).contiguous()
+    return C.T.reshape(k, H, S, A).to(space.dtype).contiguous()
 
 
 def _coordinate_problems(fs: FeasibleSet, coords: Tensor) -> tuple[FeasibleSet, Tensor]:

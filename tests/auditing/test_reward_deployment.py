@@ -167,6 +167,24 @@ def test_bad_inputs_are_clear_errors():
                                torch.tensor([-1.0]))
     with pytest.raises(InputDataError, match=r"features are linearly dependent \(rank 1\): the weight theta\[0\]"):
         deploy_reward(FeasibleSet(space, trajectory_comparisons=tc), method="lp")
+    phi = torch.tensor([[1.0, 1.0], [1.0, 1.0 + 1e-10]], dtype=torch.float64).reshape(1, 2, 1, 2)  # rank 2, barely
+    tc1 = TrajectoryComparisons(torch.tensor([[0]]), torch.tensor([[0]]), torch.tensor([[1]]), torch.tensor([[0]]),
+                                torch.tensor([0.0]))
+    near = FeasibleSet(RewardSpace.linear(phi, lower=-1.0, upper=1.0), trajectory_comparisons=tc1)
+    with pytest.raises(InputDataError, match=r"2 features are nearly linearly dependent \(condition number 4e\+10\)"):
+        deploy_reward(near, method="lp")  # it had said "linearly dependent (rank 2)" of two features
+
+
+def test_a_float32_feature_set_is_deployed():
+    """The coordinate objectives are computed in float64: in a float32 space's own dtype the rounding of
+    ``Phi^T pinv(Phi^T)`` (about 3e-7) exceeded ``RANK_TOLERANCE`` and every float32 feature set was refused as
+    "linearly dependent (rank 3)" of 3 features."""
+    pr = random_problem(2, 2, 2, seed=416615, demonstrations=0, trajectory_comparisons=1, policy_comparisons=0,
+                        slack=0.5, features=3)
+    exact = deploy_reward(pr.feasible_set, method="lp")
+    got = deploy_reward(pr.feasible_set.to(dtype=torch.float32), method="lp")
+    # float32 data: the rounding of the features, thresholds and objectives
+    assert torch.allclose(got.lower, exact.lower, atol=1e-5) and torch.allclose(got.upper, exact.upper, atol=1e-5)
 
 
 def test_worst_case_loss_is_the_maximum_over_a_grid_of_the_feasible_set():
