@@ -53,6 +53,10 @@ EMPTY_SLACK = -1e-9
 SLATER_TOLERANCE = 1e-6
 #: Tolerance of "lies in the feasible set" for audited rewards (box and every constraint).
 FEASIBILITY_TOLERANCE = 1e-6
+#: A float32 set's relaxation is raised by this many of its rounding units (relative to ``1 + |t_i + delta_i|``): the
+#: smallest relaxation leaves a set without slack, and rounding ``t_i + delta_i`` to float32 had emptied it again
+#: (``feasibility="relax"`` then failed in HiGHS, "model_status is Unknown", and ``"relax-total"`` said "empty").
+RELAX_ROUNDING_UNITS = 4
 #: The relaxation modes refuse a threshold more than this many times ``1 + |least value|`` below its constraint's
 #: least value: float64 keeps 16 digits, so adding such a relaxation to every threshold keeps fewer than 7 of them.
 RELAXABLE_GAP = 1e9
@@ -131,6 +135,9 @@ def _relax(fs: FeasibleSet, mode: str, xi: Tensor) -> tuple[FeasibleSet, Tensor]
     else:
         fs.space.require_box("feasibility='relax-total' (an LP)")
         _, relaxation = minimum_total_violation(fs)
+    if fs.space.dtype != torch.float64:  # the smallest relaxation leaves no slack: keep it through the rounding
+        t = fs.tensors.thresholds().to(relaxation)
+        relaxation = relaxation + RELAX_ROUNDING_UNITS * torch.finfo(fs.space.dtype).eps * (1 + (t + relaxation).abs())
     warnings.warn(f"the feasible set is empty (Slater slack {float(xi):.4g}); auditing the relaxation "
                   f"t_i + delta_i with sum(delta) = {float(relaxation.sum()):.4g} instead", SlaterWarning,
                   stacklevel=4)

@@ -57,6 +57,26 @@ def test_relax_modes_audit_the_smallest_relaxation(mode):
         assert float(delta.sum()) == pytest.approx(2.0, abs=1e-6)
 
 
+@pytest.mark.parametrize("mode", ["relax", "relax-total"])
+def test_a_float32_set_keeps_its_relaxation_through_the_rounding(mode):
+    """The smallest relaxation leaves a set without slack; rounding ``t_i + delta_i`` to float32 emptied it again:
+    ``"relax"`` failed in HiGHS ("model_status is Unknown") and ``"relax-total"`` said "the feasible set is empty".
+    A float32 set's relaxation is raised by ``RELAX_ROUNDING_UNITS`` of its rounding units."""
+    from robrel_torch.auditing.feasibility import RELAX_ROUNDING_UNITS
+
+    pr = random_problem(4, 2, 3, seed=3, demonstrations=1, trajectory_comparisons=6, policy_comparisons=1, features=3)
+    bad = pr.feasible_set.with_thresholds(torch.full((pr.feasible_set.n_constraints,), -1.0, dtype=torch.float64))
+    with pytest.warns(SlaterWarning, match="relaxation"):
+        exact = audit(bad, pr.d_pi1, pr.d_pi2, feasibility=mode, method="lp")
+    with pytest.warns(SlaterWarning, match="relaxation"):
+        got = audit(bad.to(dtype=torch.float32), pr.d_pi1, pr.d_pi2, feasibility=mode, method="lp")
+    # the float32 relaxation exceeds the float64 one by its margin only: a few rounding units of the thresholds
+    margin = RELAX_ROUNDING_UNITS * torch.finfo(torch.float32).eps * 20
+    assert bool((got.relaxation.double() >= exact.relaxation - 1e-6).all())
+    assert bool((got.relaxation.double() <= exact.relaxation + margin).all())
+    assert abs(float(got.m) - float(exact.m)) <= 1e-5 and abs(float(got.M) - float(exact.M)) <= 1e-5
+
+
 def test_slater_warning_without_strictly_feasible_reward():
     pr = random_problem(4, 2, 2, seed=2, demonstrations=0, trajectory_comparisons=0, policy_comparisons=0)
     fs = pr.feasible_set
