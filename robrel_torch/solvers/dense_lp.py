@@ -116,6 +116,19 @@ def _solve_normal(M: Tensor, r: Tensor) -> Tensor:
     return torch.linalg.lstsq(M, r.unsqueeze(-1)).solution.squeeze(-1)
 
 
+def _values(c: Tensor, x: Tensor, h: tuple[Tensor, ...], z: list[Tensor]) -> tuple[float, float]:
+    """The primal value ``<c, x>`` and the dual objective ``-<h, z>`` over every block."""
+    return float(c @ x), -sum(float((hb * zv).sum()) for hb, zv in zip(h, z))
+
+
+def _normal_matrix(G: _Blocks, w: list[Tensor], k: int) -> Tensor:
+    """``G^T W G`` ``(k, k)``: ``A^T W_A A`` plus the bound blocks' weights on the diagonal."""
+    M = (G.A.T * w[0]) @ G.A
+    diag = torch.zeros(k, dtype=G.A.dtype, device=G.A.device)
+    diag = diag.index_add(0, G.lo_idx, w[1]).index_add(0, G.hi_idx, w[2])
+    return M + torch.diag(diag)
+
+
 def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, tol: float = 1e-10,
              max_iterations: int = MAX_ITERATIONS) -> DenseLPResult:
     """``min <c (k,), x>`` s.t. ``A (m, k) x <= b (m,)``, ``lower <= x <= upper`` (``(k,)``, may be infinite).
@@ -148,8 +161,7 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
         r_p = [gx + sv - hb for gx, sv, hb in zip(G.apply(x), s, h)]
         gap = sum(float((sv * zv).sum()) for sv, zv in zip(s, z))
         mu = gap / max(n_ineq, 1)
-        value = float(c @ x)
-        dual_value = -sum(float((hb * zv).sum()) for hb, zv in zip(h, z))
+        value, dual_value = _values(c, x, h, z)
         p_res = max((float(v.abs().max()) for v in r_p if v.numel()), default=0.0) / h_scale
         d_res = float(r_d.abs().max()) / c_scale
         score = max(p_res, d_res, abs(value - dual_value) / (1.0 + abs(value))) / tol
@@ -164,10 +176,7 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
         else:
             since_best += 1
         w = [zv / sv for zv, sv in zip(z, s)]
-        M = (A.T * w[0]) @ A
-        diag = torch.zeros(k, dtype=c.dtype, device=c.device)
-        diag = diag.index_add(0, lo_idx, w[1]).index_add(0, hi_idx, w[2])
-        M = M + torch.diag(diag)
+        M = _normal_matrix(G, w, k)
         if since_best >= STALL_ITERATIONS or not bool(torch.isfinite(M).all()):
             break
 
@@ -195,7 +204,6 @@ def dense_lp(c: Tensor, A: Tensor, b: Tensor, lower: Tensor, upper: Tensor, *, t
         z = [zv + a_d * d for zv, d in zip(z, dz)]
     if status == "max_iterations":  # the best iterate seen, not the last (the run may have wandered off)
         x, z = best
-    value = float(c @ x)
-    dual_value = -sum(float((hb * zv).sum()) for hb, zv in zip(h, z))
+    value, dual_value = _values(c, x, h, z)
     return DenseLPResult(x=x.to(out_dtype), z=z[0].to(out_dtype), value=value, dual_value=dual_value, iterations=it,
                          status=status)
