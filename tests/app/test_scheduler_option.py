@@ -70,32 +70,41 @@ def test_a_scheduler_address_gives_the_single_process_report_pdsm(bundle, addres
 
 
 def test_a_killed_cluster_run_resumes_to_the_same_report(bundle, address, tmp_path, capsys, monkeypatch):
+    """Killed after the first chunk that comes back (whichever it is: the chunks are 64, 64, 64 and 8 audits and
+    dask returns them in the order they finish), the journal holds exactly that chunk, and ``--resume`` sends only
+    the others and writes the single-process report."""
     import robrel_torch.distributed as distributed
 
     full = tmp_path / "full.json"
     assert run(capsys, "audit", bundle, "--method", "pdsm", "--json", full, "--quiet")[0] == 0
     out = tmp_path / "r.json"
     real = distributed.solve_chunks
+    first: list[int] = []
 
     def killed_after_one(client, chunks, task, job, on_chunk):
+        assert sorted(len(c) for c in chunks) == [8, 64, 64, 64]
+
         def once(entries):
+            first.append(len(entries))
             on_chunk(entries)
             raise KeyboardInterrupt
         return real(client, chunks, task, job, once)
 
     with monkeypatch.context() as m:
         m.setattr(distributed, "solve_chunks", killed_after_one)
-        rc, _, _ = run(capsys, "audit", bundle, "--method", "pdsm", "--json", out, "--quiet", "--scheduler", address)
-    assert rc == 130 and not out.exists()
+        rc, _, err = run(capsys, "audit", bundle, "--method", "pdsm", "--json", out, "--quiet", "--scheduler", address)
+    assert rc == 130 and not out.exists(), (rc, err)
+    assert len(first) == 1 and first[0] in (8, 64), first
     journal = tmp_path / "r.json.partial.jsonl"
-    assert len(journal.read_text().splitlines()) == 1 + 64  # the header and one chunk of 64 audits
+    lines = journal.read_text().splitlines()
+    assert len(lines) == 1 + first[0], (first, len(lines))  # the header and the one chunk that came back
     sent = []
     monkeypatch.setattr(distributed, "solve_chunks",
                         lambda client, chunks, *a: sent.append(sum(len(c) for c in chunks)) or real(client, chunks, *a))
     rc, _, err = run(capsys, "audit", bundle, "--method", "pdsm", "--json", out, "--quiet", "--resume",
                      "--scheduler", address)
     assert rc == 0, err
-    assert sent == [200 - 64]
+    assert sent == [200 - first[0]]
     a, b = _audits(full), _audits(out)
     _close(a, b, 0.01 * H)
     assert not journal.exists()
