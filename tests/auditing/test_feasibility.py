@@ -157,3 +157,25 @@ def test_reward_membership_against_the_constraints_written_out():
     direct = r[fs.tc_rejected].sum(-1) - r[fs.tc_preferred].sum(-1) - fs.tc_t
     assert torch.allclose(values[0, mD:mD + mT], direct, atol=1e-12)
     assert float(violation[1]) <= FEASIBILITY_TOLERANCE  # HiGHS' solution, to its 1e-7 tolerance
+
+
+@pytest.mark.parametrize("j", [0, 2, 5])  # a demonstration, a trajectory comparison, the policy comparison
+def test_reward_membership_draws_the_line_at_the_feasibility_tolerance(j):
+    """A reward outside by 1e-5 (one constraint, or one box entry) is out; by 1e-7, in: the documented tolerance
+    1e-6, written as numbers (a test in units of the constant would move with it).  The set is written so that ``theta_star`` has every other constraint at -1 and constraint ``j`` at the
+    chosen violation (thresholds moved by ``with_thresholds``), and the box test moves one entry past the upper
+    bound with every constraint 1 inside."""
+    pr = random_problem(4, 2, 3, seed=7, demonstrations=1, trajectory_comparisons=4, policy_comparisons=1)
+    fs, theta = pr.feasible_set, pr.theta_star
+    v = fs.values(theta).detach()
+    for excess, expected in ((1e-5, False), (1e-7, True)):
+        delta = v + 1.0
+        delta[j] = v[j] - excess
+        _, violation, inside = reward_membership(fs.with_thresholds(delta), theta)
+        assert float(violation) == pytest.approx(excess, rel=1e-6)
+        assert bool(inside) is expected, (j, excess)
+    loose = fs.with_thresholds(v + 1.0)
+    for excess, expected in ((1e-5, False), (1e-7, True)):
+        past = theta.clone()
+        past[j] = fs.space.upper[j] + excess
+        assert bool(reward_membership(loose, past)[2]) is expected, (j, excess)
