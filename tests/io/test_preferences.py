@@ -154,3 +154,17 @@ def test_the_command_reports_a_bad_row_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert re.fullmatch(r"robrel: error: preferences.csv row 2, column 'probability': probability 1 is a certain "
                         r"preference: write a hard row instead \(probability empty\)", err[-1])
+
+
+@pytest.mark.parametrize("header, rows", [
+    ("preferred,rejected\n", "logs-0,logs-1\nlogs-2,logs-3\n"),          # no t column: every threshold 0
+    ("preferred,rejected,t\n", "logs-0,logs-1,\nlogs-2,logs-3,0.25\n"),  # an empty t cell: 0
+])
+def test_a_missing_or_empty_t_is_exactly_zero(tmp_path, header, rows):
+    """``an empty t means 0`` (docs/bundle-format.md), the column left out as well: the thresholds read are exactly
+    0 (and the written one exactly 0.25), not a nearby number."""
+    p = Problem(tmp_path / "b", audits=())
+    (p.path / "preferences.csv").write_text(header + rows)
+    fs = read_bundle(p.path).audits["default"]
+    want = [0.0, 0.0] if header.count(",") == 1 else [0.0, 0.25]
+    assert fs.tc_t.tolist() == want

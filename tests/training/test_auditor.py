@@ -79,6 +79,32 @@ def test_penalty_is_zero_on_the_target_and_positive_outside():
     auditor.penalty(theta * 0 + 3).backward()
 
 
+def test_penalty_is_the_sum_of_the_violations_written_out():
+    """``penalty(theta) = sum_i max(0, G_rej_i - G_pref_i - t_i)``, the returns summed from the index tensors by hand.
+    The thresholds put ``theta_0`` exactly on every comparison, then move it: 1e-6 inside (adds 0), or outside by
+    0.25, 0.5, 1 (adds those): a penalty that shifted or smoothed the hinge would be off by more than 1e-12."""
+    pr, fs, (ps, pa, rs, ra, _), _ = make(1)
+    theta0 = pr.theta_star.to(torch.float64)
+    r = fs.space.reward(theta0)
+    H = r.shape[0]
+    h = torch.arange(H)
+
+    def returns(theta, s, a):
+        return fs.space.reward(theta)[h, s, a].sum(-1)
+
+    on = returns(theta0, rs, ra) - returns(theta0, ps, pa)  # (m,) G_rej - G_pref at theta_0
+    outside = torch.tensor([0.25, 0.5, 1.0], dtype=torch.float64)
+    move = torch.full_like(on, 1e-6)
+    move[:3] = -outside
+    auditor = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2,
+                            trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, on + move))
+    assert float(auditor.penalty(theta0)) == pytest.approx(float(outside.sum()), abs=1e-12)
+    g = torch.Generator().manual_seed(3)
+    thetas = torch.rand(5, theta0.numel(), generator=g, dtype=torch.float64)
+    direct = torch.stack([torch.relu(returns(th, rs, ra) - returns(th, ps, pa) - (on + move)).sum() for th in thetas])
+    torch.testing.assert_close(auditor.penalty(thetas), direct, rtol=0, atol=1e-12)
+
+
 def test_state_dict_round_trip_and_device_move():
     pr, fs, (ps, pa, rs, ra, t), demo = make(2)
     a = RobustAuditor(fs.space, pr.d_pi1, pr.d_pi2, trajectory_comparisons=TrajectoryComparisons(ps, pa, rs, ra, t))
