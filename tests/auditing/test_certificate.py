@@ -172,3 +172,34 @@ def test_the_certificates_page_runs():
     assert blocks
     for code in blocks:
         exec(compile(code, "docs/certificates.md", "exec"), {})
+
+
+def test_an_offered_reward_gives_the_inner_bound_of_the_smallest_feasible_mix():
+    """``CertifiedBounds.offer_inner`` moves an infeasible reward towards the Slater point just far enough
+    (``FINAL_ROUNDS`` rounds of the grid: ``beta*`` to ``6e-8`` of its bracket): its inner bounds equal, to 1e-8 of
+    the segment's objective change, the better of the Slater point's value and the value at ``beta*`` found by
+    80 bisections on the exact constraint values (the feasible part of the segment is an interval ending at the
+    Slater point: the set is convex).  Two rounds would leave errors of 3e-6 to 6e-5 here."""
+    from robrel_torch.auditing.certificate import CertifiedBounds
+    from robrel_torch.solvers.slack_problem import exact_values
+
+    pr = random_problem(5, 3, 4, seed=2, demonstrations=2, trajectory_comparisons=6, policy_comparisons=2)
+    fs = pr.feasible_set
+    point = slater_point(fs, "lp")
+    ts, ct = point.theta, fs.space.pullback(pr.c)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        th = fs.space.project(ts + 0.6 * torch.randn(2, fs.space.dim, generator=gen, dtype=torch.float64))
+        assert bool((exact_values(fs, th).amax(-1) > 0).all())  # both infeasible: the line search has work to do
+        lo, hi = torch.zeros(2, dtype=torch.float64), torch.ones(2, dtype=torch.float64)
+        for _ in range(80):
+            mid = (lo + hi) / 2
+            ok = exact_values(fs, th + mid.unsqueeze(-1) * (ts - th)).amax(-1) <= 0
+            hi, lo = torch.where(ok, mid, hi), torch.where(ok, lo, mid)
+        at_beta = (ct * (th + hi.unsqueeze(-1) * (ts - th))).sum(-1)
+        at_slater = (ct * ts).sum(-1)
+        want = torch.stack([torch.minimum(at_beta[0], at_slater), torch.maximum(at_beta[1], at_slater)])
+        bounds = CertifiedBounds(fs, pr.c, point)
+        bounds.offer_inner(th)
+        scale = (ct * (ts - th)).sum(-1).abs()
+        assert bool(((bounds.inner - want).abs() <= 1e-8 * scale + 1e-12).all()), (bounds.inner - want) / scale

@@ -110,3 +110,28 @@ def test_a_reward_space_is_float32_or_float64(dtype):
         with pytest.raises(InputDataError, match="dtype must be torch.float32 or torch.float64"):
             RewardSpace.tabular(2, 2, 2, dtype=dtype)
     assert RewardSpace.tabular(2, 2, 2, dtype=torch.float32).dtype == torch.float32
+
+
+@pytest.mark.parametrize("kind", ["tabular", "features", "ball"])
+def test_contains_draws_the_line_at_its_tolerance_on_every_side(kind):
+    """``contains(theta)`` (default ``tol=1e-6``): an entry 2e-6 past a bound (above the upper, below the lower; past
+    the radius for a ball) is out, 5e-7 past it is in, whichever entry and side; a given ``tol`` moves the line."""
+    phi = torch.rand(2, 2, 2, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    space = {"tabular": RewardSpace.tabular(2, 2, 2, lower=-0.5, upper=2.0),
+             "features": RewardSpace.linear(phi, lower=torch.tensor([0.0, -1.0, 0.5]), upper=torch.tensor([1.0, 0.0, 3.0])),
+             "ball": RewardSpace.l2_ball(phi, radius=2.0)}[kind]
+    center = space.center()
+    if kind == "ball":
+        unit = torch.zeros(space.dim, dtype=torch.float64)
+        unit[1] = 1.0
+        for past, inside in ((2e-6, False), (5e-7, True)):
+            assert bool(space.contains((2.0 + past) * unit)) is inside
+            assert bool(space.contains((2.0 + past) * unit, tol=1e-5))
+        return
+    for j in range(space.dim):
+        for bound, sign in ((space.upper, 1.0), (space.lower, -1.0)):
+            for past, inside in ((2e-6, False), (5e-7, True)):
+                theta = center.clone()
+                theta[j] = bound[j] + sign * past
+                assert bool(space.contains(theta)) is inside, (j, sign, past)
+                assert bool(space.contains(theta, tol=1e-5))
