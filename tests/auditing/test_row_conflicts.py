@@ -115,3 +115,17 @@ def test_inputs_with_demonstrations_or_a_batch_are_rejected():
     fs = _log(*CYCLE)[0]
     with pytest.raises(InputDataError, match="single feasible set of linear rows"):
         drop_conflicts(FeasibleSet.stack([fs, fs]), empty, empty, 0)
+
+
+@pytest.mark.parametrize("near", [1e-4, 1e-6])
+def test_a_row_just_off_tight_is_not_tight(near):
+    """``theta_1 <= 0.3`` and ``theta_1 >= 0.5`` conflict: the Slater point is ``theta_1 = 0.4`` with ``xi = -0.1``
+    (unique in ``theta_1``).  A third row ``theta_1 <= 0.3 + near`` has the slack ``xi + near`` there: not tight for
+    ``near`` of 1e-4 or 1e-6 (the tolerance is 1e-7 relative), tight at ``near = 0`` (a duplicate of row 0)."""
+    space = RewardSpace.parameters(2, lower=0.0, upper=1.0)
+    rows = torch.tensor([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.0]], dtype=torch.float64)
+    for extra, want in ((near, [0, 1]), (0.0, [0, 1, 2])):
+        t = torch.tensor([0.3, -0.5, 0.3 + extra], dtype=torch.float64)
+        xi, tight = tight_rows(FeasibleSet(space, linear_feedback=LinearFeedback(rows, t)))
+        assert xi == pytest.approx(-0.1, abs=1e-9)
+        assert tight == want, (extra, tight)

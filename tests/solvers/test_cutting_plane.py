@@ -225,10 +225,13 @@ def test_config_rejects_bad_values():
         CuttingPlaneConfig(tol=-1.0)
 
 
-def test_a_master_stopped_short_is_not_called_optimal(monkeypatch):
+@pytest.mark.parametrize("short_by", [0.5, 1e-4])
+def test_a_master_stopped_short_is_not_called_optimal(monkeypatch, short_by):
     """A master problem that stops before its optimum returns a reward every row may accept, but not the minimal
     one: the loop ended "optimal" with that value (a float32 set's box bound was 0.016 above ``m`` so).  Now the
-    value must meet its weak-duality bound (``EXACT_GAP``) to be optimal; the bound stays valid either way."""
+    value must meet its weak-duality bound (``EXACT_GAP``, 1e-7 relative) to be optimal; the bound stays valid either
+    way.  ``short_by``: the fraction of the way from the master's optimum to a feasible reward where it stops (1e-4:
+    about 1e-4 above ``m``, below what a looser rule of 1e-3 would still call exact)."""
     import robrel_torch.solvers.cutting_plane as cp
     from robrel_torch.solvers.master_problems import MasterSolution, solve_master
 
@@ -237,15 +240,15 @@ def test_a_master_stopped_short_is_not_called_optimal(monkeypatch):
     exact, far = lp_bounds(fs, _c(c))
     feasible = far.theta.reshape(-1)  # every row holds there (the maximum's reward)
 
-    def short(*args):  # halfway between the master's optimum and a feasible reward, "not converged"
+    def short(*args):  # part of the way from the master's optimum to a feasible reward, "not converged"
         sol = solve_master(*args)
-        return MasterSolution(0.5 * (sol.x + feasible), sol.z, "max_iterations", sol.iterations)
+        return MasterSolution(sol.x + short_by * (feasible - sol.x), sol.z, "max_iterations", sol.iterations)
 
     monkeypatch.setattr(cp, "solve_master", short)
     with pytest.warns(ConvergenceWarning, match="cutting-plane: the min bound of 1 of 1 problem"):
         (lo,) = cutting_plane_bounds(fs, _c(c), senses=("min",))
     assert float(lo.max_violation) <= CuttingPlaneConfig().tol  # every row holds ...
-    assert float(lo.value) > float(exact.value) + 1e-3  # ... at a reward that is not the minimum
+    assert float(lo.value) > float(exact.value) + short_by * 1e-2  # ... at a reward that is not the minimum
     assert lo.status == Status.MAX_ITERATIONS
     assert float(lo.dual_bound) <= float(exact.value) + 1e-9
 
