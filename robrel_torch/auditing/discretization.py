@@ -54,15 +54,30 @@ class GridBounds:
     resolution: float
 
 
+def _axis_size(lo: float, hi: float, step: float, dtype: torch.dtype) -> tuple[int, bool]:
+    """``(n, tail)``: the points ``lo + step * i`` of one axis up to ``hi`` (``n`` of them, the last one computed
+    in ``dtype`` as :func:`_axis` computes it), and whether ``hi`` itself follows because the steps miss it."""
+    n = int(math.floor((hi - lo) / step + 1e-9)) + 1
+    last = lo + step * torch.tensor(float(n - 1), dtype=dtype)
+    return n, hi - float(last) > 1e-12
+
+
+def _axis(lo: float, hi: float, step: float, dtype: torch.dtype) -> Tensor:
+    """The grid's points on one axis (:func:`_axis_size`)."""
+    n, tail = _axis_size(lo, hi, step, dtype)
+    ax = lo + step * torch.arange(n, dtype=dtype)
+    return torch.cat([ax, torch.tensor([hi], dtype=dtype)]) if tail else ax
+
+
+def _grid_size(lower: Tensor, upper: Tensor, step: float) -> int:
+    """The number of points of :func:`grid_points`, exactly, without building them."""
+    return math.prod(n + tail for n, tail in (_axis_size(lo, hi, step, lower.dtype)
+                                              for lo, hi in zip(lower.tolist(), upper.tolist())))
+
+
 def grid_points(lower: Tensor, upper: Tensor, step: float) -> Tensor:
     """All points ``(n, k)`` of the grid ``lower + step * i`` inside the box (the upper corner included)."""
-    axes = []
-    for lo, hi in zip(lower.tolist(), upper.tolist()):
-        n = int(math.floor((hi - lo) / step + 1e-9)) + 1
-        ax = lo + step * torch.arange(n, dtype=lower.dtype)
-        if hi - float(ax[-1]) > 1e-12:
-            ax = torch.cat([ax, torch.tensor([hi], dtype=lower.dtype)])
-        axes.append(ax)
+    axes = [_axis(lo, hi, step, lower.dtype) for lo, hi in zip(lower.tolist(), upper.tolist())]
     return torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(axes)).to(lower.device)
 
 
@@ -91,9 +106,9 @@ def grid_bounds(fs: FeasibleSet, c: Tensor, *, step: float = 0.01, tol: float = 
     c = check_objective(fs, c)
     if k > 4:
         raise InputDataError(f"grid_bounds: a grid over k={k} parameters is too large (at most 4)")
-    sizes = [int(math.floor((float(h) - float(lo)) / step + 1e-9)) + 2 for lo, h in zip(space.lower, space.upper)]
-    if math.prod(sizes) > MAX_POINTS:
-        raise InputDataError(f"grid_bounds: {math.prod(sizes)} points exceed {MAX_POINTS}; use a larger step")
+    n_points = _grid_size(space.lower, space.upper, step)
+    if n_points > MAX_POINTS:
+        raise InputDataError(f"grid_bounds: {n_points} points exceed {MAX_POINTS}; use a larger step")
     pts = grid_points(space.lower, space.upper, step)
     ctheta = space.pullback(c)
     best_lo, best_hi = math.inf, -math.inf

@@ -75,3 +75,21 @@ def test_grid_bounds_errors():
                                                                   torch.tensor([-1.0], dtype=torch.float64)))
     with pytest.raises(InputDataError, match="no grid point with step 0.1 is feasible"):
         grid_bounds(empty, pr.c, step=0.1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_size_check_counts_the_grid_exactly(dtype):
+    """The point limit is checked on the exact count of :func:`grid_points` (the upper corner included when the steps
+    miss it), and the refusal names that count: the check had counted every axis one point too many where the
+    steps end on ``upper`` (``[0, 1]`` at step 0.5: 4 points said, 3 built)."""
+    from robrel_torch.auditing.discretization import _grid_size
+
+    boxes = [([0.0], [1.0]), ([0.0, -0.5], [1.0, 0.5]), ([0.0, 0.1, -1.0], [1.0, 0.75, 2.0]), ([0.2], [0.2])]
+    for lower, upper in boxes:
+        lo, hi = torch.tensor(lower, dtype=dtype), torch.tensor(upper, dtype=dtype)
+        for step in (0.5, 0.3, 0.1, 0.07, 1 / 3, 2.0):
+            assert _grid_size(lo, hi, step) == grid_points(lo, hi, step).shape[0], (lower, upper, step)
+    assert _grid_size(torch.tensor([0.0, 0.0]), torch.tensor([1.0, 1.0]), 0.5) == 9
+    pr = random_problem(3, 2, 2, seed=0, features=2, demonstrations=0, trajectory_comparisons=2, policy_comparisons=0)
+    with pytest.raises(InputDataError, match=r"grid_bounds: 100020001 points exceed 50000000"):
+        grid_bounds(pr.feasible_set, pr.c, step=1e-4)  # [0, 1]^2: 10,001 points an axis

@@ -85,6 +85,21 @@ def test_reuse_re_verifies_and_recomputes_only_where_the_new_feedback_cuts(spy):
     assert float(mixed.slack[1]) == float(exact_slack(cut, mixed.theta[1]))
 
 
+@pytest.mark.parametrize("kept_fraction, reused", [(0.7, True), (0.3, False), (0.02, False)])
+def test_a_point_is_reused_only_with_half_of_its_slack_left(spy, kept_fraction, reused):
+    """New feedback that leaves the previous point strictly feasible with ``kept_fraction`` of its slack: kept
+    (``"reused"``, nothing solved) at 0.7, solved again at 0.3 or 0.02 (``REUSE_FRACTION = 0.5``: a point with
+    little slack left makes the certificates' line searches and the guarantees weak)."""
+    a = _problem(2).feasible_set
+    first = slater_point(a, "pdsm")
+    calls = spy(sp_module, "slater_solve", lambda fs, *x, **k: fs.batch_shape)
+    cut = a.with_feedback(trajectory_comparisons=_comparison(a, first.theta, kept_fraction * float(first.slack)))
+    assert float(exact_slack(cut, first.theta)) == pytest.approx(kept_fraction * float(first.slack), rel=1e-5)
+    again = slater_point(cut, "pdsm", previous=first)
+    assert (again.method == "reused") is reused and (calls == []) is reused
+    assert float(again.slack) == float(exact_slack(cut, again.theta)) > 0
+
+
 def test_audits_reuse_a_point_and_bad_points_are_rejected():
     pr = _problem(3)
     fs = pr.feasible_set

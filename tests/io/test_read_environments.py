@@ -72,6 +72,21 @@ def test_transition_errors_name_row_and_column(tmp_path):
         read_transitions(tmp_path, "s.csv", "k", H, S, A)
 
 
+@pytest.mark.parametrize("off, ok", [(2e-6, False), (-2e-6, False), (5e-7, True), (-5e-7, True)])
+def test_a_row_sum_is_checked_to_1e_6(tmp_path, off, ok):
+    """A ``(state, action)`` whose probabilities sum to ``1 + off``: refused 2e-6 off (naming its first row and
+    the ``prob`` column), read 5e-7 off (``PROBABILITY_TOLERANCE = 1e-6``, written as numbers here)."""
+    hdr = ["state", "action", "next_state", "prob"]
+    rows = [(0, 0, 0, 0.25), (0, 0, 1, repr(0.75 + off)), (0, 1, 1, 1), (1, 0, 0, 1), (1, 1, 1, 1)]
+    _write(tmp_path / "t.csv", hdr, rows)
+    if ok:
+        got = read_transitions(tmp_path, "t.csv", "k", H, S, A)
+        assert float(got[0, 0, 0, 1]) == 0.75 + off
+        return
+    with pytest.raises(InputDataError, match=r"t\.csv row 2, column 'prob': probabilities of state 0, action 0 sum to"):
+        read_transitions(tmp_path, "t.csv", "k", H, S, A)
+
+
 def test_read_initial():
     assert read_initial({"initial_state": 1}, "environment.e", 3).tolist() == [0.0, 1.0, 0.0]
     mu = read_initial({"initial": [[0, 0.25], [2, 0.75]]}, "environment.e", 3)

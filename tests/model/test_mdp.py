@@ -186,3 +186,22 @@ def test_continuation_and_propagation_match_einsum_for_every_broadcast(p_batch, 
     got_q, got_d = _continuation(P[..., 1, :, :, :], v), _stage_propagate(P, 1, d)
     assert got_q.shape == ref_q.shape and torch.allclose(got_q, ref_q, atol=1e-12, rtol=0)
     assert got_d.shape == ref_d.shape and torch.allclose(got_d, ref_d, atol=1e-12, rtol=0)
+
+
+def test_laws_within_the_tolerance_are_renormalised_exactly():
+    """Transition rows and an initial law that sum to ``1 +- 5e-7`` (inside ``PROBABILITY_TOLERANCE = 1e-6``) are
+    accepted and divided by their sums: every row of the MDP then sums to 1 to rounding, so occupancies keep mass
+    1 per stage (a law of mass ``1 + 5e-7`` would give returns off by that factor); ``1 + 2e-6`` is refused."""
+    g = torch.Generator().manual_seed(4)
+    H, S, A = 3, 4, 2
+    P = torch.rand(H, S, A, S, generator=g, dtype=torch.float64)
+    P = P / P.sum(-1, keepdim=True)
+    mu = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=torch.float64)
+    off = 1 + 5e-7 * torch.where(torch.rand(H, S, A, 1, generator=g) < 0.5, -1.0, 1.0).to(torch.float64)
+    mdp = TabularMDP(P * off, mu * (1 + 5e-7))
+    assert float((mdp.transitions.sum(-1) - 1).abs().max()) <= 4e-16
+    assert abs(float(mdp.initial.sum()) - 1) <= 4e-16
+    policy = torch.full((H, S, A), 1.0 / A, dtype=torch.float64)
+    assert float((mdp.occupancy(policy).sum((-2, -1)) - 1).abs().max()) <= 1e-15
+    with pytest.raises(InputDataError, match="sum to"):
+        TabularMDP(P * (1 + 2e-6), mu)
