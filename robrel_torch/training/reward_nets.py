@@ -48,7 +48,7 @@ from torch import Tensor
 
 from ..errors import InputDataError
 from ..model.device import check_device
-from ..model.mdp import TabularMDP
+from ..model.mdp import TabularMDP, check_distribution
 from ..model.tensor_input import as_tensor, is_real
 from ..model.scalar_input import check_shape, is_choice
 from .observations import ObservationEncoding
@@ -224,9 +224,7 @@ def _transitions(transitions: Any, horizon: int, states: int, actions: int) -> T
     if tuple(p.shape) != (horizon, states, actions, states):
         raise InputDataError(f"transitions: expected shape {(horizon, states, actions, states)} or "
                              f"{(states, actions, states)}, got {tuple(p.shape)}")
-    if not bool(torch.isfinite(p).all()) or bool((p < 0).any()) or bool(((p.sum(-1) - 1).abs() > 1e-6).any()):
-        raise InputDataError("transitions: every p_h(. | s, a) must be a probability vector")
-    return p
+    return check_distribution(p, "transitions", ("h", "s", "a", "s'"))  # names the first bad law; renormalised
 
 
 def _done_mask(done: Any, horizon: int, states: int, actions: int) -> Tensor:

@@ -229,3 +229,22 @@ def test_buffers_changed_even_in_eval_mode_are_put_back():
     assert net.seen and set(net.seen) == {(False, False)}  # every call in eval mode, under no_grad
     assert not table.requires_grad and net.w.grad is None
     assert table[1].tolist() == [[1.0, 2.0], [2.0, 3.0], [3.0, 4.0]]
+
+
+@pytest.mark.parametrize("off, ok", [(2e-6, False), (-2e-6, False), (5e-7, True)])
+def test_given_transitions_are_checked_as_probability_laws(off, ok):
+    """``transitions=`` as a tensor: each ``p_h(. | s, a)`` must sum to 1 within 1e-6 (the MDP's rule), and a law
+    within it is renormalised before the expectation (a law of mass ``1 + 5e-7`` would scale the reward by it); the
+    refusal names the first bad ``(h, s, a)``."""
+    enc = ObservationEncoding.integer(3)
+    uses_next = lambda s, a, ns, done: (ns * torch.tensor([1.0, 2.0, 3.0])).sum(-1)  # R = index of s' + 1
+    p = torch.zeros(2, 3, 2, 3, dtype=torch.float64)
+    p[..., 2] = 1.0
+    p[1, 0, 1, 2] = 1.0 + off  # (h=1, s=0, a=1)
+    kw = dict(horizon=2, states=3, actions=2, observations=enc)
+    if not ok:
+        with pytest.raises(InputDataError, match=r"transitions: probabilities at h=1, s=0, a=1 sum to"):
+            tabulate_reward_net(uses_next, transitions=p, **kw)
+        return
+    table = tabulate_reward_net(uses_next, transitions=p, **kw)
+    assert bool((table == 3.0).all()), table  # exactly 3: the law renormalised
