@@ -48,7 +48,7 @@ from ..errors import InputDataError
 from ..model.tensor_input import as_tensor
 from ..model.scalar_input import check_choice, check_flag, check_generator, check_int, check_seed, check_shape
 from .estimation import TrajectoryData
-from ..model.mdp import TabularMDP
+from ..model.mdp import TabularMDP, check_distribution
 
 #: ``GymnasiumModel(terminal=...)``: what a terminated step returns (see the module docstring).
 TERMINAL_MODES = ("visit", "absorb")
@@ -97,9 +97,7 @@ def check_policy(policy: Tensor, shape: tuple[int, int, int], name: str = "polic
         return torch.nn.functional.one_hot(p.to(torch.int64), A).to(torch.float64)
     if p.shape != (H, S, A):
         raise InputDataError(f"{name}: expected shape {(H, S, A)}, got {tuple(p.shape)}")
-    if not torch.isfinite(p).all() or (p < 0).any() or ((p.sum(-1) - 1).abs() > 1e-6).any():
-        raise InputDataError(f"{name}: every row must be a probability vector over the {A} actions")
-    return p.to(torch.float64)
+    return check_distribution(p.to(torch.float64), name, ("h", "s", "a"))  # the first bad row named; renormalised
 
 
 class TabularSimulator:

@@ -9,9 +9,10 @@ when unpacking long long", `synthetic_problem(S=2.5)` "'float' object cannot be 
 """
 
 import numpy as np
+import pytest
 import torch
 
-from robrel_torch import FeasibleSet, PolicyComparison, RewardSpace, TabularMDP
+from robrel_torch import FeasibleSet, InputDataError, PolicyComparison, RewardSpace, TabularMDP
 from robrel_torch.finite_sample.estimation import (TrajectoryData, empirical_occupancy, estimate_initial,
                                                    estimate_transitions, transition_counts)
 from robrel_torch.finite_sample.exploration import beta_threshold, rf_express, rf_express_bound
@@ -164,3 +165,21 @@ def test_the_right_types_still_run():
     assert sc.n_demonstrations == 1 and sc.n_exploration > 0
     prob = synthetic_problem(np.int64(4), 2, 3, seed=np.int64(3), margin=0)
     assert prob.sample(np.int64(5), episodes=np.int32(2)).demonstrations[0].episodes == 2
+
+
+@pytest.mark.parametrize("off, ok", [(2e-6, False), (5e-7, True)])
+def test_a_policy_is_checked_and_renormalised_as_the_mdp_laws_are(off, ok):
+    """A stochastic policy's rows must sum to 1 within 1e-6 (the MDP's rule, the first bad row named), and one
+    within it is renormalised (rollouts and occupancies then keep mass 1); negative entries are named too."""
+    p = torch.full(SHAPE, 1.0 / SHAPE[2], dtype=torch.float64)
+    p[1, 0] *= 1 + off
+    if not ok:
+        with pytest.raises(InputDataError, match=r"policy: probabilities at h=1, s=0 sum to"):
+            check_policy(p, SHAPE)
+        return
+    got = check_policy(p, SHAPE)
+    assert float((got.sum(-1) - 1).abs().max()) <= 4e-16
+    bad = p.clone()
+    bad[0, 1, 0] = -0.5
+    with pytest.raises(InputDataError, match=r"policy: negative probability -0.5 at h=0, s=1, a=0"):
+        check_policy(bad, SHAPE)
