@@ -123,6 +123,22 @@ def test_the_certified_gap_rule_stops_the_solve_at_its_target():
         audit(fs, pr.d_pi1, pr.d_pi2, certify=True, config=PDHGConfig(iterations=64))
 
 
+@pytest.mark.parametrize("iterations", [64, 320, 384, 512])
+def test_the_budget_warning_says_exactly_when_an_interval_is_wider_than_the_target(iterations):
+    """A certified audit warns (``ConvergenceWarning``) exactly when its budget ran out with some certified interval
+    wider than ``certify_tol`` times the unit: at 64 PDHG iterations the gap is about 26x the target, at 320 and 384
+    2.8x and 1.7x (within 10x: a rule loosened tenfold would keep quiet), at 512 0.67x (no warning)."""
+    pr = random_problem(6, 3, 4, seed=0, demonstrations=2, trajectory_comparisons=12, policy_comparisons=3)
+    fs = pr.feasible_set
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rep = audit(fs, pr.d_pi1, pr.d_pi2, certify=True, config=PDHGConfig(iterations=iterations))
+    warned = [w for w in caught if issubclass(w.category, ConvergenceWarning) and "certify: pdhg stopped" in str(w.message)]
+    wide = float(rep.certificate.gap) > 0.01 * fs.space.tolerance_unit()
+    assert len(warned) == int(wide), (iterations, float(rep.certificate.gap))
+    assert wide is (iterations < 512)
+
+
 def test_zero_objective_and_identical_trajectories():
     pr = random_problem(4, 2, 3, seed=4, demonstrations=1, trajectory_comparisons=0, policy_comparisons=0)
     fs = pr.feasible_set
