@@ -214,3 +214,21 @@ def test_fixture_rows_bind(files):
     log, smp, G, t, which, c, rows = files
     m, M = _lp(c, G, t)
     assert m > -np.abs(c).sum() + 1e-3 or M < np.abs(c).sum() - 1e-3
+
+
+@pytest.mark.parametrize("margin, xi", [(0.95, 0.05), (0.999, 0.001), (1.05, -0.05)])
+def test_the_relax_record_says_empty_exactly_when_the_slater_slack_is_negative(tmp_path, margin, xi):
+    """One feature, one row ``theta >= margin`` on the box ``[-1, 1]``: the Slater slack is ``1 - margin`` (at
+    ``theta = 1``).  The ``relax`` record's ``empty`` is false for a small positive slack (0.05, 0.001) and true
+    for a negative one (``--relax uniform`` then raises the threshold by it)."""
+    rows = [{"prompt": "p", "chosen": "c", "rejected": "r", "chosen_embedding": [1.0], "rejected_embedding": [0.0],
+             "margin": margin}]
+    samples = [{"policy": name, "prompt": "q", "response": name, "embedding": [e]} for name, e in (("A", 0.5),
+                                                                                                ("B", -0.5))]
+    log = read_preference_log(_jsonl(tmp_path / "log.jsonl", rows))
+    smp = read_policy_samples(_jsonl(tmp_path / "s.jsonl", samples))
+    (entry,) = audit_preferences(log, smp, log_features(log, smp, None), relax="uniform")
+    rec = entry["relax"]
+    assert rec["slater_slack"] == pytest.approx(xi, abs=1e-9)
+    assert rec["empty"] is (xi < 0)
+    assert ("raised_by" in rec) is (xi < 0)
