@@ -183,3 +183,13 @@ def test_bad_inputs_are_clear_errors():
         rank_queries(empty, pr.c, pool, method="lp")
     with pytest.raises(InputDataError, match="out of range"):
         with_answer(fs, pool, 8, True)
+
+
+def test_worst_case_gains_within_a_tolerance_step_tie_and_the_best_case_breaks_it():
+    """The order's rule written out on gains that differ by rounding only (1e-12, below the tie step 1e-9): those
+    tie and go by decreasing best-case gain, then index; a gain larger by a clear margin goes first; NaN last."""
+    from robrel_torch.auditing.active_queries import _order
+
+    gains = torch.tensor([0.5, 0.5 + 1e-12, math.nan, 0.7, 0.5 - 1e-12], dtype=torch.float64)
+    best = torch.tensor([0.1, 0.05, 1.0, 0.0, 0.2], dtype=torch.float64)
+    assert _order(gains, best, 1e-9).tolist() == [3, 4, 0, 1, 2]

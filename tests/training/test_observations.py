@@ -84,3 +84,17 @@ def test_seals_observation_vectors_need_the_observation_matrix():
     assert ObservationEncoding.for_env(gym.make("FrozenLake-v1"), n_states=17).kind == "integer"
     with pytest.raises(InputDataError, match="neither integer states nor one-hot rows"):
         default_encoding(np.zeros((3, 20)), 16)
+
+
+@pytest.mark.parametrize("apart, ok", [(1.5e-6, False), (2.0e-6, False), (2.5e-6, True)])
+def test_observation_rows_must_lie_further_apart_than_twice_the_tolerance(apart, ok):
+    """With ``atol = 1e-6`` two states' rows 1.5e-6 or 2e-6 apart (max-abs) are refused: an observation within
+    ``atol`` of both could not be told apart; 2.5e-6 apart they are two states, and an observation within ``atol``
+    of one of them is that state."""
+    m = np.array([[0.0, 0.0], [apart, 0.0], [1.0, 1.0]])
+    if not ok:
+        with pytest.raises(InputDataError, match="states 0 and 1"):
+            ObservationEncoding.from_matrix(m, atol=1e-6)
+        return
+    enc = ObservationEncoding.from_matrix(m, atol=1e-6)
+    assert enc.states(np.array([[apart - 0.9e-6, 0.0], [0.9e-6, 0.0]])).tolist() == [1, 0]
