@@ -139,3 +139,30 @@ def test_pdsm_and_pdhg_on_sparse_dynamics_match_the_lp():
         assert lo.status == "converged" and hi.status == "converged"
         assert abs(float(lo.value) - m) <= 0.01 * H and abs(float(hi.value) - M) <= 0.01 * H
         assert float(lo.dual_bound) <= m + 1e-9 and float(hi.dual_bound) >= M - 1e-9
+
+
+@pytest.mark.parametrize("path", ["grad", "dtype", "broadcast"])
+def test_the_gather_fallback_matches_the_dense_products(path):
+    """``continuation`` and ``propagate`` leave the CSR path for the gather/scatter one when autograd runs through
+    them, when the vector's dtype is not the law's, or when the batch shapes only broadcast: each against the dense
+    ``sum_s' p(s'|s,a) v(s')`` and ``sum_{s,a} d(s,a) p(.|s,a)`` (einsum), to 1e-12 (float64) or 1e-6 (float32)."""
+    m, g = _mdp()
+    sp, P = m.sparse(), m.transitions
+    v = torch.rand(2, 30, generator=g, dtype=torch.float64)
+    d = torch.rand(2, 30, 3, generator=g, dtype=torch.float64)
+    tol = 1e-12
+    if path == "grad":
+        v.requires_grad_(True)
+        d.requires_grad_(True)
+    elif path == "dtype":
+        v, d, tol = v.float(), d.float(), 1e-6
+    if path == "broadcast":  # a batch of 2 laws against one vector
+        sp = SparseTransitions(sp.index.unsqueeze(0).expand(2, *sp.index.shape),
+                                  sp.prob.unsqueeze(0).expand(2, *sp.prob.shape), sp.n_states)
+        P = P.unsqueeze(0).expand(2, *P.shape)
+        v, d = v[:1], d[:1]
+    for h in range(4):
+        want_c = torch.einsum("...sat,...t->...sa", P[..., h, :, :, :].to(v.dtype), v)
+        want_p = torch.einsum("...sat,...sa->...t", P[..., h, :, :, :].to(d.dtype), d)
+        assert float((sp.continuation(h, v) - want_c).detach().abs().max()) <= tol
+        assert float((sp.propagate(h, d) - want_p).detach().abs().max()) <= tol
