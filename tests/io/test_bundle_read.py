@@ -122,3 +122,22 @@ def test_reader_writes_nothing(problem):
     read_bundle(problem.path)
     after = {q: q.read_bytes() for q in problem.path.rglob("*") if q.is_file()}
     assert before == after
+
+
+def test_a_left_out_t_is_exactly_zero_in_every_manifest_table(tmp_path):
+    """``t`` left out of ``[[demonstration]]`` (an optimal expert), ``[[policy_comparison]]`` and
+    ``[[linear_feedback]]`` reads as exactly 0, the documented default, not a number near it."""
+    from robrel_torch.io.bundle_write import BundleSpec, write_bundle
+
+    p = Problem(tmp_path / "b")
+    man = (p.path / "bundle.toml").read_text()
+    assert man.count("t = 1.5\n") == 1 and man.count("t = 0.4\n") == 1
+    (p.path / "bundle.toml").write_text(man.replace("t = 1.5\n", "").replace("t = 0.4\n", ""))
+    fs = read_bundle(p.path).audits["a"]
+    assert fs.demo_t.tolist() == [0.0] and fs.pc_t.tolist() == [0.0]
+    g = torch.ones(1, 3, 4, 2, dtype=torch.float64)
+    path = write_bundle(tmp_path / "lf", BundleSpec(environments={"main": p.env}, policies={"pi1": p.pi1, "pi2": p.pi2},
+                                                    application={"policy1": "pi1", "policy2": "pi2", "environment": "main"},
+                                                    linear_feedback=[{"coefficients": g[0]}]))
+    assert "t =" not in (path / "bundle.toml").read_text().split("[[linear_feedback]]")[1]
+    assert read_bundle(path).audits["default"].lf_t.tolist() == [0.0]
