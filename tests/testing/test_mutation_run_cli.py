@@ -32,12 +32,13 @@ def test_a_killed_a_surviving_and_a_stale_mutant(tmp_path):
     run, report = _run(tmp_path, mutants)
     assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
     assert [r["status"] for r in report["records"]] == ["killed", "survived", "stale"]
-    assert report["counts"] == {"killed": 1, "survived": 1, "stale": 0 + 1}
+    assert report["counts"] == {"killed": 1, "survived": 1, "stale": 1}
     assert "test_audit_report.py" in report["records"][0]["pytest"]
     # the working tree is untouched: the mutants were written into a copy
     assert "x_robust=(M + m) / 2," in (ROOT / "robrel_torch/auditing/audit_report.py").read_text()
-    run, report = _run(tmp_path, mutants, "--only", "robust-estimate")
-    assert run.returncode == 0 and report["counts"]["killed"] == 1 and len(report["records"]) == 1
+    run, report = _run(tmp_path, mutants, "--only", "gone")  # the others are not run: one record, stale
+    assert run.returncode == 1 and [r["id"] for r in report["records"]] == ["gone"]
+    assert report["counts"] == {"killed": 0, "survived": 0, "stale": 1}
 
 
 def test_bad_lists_and_arguments_are_refused(tmp_path):
