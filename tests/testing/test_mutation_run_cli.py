@@ -21,6 +21,7 @@ def _run(tmp_path, mutants, *extra):
 
 
 def test_a_killed_a_surviving_and_a_stale_mutant(tmp_path):
+    """One run (``--only`` leaves the fourth mutant out: it would be killed, and is not run)."""
     mutants = [
         {"id": "robust-estimate", "file": "robrel_torch/auditing/audit_report.py", "old": "x_robust=(M + m) / 2,",
          "new": "x_robust=(M + m) / 2 + 1e-4,", "tests": TESTS},
@@ -28,17 +29,17 @@ def test_a_killed_a_surviving_and_a_stale_mutant(tmp_path):
          "new": "(Proposition 5.9)", "tests": TESTS},  # changes no number: the tests pass, the mutant survives
         {"id": "gone", "file": "robrel_torch/auditing/audit_report.py", "old": "no such text", "new": "x",
          "tests": TESTS},
+        {"id": "not-selected", "file": "robrel_torch/auditing/audit_report.py",
+         "old": "uninformativeness=(M - m) / 2,", "new": "uninformativeness=(M - m),", "tests": TESTS},
     ]
-    run, report = _run(tmp_path, mutants)
+    run, report = _run(tmp_path, mutants, "--only", "robust-estimate", "a-docstring", "gone")
     assert run.returncode == 1, run.stdout[-2000:] + run.stderr[-2000:]
-    assert [r["status"] for r in report["records"]] == ["killed", "survived", "stale"]
+    assert [(r["id"], r["status"]) for r in report["records"]] == [("robust-estimate", "killed"),
+                                                                   ("a-docstring", "survived"), ("gone", "stale")]
     assert report["counts"] == {"killed": 1, "survived": 1, "stale": 1}
     assert "test_audit_report.py" in report["records"][0]["pytest"]
     # the working tree is untouched: the mutants were written into a copy
     assert "x_robust=(M + m) / 2," in (ROOT / "robrel_torch/auditing/audit_report.py").read_text()
-    run, report = _run(tmp_path, mutants, "--only", "gone")  # the others are not run: one record, stale
-    assert run.returncode == 1 and [r["id"] for r in report["records"]] == ["gone"]
-    assert report["counts"] == {"killed": 0, "survived": 0, "stale": 1}
 
 
 def test_bad_lists_and_arguments_are_refused(tmp_path):
