@@ -219,8 +219,8 @@ def _transitions(transitions: Any, horizon: int, states: int, actions: int) -> T
         return None
     p = transitions.transitions if isinstance(transitions, TabularMDP) else as_tensor(transitions, "transitions")
     p = p.detach().to("cpu", torch.float64)
-    if tuple(p.shape) == (states, actions, states):
-        p = p.expand(horizon, states, actions, states)
+    if tuple(p.shape) == (states, actions, states):  # stationary: checked as given (its errors name no step)
+        return check_distribution(p, "transitions", ("s", "a", "s'")).expand(horizon, states, actions, states)
     if tuple(p.shape) != (horizon, states, actions, states):
         raise InputDataError(f"transitions: expected shape {(horizon, states, actions, states)} or "
                              f"{(states, actions, states)}, got {tuple(p.shape)}")

@@ -248,3 +248,15 @@ def test_given_transitions_are_checked_as_probability_laws(off, ok):
         return
     table = tabulate_reward_net(uses_next, transitions=p, **kw)
     assert bool((table == 3.0).all()), table  # exactly 3: the law renormalised
+
+
+def test_a_stationary_law_is_checked_as_given():
+    """A stationary ``(S, A, S)`` ``transitions=`` law is checked before it is broadcast over the steps: its error
+    names ``(s, a)``, not a step the tensor does not have."""
+    enc = ObservationEncoding.integer(3)
+    p = torch.zeros(3, 2, 3, dtype=torch.float64)
+    p[..., 2] = 1.0
+    p[0, 1, 2] = 1.0 + 2e-6
+    with pytest.raises(InputDataError, match=r"transitions: probabilities at s=0, a=1 sum to"):
+        tabulate_reward_net(lambda s, a, ns, done: ns.sum(-1), horizon=2, states=3, actions=2, observations=enc,
+                            transitions=p)
